@@ -1,0 +1,28 @@
+# The two commands of the README: `make demo` (main job) and `make test` (tests).
+# Either one creates .venv from uv.lock when it is missing or stale.
+VENV    := .venv
+PYTHON  := $(VENV)/bin/python
+STAMP   := $(VENV)/.ndp-il-installed
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+export HF_HUB_OFFLINE ?= 1
+
+.PHONY: env demo test lint bench clean
+
+env: $(STAMP)
+
+$(STAMP): pyproject.toml uv.lock tools/bootstrap_env.sh
+	tools/bootstrap_env.sh
+
+demo: $(STAMP)
+	$(VENV)/bin/ndp-il dmp-demo --out outputs/dmp_demo.png --overwrite
+
+test: $(STAMP)
+	$(VENV)/bin/ruff check ndp_il tests tools
+	$(PYTHON) -m pytest -q
+
+bench: $(STAMP)
+	$(PYTHON) tools/bench_dmp.py
+
+clean:
+	rm -rf outputs .pytest_cache .ruff_cache
