@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml uv.lock tools/bootstrap_env.sh
 	tools/bootstrap_env.sh
 
 demo: $(STAMP)
-	$(VENV)/bin/ndp-il dmp-demo --out outputs/dmp_demo.png --overwrite
+	$(VENV)/bin/ndp-il demo --out outputs/demo --overwrite
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check ndp_il tests tools

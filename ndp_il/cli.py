@@ -9,6 +9,7 @@ become one line on stderr and exit status 2; set ``NDP_IL_DEBUG=1`` to see the t
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from collections.abc import Callable
@@ -53,7 +54,203 @@ def run_dmp_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_synth_digits(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il synth-digits``."""
+    p = subparsers.add_parser("synth-digits", help="synthesise a digit-writing LeRobot dataset",
+                              description="Synthesise digit images with the pen trajectories "
+                                          "that write them into a LeRobot v3.0 dataset.")
+    p.add_argument("--num", type=int, default=12_000, help="digits (default 12000)")
+    p.add_argument("--test-fraction", type=float, default=1 / 6,
+                   help="share held out as the test split (default 1/6: 10000 + 2000)")
+    p.add_argument("--out", default="datasets/digits", help="dataset folder")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    add_seed(p)
+    return p
+
+
+def run_synth_digits(args: argparse.Namespace) -> int:
+    """Run ``ndp-il synth-digits``."""
+    from ndp_il.data.digit_dataset import write_digit_dataset
+
+    out = write_digit_dataset(args.out, num=args.num, seed=args.seed,
+                              test_fraction=args.test_fraction, overwrite=args.overwrite)
+    print(f"wrote {args.num} digits to {out}")
+    return 0
+
+
+def add_train(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il train``."""
+    from ndp_il.models import MODEL_REGISTRY
+    from ndp_il.train import TrainConfig
+
+    d = TrainConfig()
+    p = subparsers.add_parser("train", help="train a model by behaviour cloning",
+                              description="Train ndp | cnn | cnn-dmp on a digit dataset.")
+    p.add_argument("--model", required=True, help=f"one of {', '.join(sorted(MODEL_REGISTRY))}")
+    p.add_argument("--dataset", default="datasets/digits", help="digit dataset folder")
+    p.add_argument("--out", default=None, help="checkpoint folder (default checkpoints/MODEL)")
+    p.add_argument("--epochs", type=int, default=d.epochs)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--eval-every", type=int, default=d.eval_every, help="epochs between evals")
+    p.add_argument("--device", default=d.device, help="cpu or cuda")
+    p.add_argument("--model-config", default=None,
+                   help='JSON of model options, e.g. \'{"n_basis": 20}\'')
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--overwrite", action="store_true", help="start over in an existing --out")
+    add_seed(p)
+    return p
+
+
+def _json_option(text: str | None, name: str) -> dict | None:
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise NdpError(f"{name} is not valid JSON: {err}") from None
+    if not isinstance(value, dict):
+        raise NdpError(f"{name} must be a JSON object")
+    return value
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Run ``ndp-il train``."""
+    from ndp_il.models import model_class
+    from ndp_il.train import TrainConfig, train
+
+    model_class(args.model)
+    config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                         eval_every=args.eval_every, seed=args.seed, device=args.device)
+    out = args.out or f"checkpoints/{args.model}"
+    metrics = train(args.model, args.dataset, out, config,
+                    _json_option(args.model_config, "--model-config"),
+                    resume=args.resume, overwrite=args.overwrite)
+    last = metrics[-1] if metrics else {}
+    print(f"{args.model}: epoch {last.get('epoch')}, train loss {last.get('train_loss'):.4g}, "
+          f"test {last.get('test_px2', float('nan')):.3f} px^2; checkpoint {out}")
+    return 0
+
+
+def add_eval(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il eval``."""
+    p = subparsers.add_parser("eval", help="evaluate a checkpoint (metric + MuJoCo tracing)",
+                              description="The paper's px^2 metric overall and per class on "
+                                          "train and test, and MuJoCo pen-robot tracing.")
+    p.add_argument("--checkpoint", required=True, help="checkpoint folder")
+    p.add_argument("--dataset", default=None, help="digit dataset (default: the training one)")
+    p.add_argument("--out", default=None, help="write the report as JSON here")
+    p.add_argument("--no-trace", action="store_true", help="skip the MuJoCo rollouts")
+    p.add_argument("--trace-limit", type=int, default=500, help="test digits traced (0 = all)")
+    p.add_argument("--device", default="cpu")
+    add_seed(p)
+    return p
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    """Run ``ndp-il eval``."""
+    from ndp_il.evaluate import evaluate_checkpoint, write_json
+    from ndp_il.train import resolve_device
+
+    report = evaluate_checkpoint(args.checkpoint, args.dataset, trace=not args.no_trace,
+                                 trace_limit=args.trace_limit or None,
+                                 device=resolve_device(args.device), progress=True)
+    for split in ("train", "test"):
+        if split in report:
+            classes = report[split]["per_class_px2"].items()
+            per_class = ", ".join(f"{c}: {v:.2f}" for c, v in classes)
+            print(f"{report['model']} {split}: {report[split]['px2']:.3f} px^2 "
+                  f"(n={report[split]['samples']}; per class {per_class})")
+    if "test_mujoco" in report:
+        m = report["test_mujoco"]
+        print(f"MuJoCo tracing of {m['traced']} test predictions: traced vs demonstration "
+              f"{m['traced_vs_demo_px2']:.3f} px^2, lag {m['lag_ms']:.1f} ms")
+    if args.out:
+        write_json(args.out, report)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def add_compare(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il compare``."""
+    p = subparsers.add_parser("compare", help="Table 2 and Figure 4 for several checkpoints",
+                              description="Evaluate checkpoints (several seeds per model allowed) "
+                                          "and write a Table 2 style table and a Figure 4 PNG.")
+    p.add_argument("--checkpoints", nargs="+", required=True, help="checkpoint folders")
+    p.add_argument("--dataset", default=None, help="digit dataset (default: the training one)")
+    p.add_argument("--out", default="outputs/compare", help="folder for table.md, reports, PNG")
+    p.add_argument("--trace-limit", type=int, default=500, help="test digits traced per model")
+    p.add_argument("--overwrite", action="store_true", help="replace files in --out")
+    add_seed(p)
+    return p
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    """Run ``ndp-il compare``."""
+    from pathlib import Path
+
+    from ndp_il.evaluate import (
+        check_reports,
+        comparison_table,
+        evaluate_checkpoint,
+        figure_traced_digits,
+        per_class_table,
+        write_json,
+    )
+
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        raise NdpError(f"output {out} already exists (pass --overwrite to replace it)")
+    reports = [evaluate_checkpoint(c, args.dataset, trace_limit=args.trace_limit or None)
+               for c in args.checkpoints]
+    check_reports(reports)
+    out.mkdir(parents=True, exist_ok=True)
+    table = comparison_table(reports) + "\n\nPer-class test px^2:\n\n" + per_class_table(reports)
+    write_json(out / "reports.json", {"reports": reports})
+    (out / "table.md").write_text(table + "\n")
+    first = {}
+    for report in reports:
+        first.setdefault(report["model"], report["checkpoint"])
+    figure = figure_traced_digits(first, args.dataset or reports[0]["dataset"],
+                                  out / "traced_digits.png")
+    print(table)
+    print(f"wrote {out / 'table.md'}, {out / 'reports.json'} and {figure}")
+    return 0
+
+
+def add_demo(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il demo``."""
+    p = subparsers.add_parser("demo", help="the main job: digits end to end on a small default",
+                              description="Synthesise digits, train NDP, CNN and CNN-DMP, "
+                                          "evaluate (metric + MuJoCo tracing), print the table.")
+    p.add_argument("--out", default="outputs/demo", help="folder for everything it writes")
+    p.add_argument("--num", type=int, default=2000, help="digits to synthesise")
+    p.add_argument("--epochs", type=int, default=15, help="training epochs per model")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    add_seed(p)
+    return p
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """Run ``ndp-il demo``."""
+    from ndp_il.pipeline import run_digit_pipeline
+    from ndp_il.train import resolve_device
+
+    resolve_device(args.device)
+    table = run_digit_pipeline(args.out, num=args.num, epochs=args.epochs, seed=args.seed,
+                               device=args.device, overwrite=args.overwrite)
+    print(table)
+    print(f"wrote {args.out}/table.md, reports.json, traced_digits.png")
+    return 0
+
+
 COMMANDS: dict[str, tuple[Callable, Callable]] = {
+    "demo": (add_demo, run_demo),
+    "synth-digits": (add_synth_digits, run_synth_digits),
+    "train": (add_train, run_train),
+    "eval": (add_eval, run_eval),
+    "compare": (add_compare, run_compare),
     "dmp-demo": (add_dmp_demo, run_dmp_demo),
 }
 

@@ -8,14 +8,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import torch
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import torch  # noqa: E402
-
-from ndp_il.atomic import atomic_output  # noqa: E402
-from ndp_il.dmp import basis_activations, forcing_basis, phase, rollout_states  # noqa: E402
+from ndp_il.atomic import atomic_output
+from ndp_il.dmp import basis_activations, forcing_basis, phase, rollout_states
 
 
 def random_parameters(n: int, n_basis: int, generator: torch.Generator,
@@ -38,7 +35,8 @@ def plot_dmp_demo(out: str | Path, *, n: int = 6, n_basis: int = 30, n_steps: in
     psi = basis_activations(x, n_basis, kernel=kernel)
     forcing = (forcing_basis(n_steps, n_basis, kernel=kernel) @ w[0].T) * (g[0] - y0[0])
 
-    fig, axes = plt.subplots(1, 4, figsize=(18, 4.2))
+    fig = Figure(figsize=(18, 4.2))
+    axes = fig.subplots(1, 4)
     for i in range(n):
         line, = axes[0].plot(traj.y[i, :, 0], traj.y[i, :, 1], lw=1.5)
         axes[0].plot(*g[i], "x", color=line.get_color())
@@ -57,5 +55,4 @@ def plot_dmp_demo(out: str | Path, *, n: int = 6, n_basis: int = 30, n_steps: in
     fig.tight_layout()
     with atomic_output(out, overwrite=overwrite) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
     return Path(out)

@@ -8,3 +8,30 @@ def random_dmp_inputs(b, d, n, dtype=torch.float64, seed=0, weight_scale=50.0):
     y0 = torch.randn(b, d, generator=gen, dtype=dtype)
     dy0 = torch.randn(b, d, generator=gen, dtype=dtype)
     return w, g, y0, dy0
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def tiny_digits(tmp_path_factory):
+    """A 40-digit dataset (30 train / 10 test), written once per test session."""
+    from ndp_il.data.digit_dataset import write_digit_dataset
+
+    root = tmp_path_factory.mktemp("data") / "digits40"
+    write_digit_dataset(root, num=40, seed=3, test_fraction=0.25, progress=False)
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoints(tiny_digits, tmp_path_factory):
+    """One 2-epoch checkpoint per digit model, trained once per test session."""
+    from ndp_il.train import TrainConfig, train
+
+    folder = tmp_path_factory.mktemp("checkpoints")
+    config = TrainConfig(epochs=2, batch_size=10, eval_every=1)
+    paths = {}
+    for name in ("ndp", "cnn", "cnn-dmp"):
+        paths[name] = folder / name
+        train(name, tiny_digits, paths[name], config, progress=False)
+    return paths

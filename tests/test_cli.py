@@ -44,3 +44,40 @@ def test_bad_values_give_one_line_errors(tmp_path):
     result = run_cli("dmp-demo", "--kernel", "cubic")
     assert result.returncode == 2 and "invalid choice" in result.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def assert_one_line_error(result, fragment):
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and fragment in lines[0], result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_digit_commands_reject_bad_input_in_one_line(tmp_path, tiny_digits, tiny_checkpoints):
+    assert_one_line_error(run_cli("train", "--model", "bogus", "--dataset", str(tiny_digits),
+                                  "--out", str(tmp_path / "c")), "unknown model 'bogus'")
+    assert_one_line_error(run_cli("train", "--model", "ndp", "--dataset", str(tmp_path / "no"),
+                                  "--out", str(tmp_path / "c")), "does not exist")
+    assert_one_line_error(run_cli("train", "--model", "ndp", "--dataset", str(tiny_digits),
+                                  "--out", str(tmp_path / "c"), "--model-config", "{bad"),
+                          "--model-config is not valid JSON")
+    assert_one_line_error(run_cli("eval", "--checkpoint", str(tmp_path / "none")),
+                          "does not exist")
+    assert_one_line_error(run_cli("synth-digits", "--num", "5", "--out", str(tiny_digits)),
+                          "already exists")
+    assert not (tmp_path / "c").exists()
+
+
+def test_eval_and_compare_from_the_command_line(tmp_path, tiny_digits, tiny_checkpoints):
+    report = tmp_path / "report.json"
+    result = run_cli("eval", "--checkpoint", str(tiny_checkpoints["ndp"]), "--dataset",
+                     str(tiny_digits), "--trace-limit", "3", "--out", str(report))
+    assert result.returncode == 0, result.stderr
+    assert "ndp test:" in result.stdout and "MuJoCo tracing of 3 test predictions" in result.stdout
+    assert report.is_file()
+    out = tmp_path / "compare"
+    result = run_cli("compare", "--checkpoints", *map(str, tiny_checkpoints.values()),
+                     "--dataset", str(tiny_digits), "--trace-limit", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "| ndp | 1 |" in result.stdout
+    assert {p.name for p in out.iterdir()} == {"table.md", "reports.json", "traced_digits.png"}

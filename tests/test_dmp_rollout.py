@@ -147,3 +147,20 @@ def test_unknown_method_is_refused():
     w, g, y0, dy0 = random_dmp_inputs(1, 1, 3)
     with pytest.raises(ValueError, match="unknown DMP method"):
         rollout(w, g, y0, dy0, method="rk4")
+
+
+def test_unscaled_forcing_fast_equals_reference_and_ignores_the_goal_offset():
+    w, g, y0, dy0 = random_dmp_inputs(3, 2, 12)
+    fast = rollout(w, g, y0, dy0, method="fast", scale_forcing=False)
+    ref = rollout(w, g, y0, dy0, method="reference", scale_forcing=False)
+    assert relative_error(fast, ref) < 1e-9
+    # unscaled weights v equal the paper's weights times (g - y0)
+    scaled = rollout(w / (g - y0)[..., None], g, y0, dy0)
+    assert relative_error(fast, scaled) < 1e-9
+
+
+def test_gradcheck_unscaled_forcing():
+    w, g, y0, dy0 = (t.requires_grad_(True) for t in random_dmp_inputs(2, 2, 4, weight_scale=3))
+    assert torch.autograd.gradcheck(
+        lambda w, g, y0: rollout(w, g, y0, dy0, n_steps=15, method="fast", scale_forcing=False),
+        (w, g, y0))

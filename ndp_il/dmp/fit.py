@@ -59,7 +59,8 @@ def _ridge_solve(design: torch.Tensor, target: torch.Tensor, ridge: float) -> to
 def fit(y: torch.Tensor, n_basis: int, *, dy0: torch.Tensor | None = None,
         alpha_z: float = 25.0, alpha_x: float = 1.0, tau: float = 1.0,
         kernel: str = "gaussian", method: str = "trajectory", fit_goal: bool = True,
-        ridge: float = 0.0, min_scale: float = 1e-3) -> DMPParameters:
+        ridge: float = 0.0, min_scale: float = 1e-3,
+        scale_forcing: bool = True) -> DMPParameters:
     """Fit one DMP per sample and dimension to demonstrations.
 
     Args:
@@ -73,6 +74,9 @@ def fit(y: torch.Tensor, n_basis: int, *, dy0: torch.Tensor | None = None,
         ridge: Tikhonov regularisation, relative to the largest squared singular value of the
             design; 0 gives the minimum-norm least-squares solution.
         min_scale: smallest ``|g - y0|`` divided by when turning ``(g - y0) w`` into ``w``.
+        scale_forcing: ``False`` returns the weights of the unscaled forcing term
+            ``f = (sum psi w / sum psi) x`` (no division by ``g - y0``), for
+            ``superpose(..., scale_forcing=False)``.
 
     Returns:
         :class:`DMPParameters`, batched like ``y``.
@@ -91,10 +95,10 @@ def fit(y: torch.Tensor, n_basis: int, *, dy0: torch.Tensor | None = None,
         dy0 = (y[:, 1] - y[:, 0]) / dt
     if method == "trajectory":
         params = _fit_trajectory(y, y0, dy0, n_basis, alpha_z, alpha_x, tau, kernel, fit_goal,
-                                 ridge, min_scale)
+                                 ridge, min_scale if scale_forcing else None)
     else:
         params = _fit_forcing(y, y0, dy0, n_basis, alpha_z, alpha_x, tau, kernel, ridge,
-                              min_scale)
+                              min_scale if scale_forcing else None)
     if single:
         params = DMPParameters(*(p[0] for p in params))
     return params
@@ -122,7 +126,7 @@ def _fit_trajectory(y, y0, dy0, n_basis, alpha_z, alpha_x, tau, kernel, fit_goal
         g, v = solution[..., 0], solution[..., 1:]
     else:
         v = solution
-    w = v / _safe_scale(g - y0_64, min_scale)[..., None]
+    w = v if min_scale is None else v / _safe_scale(g - y0_64, min_scale)[..., None]
     return DMPParameters(w.to(y.dtype), g.to(y.dtype), y0, dy0.to(y.dtype))
 
 
@@ -141,5 +145,5 @@ def _fit_forcing(y, y0, dy0, n_basis, alpha_z, alpha_x, tau, kernel, ridge,
     target = f_target.permute(1, 0, 2).reshape(n_steps + 1, -1)
     v = _ridge_solve(design, target, ridge)
     v = v.reshape(n_basis, y.shape[0], y.shape[2]).permute(1, 2, 0)
-    w = v / _safe_scale(g - y64[:, 0], min_scale)[..., None]
+    w = v if min_scale is None else v / _safe_scale(g - y64[:, 0], min_scale)[..., None]
     return DMPParameters(w.to(y.dtype), g.to(y.dtype), y0, dy0.to(y.dtype))

@@ -46,12 +46,14 @@ class DMPLayer(nn.Module):
         mode: ``full``, ``only_g`` or ``learned_alpha``.
         method: ``auto``, ``fast`` or ``reference`` (``learned_alpha`` always uses the loop).
         alpha_bounds: clamp range of a learned ``alpha_z``.
+        scale_forcing: multiply the forcing term by ``(g - y0)`` (the paper); ``False`` for
+            weights of the unscaled forcing term (Pahic et al.).
     """
 
     def __init__(self, n_basis: int, n_steps: int = 300, *, alpha_z: float = 25.0,
                  alpha_x: float = 1.0, tau: float = 1.0, kernel: str = "gaussian",
                  mode: str = "full", method: str = "auto",
-                 alpha_bounds: tuple[float, float] = (0.5, 30.0)):
+                 alpha_bounds: tuple[float, float] = (0.5, 30.0), scale_forcing: bool = True):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"unknown DMP mode {mode!r}; choose one of {', '.join(MODES)}")
@@ -59,6 +61,7 @@ class DMPLayer(nn.Module):
         self.n_basis, self.n_steps, self.mode = n_basis, n_steps, mode
         self.alpha_x, self.tau, self.kernel = alpha_x, tau, kernel
         self.alpha_bounds = alpha_bounds
+        self.scale_forcing = scale_forcing
         if mode == "learned_alpha":
             self.method = resolve_method("reference" if method == "auto" else method, None)
             if self.method == "fast":
@@ -110,10 +113,11 @@ class DMPLayer(nn.Module):
             k = self.responses if self.responses.dtype == w.dtype else \
                 self._exact_responses(w.dtype, w.device)
             k = k[:rows]
-            stacked = superpose(k.reshape(-1, k.shape[-1]), w, g, y0, dy0)
+            stacked = superpose(k.reshape(-1, k.shape[-1]), w, g, y0, dy0, self.scale_forcing)
             return stacked.split(self.n_steps + 1, dim=1)
         traj = reference_rollout(w, g, y0, dy0, n_steps=self.n_steps, alpha_z=stiffness,
-                                 alpha_x=self.alpha_x, tau=self.tau, kernel=self.kernel)
+                                 alpha_x=self.alpha_x, tau=self.tau, kernel=self.kernel,
+                                 scale_forcing=self.scale_forcing)
         return traj[:rows]
 
     def states(self, w: torch.Tensor | None, g: torch.Tensor, y0: torch.Tensor,

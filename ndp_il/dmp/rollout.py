@@ -82,8 +82,8 @@ def check_inputs(w: torch.Tensor, g: torch.Tensor, y0: torch.Tensor, dy0: torch.
 
 
 def reference_rollout(w, g, y0, dy0=None, *, n_steps: int = 300, alpha_z=25.0, beta_z=None,
-                      alpha_x: float = 1.0, tau: float = 1.0,
-                      kernel: str = "gaussian") -> DMPTrajectory:
+                      alpha_x: float = 1.0, tau: float = 1.0, kernel: str = "gaussian",
+                      scale_forcing: bool = True) -> DMPTrajectory:
     """Integrate the DMPs with the explicit Euler loop (the specification).
 
     Args:
@@ -97,6 +97,8 @@ def reference_rollout(w, g, y0, dy0=None, *, n_steps: int = 300, alpha_z=25.0, b
         alpha_x: phase decay.
         tau: temporal scale.
         kernel: basis kernel name, see :mod:`ndp_il.dmp.basis`.
+        scale_forcing: multiply the forcing term by ``(g - y0)`` (the paper); ``False`` drops
+            the factor (Pahic et al.'s weights).
 
     Returns:
         :class:`DMPTrajectory` with ``T + 1`` states.
@@ -111,12 +113,13 @@ def reference_rollout(w, g, y0, dy0=None, *, n_steps: int = 300, alpha_z=25.0, b
     dt = tau / n_steps
 
     x = torch.ones((), dtype=w.dtype, device=w.device)
+    amplitude = (g - y0) if scale_forcing else torch.ones_like(g)
     y, z = y0, tau * dy0
     ys, dys, ddys = [y], [dy0], [torch.zeros_like(y0)]
     for _ in range(n_steps):
         x = x - alpha_x * x * dt / tau
         psi = activations(x, c, h, kernel)
-        f = (w * psi).sum(-1) / psi.sum() * x * (g - y0)
+        f = (w * psi).sum(-1) / psi.sum() * x * amplitude
         dz = (alpha_z * (beta_z * (g - y) - z) + f) / tau
         y, z = y + (z / tau) * dt, z + dz * dt
         ys.append(y)
@@ -163,9 +166,15 @@ def impulse_responses(n_steps: int, n_basis: int, *, alpha_z: float = 25.0, beta
     return base.to(dtype=dtype, device=device)
 
 
-def features(w, g, y0, dy0):
-    """The feature vector ``u = (y0, dy0, g, (g - y0) * w)`` of every DMP, ``(B, D, N + 3)``."""
-    return torch.cat([y0[..., None], dy0[..., None], g[..., None], (g - y0)[..., None] * w], -1)
+def features(w, g, y0, dy0, scale_forcing: bool = True):
+    """The feature vector ``u = (y0, dy0, g, (g - y0) * w)`` of every DMP, ``(B, D, N + 3)``.
+
+    With ``scale_forcing=False`` the last block is ``w`` itself: the forcing term is then
+    ``f = (sum psi w / sum psi) x``, without the ``(g - y0)`` factor (the formulation whose
+    weights Pahic et al. regress).
+    """
+    v = (g - y0)[..., None] * w if scale_forcing else w
+    return torch.cat([y0[..., None], dy0[..., None], g[..., None], v], -1)
 
 
 class _Superpose(torch.autograd.Function):
@@ -178,8 +187,9 @@ class _Superpose(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, w, g, y0, dy0, responses):  # noqa: D102
-        u = features(w, g, y0, dy0)
+    def forward(ctx, w, g, y0, dy0, responses, scale_forcing):  # noqa: D102
+        u = features(w, g, y0, dy0, scale_forcing)
+        ctx.scale_forcing = scale_forcing
         ctx.save_for_backward(w, g - y0, u, responses)
         return (u @ responses.T).transpose(1, 2)
 
@@ -190,47 +200,51 @@ class _Superpose(torch.autograd.Function):
         # one (B * D, S) @ (S, N + 3) product; a batched product of B small ones is far slower
         grad_u = (grad.transpose(1, 2).reshape(batch * dims, -1) @ responses).view_as(u)
         grad_v = grad_u[..., N_STATE_FEATURES:]
-        through_scale = (grad_v * w).sum(-1)
         grad_responses = None
         if ctx.needs_input_grad[4]:
             grad_responses = torch.einsum("bsd,bdf->sf", grad, u)
+        if not ctx.scale_forcing:
+            return grad_v, grad_u[..., 2], grad_u[..., 0], grad_u[..., 1], grad_responses, None
+        through_scale = (grad_v * w).sum(-1)
         return (grad_v * scale[..., None], grad_u[..., 2] + through_scale,
-                grad_u[..., 0] - through_scale, grad_u[..., 1], grad_responses)
+                grad_u[..., 0] - through_scale, grad_u[..., 1], grad_responses, None)
 
 
-def superpose(responses: torch.Tensor, w, g, y0, dy0) -> torch.Tensor:
+def superpose(responses: torch.Tensor, w, g, y0, dy0, scale_forcing: bool = True) -> torch.Tensor:
     """Trajectories ``(B, S, D)`` as one matrix product of features and impulse responses.
 
     Args:
         responses: ``(S, N + 3)`` rows of :func:`impulse_responses`: the ``T + 1`` positions,
             velocities or accelerations, or any stack or subset of them.
         w, g, y0, dy0: as in :func:`rollout`; ``dy0`` must be given.
+        scale_forcing: multiply the forcing term by ``(g - y0)`` (the paper's DMP); see
+            :func:`features`.
 
     Returns:
         ``(B, S, D)``, a transposed view of a ``(B, D, S)`` product.
     """
-    return _Superpose.apply(w, g, y0, dy0, responses)
+    return _Superpose.apply(w, g, y0, dy0, responses, scale_forcing)
 
 
 def fast_rollout(w, g, y0, dy0=None, *, n_steps: int = 300, alpha_z: float = 25.0, beta_z=None,
                  alpha_x: float = 1.0, tau: float = 1.0, kernel: str = "gaussian",
-                 states: bool = False):
+                 states: bool = False, scale_forcing: bool = True):
     """Closed-form rollout; positions ``(B, T + 1, D)``, or a :class:`DMPTrajectory`."""
     dy0 = check_inputs(w, g, y0, dy0)
     k = impulse_responses(n_steps, w.shape[-1], alpha_z=alpha_z, beta_z=beta_z, alpha_x=alpha_x,
                           tau=tau, kernel=kernel, dtype=w.dtype, device=w.device)
     if not states:
-        return superpose(k[0], w, g, y0, dy0)
-    stacked = superpose(k.reshape(-1, k.shape[-1]), w, g, y0, dy0)
+        return superpose(k[0], w, g, y0, dy0, scale_forcing)
+    stacked = superpose(k.reshape(-1, k.shape[-1]), w, g, y0, dy0, scale_forcing)
     return DMPTrajectory(*stacked.split(n_steps + 1, dim=1))
 
 
 def rollout_states(w, g, y0, dy0=None, *, n_steps: int = 300, alpha_z=25.0, beta_z=None,
                    alpha_x: float = 1.0, tau: float = 1.0, kernel: str = "gaussian",
-                   method: str = "auto") -> DMPTrajectory:
+                   method: str = "auto", scale_forcing: bool = True) -> DMPTrajectory:
     """Like :func:`rollout` but returns positions, velocities and accelerations."""
     kwargs = dict(n_steps=n_steps, alpha_z=alpha_z, beta_z=beta_z, alpha_x=alpha_x, tau=tau,
-                  kernel=kernel)
+                  kernel=kernel, scale_forcing=scale_forcing)
     if resolve_method(method, alpha_z, beta_z) == "fast":
         return fast_rollout(w, g, y0, dy0, states=True, **kwargs)
     return reference_rollout(w, g, y0, dy0, **kwargs)
@@ -238,7 +252,7 @@ def rollout_states(w, g, y0, dy0=None, *, n_steps: int = 300, alpha_z=25.0, beta
 
 def rollout(w, g, y0, dy0=None, *, n_steps: int = 300, alpha_z=25.0, alpha_x: float = 1.0,
             tau: float = 1.0, kernel: str = "gaussian", method: str = "auto",
-            beta_z=None) -> torch.Tensor:
+            beta_z=None, scale_forcing: bool = True) -> torch.Tensor:
     """Integrate a batch of DMPs and return the positions.
 
     Args:
@@ -255,12 +269,14 @@ def rollout(w, g, y0, dy0=None, *, n_steps: int = 300, alpha_z=25.0, alpha_x: fl
         method: ``reference`` (Euler loop), ``fast`` (closed form) or ``auto`` (fast when
             ``alpha_z`` is a constant).
         beta_z: ``None`` means ``alpha_z / 4``.
+        scale_forcing: ``True`` (the paper): ``f = (sum psi w / sum psi) x (g - y0)``;
+            ``False``: ``f = (sum psi w / sum psi) x`` (no goal scaling).
 
     Returns:
         Positions ``(B, T + 1, D)``; state 0 equals ``y0``.
     """
     kwargs = dict(n_steps=n_steps, alpha_z=alpha_z, beta_z=beta_z, alpha_x=alpha_x, tau=tau,
-                  kernel=kernel)
+                  kernel=kernel, scale_forcing=scale_forcing)
     if resolve_method(method, alpha_z, beta_z) == "fast":
         return fast_rollout(w, g, y0, dy0, **kwargs)
     return reference_rollout(w, g, y0, dy0, **kwargs).y

@@ -1,0 +1,58 @@
+"""NDP for images (k = T = 300: one DMP for the whole trajectory), trained end to end.
+
+The head predicts the goal ``g (B, 2)`` and basis weights ``w (B, 2, N)`` of a DMP; the
+differentiable :class:`ndp_il.dmp.DMPLayer` integrates them from the known start ``y0``; the
+loss is the MSE of the integrated trajectory. Output scaling: ``g`` is the raw head output (in
+normalised coordinates), ``w = w_scale * head`` with ``w_scale = 1000`` as in the reference
+(``w`` is invariant to the coordinate scaling). On 2,000 digits, 20 epochs, test px^2 was 2.24
+with ``w_scale`` 300, 1.67 with 1000, 1.48 with 3000 and 1.57 with 10000.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ndp_il.dmp import DMPLayer
+from ndp_il.models.config import StrictConfig
+from ndp_il.models.digit_base import DigitTrajectoryModel
+from ndp_il.models.registry import register_model
+
+
+@dataclass(frozen=True)
+class NDPConfig(StrictConfig):
+    """Options of the ``ndp`` model (DMP constants as in the paper)."""
+
+    n_basis: int = 30
+    n_steps: int = 300
+    alpha_z: float = 25.0
+    alpha_x: float = 1.0
+    tau: float = 1.0
+    kernel: str = "gaussian"
+    mode: str = "full"
+    w_scale: float = 1000.0
+
+
+@register_model("ndp")
+class NDPImageModel(DigitTrajectoryModel):
+    """Image -> (g, w) -> DMP rollout from y0."""
+
+    config_class = NDPConfig
+
+    def __init__(self, config: NDPConfig = NDPConfig()):
+        super().__init__(config, 2 + 2 * config.n_basis)
+        self.dmp = DMPLayer(config.n_basis, config.n_steps, alpha_z=config.alpha_z,
+                            alpha_x=config.alpha_x, tau=config.tau, kernel=config.kernel,
+                            mode=config.mode)
+
+    def dmp_parameters(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predicted ``g (B, 2)`` and ``w (B, 2, N)``."""
+        out = self.features(image)
+        g = out[:, :2]
+        w = out[:, 2:].view(len(image), 2, self.config.n_basis) * self.config.w_scale
+        return g, w
+
+    def forward(self, image: torch.Tensor, y0: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        g, w = self.dmp_parameters(image)
+        return self.dmp(w, g, y0)

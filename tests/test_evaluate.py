@@ -1,0 +1,77 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from ndp_il.data.digit_dataset import load_digit_dataset
+from ndp_il.errors import NdpError
+from ndp_il.evaluate import (
+    comparison_table,
+    evaluate_checkpoint,
+    figure_traced_digits,
+    per_class_table,
+)
+from ndp_il.train import load_model, per_sample_px2
+
+
+def test_metric_is_mean_squared_error_over_points_and_coordinates():
+    target = torch.zeros(2, 301, 2)
+    predicted = target.clone()
+    predicted[0, :, 0] = 2.0  # 4 px^2 on one coordinate of every point -> 2 px^2
+    predicted[1, 0, 1] = 301 ** 0.5 * 2  # one point off: 4 * 301 / (301 * 2) = 2 px^2
+    assert per_sample_px2(predicted, target).tolist() == pytest.approx([2.0, 2.0])
+
+
+def test_evaluate_reports_overall_per_class_and_mujoco_tracing(tiny_checkpoints, tiny_digits):
+    report = evaluate_checkpoint(tiny_checkpoints["ndp"], tiny_digits, trace_limit=4)
+    assert report["model"] == "ndp" and report["epoch"] == 2
+    for split, count in (("train", 30), ("test", 10)):
+        assert report[split]["samples"] == count
+        assert set(report[split]["per_class_px2"]) == {str(c) for c in range(10)}
+        per_class = np.mean(list(report[split]["per_class_px2"].values()))
+        assert per_class == pytest.approx(report[split]["px2"], rel=1e-9)  # balanced classes
+    mujoco = report["test_mujoco"]
+    assert mujoco["traced"] == 4 and 0 < mujoco["lag_ms"] < 100
+    assert mujoco["traced_vs_demo_px2"] > 0
+    # the tracer follows the prediction closely, so traced error ~ prediction error
+    model, normalizer, _ = load_model(tiny_checkpoints["ndp"])
+    assert mujoco["traced_vs_prediction_px2"] < 0.5 * report["test"]["px2"] + 1.0
+
+
+def test_comparison_table_and_figure(tiny_checkpoints, tiny_digits, tmp_path):
+    reports = [evaluate_checkpoint(path, tiny_digits, trace_limit=2)
+               for path in tiny_checkpoints.values()]
+    table = comparison_table(reports)
+    assert table.splitlines()[2].startswith("| ndp | 1 |")
+    assert "10.42 / 10.59" in table  # the paper's CNN row for reference
+    assert "| cnn-dmp |" in per_class_table(reports)
+    png = figure_traced_digits(tiny_checkpoints, tiny_digits, tmp_path / "fig.png", count=3)
+    from PIL import Image
+
+    assert Image.open(png).size[0] > Image.open(png).size[1] > 200
+
+
+def test_evaluating_something_that_is_not_a_checkpoint_fails_clearly(tmp_path, tiny_digits):
+    with pytest.raises(NdpError, match="does not exist"):
+        evaluate_checkpoint(tmp_path / "missing", tiny_digits)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(NdpError, match="not an ndp-il checkpoint"):
+        evaluate_checkpoint(tmp_path / "empty", tiny_digits)
+
+
+def test_checkpoint_of_another_model_is_refused(tiny_checkpoints, tmp_path):
+    import shutil
+
+    fake = tmp_path / "fake"
+    shutil.copytree(tiny_checkpoints["cnn"], fake)
+    config = json.loads((fake / "config.json").read_text())
+    config["model"], config["model_config"] = "ndp", {}
+    (fake / "config.json").write_text(json.dumps(config))
+    with pytest.raises(NdpError, match="weights do not fit model 'ndp'"):
+        load_model(fake)
+
+
+def test_split_loading_is_consistent(tiny_digits):
+    splits = load_digit_dataset(tiny_digits)
+    assert splits["test"].episode_index.tolist() == list(range(30, 40))

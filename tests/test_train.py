@@ -1,0 +1,64 @@
+import json
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from ndp_il.errors import NdpError
+from ndp_il.train import TrainConfig, load_model, train
+
+
+def test_checkpoint_folder_has_every_artefact(tiny_checkpoints):
+    for name, folder in tiny_checkpoints.items():
+        for file in ("config.json", "model.safetensors", "normalization.json",
+                     "train_state.pt", "metrics.jsonl", "loss_curve.png"):
+            assert (folder / file).is_file(), (name, file)
+        config = json.loads((folder / "config.json").read_text())
+        assert config["model"] == name and config["epoch"] == 2
+        metrics = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
+        assert [m["epoch"] for m in metrics] == [1, 2]
+        assert all("test_px2" in m and "train_px2" in m for m in metrics)
+        model, normalizer, _ = load_model(folder)
+        assert type(model).model_name == name
+        assert normalizer.std[0] > 0
+    cnn_dmp_weights = load_file(str(tiny_checkpoints["cnn-dmp"] / "model.safetensors"))
+    assert "bounds" in cnn_dmp_weights  # the parameter scaling travels with the weights
+
+
+def test_same_seed_gives_identical_cpu_losses(tiny_digits, tmp_path):
+    config = TrainConfig(epochs=2, batch_size=10, eval_every=2, seed=4)
+    a = train("ndp", tiny_digits, tmp_path / "a", config, progress=False)
+    b = train("ndp", tiny_digits, tmp_path / "b", config, progress=False)
+    assert [m["train_loss"] for m in a] == [m["train_loss"] for m in b]
+    c = train("ndp", tiny_digits, tmp_path / "c",
+              TrainConfig(epochs=2, batch_size=10, eval_every=2, seed=5), progress=False)
+    assert [m["train_loss"] for m in a] != [m["train_loss"] for m in c]
+
+
+def test_resume_continues_exactly_like_an_uninterrupted_run(tiny_digits, tmp_path):
+    full = train("cnn", tiny_digits, tmp_path / "full",
+                 TrainConfig(epochs=3, batch_size=10, eval_every=1), progress=False)
+    train("cnn", tiny_digits, tmp_path / "part",
+          TrainConfig(epochs=1, batch_size=10, eval_every=1), progress=False)
+    resumed = train("cnn", tiny_digits, tmp_path / "part",
+                    TrainConfig(epochs=3, batch_size=10, eval_every=1), resume=True,
+                    progress=False)
+    assert [m["epoch"] for m in resumed] == [1, 2, 3]
+    assert [m["train_loss"] for m in resumed] == pytest.approx(
+        [m["train_loss"] for m in full], rel=1e-6)
+
+
+def test_training_refuses_bad_requests(tiny_digits, tiny_checkpoints, tmp_path, monkeypatch):
+    config = TrainConfig(epochs=1, batch_size=10)
+    with pytest.raises(NdpError, match="unknown model"):
+        train("transformer", tiny_digits, tmp_path / "x", config, progress=False)
+    with pytest.raises(NdpError, match="already exists"):
+        train("ndp", tiny_digits, tiny_checkpoints["ndp"], config, progress=False)
+    with pytest.raises(NdpError, match="holds a 'cnn' checkpoint"):
+        train("ndp", tiny_digits, tiny_checkpoints["cnn"], config, resume=True, progress=False)
+    with pytest.raises(NdpError, match="does not exist"):
+        train("ndp", tmp_path / "nowhere", tmp_path / "y", config, progress=False)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(NdpError, match="CUDA is not available"):
+        train("ndp", tiny_digits, tmp_path / "z", TrainConfig(device="cuda"), progress=False)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
