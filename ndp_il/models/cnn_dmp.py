@@ -22,21 +22,15 @@ from dataclasses import dataclass
 import torch
 
 from ndp_il.dmp import DMPLayer, fit
-from ndp_il.models.config import StrictConfig
+from ndp_il.models.config import DMPConfig
 from ndp_il.models.digit_base import DigitTrajectoryModel
 from ndp_il.models.registry import register_model
 
 
 @dataclass(frozen=True)
-class CNNDMPConfig(StrictConfig):
+class CNNDMPConfig(DMPConfig):
     """Options of the ``cnn-dmp`` model."""
 
-    n_basis: int = 30
-    n_steps: int = 300
-    alpha_z: float = 25.0
-    alpha_x: float = 1.0
-    tau: float = 1.0
-    kernel: str = "gaussian"
     fit_ridge: float = 1e-2
     bound_quantile: float = 0.0
 

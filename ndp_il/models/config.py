@@ -34,3 +34,15 @@ class StrictConfig:
     def to_dict(self) -> dict[str, Any]:
         """A JSON-serialisable dict of the fields."""
         return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class DMPConfig(StrictConfig):
+    """The DMP of a model's output (paper constants as defaults)."""
+
+    n_basis: int = 30
+    n_steps: int = 300
+    alpha_z: float = 25.0
+    alpha_x: float = 1.0
+    tau: float = 1.0
+    kernel: str = "gaussian"

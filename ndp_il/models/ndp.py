@@ -15,21 +15,15 @@ from dataclasses import dataclass
 import torch
 
 from ndp_il.dmp import DMPLayer
-from ndp_il.models.config import StrictConfig
+from ndp_il.models.config import DMPConfig
 from ndp_il.models.digit_base import DigitTrajectoryModel
 from ndp_il.models.registry import register_model
 
 
 @dataclass(frozen=True)
-class NDPConfig(StrictConfig):
+class NDPConfig(DMPConfig):
     """Options of the ``ndp`` model (DMP constants as in the paper)."""
 
-    n_basis: int = 30
-    n_steps: int = 300
-    alpha_z: float = 25.0
-    alpha_x: float = 1.0
-    tau: float = 1.0
-    kernel: str = "gaussian"
     mode: str = "full"
     w_scale: float = 1000.0
 
