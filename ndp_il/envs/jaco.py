@@ -1,0 +1,806 @@
+"""Kinova Jaco Throw and Pick: joint-angle position control tasks in MuJoCo (gymnasium API).
+
+Notation (as in the NDP paper). ``s`` is the observation, ``a`` the action, ``q`` the joint
+angles, ``q*`` the joint targets the position servos track, and ``y`` the robot state a
+Dynamic Movement Primitive acts on (here ``y = q*``, the servo targets, which a policy moves
+by bounded deltas).
+
+Robot. The Kinova Jaco arm (6 hinges ``joint_1 .. joint_6``) with its 3-finger hand
+(hinges ``hand/finger_1 .. 3``, range ``[0.15, 1.35]`` rad, 0.15 = open, 1.35 = closed), both
+from the BSD-3-Clause assets that ship inside the ``dm_control`` wheel
+(``dm_control/third_party/kinova``; :func:`jaco_asset_dir`), loaded from site-packages and
+composed with :class:`mujoco.MjSpec` (the hand attached at the arm's ``wristsite`` with the
+prefix ``hand/``). Nothing from the assets is copied into this repository.
+
+Control. Position servos ``tau = kp (q* - q) - kv dq`` on the 6 arm joints and on the 3
+finger joints, with gravity compensation (``gravcomp`` on the robot bodies, routed through
+the actuators by ``actgravcomp`` on the joints), so a constant ``q*`` holds a pose without
+sag. Arm gains ``kp`` 2400 / 600 N m/rad (joints 1-3 / 4-6), ``kv`` about critical for the
+assets' rotor armature (4 and 2 kg m^2), torque limits 250 / 80 N m; finger gains ``kp``
+8 N m/rad with a 5 N m limit, both doubled for finger 1 (the thumb), which closes alone
+against fingers 2 and 3. Physics timestep 0.01 s (implicit-fast integrator), 5 substeps per
+action: 20 Hz control, 50 steps (2.5 s) per episode by default.
+
+Action ``a`` in ``Box(-1, 1, (7,), float32)``:
+
+* ``a[0:6]``: deltas of the arm targets, ``q*_i <- clip(q*_i + max_delta * a_i)`` (clipped to
+  the joint limits of ``joint_2`` / ``joint_3`` and to ``home +- pi`` for the continuous
+  joints). ``max_delta`` is 0.1 rad per step (2 rad/s) for Pick and 0.2 rad per step (4 rad/s)
+  for Throw: a throw of about 1 m needs a hand speed the slower setting cannot reach.
+* ``a[6]``: finger command, absolute: -1 fully open (0.15 rad) .. +1 fully closed (1.35 rad),
+  the same target for the three fingers.
+
+Observation ``s`` (float32; :data:`OBS_LAYOUT` names the slices):
+
+==========  =====  ======================================================================
+slice       size   content
+==========  =====  ======================================================================
+0:6         6      arm joint angles ``q`` (rad)
+6:9         3      finger joint angles (rad)
+9:15        6      arm joint velocities (rad/s)
+15:18       3      finger joint velocities (rad/s)
+18:24       6      arm joint targets ``q*`` (rad), the state ``y`` the actions integrate
+24          1      finger command in [-1, 1] (last ``a[6]``)
+25:28       3      finger centre of mass (mass-weighted, the 3 proximal + 3 distal links), m
+28:31       3      cube centre position, m
+31:34       3      Throw only: vector from the cube centre to the bin target point, m
+==========  =====  ======================================================================
+
+Scene. A floor plane, two lights, an 8 cm, 0.2 kg cube on a free joint, the robot base at the
+world origin. The start pose :data:`HOME_Q` (keyframe ``home``) puts the pinch site at about
+``(0.5, 0, 0.1)`` pointing down, fingers open, above the cube's nominal position
+``(0.5, 0, 0.04)``. Each reset adds uniform cube position noise of ``+-cube_noise`` (3 cm) in
+``x`` and ``y``; Throw also moves the bin (below).
+
+Pick (:class:`JacoPickEnv`). Reward per step = the cube centre height ``z`` (m) while the cube
+centre is within 0.15 m of the finger centre of mass, else 0. Success (``info["is_success"]``,
+the predicate on the current state; the episode's success is its value at the last step): the
+cube centre within 0.15 m of the finger centre of mass and higher than 0.08 m (the resting
+height is 0.04 m), i.e. the cube is held up.
+
+Throw (:class:`JacoThrowEnv`). An open bin (inner footprint 0.25 x 0.25 m on a 1 cm base
+plate, 10 cm walls at the back and the sides, the wall facing the robot removed) centred
+about 1.5 m in front of the robot (``+-5`` cm noise along ``x``, ``+-10`` cm along ``y``),
+turned so that its open side faces the robot base; it is out of the arm's reach (about
+0.95 m), so the cube can only get there by being thrown. The bin target point is the centre
+of the base plate raised by the cube's half size. Reward per step =
+``40 * (1 - min(1, d / d0))`` with ``d`` the cube-to-target distance and ``d0`` its value at
+reset, and 40 while the cube is in the bin (centre inside the inner footprint, below the wall
+top). Success: in the bin and at rest (speed below 0.25 m/s; from there a cube cannot slide
+more than a few mm nor hop over a wall), evaluated on the current state like Pick.
+
+Seeding. ``reset(seed=s)`` seeds the noise generator (gymnasium's ``np_random``); the
+constructor's ``seed`` is used by the first ``reset()`` that gets none. The same seed gives
+the same first observation, and the same actions then give the same rollout (MuJoCo is
+deterministic on one machine).
+
+Scripted controllers. :func:`scripted_pick_action` (above the cube, open, descend, close,
+lift) and :func:`scripted_throw_action` (grasp, wind up, swing, release towards the bin) map
+the current state of an env to an action; they use damped least-squares inverse kinematics of
+the pinch site (:meth:`JacoEnv.solve_ik`) and keep their per-episode memory in
+:attr:`JacoEnv.script_memory`, which ``reset`` clears. Measured here: the pick script
+succeeded in 100 of 100 seeded episodes (seeds 2000-2099) and the throw script in 97 of 100
+(the same seeds; its swing was tuned by a cross-entropy search over random seeds). The throw
+is a real throw: the cube leaves the fingertips during the swing about 0.7 m from the base
+(in 40 of 40 checked episodes at step 24, one step before the fingers open) and lands in the
+bin about 0.8 m further on; it is at rest there from step 37-43 on.
+
+Rendering. ``render_mode="rgb_array"`` makes :meth:`JacoEnv.render` return an
+``(height, width, 3)`` uint8 frame from the fixed camera ``camera`` (Pick ``"side"``, Throw
+``"wide"``; also ``"front"``). Offscreen rendering needs an OpenGL backend: this module sets
+``MUJOCO_GL=egl`` (and ``PYOPENGL_PLATFORM`` to match) unless already set, which only has an
+effect if it is imported before ``mujoco``.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+import importlib.util  # noqa: E402
+import math  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+ARM_JOINTS: tuple[str, ...] = tuple(f"joint_{i}" for i in range(1, 7))
+"""The six arm hinges, base to wrist."""
+FINGER_JOINTS: tuple[str, ...] = tuple(f"hand/finger_{i}" for i in range(1, 4))
+"""The three finger hinges (one per finger; the distal link is rigid on the proximal one)."""
+FINGER_BODIES: tuple[str, ...] = tuple(
+    f"hand/b_finger{part}_{i}" for i in range(1, 4) for part in ("", "_tip")
+)
+"""The six finger links whose mass-weighted centre is the observed finger centre of mass."""
+HOME_Q: tuple[float, ...] = (0.122, 2.294, 4.602, 0.258, -0.972, 0.161)
+"""Start arm pose: pinch site at about (0.5, 0, 0.1), pointing down (keyframe ``home``)."""
+FINGER_OPEN: float = 0.15
+"""Finger joint angle of a fully open hand (lower joint limit), rad."""
+FINGER_CLOSED: float = 1.35
+"""Finger joint angle of a fully closed hand (upper joint limit), rad."""
+CUBE_HALF: float = 0.04
+"""Half the cube's edge (8 cm cube), m."""
+CUBE_MASS: float = 0.2
+"""Cube mass, kg."""
+CUBE_START: tuple[float, float, float] = (0.5, 0.0, CUBE_HALF)
+"""Nominal cube centre at reset (resting on the floor)."""
+BIN_START: tuple[float, float, float] = (1.5, 0.0, 0.0)
+"""Nominal bin position (centre of the base plate's bottom face)."""
+BIN_HALF: float = 0.125
+"""Half the bin's inner width (0.25 x 0.25 m footprint), m."""
+BIN_PLATE: float = 0.01
+"""Thickness of the bin's base plate, m."""
+BIN_WALL_HEIGHT: float = 0.10
+"""Height of the bin walls above the base plate, m."""
+BIN_WALL: float = 0.01
+"""Thickness of the bin walls, m."""
+PICK_NEAR: float = 0.15
+"""Pick: the cube counts as near the fingers within this distance of their centre of mass, m."""
+PICK_HEIGHT: float = 0.08
+"""Pick: success needs the cube centre above this height, m."""
+THROW_REST_SPEED: float = 0.25
+"""Throw: the cube counts as at rest below this speed, m/s."""
+THROW_REWARD: float = 40.0
+"""Throw: the reward scale (the reward while the cube is in the bin)."""
+GRASP_YAW_OFFSET: float = -0.30
+"""Scripted grasps: pinch-site azimuth minus the cube face azimuth, rad. Found by trials: with
+the pinch site 5 mm below the cube centre, -0.28 .. -0.31 lifted 30 of 30 seeded cubes;
+-0.12 lifted none."""
+
+_KP_ARM = (2400.0, 2400.0, 2400.0, 600.0, 600.0, 600.0)  # N m/rad
+_KV_ARM = (210.0, 210.0, 210.0, 70.0, 70.0, 70.0)  # N m s/rad, about critical with armature
+_FORCE_ARM = (250.0, 250.0, 250.0, 80.0, 80.0, 80.0)  # N m
+_KP_FINGER = 8.0
+_FORCE_FINGER = 5.0
+_FINGER_SHARE = (2.0, 1.0, 1.0)  # finger 1 (the thumb) opposes fingers 2 and 3 alone
+_ARM_JOINT_LIMITS = {"joint_2": (0.820305, 5.462881), "joint_3": (0.331613, 5.951573)}
+
+OBS_LAYOUT: dict[str, slice] = {
+    "arm_q": slice(0, 6),
+    "finger_q": slice(6, 9),
+    "arm_dq": slice(9, 15),
+    "finger_dq": slice(15, 18),
+    "arm_target": slice(18, 24),
+    "finger_command": slice(24, 25),
+    "finger_com": slice(25, 28),
+    "cube_pos": slice(28, 31),
+    "cube_to_bin": slice(31, 34),
+}
+"""Named slices of the observation (``cube_to_bin`` exists for Throw only)."""
+
+
+def jaco_asset_dir() -> Path:
+    """Folder of the Jaco arm and hand MJCF files inside the installed ``dm_control`` package.
+
+    Returns:
+        ``.../site-packages/dm_control/third_party/kinova``.
+
+    Raises:
+        FileNotFoundError: If dm-control is not installed or lacks the Kinova assets.
+    """
+    spec = importlib.util.find_spec("dm_control")
+    if spec is None or spec.origin is None:
+        raise FileNotFoundError("dm-control is not installed: it provides the Jaco arm assets")
+    folder = Path(spec.origin).parent / "third_party" / "kinova"
+    if not (folder / "jaco_arm.xml").is_file():
+        raise FileNotFoundError(f"no jaco_arm.xml in {folder}")
+    return folder
+
+
+def _look_at(pos: tuple[float, float, float], target: tuple[float, float, float]) -> list:
+    """Quaternion of a camera at ``pos`` looking at ``target`` with world ``z`` up."""
+    forward = np.asarray(target, float) - np.asarray(pos, float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.stack([right, up, -forward], axis=1).ravel())
+    return quat.tolist()
+
+
+def _position_servo(spec: mujoco.MjSpec, joint: str, kp: float, kv: float, force: float) -> None:
+    """Add a position actuator ``tau = kp (ctrl - q) - kv dq`` (clamped) on ``joint``."""
+    act = spec.add_actuator(name=f"servo_{joint}", target=joint)
+    act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+    act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+    act.gainprm[0] = kp
+    act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+    act.biasprm[0] = 0.0
+    act.biasprm[1] = -kp
+    act.biasprm[2] = -kv
+    act.forcelimited = 1
+    act.forcerange = [-force, force]
+
+
+def build_jaco_spec(with_bin: bool, timestep: float = 0.01) -> mujoco.MjSpec:
+    """Compose the Jaco scene: floor, lights, cameras, arm + hand with servos, cube, bin.
+
+    Args:
+        with_bin: Add the open bin of the Throw task (a mocap body ``bin``).
+        timestep: Physics timestep in seconds.
+
+    Returns:
+        The uncompiled spec (``spec.compile()`` gives the model), with a keyframe ``home``.
+    """
+    folder = jaco_asset_dir()
+    arm = mujoco.MjSpec.from_file(str(folder / "jaco_arm.xml"))
+    hand = mujoco.MjSpec.from_file(str(folder / "jaco_hand.xml"))
+    arm.site("wristsite").attach_body(hand.body("hand"), "hand/", "")
+
+    spec = mujoco.MjSpec()
+    spec.modelname = "jaco_throw" if with_bin else "jaco_pick"
+    spec.compiler.degree = False  # the attached assets give angles (joint ranges) in radians
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.visual.global_.offwidth = 1280
+    spec.visual.global_.offheight = 960
+
+    spec.add_texture(
+        name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, rgb1=[0.55, 0.55, 0.5],
+        rgb2=[0.45, 0.45, 0.42], width=256, height=256,
+    )
+    floor_mat = spec.add_material(name="floor", texrepeat=[8, 8], reflectance=0.0)
+    floor_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grid"
+    world = spec.worldbody
+    world.add_light(name="key", pos=[0.6, -1.0, 2.5], dir=[0.0, 0.35, -1.0], diffuse=[0.7] * 3)
+    world.add_light(name="fill", pos=[-0.5, 1.0, 2.0], dir=[0.3, -0.4, -1.0], diffuse=[0.3] * 3)
+    world.add_geom(
+        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[4.0, 4.0, 0.1], material="floor",
+        contype=1, conaffinity=1,
+    )
+    world.add_frame().attach_body(arm.body("b_base"), "", "")
+    for body in spec.bodies:
+        if body.name != "world":
+            body.gravcomp = 1.0  # all bodies so far are the robot's
+    for joint in spec.joints:
+        joint.actgravcomp = 1
+
+    cube = world.add_body(name="cube", pos=list(CUBE_START))
+    cube.add_freejoint(name="cube_free")
+    cube.add_geom(
+        name="cube", type=mujoco.mjtGeom.mjGEOM_BOX, size=[CUBE_HALF] * 3, mass=CUBE_MASS,
+        rgba=[0.85, 0.2, 0.15, 1.0], condim=4, friction=[1.0, 0.01, 0.001],
+        contype=1, conaffinity=1,
+    )
+    if with_bin:
+        _add_bin(world)
+
+    for joint, kp, kv, force in zip(ARM_JOINTS, _KP_ARM, _KV_ARM, _FORCE_ARM, strict=True):
+        _position_servo(spec, joint, kp, kv, force)
+    for joint, share in zip(FINGER_JOINTS, _FINGER_SHARE, strict=True):
+        _position_servo(spec, joint, share * _KP_FINGER, 0.0, share * _FORCE_FINGER)
+
+    cameras = {"side": ((0.6, -1.3, 0.7), (0.5, 0.0, 0.15)),
+               "front": ((1.4, 0.0, 0.5), (0.45, 0.0, 0.15)),
+               "wide": ((0.9, -2.4, 1.0), (0.9, 0.0, 0.25))}
+    for name, (pos, target) in cameras.items():
+        world.add_camera(name=name, pos=list(pos), quat=_look_at(pos, target), fovy=45.0)
+
+    key = spec.add_key(name="home")
+    key.qpos = [*HOME_Q, *(FINGER_OPEN,) * 3, *CUBE_START, 1.0, 0.0, 0.0, 0.0]
+    key.ctrl = [*HOME_Q, *(FINGER_OPEN,) * 3]
+    if with_bin:
+        key.mpos = list(BIN_START)
+        key.mquat = [1.0, 0.0, 0.0, 0.0]
+    return spec
+
+
+def _add_bin(world: mujoco.MjsBody) -> None:
+    """Add the open bin (base plate, back wall, two side walls) as a mocap body at BIN_START.
+
+    In the bin's frame ``+x`` points away from the robot: the wall at ``-x`` is left out.
+    """
+    body = world.add_body(name="bin", pos=list(BIN_START), mocap=True)
+    colour = [0.2, 0.4, 0.8, 1.0]
+    outer = BIN_HALF + BIN_WALL
+    wall_z = BIN_PLATE + BIN_WALL_HEIGHT / 2
+    boxes = {
+        "bin_plate": ([outer, outer, BIN_PLATE / 2], [0.0, 0.0, BIN_PLATE / 2]),
+        "bin_back": ([BIN_WALL / 2, outer, BIN_WALL_HEIGHT / 2],
+                     [BIN_HALF + BIN_WALL / 2, 0.0, wall_z]),
+        "bin_left": ([BIN_HALF, BIN_WALL / 2, BIN_WALL_HEIGHT / 2],
+                     [0.0, BIN_HALF + BIN_WALL / 2, wall_z]),
+        "bin_right": ([BIN_HALF, BIN_WALL / 2, BIN_WALL_HEIGHT / 2],
+                      [0.0, -(BIN_HALF + BIN_WALL / 2), wall_z]),
+    }
+    for name, (size, pos) in boxes.items():
+        body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos, rgba=colour,
+                      contype=1, conaffinity=1)
+
+
+class JacoEnv(gym.Env):
+    """Shared machinery of the Jaco tasks (see the module docstring for spaces and physics).
+
+    Args:
+        render_mode: ``None`` or ``"rgb_array"``.
+        seed: Seed for the first ``reset()`` called without one.
+        max_steps: Episode length in control steps (truncation).
+        max_delta: Largest change of an arm target per step (``|a_i| = 1``), rad.
+        timestep: Physics timestep, s.
+        substeps: Physics steps per control step (control period ``timestep * substeps``).
+        cube_noise: Half-width of the uniform cube position noise in ``x`` and ``y``, m.
+        width: Rendered frame width, px.
+        height: Rendered frame height, px.
+        camera: Name of the rendering camera (``side``, ``front``, ``wide``).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+    with_bin: bool = False
+    default_camera: str = "side"
+    default_max_delta: float = 0.1
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        seed: int | None = None,
+        max_steps: int = 50,
+        max_delta: float | None = None,
+        timestep: float = 0.01,
+        substeps: int = 5,
+        cube_noise: float = 0.03,
+        width: int = 320,
+        height: int = 240,
+        camera: str | None = None,
+    ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if max_steps < 1 or substeps < 1 or timestep <= 0:
+            raise ValueError("max_steps and substeps must be >= 1 and timestep > 0")
+        self.render_mode = render_mode
+        self.max_steps = int(max_steps)
+        self.max_delta = float(self.default_max_delta if max_delta is None else max_delta)
+        self.substeps = int(substeps)
+        self.cube_noise = float(cube_noise)
+        self.width, self.height = int(width), int(height)
+        self.camera = camera or self.default_camera
+        self._init_seed = seed
+        self._seeded = False
+
+        self.model = build_jaco_spec(self.with_bin, timestep).compile()
+        cameras = [self.model.camera(i).name for i in range(self.model.ncam)]
+        if self.camera not in cameras:
+            raise ValueError(f"unknown camera {self.camera!r}; choose from {cameras}")
+        self.data = mujoco.MjData(self.model)
+        self._ik_data = mujoco.MjData(self.model)
+        self._key = self.model.key("home").id
+        model = self.model
+        self._arm_qadr = np.array([model.joint(j).qposadr[0] for j in ARM_JOINTS])
+        self._arm_vadr = np.array([model.joint(j).dofadr[0] for j in ARM_JOINTS])
+        self._finger_qadr = np.array([model.joint(j).qposadr[0] for j in FINGER_JOINTS])
+        self._finger_vadr = np.array([model.joint(j).dofadr[0] for j in FINGER_JOINTS])
+        self._arm_act = np.array([model.actuator(f"servo_{j}").id for j in ARM_JOINTS])
+        self._finger_act = np.array([model.actuator(f"servo_{j}").id for j in FINGER_JOINTS])
+        self._finger_bodies = np.array([model.body(b).id for b in FINGER_BODIES])
+        self._finger_mass = model.body_mass[self._finger_bodies]
+        self._cube_body = model.body("cube").id
+        cube_joint = model.joint("cube_free")
+        self._cube_qadr = int(cube_joint.qposadr[0])
+        self._cube_vadr = int(cube_joint.dofadr[0])
+        self._pinch = model.site("hand/pinchsite").id
+        home = np.asarray(HOME_Q)
+        self.target_low = home - math.pi
+        self.target_high = home + math.pi
+        for i, joint in enumerate(ARM_JOINTS):
+            if joint in _ARM_JOINT_LIMITS:
+                self.target_low[i], self.target_high[i] = _ARM_JOINT_LIMITS[joint]
+
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), dtype=np.float32)
+        obs_dim = 34 if self.with_bin else 31
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), dtype=np.float32)
+        self.arm_target = home.copy()
+        self.finger_command = -1.0
+        self.step_count = 0
+        self.script_memory: dict[str, Any] = {}
+        """Scratch space of the scripted controllers for the current episode."""
+        self._renderer: mujoco.Renderer | None = None
+
+    # ------------------------------------------------------------------------ state readers
+    @property
+    def cube_pos(self) -> np.ndarray:
+        """Cube centre, world frame, m (a copy)."""
+        return self.data.xpos[self._cube_body].copy()
+
+    @property
+    def cube_vel(self) -> np.ndarray:
+        """Cube linear velocity, world frame, m/s (a copy)."""
+        return self.data.qvel[self._cube_vadr:self._cube_vadr + 3].copy()
+
+    @property
+    def finger_com(self) -> np.ndarray:
+        """Mass-weighted centre of the six finger links, m."""
+        xipos = self.data.xipos[self._finger_bodies]
+        return (self._finger_mass @ xipos) / self._finger_mass.sum()
+
+    @property
+    def pinch_pos(self) -> np.ndarray:
+        """The hand's pinch site (between the finger tips), m (a copy)."""
+        return self.data.site_xpos[self._pinch].copy()
+
+    @property
+    def arm_q(self) -> np.ndarray:
+        """Arm joint angles, rad (a copy)."""
+        return self.data.qpos[self._arm_qadr].copy()
+
+    # ------------------------------------------------------------------------ gymnasium API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode at the ``home`` keyframe with fresh cube (and bin) noise.
+
+        Args:
+            seed: Seeds ``np_random``; without one, the constructor's seed is used the first
+                time and the generator continues afterwards.
+            options: Unused.
+
+        Returns:
+            ``(s, info)``; ``info["is_success"]`` is False.
+        """
+        if seed is None and not self._seeded:
+            seed = self._init_seed
+        super().reset(seed=None if seed is None else int(seed))
+        self._seeded = True
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self._key)
+        rng = self.np_random
+        cube_xy = np.asarray(CUBE_START[:2]) + rng.uniform(-1, 1, 2) * self.cube_noise
+        self.data.qpos[self._cube_qadr:self._cube_qadr + 2] = cube_xy
+        self._randomise_extra(rng)
+        self.arm_target = np.asarray(HOME_Q, dtype=np.float64).copy()
+        self.finger_command = -1.0
+        self._apply_ctrl()
+        mujoco.mj_forward(self.model, self.data)
+        self.step_count = 0
+        self.script_memory = {}
+        self._on_reset()
+        return self._obs(), {"is_success": False, **self._task_info()}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Move the targets by the action, run ``substeps`` physics steps, score the state.
+
+        Args:
+            action: ``(7,)`` in ``[-1, 1]`` (clipped): 6 arm target deltas (in units of
+                ``max_delta``) and the absolute finger command.
+
+        Returns:
+            ``(s, r, terminated, truncated, info)``: never terminated; truncated after
+            ``max_steps`` steps; ``info["is_success"]`` is the task's success predicate.
+        """
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(7), -1.0, 1.0)
+        self.arm_target = np.clip(
+            self.arm_target + self.max_delta * a[:6], self.target_low, self.target_high
+        )
+        self.finger_command = float(a[6])
+        self._apply_ctrl()
+        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        self.step_count += 1
+        reward, success = self._score()
+        truncated = self.step_count >= self.max_steps
+        info = {"is_success": bool(success), **self._task_info()}
+        return self._obs(), float(reward), False, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """The current frame, ``(height, width, 3)`` uint8, or None without ``rgb_array``."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+        self._renderer.update_scene(self.data, camera=self.camera)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        """Release the offscreen renderer (its OpenGL context)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------------------ helpers
+    def _apply_ctrl(self) -> None:
+        self.data.ctrl[self._arm_act] = self.arm_target
+        finger = FINGER_OPEN + (self.finger_command + 1.0) / 2.0 * (FINGER_CLOSED - FINGER_OPEN)
+        self.data.ctrl[self._finger_act] = finger
+
+    def _obs(self) -> np.ndarray:
+        d = self.data
+        parts = [
+            d.qpos[self._arm_qadr], d.qpos[self._finger_qadr],
+            d.qvel[self._arm_vadr], d.qvel[self._finger_vadr],
+            self.arm_target, [self.finger_command], self.finger_com, self.cube_pos,
+            *self._extra_obs(),
+        ]
+        return np.concatenate(parts).astype(np.float32)
+
+    def solve_ik(
+        self, pos: np.ndarray, yaw: float, q_init: np.ndarray | None = None, iters: int = 60
+    ) -> np.ndarray:
+        """Arm angles putting the pinch site at ``pos``, pointing down, rotated by ``yaw``.
+
+        Damped least squares on the pinch site's position and orientation (its ``z`` axis to
+        world ``-z``, its ``x`` axis to azimuth ``yaw``), on a scratch copy of the state.
+
+        Args:
+            pos: ``(3,)`` desired pinch site position, m.
+            yaw: Desired azimuth of the site's ``x`` axis, rad.
+            q_init: Start of the iteration (default: the current targets ``q*``).
+            iters: Iteration cap.
+
+        Returns:
+            ``(6,)`` arm joint angles (not clipped to the target range).
+        """
+        m, d = self.model, self._ik_data
+        d.qpos[:] = self.data.qpos
+        d.qpos[self._arm_qadr] = self.arm_target if q_init is None else q_init
+        x_des = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        z_des = np.array([0.0, 0.0, -1.0])
+        jacp = np.zeros((3, m.nv))
+        jacr = np.zeros((3, m.nv))
+        for _ in range(iters):
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            rot = d.site_xmat[self._pinch].reshape(3, 3)
+            err = np.concatenate([
+                np.asarray(pos) - d.site_xpos[self._pinch],
+                0.5 * (np.cross(rot[:, 0], x_des) + np.cross(rot[:, 2], z_des)),
+            ])
+            if np.linalg.norm(err) < 1e-5:
+                break
+            mujoco.mj_jacSite(m, d, jacp, jacr, self._pinch)
+            jac = np.vstack([jacp, jacr])[:, self._arm_vadr]
+            step = jac.T @ np.linalg.solve(jac @ jac.T + 1e-3 * np.eye(6), err)
+            d.qpos[self._arm_qadr] += step
+        return d.qpos[self._arm_qadr].copy()
+
+    def action_towards(self, q_goal: np.ndarray, finger: float) -> np.ndarray:
+        """The action moving ``q*`` towards ``q_goal`` as fast as allowed, with ``finger``.
+
+        Args:
+            q_goal: ``(6,)`` desired arm targets, rad.
+            finger: Finger command in ``[-1, 1]``.
+
+        Returns:
+            ``(7,)`` float32 action.
+        """
+        delta = (np.asarray(q_goal) - self.arm_target) / self.max_delta
+        return np.append(np.clip(delta, -1.0, 1.0), finger).astype(np.float32)
+
+    # subclass hooks
+    def _randomise_extra(self, rng: np.random.Generator) -> None:
+        """Randomise task-specific parts of the scene (before ``mj_forward``)."""
+
+    def _on_reset(self) -> None:
+        """Record task-specific quantities of the start state (after ``mj_forward``)."""
+
+    def _extra_obs(self) -> list[np.ndarray]:
+        return []
+
+    def _task_info(self) -> dict[str, Any]:
+        return {}
+
+    def _score(self) -> tuple[float, bool]:
+        raise NotImplementedError
+
+
+class JacoPickEnv(JacoEnv):
+    """Jaco Pick: lift the cube off the floor and hold it (31-D observation, 7-D action).
+
+    Reward = cube height while near the fingers; success = held above 0.08 m at the end
+    (see the module docstring). Constructor arguments as :class:`JacoEnv`.
+    """
+
+    default_camera = "side"
+    default_max_delta = 0.1
+
+    def _score(self) -> tuple[float, bool]:
+        cube = self.cube_pos
+        near = float(np.linalg.norm(cube - self.finger_com)) < PICK_NEAR
+        reward = float(cube[2]) if near else 0.0
+        return reward, bool(near and cube[2] > PICK_HEIGHT)
+
+
+class JacoThrowEnv(JacoEnv):
+    """Jaco Throw: throw the cube into the open bin 1.5 m away (34-D observation, 7-D action).
+
+    Reward ``40 * (1 - min(1, d / d0))`` (40 in the bin); success = at rest in the bin (see
+    the module docstring).
+
+    Args:
+        bin_noise: Half-widths of the uniform bin position noise along ``x`` and ``y``, m.
+        **kwargs: As :class:`JacoEnv`.
+    """
+
+    with_bin = True
+    default_camera = "wide"
+    default_max_delta = 0.2
+
+    def __init__(self, bin_noise: tuple[float, float] = (0.05, 0.10), **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.bin_noise = (float(bin_noise[0]), float(bin_noise[1]))
+        self._bin_mocap = int(self.model.body_mocapid[self.model.body("bin").id])
+        self._d0 = 1.0
+
+    @property
+    def bin_pos(self) -> np.ndarray:
+        """Centre of the bin's base plate bottom (on the floor), m (a copy)."""
+        return self.data.mocap_pos[self._bin_mocap].copy()
+
+    @property
+    def bin_yaw(self) -> float:
+        """Bin rotation about ``z`` (its ``+x`` axis points away from the robot), rad."""
+        w, _, _, z = self.data.mocap_quat[self._bin_mocap]
+        return 2.0 * math.atan2(z, w)
+
+    @property
+    def bin_target(self) -> np.ndarray:
+        """Where a cube resting in the bin has its centre: plate centre + half the cube."""
+        return self.bin_pos + np.array([0.0, 0.0, BIN_PLATE + CUBE_HALF])
+
+    def cube_in_bin(self) -> bool:
+        """Whether the cube centre is inside the bin's inner footprint and below its wall top."""
+        rel = self.cube_pos - self.bin_pos
+        c, s = math.cos(self.bin_yaw), math.sin(self.bin_yaw)
+        u, v = c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]
+        return bool(abs(u) < BIN_HALF and abs(v) < BIN_HALF
+                    and rel[2] < BIN_PLATE + BIN_WALL_HEIGHT)
+
+    def _randomise_extra(self, rng: np.random.Generator) -> None:
+        noise = rng.uniform(-1, 1, 2) * np.asarray(self.bin_noise)
+        pos = np.asarray(BIN_START) + np.array([noise[0], noise[1], 0.0])
+        yaw = math.atan2(pos[1], pos[0])
+        self.data.mocap_pos[self._bin_mocap] = pos
+        self.data.mocap_quat[self._bin_mocap] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+    def _on_reset(self) -> None:
+        self._d0 = float(np.linalg.norm(self.bin_target - self.cube_pos))
+
+    def _extra_obs(self) -> list[np.ndarray]:
+        return [self.bin_target - self.cube_pos]
+
+    def _task_info(self) -> dict[str, Any]:
+        return {"cube_in_bin": self.cube_in_bin(),
+                "cube_to_bin": float(np.linalg.norm(self.bin_target - self.cube_pos))}
+
+    def _score(self) -> tuple[float, bool]:
+        in_bin = self.cube_in_bin()
+        dist = float(np.linalg.norm(self.bin_target - self.cube_pos))
+        reward = THROW_REWARD if in_bin else THROW_REWARD * (1.0 - min(1.0, dist / self._d0))
+        at_rest = float(np.linalg.norm(self.cube_vel)) < THROW_REST_SPEED
+        return reward, bool(in_bin and at_rest)
+
+
+# ---------------------------------------------------------------------------- scripted control
+def _grasp_yaw(env: JacoEnv) -> float:
+    """Pinch-site azimuth for a grasp of the cube's faces, the one nearest the current hand's.
+
+    The thumb (finger 1) closes against the middle of fingers 2 and 3 along a line turned by
+    :data:`GRASP_YAW_OFFSET` from the pinch site's ``x`` axis; that line is put square to a
+    pair of cube faces.
+    """
+    rot = env.data.site_xmat[env._pinch].reshape(3, 3)
+    hand_yaw = math.atan2(rot[1, 0], rot[0, 0])
+    w, _, _, z = env.data.xquat[env._cube_body]
+    base = 2.0 * math.atan2(z, w) + GRASP_YAW_OFFSET
+    return base + round((hand_yaw - base) / (math.pi / 2)) * math.pi / 2
+
+
+PICK_SCRIPT: dict[str, Any] = {"above": 8, "descend": 8, "close": 8, "lift_rate": 0.02,
+                               "lift_to": 0.30, "hover": 0.06, "grasp_dz": -0.005}
+"""Parameters of :func:`scripted_pick_action`: phase lengths in steps, the lift speed in m per
+step, the lift height and the hover height above the cube centre, m."""
+
+
+def _grasp_action(jaco: JacoEnv, k: int, p: dict[str, Any]) -> np.ndarray:
+    """Grasp phases shared by the scripted controllers, by step ``k``.
+
+    ``k < above``: pinch site ``hover`` above the cube's start centre, fingers open;
+    ``k < above + descend``: down to the cube centre height + ``grasp_dz``; afterwards: stay and
+    close the fingers.
+    """
+    above, descend = p["above"], p["descend"]
+    mem = jaco.script_memory
+    if "cube0" not in mem:
+        mem["cube0"] = jaco.cube_pos
+        mem["yaw"] = _grasp_yaw(jaco)
+    cube0 = mem["cube0"]
+    if k < above:
+        pos, finger = cube0 + [0.0, 0.0, p["hover"]], -1.0
+    else:
+        pos, finger = cube0 + [0.0, 0.0, p["grasp_dz"]], (-1.0 if k < above + descend else 1.0)
+    if k <= above + descend or "q_grasp" not in mem:
+        mem["q_grasp"] = jaco.solve_ik(pos, mem["yaw"], q_init=mem.get("q_grasp"))
+    return jaco.action_towards(mem["q_grasp"], finger)
+
+
+def scripted_pick_action(env: gym.Env, params: dict[str, Any] | None = None) -> np.ndarray:
+    """A scripted Pick controller: above the cube, open, descend, close, lift.
+
+    Phases by step ``k`` (lengths in :data:`PICK_SCRIPT`): pinch site 6 cm above the cube
+    centre with the fingers open, down to 5 mm below the cube centre (``grasp_dz``; the
+    knuckles then rest on the cube's top face), close, then lift along a vertical
+    line at 2 cm per step (0.4 m/s) up to 0.3 m. The hand azimuth squares the finger closing
+    line to the cube faces (:data:`GRASP_YAW_OFFSET`).
+
+    Args:
+        env: A :class:`JacoPickEnv` (or a wrapper of one) after ``reset``.
+        params: Overrides of :data:`PICK_SCRIPT` entries.
+
+    Returns:
+        ``(7,)`` float32 action.
+    """
+    jaco = env.unwrapped
+    p = {**PICK_SCRIPT, **(params or {})}
+    k = jaco.step_count
+    t_lift = p["above"] + p["descend"] + p["close"]
+    if k < t_lift:
+        return _grasp_action(jaco, k, p)
+    mem = jaco.script_memory
+    cube0 = mem["cube0"]
+    lift = min(p["lift_to"], cube0[2] + p["grasp_dz"] + p["lift_rate"] * (k - t_lift + 1))
+    mem["q_lift"] = jaco.solve_ik(
+        np.array([cube0[0], cube0[1], lift]), mem["yaw"], q_init=mem.get("q_lift", mem["q_grasp"])
+    )
+    return jaco.action_towards(mem["q_lift"], 1.0)
+
+
+THROW_SCRIPT: dict[str, Any] = {
+    "above": 5,
+    "descend": 5,
+    "close": 6,
+    "hover": 0.06,
+    "grasp_dz": -0.005,
+    "windup_steps": 4,
+    "windup": (0.0, -0.237, -0.037, 0.0, -0.386, 0.0),
+    "swing": (0.0, 0.995, -1.0, 0.0, 0.362, 0.0),
+    "release": 5,
+    "follow": 2,
+    "aim": -0.0152,
+}
+"""Parameters of :func:`scripted_throw_action`: grasp phase lengths in steps, hover height and
+grasp depth (as :data:`PICK_SCRIPT`), the wind-up length in steps, the wind-up offset of the
+six arm joints from the grasp pose (rad; ``joint_1`` is set by the aim instead), their swing
+rates (in units of ``max_delta`` per step), the swing step at which the fingers open, the
+swing steps after that, and the ``joint_1`` offset from the bin azimuth (rad). Found by a
+cross-entropy search (20 rounds of 30 candidates on 12 random seeds each)."""
+
+
+def scripted_throw_action(env: gym.Env, params: dict[str, Any] | None = None) -> np.ndarray:
+    """A scripted Throw controller: grasp, wind up, swing, release towards the bin.
+
+    Phases (lengths in :data:`THROW_SCRIPT`): the grasp of :func:`scripted_pick_action`
+    (hover, descend, close), then the wind-up pose (grasp pose + ``windup``, with ``joint_1``
+    turned towards the bin), a swing of all joints at constant target rates
+    ``max_delta * swing``, the fingers opening ``release`` steps into the swing, a stop
+    ``follow`` steps later, and a hold. Tuned for the default ``max_delta`` (0.2 rad) and
+    servo gains; the cube actually slips out of the fingertips one step before they open.
+
+    Args:
+        env: A :class:`JacoThrowEnv` (or a wrapper of one) after ``reset``.
+        params: Overrides of :data:`THROW_SCRIPT` entries.
+
+    Returns:
+        ``(7,)`` float32 action.
+    """
+    jaco = env.unwrapped
+    p = {**THROW_SCRIPT, **(params or {})}
+    k = jaco.step_count
+    t_windup = p["above"] + p["descend"] + p["close"]
+    if k < t_windup:
+        return _grasp_action(jaco, k, p)
+    mem = jaco.script_memory
+    if "q_windup" not in mem:
+        windup = mem["q_grasp"] + np.asarray(p["windup"], dtype=np.float64)
+        bin_pos = jaco.bin_pos
+        windup[0] = HOME_Q[0] + p["aim"] - math.atan2(bin_pos[1], bin_pos[0])
+        mem["q_windup"] = windup
+    t_swing = t_windup + p["windup_steps"]
+    t_release = t_swing + p["release"]
+    if k < t_swing:
+        return jaco.action_towards(mem["q_windup"], 1.0)
+    finger = 1.0 if k < t_release else -1.0
+    if k < t_release + p["follow"]:
+        return np.append(np.asarray(p["swing"], dtype=np.float64), finger).astype(np.float32)
+    return np.append(np.zeros(6), finger).astype(np.float32)

@@ -1,0 +1,153 @@
+"""The five robot tasks by name: specs, a factory and gymnasium registration.
+
+Notation (as in the NDP paper): ``s`` observation, ``a`` action, ``y`` the robot state a DMP
+acts on (Jaco: the joint targets ``q*``; Meta-World: the hand position).
+
+=======  ====================  =====  =====  =====  ======  ===============================
+name     gymnasium id          obs    act    steps  Hz      module
+=======  ====================  =====  =====  =====  ======  ===============================
+throw    ``ndp_il/Throw-v0``   34     7      50     20      :mod:`ndp_il.envs.jaco`
+pick     ``ndp_il/Pick-v0``    31     7      50     20      :mod:`ndp_il.envs.jaco`
+push     ``ndp_il/Push-v0``    39     4      500    80      :mod:`ndp_il.envs.metaworld_tasks`
+soccer   ``ndp_il/Soccer-v0``  39     4      500    80      :mod:`ndp_il.envs.metaworld_tasks`
+faucet   ``ndp_il/Faucet-v0``  39     4      500    80      :mod:`ndp_il.envs.metaworld_tasks`
+=======  ====================  =====  =====  =====  ======  ===============================
+
+:func:`make_env` builds an env directly (no gymnasium wrappers); after :func:`register_envs`,
+``gym.make(TASK_SPECS[name].env_id, **kwargs)`` builds the same env inside gymnasium's usual
+wrappers (order enforcing, passive checker). Every env reports ``info["is_success"]``.
+
+Importing this module sets ``MUJOCO_GL=egl`` (and ``PYOPENGL_PLATFORM``) unless already set,
+so offscreen rendering works when it is imported before ``mujoco``; the env modules are only
+imported when an env is made.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+from dataclasses import dataclass  # noqa: E402
+from typing import Any  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+
+from ndp_il.errors import NdpError  # noqa: E402
+
+TASKS: tuple[str, ...] = ("throw", "pick", "push", "soccer", "faucet")
+"""The task names, in the order of the paper's Table 1."""
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """What a trainer or a dataset writer needs to know about a task.
+
+    Attributes:
+        name: Short name (one of :data:`TASKS`).
+        env_id: Registered gymnasium id.
+        family: ``"jaco"`` (our MuJoCo tasks) or ``"metaworld"``.
+        max_steps: Episode length in control steps (truncation).
+        control_hz: Control (action) rate, Hz.
+        description: Task text for LeRobot datasets (``task`` column).
+        obs_dim: Length of the float32 observation ``s``.
+        act_dim: Length of the action ``a`` (in ``[-1, 1]``).
+    """
+
+    name: str
+    env_id: str
+    family: str
+    max_steps: int
+    control_hz: float
+    description: str
+    obs_dim: int
+    act_dim: int
+
+
+TASK_SPECS: dict[str, TaskSpec] = {
+    "throw": TaskSpec("throw", "ndp_il/Throw-v0", "jaco", 50, 20.0,
+                      "throw the cube into the bin", 34, 7),
+    "pick": TaskSpec("pick", "ndp_il/Pick-v0", "jaco", 50, 20.0,
+                     "pick up the cube and hold it up", 31, 7),
+    "push": TaskSpec("push", "ndp_il/Push-v0", "metaworld", 500, 80.0,
+                     "push the puck to the goal", 39, 4),
+    "soccer": TaskSpec("soccer", "ndp_il/Soccer-v0", "metaworld", 500, 80.0,
+                       "push the ball into the goal", 39, 4),
+    "faucet": TaskSpec("faucet", "ndp_il/Faucet-v0", "metaworld", 500, 80.0,
+                       "turn the faucet handle to open it", 39, 4),
+}
+"""One :class:`TaskSpec` per task name."""
+
+
+def task_spec(task: str) -> TaskSpec:
+    """The spec of ``task``.
+
+    Args:
+        task: One of :data:`TASKS`.
+
+    Returns:
+        Its :class:`TaskSpec`.
+
+    Raises:
+        NdpError: For an unknown name (one line listing the choices).
+    """
+    try:
+        return TASK_SPECS[task]
+    except (KeyError, TypeError):
+        raise NdpError(f"unknown task {task!r}; choose from {', '.join(TASKS)}") from None
+
+
+def make_env(
+    task: str, seed: int | None = None, render_mode: str | None = None, **kwargs: Any
+) -> gym.Env:
+    """Build the env of ``task``.
+
+    Args:
+        task: One of :data:`TASKS`.
+        seed: Seeds the first ``reset()`` and the action space (None: unseeded).
+        render_mode: None or ``"rgb_array"``.
+        **kwargs: Passed to :class:`ndp_il.envs.jaco.JacoPickEnv` /
+            :class:`~ndp_il.envs.jaco.JacoThrowEnv` or
+            :func:`ndp_il.envs.metaworld_tasks.make_metaworld_env` (e.g. ``max_steps``).
+
+    Returns:
+        The environment (gymnasium API).
+
+    Raises:
+        NdpError: For an unknown task name.
+    """
+    spec = task_spec(task)
+    if spec.family == "jaco":
+        from ndp_il.envs.jaco import JacoPickEnv, JacoThrowEnv
+
+        cls = JacoThrowEnv if task == "throw" else JacoPickEnv
+        env: gym.Env = cls(render_mode=render_mode, seed=seed, **kwargs)
+    else:
+        from ndp_il.envs.metaworld_tasks import make_metaworld_env
+
+        env = make_metaworld_env(task, seed=seed, render_mode=render_mode, **kwargs)
+    if seed is not None:
+        env.action_space.seed(int(seed))
+    return env
+
+
+def _entry_point(task: str, **kwargs: Any) -> gym.Env:
+    """Gymnasium entry point: :func:`make_env` with the task fixed by the registration."""
+    return make_env(task, **kwargs)
+
+
+def register_envs() -> list[str]:
+    """Register the five tasks with gymnasium (idempotent).
+
+    Returns:
+        The gymnasium ids, in the order of :data:`TASKS`.
+    """
+    ids = []
+    for name in TASKS:
+        spec = TASK_SPECS[name]
+        if spec.env_id not in gym.registry:
+            gym.register(id=spec.env_id, entry_point=_entry_point, kwargs={"task": name})
+        ids.append(spec.env_id)
+    return ids
