@@ -245,8 +245,23 @@ def run_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_dataset(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il dataset info|validate|plot|export|import``."""
+    from ndp_il.cli_dataset import add_dataset as add
+
+    return add(subparsers)
+
+
+def run_dataset(args: argparse.Namespace) -> int:
+    """Run ``ndp-il dataset ...``."""
+    from ndp_il.cli_dataset import run_dataset as run
+
+    return run(args)
+
+
 COMMANDS: dict[str, tuple[Callable, Callable]] = {
     "demo": (add_demo, run_demo),
+    "dataset": (add_dataset, run_dataset),
     "synth-digits": (add_synth_digits, run_synth_digits),
     "train": (add_train, run_train),
     "eval": (add_eval, run_eval),

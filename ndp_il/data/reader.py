@@ -85,11 +85,14 @@ def read_layout(root: str | Path) -> DatasetLayout:
               "data/chunk_index", "data/file_index", "tasks"]
     tables = []
     for path in episode_files:
-        table = _read_parquet(path)
-        missing = [c for c in wanted if c not in table.column_names]
+        try:
+            names = pq.read_schema(path).names
+        except (pa.ArrowInvalid, OSError) as err:
+            raise NdpError(f"cannot read {path}: {str(err).splitlines()[0]}") from None
+        missing = [c for c in wanted if c not in names]
         if missing:
             raise NdpError(f"{path} lacks episode columns {missing}")
-        tables.append(table.select(wanted))
+        tables.append(_read_parquet(path, wanted))
     episodes = pa.concat_tables(tables).sort_by("episode_index")
     if episodes.num_rows != info.get("total_episodes"):
         raise NdpError(f"{root}: info.json says {info.get('total_episodes')} episodes, "

@@ -1,0 +1,552 @@
+"""LeRobot v3.0 datasets to and from HDF5 files in robomimic's layout, one episode at a time.
+
+Notation: an *episode* (robomimic: a *demo*) is one trajectory ``y`` of ``n`` *frames*; a
+*feature* is one per-frame value (``observation.state`` = ``y_t``, ``action``, images
+``(H, W, C)`` uint8). Both directions stream: one episode is in memory at a time (the parquet
+row groups holding it on export, one demo's arrays on import), so peak memory does not grow
+with the number of episodes.
+
+File layout written by :func:`export_hdf5` (robomimic's, plus what an exact round trip needs)::
+
+    data                        attrs total (frames), env_args (JSON), lerobot_feature_paths
+      demo_<i>                  attrs num_samples, task, episode_index [, tasks]
+        obs/<key>               feature observation.<key>: (n, *shape); images (n, H, W, C)
+                                uint8, one frame per chunk, gzip
+        actions                 action (n, k) if present, else zeros (n, 0)
+        rewards                 next.reward (n,) if present, else zeros float32
+        dones                   next.done (n,) uint8 if present, else 0 .. 0, 1 uint8
+        states                  observation.state (n, k) if present, else zeros (n, 0)
+        extra/<name>            every other per-frame feature (label, next.success, ...)
+        task_index              only if the task changes within the episode: (n,) indices
+                                into the demo's ``tasks`` attribute (JSON list)
+    mask/<split>                demo names (bytes) of every info.json split; mask/valid =
+                                the "test" split unless a "valid" split exists
+
+``env_args`` is robomimic's ``{"env_name", "env_kwargs"}`` plus a ``"lerobot"`` entry with fps,
+robot_type, the ``info.json`` features, chunk settings, the task table, the tasks per episode,
+the splits and ``meta/ndp_il.json``; ``lerobot_feature_paths`` maps each feature name to its
+path in a demo, and every such dataset carries its feature name in the attribute
+``lerobot_feature``. Booleans are stored as uint8 and restored from the feature dtype.
+
+:func:`import_hdf5` restores such a file exactly (every value, features, tasks, splits, fps,
+robot type, hence identical ``stats.json``). Any other robomimic file is mapped: ``obs/<k>`` ->
+``observation.<k>`` (``(n, H, W, 3)`` uint8 -> image feature, anything else a float32 vector;
+1-D per-frame values get shape ``(1,)``, higher-dimensional ones are flattened), ``actions`` ->
+``action`` (float32), ``rewards`` -> ``next.reward`` (float32 ``(1,)``), ``dones`` ->
+``next.done`` (bool ``(1,)``), ``states`` (the simulator state) -> ``states`` (float32); the
+task is ``env_args["env_name"]`` unless one is given; ``mask/train`` and ``mask/valid`` become
+the ``train``/``test`` splits (when they are contiguous demo ranges; every mask is also listed
+in ``meta/ndp_il.json``).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+from tqdm.auto import tqdm
+
+from ndp_il.atomic import atomic_output
+from ndp_il.data.inspect import (
+    DEFAULT_KEYS,
+    PROJECT_META,
+    feature_frames,
+    iter_episodes,
+    read_project_meta,
+    read_tasks,
+)
+from ndp_il.data.reader import parse_range, read_layout
+from ndp_il.errors import NdpError
+
+FORMAT = "ndp_il.hdf5.v1"
+OBS_PREFIX = "observation."
+DEFAULT_FPS = 20
+LIBVER = ("v108", "latest")  # HDF5 >= 1.8 objects: attributes may exceed 64 KiB (env_args)
+GZIP_LEVEL = 4
+VECTOR_CHUNK_BYTES = 64 * 1024
+IMAGE_NAMES = ["height", "width", "channels"]
+_DEMO = re.compile(r"demo_(\d+)")
+
+
+# ------------------------------------------------------------------------------- helpers
+def _hdf5_name(name: str) -> str:
+    """A feature name as one HDF5 link name ('/' is the only character HDF5 reserves)."""
+    return name.replace("/", "%2F") or "_"
+
+
+def feature_paths(features: Mapping[str, dict]) -> dict[str, str]:
+    """Where each user feature goes in a demo group (``obs/state``, ``actions``, ...)."""
+    paths = {}
+    for name in features:
+        if name in DEFAULT_KEYS:
+            continue
+        if name.startswith(OBS_PREFIX):
+            paths[name] = "obs/" + _hdf5_name(name[len(OBS_PREFIX):])
+        elif name == "action":
+            paths[name] = "actions"
+        elif name == "next.reward":
+            paths[name] = "rewards"
+        elif name == "next.done":
+            paths[name] = "dones"
+        else:
+            paths[name] = "extra/" + _hdf5_name(name)
+    return paths
+
+
+def _store_array(values: np.ndarray, feature: Mapping | None, path: str) -> np.ndarray:
+    """A feature as stored: bool -> uint8; rewards/dones ``(n, 1)`` -> ``(n,)``."""
+    if values.dtype == np.bool_:
+        values = values.astype(np.uint8)
+    if path in ("rewards", "dones") and feature is not None and tuple(feature["shape"]) == (1,):
+        values = values.reshape(len(values))
+    return np.ascontiguousarray(values)
+
+
+def _write_dataset(group: h5py.Group, path: str, values: np.ndarray, image: bool = False,
+                   lerobot: str | None = None) -> h5py.Dataset:
+    """Write ``values`` chunked and gzip-compressed (images: one frame per chunk)."""
+    options = {}
+    if values.size:
+        if image:
+            chunks = (1, *values.shape[1:])
+        else:
+            row = max(1, values[:1].nbytes)
+            chunks = (max(1, min(len(values), VECTOR_CHUNK_BYTES // row)), *values.shape[1:])
+        options = {"chunks": chunks, "compression": "gzip", "compression_opts": GZIP_LEVEL,
+                   "shuffle": values.itemsize > 1}
+    dataset = group.create_dataset(path, data=values, **options)
+    if lerobot is not None:
+        dataset.attrs["lerobot_feature"] = lerobot
+    return dataset
+
+
+def _split_masks(splits: Mapping[str, str], num_episodes: int) -> dict[str, range]:
+    """Episode ranges per mask name: every split, and ``valid`` = ``test`` if not given."""
+    ranges = {}
+    for name, text in splits.items():
+        span = parse_range(str(text))
+        if not 0 <= span.start <= span.stop <= num_episodes:
+            raise NdpError(f"split {name!r} = {text} is outside the {num_episodes} episodes")
+        ranges[_hdf5_name(str(name))] = span
+    if "valid" not in ranges and "test" in ranges:
+        ranges["valid"] = ranges["test"]
+    ranges.setdefault("train", range(0, num_episodes) if not splits else range(0))
+    ranges.setdefault("valid", range(0))
+    return ranges
+
+
+def _demo_names(span: range) -> np.ndarray:
+    return np.array([f"demo_{i}".encode() for i in span], dtype="S" if len(span) else "S1")
+
+
+# -------------------------------------------------------------------------------- export
+def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool = False,
+                progress: bool = False) -> Path:
+    """Write a LeRobot dataset to an HDF5 file in robomimic's layout (see the module doc).
+
+    Episodes are read and written one at a time; the file appears only once complete.
+
+    Args:
+        dataset_root: the LeRobot v3.0 dataset (image features, no video).
+        out_file: the HDF5 file to write; refused if it exists unless ``overwrite``.
+        overwrite: replace an existing ``out_file``.
+        progress: show a progress bar.
+
+    Returns:
+        The HDF5 path.
+
+    Raises:
+        NdpError: when the dataset is missing or broken, or has video/string/multi-dimensional
+            features.
+    """
+    layout = read_layout(dataset_root)
+    features = layout.features
+    user = {k: ft for k, ft in features.items() if k not in DEFAULT_KEYS}
+    unsupported = [k for k, ft in user.items() if ft["dtype"] in ("video", "string")
+                   or (ft["dtype"] != "image" and len(ft["shape"]) != 1)]
+    if unsupported:
+        raise NdpError(f"{layout.root}: cannot export features {unsupported} to HDF5 "
+                       f"(video, string and multi-dimensional vectors are not supported)")
+    indices = layout.episodes["episode_index"].to_numpy()
+    if not np.array_equal(indices, np.arange(layout.num_episodes)):
+        raise NdpError(f"{layout.root}: episode_index is not 0..{layout.num_episodes - 1}; "
+                       f"run 'ndp-il dataset validate'")
+    paths = feature_paths(user)
+    info = layout.info
+    splits = dict(info.get("splits") or {})
+    masks = _split_masks(splits, layout.num_episodes)
+    tasks = read_tasks(layout.root)
+    project = read_project_meta(layout.root)
+    out = Path(out_file)
+    total = 0
+    episode_tasks = []
+    with atomic_output(out, overwrite=overwrite) as tmp:
+        try:
+            handle = h5py.File(tmp, "w", libver=LIBVER)
+        except OSError as err:
+            raise NdpError(f"cannot create {out}: {err}") from None
+        with handle as h5, tqdm(total=layout.num_episodes, desc="exporting episodes",
+                                unit="episode", disable=not progress) as bar:
+            data = h5.create_group("data")
+            for episode in iter_episodes(layout, [*user, "task_index"]):
+                demo = data.create_group(f"demo_{episode.episode_index}")
+                n = episode.length
+                frames = {key: feature_frames(episode.table[key], ft) for key, ft in user.items()}
+                for key, values in frames.items():
+                    path = paths[key]
+                    _write_dataset(demo, path, _store_array(values, user[key], path),
+                                   image=user[key]["dtype"] == "image", lerobot=key)
+                if "actions" not in demo:  # robomimic readers expect the key
+                    _write_dataset(demo, "actions", np.zeros((n, 0), np.float32))
+                if "rewards" not in demo:
+                    _write_dataset(demo, "rewards", np.zeros(n, np.float32))
+                if "dones" not in demo:
+                    dones = np.zeros(n, np.uint8)
+                    dones[-1] = 1
+                    _write_dataset(demo, "dones", dones)
+                states = frames.get("observation.state")
+                _write_dataset(demo, "states", _store_array(states, None, "states")
+                               if states is not None else np.zeros((n, 0), np.float32))
+                per_frame = episode.table["task_index"].to_numpy() \
+                    if "task_index" in episode.table.column_names else None
+                demo.attrs["num_samples"] = n
+                demo.attrs["episode_index"] = episode.episode_index
+                demo.attrs["task"] = episode.tasks[0] if episode.tasks else ""
+                if len(episode.tasks) > 1 and per_frame is not None:
+                    local = {tasks[t]: i for i, t in enumerate(np.unique(per_frame))}
+                    names = list(local)
+                    demo.attrs["tasks"] = json.dumps(names)
+                    _write_dataset(demo, "task_index", np.array(
+                        [local[tasks[t]] for t in per_frame], dtype=np.uint32))
+                episode_tasks.append(episode.tasks)
+                total += n
+                bar.update(1)
+            env_args = {
+                "env_name": info.get("robot_type") or "lerobot",
+                "env_kwargs": {},
+                "lerobot": {
+                    "format": FORMAT,
+                    "fps": info.get("fps"),
+                    "robot_type": info.get("robot_type"),
+                    "codebase_version": info.get("codebase_version"),
+                    "chunks_size": info.get("chunks_size"),
+                    "data_files_size_in_mb": info.get("data_files_size_in_mb"),
+                    "video_files_size_in_mb": info.get("video_files_size_in_mb"),
+                    "features": features,
+                    "feature_paths": paths,
+                    "tasks": tasks,
+                    "episode_tasks": episode_tasks,
+                    "splits": splits,
+                    "ndp_il_meta": project,
+                },
+            }
+            data.attrs["total"] = total
+            data.attrs["env_args"] = json.dumps(env_args)
+            data.attrs["lerobot_feature_paths"] = json.dumps(paths)
+            mask = h5.create_group("mask")
+            for name, span in masks.items():
+                mask.create_dataset(name, data=_demo_names(span))
+    return out
+
+
+# -------------------------------------------------------------------------------- import
+@dataclass
+class _Plan:
+    """How the demos of one HDF5 file become LeRobot episodes."""
+
+    features: dict[str, dict]  # user features, in order
+    sources: dict[str, str]  # feature -> dataset path in a demo
+    fps: int
+    robot_type: str | None
+    task: str | None  # foreign files: the task of every episode
+    tasks_table: list[str] = field(default_factory=list)
+    splits: dict[str, str] | None = None
+    chunk_settings: dict[str, int] = field(default_factory=dict)
+    project_meta: dict | None = None
+    flattened: dict[str, list[int]] = field(default_factory=dict)  # feature -> original shape
+    skipped: list[str] = field(default_factory=list)  # demo items not imported (foreign files)
+
+
+def _open_hdf5(path: Path) -> h5py.File:
+    if not path.exists():
+        raise NdpError(f"HDF5 file {path} does not exist")
+    if not path.is_file():
+        raise NdpError(f"{path} is not a file")
+    if not h5py.is_hdf5(path):
+        raise NdpError(f"{path} is not an HDF5 file")
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        raise NdpError(f"cannot read HDF5 file {path}: {err}") from None
+
+
+def _demos(data: h5py.Group, path: Path) -> list[str]:
+    found = []
+    for name in data:
+        match = _DEMO.fullmatch(name)
+        if match and isinstance(data[name], h5py.Group):
+            found.append((int(match.group(1)), name))
+    if not found:
+        raise NdpError(f"{path}: 'data' holds no demo_<i> groups")
+    return [name for _, name in sorted(found)]
+
+
+def _env_args(data: h5py.Group, path: Path) -> dict:
+    raw = data.attrs.get("env_args")
+    if raw is None:
+        return {}
+    if isinstance(raw, bytes):
+        raw = raw.decode()
+    try:
+        value = json.loads(str(raw))
+    except json.JSONDecodeError as err:
+        raise NdpError(f"{path}: data attribute env_args is not JSON: {err}") from None
+    return value if isinstance(value, dict) else {}
+
+
+def _own_plan(lerobot: dict, fps: int | None) -> _Plan:
+    features = {k: {**ft, "shape": tuple(ft["shape"])} for k, ft in lerobot["features"].items()
+                if k not in DEFAULT_KEYS}
+    settings = {k: lerobot[k] for k in ("chunks_size", "data_files_size_in_mb",
+                                        "video_files_size_in_mb") if lerobot.get(k)}
+    return _Plan(features=features, sources=dict(lerobot["feature_paths"]),
+                 fps=int(fps or lerobot["fps"]), robot_type=lerobot.get("robot_type"),
+                 task=None, tasks_table=list(lerobot.get("tasks") or []),
+                 splits=dict(lerobot.get("splits") or {}) or None, chunk_settings=settings,
+                 project_meta=lerobot.get("ndp_il_meta"))
+
+
+def _robot_type(env_args: dict) -> str | None:
+    robots = (env_args.get("env_kwargs") or {}).get("robots")
+    if isinstance(robots, str):
+        return robots
+    if isinstance(robots, list) and robots and isinstance(robots[0], str):
+        return robots[0]
+    return None
+
+
+def _foreign_plan(demo: h5py.Group, env_args: dict, path: Path, fps: int | None,
+                  task: str | None) -> _Plan:
+    """Features of a robomimic file, from its first demo."""
+    features: dict[str, dict] = {}
+    sources: dict[str, str] = {}
+    flattened: dict[str, list[int]] = {}
+    skipped = [name for name in demo if name not in ("obs", "actions", "rewards", "dones",
+                                                     "states")]
+    obs = demo.get("obs")
+    if isinstance(obs, h5py.Group):
+        for key in obs:
+            item = obs[key]
+            if not isinstance(item, h5py.Dataset) or item.ndim == 0:
+                skipped.append(f"obs/{key}")
+                continue
+            name = OBS_PREFIX + key
+            per_frame = tuple(int(s) for s in item.shape[1:])
+            if item.dtype == np.uint8 and item.ndim == 4 and per_frame[-1] == 3:
+                features[name] = {"dtype": "image", "shape": per_frame, "names": IMAGE_NAMES}
+            else:
+                width = int(np.prod(per_frame)) if per_frame else 1
+                features[name] = {"dtype": "float32", "shape": (width,), "names": None}
+                if len(per_frame) > 1:
+                    flattened[name] = list(per_frame)
+            sources[name] = f"obs/{key}"
+    if not isinstance(demo.get("actions"), h5py.Dataset):
+        raise NdpError(f"{path}: {demo.name} has no 'actions'")
+    actions = demo["actions"]
+    features["action"] = {"dtype": "float32",
+                          "shape": (int(np.prod(actions.shape[1:])) if actions.ndim > 1 else 1,),
+                          "names": None}
+    sources["action"] = "actions"
+    if isinstance(demo.get("rewards"), h5py.Dataset):
+        features["next.reward"] = {"dtype": "float32", "shape": (1,), "names": None}
+        sources["next.reward"] = "rewards"
+    if isinstance(demo.get("dones"), h5py.Dataset):
+        features["next.done"] = {"dtype": "bool", "shape": (1,), "names": None}
+        sources["next.done"] = "dones"
+    states = demo.get("states")
+    if isinstance(states, h5py.Dataset) and states.ndim >= 1 \
+            and int(np.prod(states.shape[1:])) > 0:
+        features["states"] = {"dtype": "float32", "shape": (int(np.prod(states.shape[1:])),),
+                              "names": None}
+        sources["states"] = "states"
+    name = env_args.get("env_name")
+    return _Plan(features=features, sources=sources, fps=int(fps or DEFAULT_FPS),
+                 robot_type=_robot_type(env_args),
+                 task=task or (str(name) if name else path.stem), flattened=flattened,
+                 skipped=skipped)
+
+
+def _read_demo(demo: h5py.Group, plan: _Plan, path: Path,
+               foreign: bool) -> tuple[dict[str, np.ndarray], str | list[str]]:
+    """One demo's frames in the plan's features (dtypes, shapes) and its task(s)."""
+    where = f"{path}: {demo.name.lstrip('/')}"
+    raw: dict[str, np.ndarray] = {}
+    for name, source in plan.sources.items():
+        item = demo.get(source)
+        if not isinstance(item, h5py.Dataset):
+            raise NdpError(f"{where} has no {source!r} (the first demo has it)")
+        raw[name] = item[()]
+    lengths = {plan.sources[k]: (len(v) if v.ndim else 0) for k, v in raw.items()}
+    declared = demo.attrs.get("num_samples")
+    if declared is not None:
+        lengths["num_samples"] = int(declared)
+    if len(set(lengths.values())) != 1:
+        raise NdpError(f"{where} has mismatched lengths: "
+                       + ", ".join(f"{k} {n}" for k, n in lengths.items()))
+    n = next(iter(lengths.values()))
+    if n == 0:
+        raise NdpError(f"{where} has no frames")
+    frames = {}
+    for name, values in raw.items():
+        ft = plan.features[name]
+        shape = tuple(ft["shape"])
+        if ft["dtype"] == "image":
+            if values.dtype != np.uint8 or tuple(values.shape[1:]) != shape:
+                raise NdpError(f"{where}: {plan.sources[name]} is {values.dtype} "
+                               f"{tuple(values.shape[1:])} per frame, expected uint8 {shape}")
+            frames[name] = values
+            continue
+        if values.size != n * int(np.prod(shape)):
+            raise NdpError(f"{where}: {plan.sources[name]} has per-frame shape "
+                           f"{tuple(values.shape[1:])}, expected {shape}")
+        if np.issubdtype(values.dtype, np.floating) and not np.isfinite(values).all():
+            raise NdpError(f"{where}: {plan.sources[name]} contains NaN or inf")
+        values = values.reshape(n, *shape)
+        frames[name] = (values != 0) if ft["dtype"] == "bool" else values.astype(ft["dtype"])
+    if foreign:
+        return frames, plan.task
+    task = demo.attrs.get("task", "")
+    task = task.decode() if isinstance(task, bytes) else str(task)
+    if "task_index" in demo and "tasks" in demo.attrs:
+        names = json.loads(demo.attrs["tasks"])
+        return frames, [names[int(i)] for i in demo["task_index"][()]]
+    return frames, task
+
+
+def _contiguous(positions: list[int]) -> range | None:
+    if not positions:
+        return None
+    ordered = sorted(positions)
+    span = range(ordered[0], ordered[-1] + 1)
+    return span if ordered == list(span) else None
+
+
+def _foreign_splits(h5: h5py.File, demos: list[str], path: Path
+                    ) -> tuple[dict[str, str] | None, dict[str, list[int]]]:
+    """``(info.json splits or None, every mask as episode positions)`` of a robomimic file."""
+    mask = h5.get("mask")
+    if not isinstance(mask, h5py.Group):
+        return None, {}
+    position = {name: i for i, name in enumerate(demos)}
+    masks: dict[str, list[int]] = {}
+    for name in mask:
+        if not isinstance(mask[name], h5py.Dataset):
+            continue
+        entries = [e.decode() if isinstance(e, bytes) else str(e)
+                   for e in np.asarray(mask[name][()]).reshape(-1)]
+        unknown = [e for e in entries if e not in position]
+        if unknown:
+            raise NdpError(f"{path}: mask/{name} names {unknown[:3]} that are not demos in data")
+        masks[name] = sorted(position[e] for e in entries)
+    splits = {}
+    for mask_name, split in (("train", "train"), ("valid", "test")):
+        if masks.get(mask_name):
+            span = _contiguous(masks[mask_name])
+            if span is None:
+                return None, masks
+            splits[split] = f"{span.start}:{span.stop}"
+    return splits or None, masks
+
+
+def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
+                progress: bool = False, fps: int | None = None,
+                task: str | None = None) -> Path:
+    """Write the demos of a robomimic-layout HDF5 file as a LeRobot v3.0 dataset.
+
+    Files written by :func:`export_hdf5` are restored exactly; other robomimic files are mapped
+    as the module doc says. Demos are read and written one at a time (``demo_<i>`` in numeric
+    order) with :class:`~ndp_il.data.writer.LeRobotWriter`; the dataset appears only once
+    complete.
+
+    Args:
+        file: the HDF5 file.
+        out_root: the dataset folder to write; refused if it exists unless ``overwrite``.
+        overwrite: replace an existing ``out_root``.
+        progress: show a progress bar.
+        fps: frames per second (default: the exported dataset's, or 20 for foreign files).
+        task: task string of every episode of a foreign file (default ``env_args["env_name"]``).
+
+    Returns:
+        The dataset path.
+
+    Raises:
+        NdpError: for a missing or non-HDF5 file, no ``data`` group or demos, demos whose
+            arrays differ in length or layout, NaN/inf values.
+    """
+    from ndp_il.data.writer import LeRobotWriter
+
+    path = Path(file)
+    if fps is not None and fps <= 0:
+        raise NdpError(f"--fps must be positive, got {fps}")
+    out = Path(out_root)
+    with _open_hdf5(path) as h5:
+        data = h5.get("data")
+        if not isinstance(data, h5py.Group):
+            raise NdpError(f"{path} has no 'data' group: not a robomimic-style HDF5 file")
+        demos = _demos(data, path)
+        env_args = _env_args(data, path)
+        lerobot = env_args.get("lerobot")
+        own = isinstance(lerobot, dict) and lerobot.get("format") == FORMAT \
+            and "lerobot_feature_paths" in data.attrs
+        masks: dict[str, list[int]] = {}
+        if own:
+            plan = _own_plan(lerobot, fps)
+        else:
+            plan = _foreign_plan(data[demos[0]], env_args, path, fps, task)
+            plan.splits, masks = _foreign_splits(h5, demos, path)
+        with atomic_output(out, overwrite=overwrite) as tmp:
+            writer = LeRobotWriter.create(tmp, fps=plan.fps, features=plan.features,
+                                          robot_type=plan.robot_type, repo_id=f"local/{out.name}")
+            if plan.chunk_settings:
+                writer.meta.update_chunk_settings(**plan.chunk_settings)
+            if plan.tasks_table:  # same task_index values as the exported dataset
+                writer.meta.save_episode_tasks(plan.tasks_table)
+            with warnings.catch_warnings(), tqdm(total=len(demos), desc="importing demos",
+                                                 unit="demo", disable=not progress) as bar:
+                # lerobot's histogram of bool features warns that it converts them to uint8
+                warnings.filterwarnings("ignore", message="Converting input from bool",
+                                        category=RuntimeWarning)
+                for name in demos:
+                    frames, tasks = _read_demo(data[name], plan, path, foreign=not own)
+                    try:
+                        writer.add_episode(frames, tasks)
+                    except NdpError as err:
+                        raise NdpError(f"{path}: {name}: {err}") from None
+                    bar.update(1)
+            if plan.splits:
+                writer.set_splits(plan.splits)
+            writer.finalize()
+            meta = plan.project_meta
+            if not own:
+                meta = {"kind": "hdf5_import", "source": str(path), "layout": "robomimic",
+                        "env_args": env_args, "feature_sources": plan.sources,
+                        "task": plan.task, "fps": plan.fps}
+                if plan.flattened:
+                    meta["flattened_shapes"] = plan.flattened
+                if plan.skipped:
+                    meta["skipped"] = plan.skipped
+                if masks:
+                    meta["masks"] = masks
+                    if plan.splits is None:
+                        meta["note"] = ("mask/train and mask/valid are not contiguous demo "
+                                        "ranges: info.json keeps the default split; the masks "
+                                        "above list episode indices")
+            if meta is not None:
+                (tmp / PROJECT_META).write_text(json.dumps(meta, indent=2))
+    return out
