@@ -259,8 +259,52 @@ def run_dataset(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def add_collect(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il collect``."""
+    p = subparsers.add_parser("collect", help="collect expert demonstrations into a dataset",
+                              description="Roll out the shipped (or a given) PPO expert of a "
+                                          "task and write a LeRobot v3.0 dataset.")
+    p.add_argument("--task", required=True, help="throw | pick | push | soccer | faucet")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--out", default=None, help="dataset folder (default datasets/TASK)")
+    p.add_argument("--expert", default=None, help="expert folder (default: the shipped one)")
+    p.add_argument("--video", action="store_true", help="add a camera stream")
+    p.add_argument("--camera", default=None, help="camera name for --video")
+    p.add_argument("--only-success", action="store_true", help="keep successful episodes only")
+    p.add_argument("--max-steps", type=int, default=None, help="cap on steps per episode")
+    p.add_argument("--stop-after-success", type=int, default=-1,
+                   help="end an episode N steps after its first success (default: 10 for "
+                        "Meta-World, off for Jaco; -1 = that default)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted collection")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    add_seed(p)
+    return p
+
+
+def run_collect(args: argparse.Namespace) -> int:
+    """Run ``ndp-il collect``."""
+    from ndp_il.collect import collect
+    from ndp_il.envs.registry import task_spec
+    from ndp_il.experts import load_expert
+
+    task_spec(args.task)
+    expert = load_expert(args.expert or args.task)
+    if expert.task != args.task:
+        raise NdpError(f"expert {args.expert} is for task {expert.task!r}, not {args.task!r}")
+    summary = collect(args.task, args.out or f"datasets/{args.task}", args.episodes, expert.act,
+                      seed=args.seed, video=args.video, camera=args.camera,
+                      only_success=args.only_success, max_steps=args.max_steps,
+                      stop_after_success=args.stop_after_success, resume=args.resume,
+                      overwrite=args.overwrite, policy_name=str(args.expert or "shipped"))
+    print(f"{args.task}: {summary['episodes']} episodes ({summary['frames']} frames) from "
+          f"{summary['attempts']} attempts, success rate {summary['success_rate']:.2f}, "
+          f"{summary['steps_per_s']:.0f} steps/s")
+    return 0
+
+
 COMMANDS: dict[str, tuple[Callable, Callable]] = {
     "demo": (add_demo, run_demo),
+    "collect": (add_collect, run_collect),
     "dataset": (add_dataset, run_dataset),
     "synth-digits": (add_synth_digits, run_synth_digits),
     "train": (add_train, run_train),

@@ -1,0 +1,132 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from ndp_il.collect import collect
+from ndp_il.data.backend import video_backend
+from ndp_il.envs.jaco import scripted_pick_action
+from ndp_il.errors import NdpError
+
+
+class ScriptedPick:
+    """A policy that asks the scripted controller (it reads the env it is bound to)."""
+
+    def __init__(self, fail_on_call=None):
+        self.env, self.calls, self.fail_on_call = None, 0, fail_on_call
+
+    def __call__(self, obs):
+        self.calls += 1
+        if self.fail_on_call is not None and self.calls == self.fail_on_call:
+            raise KeyboardInterrupt
+        return scripted_pick_action(self.env)
+
+
+@pytest.fixture
+def bind_env(monkeypatch):
+    """Give ScriptedPick policies access to the env that collect() makes."""
+    import ndp_il.collect as module
+
+    policies = []
+    real_make_env = module.make_env
+
+    def make_env(*args, **kwargs):
+        env = real_make_env(*args, **kwargs)
+        for policy in policies:
+            policy.env = env
+        return env
+
+    monkeypatch.setattr(module, "make_env", make_env)
+    return policies.append
+
+
+def load(root):
+    return LeRobotDataset("local/x", root=root, video_backend=video_backend())
+
+
+def test_collect_writes_a_lerobot_dataset_of_the_rollouts(tmp_path, bind_env):
+    policy = ScriptedPick()
+    bind_env(policy)
+    summary = collect("pick", tmp_path / "pick", 2, policy, seed=7, progress=False)
+    assert summary["episodes"] == 2 and summary["frames"] == 100
+    ds = load(tmp_path / "pick")
+    assert ds.num_episodes == 2 and ds.num_frames == 100
+    item = ds[49]
+    assert item["observation.state"].shape == (31,) and item["action"].shape == (7,)
+    assert bool(item["next.done"]) and not bool(ds[48]["next.done"])
+    assert int(item["episode_seed"]) == 7 and int(ds[50]["episode_seed"]) == 8
+    assert item["task"] == "pick up the cube and hold it up"
+    assert bool(item["next.success"])  # the scripted pick holds the cube at the end
+    meta = json.loads((tmp_path / "pick" / "meta" / "ndp_il.json").read_text())
+    assert meta["episode_seeds"] == [7, 8] and meta["next_attempt"] == 2
+
+
+def test_interrupted_collection_loads_and_resumes_to_the_same_dataset(tmp_path, bind_env):
+    full_policy, broken, again = ScriptedPick(), ScriptedPick(fail_on_call=50 * 2 + 10), \
+        ScriptedPick()
+    for p in (full_policy, broken, again):
+        bind_env(p)
+    collect("pick", tmp_path / "full", 3, full_policy, seed=1, progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        collect("pick", tmp_path / "part", 3, broken, seed=1, progress=False)
+    partial = load(tmp_path / "part")
+    assert partial.num_episodes == 2  # the two completed episodes survived
+    collect("pick", tmp_path / "part", 3, again, seed=1, resume=True, progress=False)
+    a, b = load(tmp_path / "full"), load(tmp_path / "part")
+    assert a.num_frames == b.num_frames == 150
+    for i in (0, 60, 149):
+        assert torch.equal(a[i]["observation.state"], b[i]["observation.state"])
+        assert torch.equal(a[i]["action"], b[i]["action"])
+        assert int(a[i]["index"]) == int(b[i]["index"])
+
+
+class EveryOtherEpisodeFails(ScriptedPick):
+    """Scripted pick in even attempts, do-nothing in odd ones (Jaco episodes are 50 steps)."""
+
+    def __call__(self, obs):
+        self.calls += 1
+        if ((self.calls - 1) // 50) % 2:
+            return np.zeros(7, np.float32)
+        return scripted_pick_action(self.env)
+
+
+def test_only_success_skips_failures(tmp_path, bind_env):
+    policy = EveryOtherEpisodeFails()
+    bind_env(policy)
+    summary = collect("pick", tmp_path / "x", 2, policy, seed=0, only_success=True,
+                      progress=False)
+    assert summary["episodes"] == 2 and summary["attempts"] == 3
+    assert summary["success_rate"] == pytest.approx(2 / 3)
+    meta = json.loads((tmp_path / "x" / "meta" / "ndp_il.json").read_text())
+    assert meta["episode_seeds"] == [0, 2] and meta["next_attempt"] == 3
+    with pytest.raises(NdpError, match="gave up after 3 attempts"):
+        collect("pick", tmp_path / "y", 1, lambda obs: np.zeros(7), seed=0,
+                only_success=True, max_attempts=3, progress=False)
+    assert not (tmp_path / "y").exists()  # nothing collected: no half-made dataset left
+
+
+def test_collect_refuses_bad_requests(tmp_path):
+    with pytest.raises(NdpError, match="unknown task"):
+        collect("juggle", tmp_path / "a", 1, lambda obs: np.zeros(7), progress=False)
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "keep.txt").write_text("x")
+    with pytest.raises(NdpError, match="already exists"):
+        collect("pick", tmp_path / "b", 1, lambda obs: np.zeros(7), progress=False)
+    assert (tmp_path / "b" / "keep.txt").read_text() == "x"
+    with pytest.raises(NdpError, match="non-finite action"):
+        collect("pick", tmp_path / "c", 1, lambda obs: np.full(7, np.nan), progress=False)
+    with pytest.raises(NdpError, match="cannot resume"):
+        collect("pick", tmp_path / "d", 1, lambda obs: np.zeros(7), resume=True, progress=False)
+
+
+def test_collect_with_video_records_camera_frames(tmp_path):
+    summary = collect("pick", tmp_path / "v", 1, lambda obs: np.zeros(7), seed=0, video=True,
+                      max_steps=5, progress=False)
+    assert summary["frames"] == 5
+    ds = load(tmp_path / "v")
+    keys = [k for k in ds.features if k.startswith("observation.images.")]
+    assert len(keys) == 1
+    frame = ds[0][keys[0]]
+    assert frame.shape[0] == 3 and frame.shape[1] > 32 and float(frame.std()) > 0
