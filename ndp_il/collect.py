@@ -10,8 +10,10 @@ Per frame: ``observation.state`` = ``s_t``, ``action`` = ``a_t``, ``next.reward`
 stream, stored as lossless PNG frames). The task string is the task's description.
 
 Interrupt safety: the dataset is flushed (parquet files closed, ``info.json``/``stats.json``
-written) after every ``flush_every`` episodes, so Ctrl-C or a kill between episodes leaves a
-loadable dataset holding every flushed episode; ``resume`` continues to the requested count.
+written) after every ``flush_every`` episodes and whenever the collection stops: Ctrl-C
+(SIGINT) or a kill (SIGTERM, turned into the same clean stop) leaves a loadable dataset holding
+every completed episode; ``resume`` continues to the requested count. Only an uncatchable
+SIGKILL can lose the (at most ``flush_every - 1``) episodes since the last flush.
 ``meta/ndp_il.json`` records the task, seed, the next attempt index and every episode's seed.
 """
 
@@ -19,6 +21,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -139,7 +143,7 @@ def _read_meta(root: Path) -> dict:
 def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = None, *,
             seed: int = 0, video: bool = False, camera: str | None = None,
             only_success: bool = False, max_steps: int | None = None,
-            stop_after_success: int | None = -1, flush_every: int = 1,
+            stop_after_success: int | None = -1, flush_every: int = 10,
             max_attempts: int | None = None, resume: bool = False, overwrite: bool = False,
             progress: bool = True, policy_name: str = "") -> dict:
     """Roll out ``policy`` in ``task`` and write the episodes to a LeRobot dataset at ``out``.
@@ -156,7 +160,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         max_steps: cap on steps per episode (default: the task's length).
         stop_after_success: end an episode this many steps after its first success; ``-1``:
             10 for Meta-World tasks, off for Jaco (whose success is judged at the end).
-        flush_every: episodes between flushes (1 = every completed episode survives a kill).
+        flush_every: episodes between flushes (1 = every episode survives even SIGKILL).
         max_attempts: give up after this many attempts (default ``20 * episodes``).
         resume: continue an existing collection at ``out`` up to ``episodes``.
         overwrite: replace an existing ``out``.
@@ -227,6 +231,13 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         tmp.write_text(json.dumps(meta, indent=2))
         tmp.replace(out / PROJECT_META)
 
+    previous_handler = signal.getsignal(signal.SIGTERM)
+
+    def on_sigterm(signum, frame):  # a kill stops like Ctrl-C: the finally below flushes
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_sigterm)
     try:
         while done < episodes:
             if attempt >= max_attempts:
@@ -252,6 +263,8 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             bar.update(1)
             bar.set_postfix(success=f"{successes / attempts_now:.2f}")
     finally:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, previous_handler)
         bar.close()
         flush()
         env.close()

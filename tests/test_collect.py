@@ -130,3 +130,24 @@ def test_collect_with_video_records_camera_frames(tmp_path):
     assert len(keys) == 1
     frame = ds[0][keys[0]]
     assert frame.shape[0] == 3 and frame.shape[1] > 32 and float(frame.std()) > 0
+
+
+def test_a_sigterm_mid_episode_leaves_every_completed_episode(tmp_path):
+    import subprocess
+    import sys
+
+    script = f"""
+import os, signal, numpy as np
+from ndp_il.collect import collect
+calls = [0]
+def policy(obs):
+    calls[0] += 1
+    if calls[0] == 50 * 3 + 7:  # inside the 4th episode
+        os.kill(os.getpid(), signal.SIGTERM)
+    return np.zeros(7, np.float32)
+collect("pick", r"{tmp_path / 'killed'}", 10, policy, seed=0, progress=False)
+"""
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert result.returncode != 0  # it was interrupted
+    ds = load(tmp_path / "killed")
+    assert ds.num_episodes == 3 and ds.num_frames == 150

@@ -27,6 +27,7 @@ Per frame the data holds the user features plus lerobot's defaults: ``timestamp`
 from __future__ import annotations
 
 import io
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -273,7 +274,10 @@ class LeRobotWriter:
             if key in self.image_keys:
                 episode_stats[key] = image_stats(value)
             else:
-                episode_stats[key] = get_feature_stats(value, axis=0, keepdims=value.ndim == 1)
+                with warnings.catch_warnings():  # lerobot's histogram casts bool, noisily
+                    warnings.filterwarnings("ignore", "Converting input from bool")
+                    episode_stats[key] = get_feature_stats(value, axis=0,
+                                                           keepdims=value.ndim == 1)
 
         arrays = []
         for field in self.schema:

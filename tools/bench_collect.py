@@ -1,0 +1,108 @@
+"""Benchmark demonstration collection against the bare environment step rate.
+
+For a task and policy, measures (medians over ``--repeats``) the steps per second of
+
+- ``bare``: the same episodes (same seeds, same policy) stepped in a plain loop, nothing kept;
+- ``collect``: :func:`ndp_il.collect.collect` writing them to a LeRobot dataset (flushed after
+  every episode, so interrupt-safe);
+
+and prints both rates and the ratio. Target (issue 4): collect >= 80 % of bare, without video.
+
+Usage::
+
+    python tools/bench_collect.py [--task pick] [--episodes 20] [--policy expert|scripted]
+        [--repeats 3] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import ndp_il.collect as collect_module
+from ndp_il.collect import rollout_episode
+from ndp_il.envs.registry import make_env, task_spec
+
+
+def make_policy(kind: str, task: str, env_box: list):
+    if kind == "expert":
+        from ndp_il.experts import load_expert
+
+        return load_expert(task).act
+    if kind == "scripted":
+        from ndp_il.envs import jaco
+
+        script = {"pick": jaco.scripted_pick_action, "throw": jaco.scripted_throw_action}[task]
+        return lambda obs: script(env_box[0])
+    return lambda obs: np.zeros(task_spec(task).act_dim, np.float32)
+
+
+def bare_rate(task: str, policy, episodes: int, seed: int, env_box: list) -> float:
+    env = make_env(task, seed=seed)
+    env_box[0] = env
+    spec = task_spec(task)
+    stop = 10 if spec.family == "metaworld" else None
+    start, steps = time.perf_counter(), 0
+    for i in range(episodes):
+        episode = rollout_episode(env, policy, seed + i, max_steps=spec.max_steps,
+                                  stop_after_success=stop)
+        steps += len(episode.actions)
+    env.close()
+    return steps / (time.perf_counter() - start)
+
+
+def collect_rate(task: str, policy, episodes: int, seed: int, env_box: list) -> float:
+    folder = Path(tempfile.mkdtemp(prefix="bench-collect-"))
+    real_make_env = collect_module.make_env
+
+    def make_and_bind(*args, **kwargs):
+        env_box[0] = real_make_env(*args, **kwargs)
+        return env_box[0]
+
+    collect_module.make_env = make_and_bind
+    try:
+        summary = collect_module.collect(task, folder / "ds", episodes, policy, seed=seed,
+                                         progress=False)
+    finally:
+        collect_module.make_env = real_make_env
+        shutil.rmtree(folder, ignore_errors=True)
+    return summary["steps_per_s"]
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="pick")
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--policy", default="expert", choices=["expert", "scripted", "zero"])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    env_box: list = [None]
+    policy = make_policy(args.policy, args.task, env_box)
+    bare, coll = [], []
+    for _ in range(args.repeats):  # interleaved, so machine noise hits both alike
+        bare.append(bare_rate(args.task, policy, args.episodes, args.seed, env_box))
+        coll.append(collect_rate(args.task, policy, args.episodes, args.seed, env_box))
+    result = {"task": args.task, "policy": args.policy, "episodes": args.episodes,
+              "bare_steps_per_s": statistics.median(bare),
+              "collect_steps_per_s": statistics.median(coll)}
+    result["collect_over_bare"] = result["collect_steps_per_s"] / result["bare_steps_per_s"]
+    result["target_met"] = result["collect_over_bare"] >= 0.8
+    print(f"{args.task} with the {args.policy} policy, {args.episodes} episodes, median of "
+          f"{args.repeats}: bare {result['bare_steps_per_s']:.0f} steps/s, collect "
+          f"{result['collect_steps_per_s']:.0f} steps/s, ratio {result['collect_over_bare']:.2f}"
+          f" (target >= 0.80: {'MET' if result['target_met'] else 'MISSED'})")
+    if args.json:
+        print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
