@@ -297,3 +297,15 @@ def test_existing_outputs_are_refused_and_kept(robot, tmp_path):
     with pytest.raises(NdpError, match="does not exist"):
         export_hdf5(tmp_path / "nothing", tmp_path / "x.hdf5")
     assert not (tmp_path / "x.hdf5").exists()
+
+
+def test_collected_robot_dataset_round_trip_keeps_every_value(tmp_path):
+    from ndp_il.collect import collect
+
+    rng = np.random.default_rng(0)
+    collect("pick", tmp_path / "collected", 2, lambda obs: rng.uniform(-1, 1, 7), seed=3,
+            max_steps=8, progress=False)
+    export_hdf5(tmp_path / "collected", tmp_path / "collected.hdf5")
+    import_hdf5(tmp_path / "collected.hdf5", tmp_path / "back")
+    assert_same_dataset(tmp_path / "collected", tmp_path / "back")
+    assert validate_dataset(tmp_path / "back") == []
