@@ -283,15 +283,20 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
 
 def run_collect(args: argparse.Namespace) -> int:
     """Run ``ndp-il collect``."""
+    from ndp_il.atomic import check_writable
     from ndp_il.collect import collect
     from ndp_il.envs.registry import task_spec
-    from ndp_il.experts import load_expert
 
     task_spec(args.task)
+    out = args.out or f"datasets/{args.task}"
+    if not args.resume:
+        check_writable(out, args.overwrite)
+    from ndp_il.experts import load_expert
+
     expert = load_expert(args.expert or args.task)
     if expert.task != args.task:
         raise NdpError(f"expert {args.expert} is for task {expert.task!r}, not {args.task!r}")
-    summary = collect(args.task, args.out or f"datasets/{args.task}", args.episodes, expert.act,
+    summary = collect(args.task, out, args.episodes, expert.act,
                       seed=args.seed, video=args.video, camera=args.camera,
                       only_success=args.only_success, max_steps=args.max_steps,
                       stop_after_success=args.stop_after_success, resume=args.resume,

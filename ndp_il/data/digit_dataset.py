@@ -152,8 +152,10 @@ def load_digit_dataset(root: str | Path) -> dict[str, DigitArrays]:
     """
     layout = read_layout(root)
     check_features(layout, REQUIRED, "a digit-writing dataset")
-    columns = read_columns(layout, ["observation.state", "label"])
+    columns = read_columns(layout, ["observation.state", "action", "label"])
     states = vector_frames(columns["observation.state"], "float32")
+    if not np.isfinite(vector_frames(columns["action"], "float32")).all():
+        raise NdpError(f"{layout.root}: action contains NaN or inf")
     labels = vector_frames(columns["label"], "int64").reshape(-1)
     bounds = layout.episode_bounds()
     lengths = bounds[:, 1] - bounds[:, 0]
