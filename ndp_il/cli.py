@@ -307,8 +307,23 @@ def run_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_expert(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il expert train|eval``."""
+    from ndp_il.cli_expert import add_expert as add
+
+    return add(subparsers)
+
+
+def run_expert(args: argparse.Namespace) -> int:
+    """Run ``ndp-il expert ...``."""
+    from ndp_il.cli_expert import run_expert as run
+
+    return run(args)
+
+
 COMMANDS: dict[str, tuple[Callable, Callable]] = {
     "demo": (add_demo, run_demo),
+    "expert": (add_expert, run_expert),
     "collect": (add_collect, run_collect),
     "dataset": (add_dataset, run_dataset),
     "synth-digits": (add_synth_digits, run_synth_digits),

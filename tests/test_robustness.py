@@ -134,3 +134,19 @@ def test_existing_outputs_are_refused(capsys, tiny_digits, tiny_checkpoints, tmp
     assert_one_line_error(capsys, "already exists", "collect", "--task", "pick", "--episodes",
                           "1", "--out", str(target), "--expert", str(tmp_path / "no-expert"))
     assert (target / "keep").read_text() == "keep"
+
+
+def test_collect_and_expert_commands(capsys, tmp_path):
+    from ndp_il.experts.ppo import load_expert  # noqa: F401  (the shipped experts exist)
+
+    assert_one_line_error(capsys, "unknown task", "expert", "eval", "--task", "juggle")
+    pick = "ndp_il/experts/shipped/pick"
+    assert_one_line_error(capsys, "pick", "collect", "--task", "throw", "--episodes", "1",
+                          "--out", str(tmp_path / "t"), "--expert", pick)
+    assert not (tmp_path / "t").exists()
+    assert_one_line_error(capsys, "", "collect", "--task", "pick", "--episodes", "1",
+                          "--out", str(tmp_path / "m"), "--expert", str(tmp_path / "none"))
+    code = main(["collect", "--task", "pick", "--episodes", "2", "--out", str(tmp_path / "ok"),
+                 "--seed", "5"])
+    assert code == 0
+    assert "2 episodes (100 frames)" in capsys.readouterr().out

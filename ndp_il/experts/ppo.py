@@ -1,0 +1,514 @@
+"""PPO experts for the five robot tasks: training, checkpoints, loading and evaluation.
+
+Notation (as in the NDP paper): ``s`` observation, ``a`` action, ``r`` reward, ``R`` the
+undiscounted episode return ``sum_t r_t``, success = the task predicate
+``info["is_success"]``. Episode success: Jaco (throw, pick) at the last step of the episode
+(the predicate on the final state); Meta-World (push, soccer, faucet) at any step of the
+episode (``info["success_once"]``, as Meta-World's own evaluation counts it).
+
+Training (:func:`train_expert`): Stable-Baselines3 PPO with the paper's settings
+(:data:`PPO_HYPERPARAMETERS`, from the ikostrikov PPO defaults), observation and return
+normalisation (:class:`~stable_baselines3.common.vec_env.VecNormalize`), ``n_envs`` parallel
+environments (``DummyVecEnv``; ``n_steps = 2048 // n_envs`` so that a rollout is 2048 steps).
+With ``warm_start="scripted"`` the actor is first behaviour-cloned from the task's scripted
+controller (:mod:`ndp_il.experts.warm_start`: DAgger, the observation statistics fitted on
+the demo observations and frozen, then ``log_std`` lowered to -2.5, std 0.08: with -1.5 the
+exploration noise alone made pick fail) and PPO fine-tunes it for ``steps``.
+
+Expert folder: ``model.zip`` (SB3 PPO), ``vecnormalize.pkl`` (the observation/return
+statistics), ``card.json`` (task, command, seed, steps, warm start, wall time, evaluation),
+``metrics.jsonl`` (one line per rollout: timesteps, rolling success rate and return over the
+last 100 training episodes) and ``state.json`` (bookkeeping for ``resume``). Checkpoints are
+written atomically (temporary file, then ``os.replace``) every ``checkpoint_every`` steps and
+at the end; ``resume=True`` continues from the last one (``num_timesteps`` continues) until
+``steps`` fine-tuning steps are done in total.
+
+Loading (:func:`load_expert`) needs no environment: :class:`Expert` holds the policy and the
+observation statistics and normalises ``s`` itself.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import shlex
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from ndp_il.envs.registry import TASKS, make_env, task_spec
+from ndp_il.errors import NdpError
+
+SHIPPED_DIR = Path(__file__).parent / "shipped"
+"""Where the shipped experts live: ``SHIPPED_DIR / <task>``."""
+
+ROLLOUT_STEPS = 2048
+"""Steps per PPO rollout summed over the parallel envs (the paper's batch)."""
+
+PPO_HYPERPARAMETERS: dict[str, Any] = {
+    "learning_rate": 3e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "ent_coef": 0.0,
+    "vf_coef": 0.5,
+    "max_grad_norm": 0.5,
+    "n_minibatches": 32,
+    "n_epochs": 10,
+    "clip_range": 0.1,
+    "batch": ROLLOUT_STEPS,
+    "adam_eps": 1e-5,
+    "hidden": (100, 100),
+    "activation": "tanh",
+    "normalize_obs": True,
+    "normalize_reward": True,
+}
+"""The paper's PPO settings (section A). ``batch`` = ``n_steps * n_envs`` (steps per update),
+split into ``n_minibatches`` minibatches (SB3's ``batch_size`` = 2048 / 32 = 64);
+``hidden``/``activation``: the separate policy and value MLPs."""
+
+CHECKPOINT_FILES = ("model.zip", "vecnormalize.pkl")
+
+
+def ppo_kwargs(n_envs: int = 2, n_steps: int | None = None) -> dict[str, Any]:
+    """Keyword arguments of ``stable_baselines3.PPO`` for :data:`PPO_HYPERPARAMETERS`.
+
+    Args:
+        n_envs: Parallel environments.
+        n_steps: Steps per env per rollout (default ``2048 // n_envs``; smaller for tests).
+
+    Returns:
+        The PPO constructor keywords (no ``policy``/``env``).
+    """
+    hp = PPO_HYPERPARAMETERS
+    if n_steps is None:
+        n_steps = hp["batch"] // n_envs
+    batch = n_steps * n_envs
+    act = {"tanh": nn.Tanh, "relu": nn.ReLU}[hp["activation"]]
+    return {
+        "learning_rate": hp["learning_rate"],
+        "n_steps": n_steps,
+        "batch_size": max(1, batch // hp["n_minibatches"]),
+        "n_epochs": hp["n_epochs"],
+        "gamma": hp["gamma"],
+        "gae_lambda": hp["gae_lambda"],
+        "clip_range": hp["clip_range"],
+        "ent_coef": hp["ent_coef"],
+        "vf_coef": hp["vf_coef"],
+        "max_grad_norm": hp["max_grad_norm"],
+        "policy_kwargs": {
+            "net_arch": {"pi": list(hp["hidden"]), "vf": list(hp["hidden"])},
+            "activation_fn": act,
+            "optimizer_kwargs": {"eps": hp["adam_eps"]},
+        },
+    }
+
+
+def episode_success(task: str, info: dict[str, Any]) -> bool:
+    """Whether an episode that ended with ``info`` succeeded (see the module docstring)."""
+    if task_spec(task).family == "metaworld":
+        return bool(info.get("success_once", info.get("is_success", False)))
+    return bool(info.get("is_success", False))
+
+
+# ------------------------------------------------------------------------------- checkpoints
+def _atomic_write_bytes(path: Path, write: Any) -> None:
+    """Call ``write(tmp_path)``, then move ``tmp_path`` onto ``path``."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{path.suffix}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    _atomic_write_bytes(path, lambda p: p.write_text(json.dumps(data, indent=2) + "\n"))
+
+
+def save_checkpoint(model: Any, vecnorm: Any, out_dir: Path, state: dict[str, Any]) -> None:
+    """Write ``model.zip``, ``vecnormalize.pkl`` and ``state.json`` atomically."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _atomic_write_bytes(out_dir / "model.zip", lambda p: model.save(str(p)))
+    _atomic_write_bytes(out_dir / "vecnormalize.pkl", lambda p: vecnorm.save(str(p)))
+    _write_json(out_dir / "state.json", {**state, "num_timesteps": int(model.num_timesteps)})
+
+
+def _make_callbacks(task: str, out_dir: Path, total: int, start: int, checkpoint_every: int,
+                    progress: bool, state: dict[str, Any], t0: float) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class ExpertCallback(BaseCallback):
+        """Rolling success/return logging, a tqdm progress bar and periodic checkpoints."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.success: deque[float] = deque(maxlen=100)
+            self.returns: deque[float] = deque(maxlen=100)
+            self.episodes = 0
+            self.last_ckpt = start
+            self.bar: Any = None
+
+        def _on_training_start(self) -> None:
+            if progress:
+                from tqdm.auto import tqdm
+
+                self.bar = tqdm(total=total, initial=start, desc=f"ppo {task}", unit="step",
+                                mininterval=5.0)
+
+        def _on_step(self) -> bool:
+            for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
+                if done:
+                    self.episodes += 1
+                    self.success.append(float(episode_success(task, info)))
+                    if "episode" in info:
+                        self.returns.append(float(info["episode"]["r"]))
+            if self.bar is not None:
+                self.bar.update(min(total, self.num_timesteps) - self.bar.n)
+            if self.num_timesteps - self.last_ckpt >= checkpoint_every:
+                self.last_ckpt = self.num_timesteps
+                self._save()
+            return True
+
+        def _save(self) -> None:
+            st = {**state, "wall_time_s": state["wall_time_s"] + time.time() - t0}
+            save_checkpoint(self.model, self.model.get_env(), out_dir, st)
+
+        def _on_rollout_end(self) -> None:
+            row = {"timesteps": int(self.num_timesteps), "episodes": self.episodes,
+                   "success_rate": float(np.mean(self.success)) if self.success else None,
+                   "mean_return": float(np.mean(self.returns)) if self.returns else None,
+                   "time_s": round(state["wall_time_s"] + time.time() - t0, 1)}
+            with open(out_dir / "metrics.jsonl", "a") as f:
+                f.write(json.dumps(row) + "\n")
+            if self.bar is not None and row["success_rate"] is not None:
+                self.bar.set_postfix(success=f"{row['success_rate']:.2f}")
+
+        def _on_training_end(self) -> None:
+            if self.bar is not None:
+                self.bar.close()
+
+    return ExpertCallback()
+
+
+def _make_venv(task: str, n_envs: int, seed: int) -> Any:
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    def factory(rank: int) -> Any:
+        return lambda: Monitor(make_env(task, seed=seed + 7919 * rank),
+                               info_keywords=())
+
+    venv = DummyVecEnv([factory(i) for i in range(n_envs)])
+    venv.seed(seed)
+    return venv
+
+
+def train_expert(
+    task: str,
+    out_dir: str | os.PathLike,
+    *,
+    steps: int,
+    seed: int = 0,
+    n_envs: int = 2,
+    resume: bool = False,
+    warm_start: str = "scripted",
+    progress: bool = True,
+    n_steps: int | None = None,
+    checkpoint_every: int = 20 * ROLLOUT_STEPS,
+    warm_episodes: int | None = None,
+    warm_rounds: int = 4,
+    warm_log_std: float = -2.5,
+    eval_episodes: int = 100,
+    eval_seed: int = 10_000,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Train (or continue training) a PPO expert for ``task`` into ``out_dir``.
+
+    Args:
+        task: One of :data:`ndp_il.envs.registry.TASKS`.
+        out_dir: Expert folder (created; see the module docstring for its files).
+        steps: PPO environment steps in total (after the warm start); a resumed run trains
+            the remaining ``steps - num_timesteps``.
+        seed: Seeds torch/NumPy, the envs and the warm-start demos.
+        n_envs: Parallel environments (``DummyVecEnv``).
+        resume: Continue from the checkpoint in ``out_dir`` (the warm start is not redone).
+        warm_start: ``"scripted"`` (behaviour cloning from the scripted controller first) or
+            ``"none"``.
+        progress: Show a tqdm progress bar.
+        n_steps: Steps per env per rollout (default ``2048 // n_envs``).
+        checkpoint_every: Checkpoint period in environment steps.
+        warm_episodes: Scripted/DAgger episodes per warm-start round (default 40 for Jaco, 20
+            for Meta-World).
+        warm_rounds: Warm-start rounds (see :func:`ndp_il.experts.warm_start.behaviour_clone`).
+        warm_log_std: The actor's ``log_std`` after the warm start.
+        eval_episodes: Seeded evaluation episodes at the end (0: skip); written to the card.
+        eval_seed: Evaluation episode ``i`` uses seed ``eval_seed + i``.
+        command: The command line recorded in the card (default: the equivalent CLI call).
+
+    Returns:
+        The card (also written to ``out_dir/card.json``).
+
+    Raises:
+        NdpError: Unknown task, bad arguments, or ``resume`` without a checkpoint / of another
+            task.
+    """
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    spec = task_spec(task)
+    if warm_start not in ("scripted", "none"):
+        raise NdpError(f"warm_start must be 'scripted' or 'none', got {warm_start!r}")
+    if steps < 0 or n_envs < 1:
+        raise NdpError(f"need steps >= 0 and n_envs >= 1, got {steps} and {n_envs}")
+    out = Path(out_dir)
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    command = command or (f"ndp-il expert train --task {task} --steps {steps} --seed {seed} "
+                          f"--n-envs {n_envs} --warm-start {warm_start} "
+                          f"--out {shlex.quote(str(out))}")
+    venv = _make_venv(task, n_envs, seed)
+    t0 = time.time()
+    if resume:
+        if not all((out / f).is_file() for f in CHECKPOINT_FILES):
+            raise NdpError(f"cannot resume: no checkpoint (model.zip, vecnormalize.pkl) in {out}")
+        state = json.loads((out / "state.json").read_text()) if (out / "state.json").is_file() \
+            else {}
+        if state.get("task", task) != task:
+            raise NdpError(f"cannot resume: {out} holds a {state['task']!r} expert, not {task!r}")
+        try:
+            vecnorm = VecNormalize.load(str(out / "vecnormalize.pkl"), venv)
+            model = PPO.load(str(out / "model.zip"), env=vecnorm, device="cpu")
+        except Exception as exc:  # noqa: BLE001
+            raise NdpError(f"cannot resume from {out}: {exc}") from None
+        vecnorm.training = True
+        state.setdefault("wall_time_s", 0.0)
+        state.setdefault("warm_start", {"kind": warm_start})
+        state["seed"] = state.get("seed", seed)
+        state["commands"] = [*state.get("commands", []), command]
+    else:
+        vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=True,
+                               gamma=PPO_HYPERPARAMETERS["gamma"])
+        model = PPO("MlpPolicy", vecnorm, seed=seed, device="cpu", verbose=0,
+                    **ppo_kwargs(n_envs, n_steps))
+        state = {"task": task, "seed": seed, "n_envs": n_envs, "wall_time_s": 0.0,
+                 "warm_start": {"kind": warm_start}, "commands": [command]}
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.jsonl").write_text("")
+        if warm_start == "scripted":
+            from ndp_il.experts.warm_start import behaviour_clone
+
+            log = print if progress else None
+            if warm_episodes is None:
+                warm_episodes = 40 if spec.family == "jaco" else 20
+            summary = behaviour_clone(model, vecnorm, task, episodes=warm_episodes,
+                                      rounds=warm_rounds, seed=seed + 100_000,
+                                      log_std=warm_log_std, log=log)
+            summary["time_s"] = round(time.time() - t0, 1)
+            state["warm_start"] = {"kind": "scripted", **summary}
+        save_checkpoint(model, vecnorm, out,
+                        {**state, "wall_time_s": state["wall_time_s"] + time.time() - t0})
+    state["steps"] = int(steps)
+    remaining = max(0, int(steps) - int(model.num_timesteps))
+    if remaining > 0:
+        callback = _make_callbacks(task, out, steps, int(model.num_timesteps), checkpoint_every,
+                                   progress, state, t0)
+        model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
+    state["wall_time_s"] = round(state["wall_time_s"] + time.time() - t0, 1)
+    save_checkpoint(model, vecnorm, out, state)
+    venv.close()
+    card = {
+        "task": task,
+        "env_id": spec.env_id,
+        "algorithm": "PPO (stable-baselines3)",
+        "command": state["commands"][-1],
+        "commands": state["commands"],
+        "seed": state["seed"],
+        "steps": int(model.num_timesteps),
+        "n_envs": state.get("n_envs", n_envs),
+        "warm_start": state["warm_start"],
+        "hyperparameters": {k: (list(v) if isinstance(v, tuple) else v)
+                            for k, v in PPO_HYPERPARAMETERS.items()},
+        "wall_time_s": state["wall_time_s"],
+        "success_definition": ("is_success at any step (success_once)"
+                               if spec.family == "metaworld" else "is_success at the last step"),
+    }
+    _write_json(out / "card.json", card)
+    if eval_episodes > 0:
+        result = evaluate_expert(load_expert(out, task=task), task, episodes=eval_episodes,
+                                 seed=eval_seed, progress=progress)
+        card["evaluation"] = {**result, "seed": eval_seed,
+                              "seeds": f"{eval_seed} + i, i < {eval_episodes}"}
+        _write_json(out / "card.json", card)
+    return card
+
+
+# ------------------------------------------------------------------------------- inference
+@dataclass
+class Expert:
+    """A loaded PPO expert: deterministic ``a = pi(normalise(s))``.
+
+    Attributes:
+        task: The task it was trained on.
+        card: Its ``card.json``.
+        policy: The SB3 ``ActorCriticPolicy`` (CPU, eval mode).
+        obs_mean: Observation mean of the VecNormalize statistics.
+        obs_var: Observation variance.
+        clip_obs: Normalised observations are clipped to ``[-clip_obs, clip_obs]``.
+        epsilon: Variance floor of the normalisation.
+        path: The folder it came from.
+    """
+
+    task: str
+    card: dict[str, Any]
+    policy: Any
+    obs_mean: np.ndarray
+    obs_var: np.ndarray
+    clip_obs: float = 10.0
+    epsilon: float = 1e-8
+    path: Path = field(default_factory=Path)
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of ``s``."""
+        return int(self.obs_mean.shape[0])
+
+    def normalise(self, obs: np.ndarray) -> np.ndarray:
+        """VecNormalize's ``clip((s - mean) / sqrt(var + eps), -clip, clip)``."""
+        z = (np.asarray(obs, np.float64) - self.obs_mean) / np.sqrt(self.obs_var + self.epsilon)
+        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic action(s) for ``obs`` of shape ``(obs_dim,)`` or ``(n, obs_dim)``.
+
+        Returns:
+            float32 ``(act_dim,)`` or ``(n, act_dim)``, clipped to ``[-1, 1]``.
+
+        Raises:
+            NdpError: For an observation of the wrong length.
+        """
+        obs = np.asarray(obs)
+        if obs.ndim not in (1, 2) or obs.shape[-1] != self.obs_dim:
+            raise NdpError(f"expert {self.task!r} expects observations (n, {self.obs_dim}) or "
+                           f"({self.obs_dim},), got {obs.shape}")
+        single = obs.ndim == 1
+        x = torch.as_tensor(self.normalise(obs.reshape(-1, self.obs_dim)))
+        with torch.no_grad():
+            actions = self.policy._predict(x, deterministic=True).cpu().numpy()
+        actions = np.clip(actions, -1.0, 1.0).astype(np.float32)
+        return actions[0] if single else actions
+
+
+def resolve_expert_dir(task_or_dir: str | os.PathLike) -> Path:
+    """A task name -> its shipped folder; anything else is taken as a folder path."""
+    if isinstance(task_or_dir, str) and task_or_dir in TASKS and not Path(task_or_dir).is_dir():
+        return SHIPPED_DIR / task_or_dir
+    return Path(task_or_dir)
+
+
+def load_expert(task_or_dir: str | os.PathLike, task: str | None = None) -> Expert:
+    """Load an expert folder (or the shipped expert of a task name).
+
+    Args:
+        task_or_dir: A task name (loads ``ndp_il/experts/shipped/<task>``) or a folder.
+        task: The task the caller needs (default: the name given, or the card's task).
+
+    Returns:
+        The :class:`Expert`.
+
+    Raises:
+        NdpError: Missing or corrupt folder, or an expert of another task.
+    """
+    from stable_baselines3 import PPO
+
+    path = resolve_expert_dir(task_or_dir)
+    if task is None and isinstance(task_or_dir, str) and task_or_dir in TASKS:
+        task = task_or_dir
+    if task is not None:
+        task_spec(task)
+    if not path.is_dir():
+        raise NdpError(f"no expert folder {path}" + (
+            f" (no shipped expert for {task!r})" if path.parent == SHIPPED_DIR else ""))
+    missing = [f for f in (*CHECKPOINT_FILES, "card.json") if not (path / f).is_file()]
+    if missing:
+        raise NdpError(f"{path} is not an expert folder: missing {', '.join(missing)}")
+    try:
+        card = json.loads((path / "card.json").read_text())
+        card_task = card["task"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise NdpError(f"corrupt expert card {path / 'card.json'}: {exc}") from None
+    if task is not None and card_task != task:
+        raise NdpError(f"expert {path} is for task {card_task!r}, but {task!r} was requested")
+    try:
+        with open(path / "vecnormalize.pkl", "rb") as f:
+            vecnorm = pickle.load(f)
+        model = PPO.load(str(path / "model.zip"), device="cpu")
+    except Exception as exc:  # noqa: BLE001
+        raise NdpError(f"corrupt expert in {path}: {type(exc).__name__}: {exc}") from None
+    policy = model.policy
+    policy.set_training_mode(False)
+    spec = task_spec(card_task)
+    mean = np.asarray(vecnorm.obs_rms.mean, np.float64)
+    if mean.shape != (spec.obs_dim,):
+        raise NdpError(f"expert {path} has observation size {mean.shape}, task {card_task!r} "
+                       f"needs {spec.obs_dim}")
+    return Expert(task=card_task, card=card, policy=policy, obs_mean=mean,
+                  obs_var=np.asarray(vecnorm.obs_rms.var, np.float64),
+                  clip_obs=float(vecnorm.clip_obs), epsilon=float(vecnorm.epsilon), path=path)
+
+
+def evaluate_expert(
+    expert: Expert, task: str, episodes: int = 100, seed: int = 0, progress: bool = False
+) -> dict[str, Any]:
+    """Success rate and mean return of ``expert`` over seeded episodes.
+
+    Episode ``i`` starts with ``reset(seed=seed + i)``; success as in the module docstring
+    (Jaco: ``is_success`` at the end; Meta-World: ``success_once``).
+
+    Args:
+        expert: From :func:`load_expert`.
+        task: The task to run (must be the expert's).
+        episodes: Number of episodes.
+        seed: Seed of episode 0.
+        progress: Show a tqdm bar.
+
+    Returns:
+        ``{"success_rate", "mean_return", "episodes"}``.
+
+    Raises:
+        NdpError: If ``task`` is not the expert's task, or ``episodes < 1``.
+    """
+    task_spec(task)
+    if expert.task != task:
+        raise NdpError(f"expert is for task {expert.task!r}, not {task!r}")
+    if episodes < 1:
+        raise NdpError(f"episodes must be >= 1, got {episodes}")
+    env = make_env(task, seed=seed)
+    successes, returns = [], []
+    it: Any = range(episodes)
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(it, desc=f"eval {task}", unit="ep")
+    try:
+        for i in it:
+            obs, info = env.reset(seed=seed + i)
+            total, done = 0.0, False
+            while not done:
+                obs, reward, term, trunc, info = env.step(expert.act(obs))
+                total += float(reward)
+                done = term or trunc
+            successes.append(episode_success(task, info))
+            returns.append(total)
+    finally:
+        env.close()
+    return {"success_rate": float(np.mean(successes)), "mean_return": float(np.mean(returns)),
+            "episodes": episodes}

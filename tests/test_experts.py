@@ -1,0 +1,157 @@
+"""PPO experts: the paper's settings, train/checkpoint/resume, loading, evaluation, the CLI.
+
+Notation: ``s`` observation, ``a`` action, success = ``is_success`` (Jaco: at the end).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from ndp_il.cli_expert import add_expert, run_expert
+from ndp_il.envs.registry import TASK_SPECS, TASKS
+from ndp_il.errors import NdpError
+from ndp_il.experts import (
+    PPO_HYPERPARAMETERS,
+    SHIPPED_DIR,
+    evaluate_expert,
+    load_expert,
+    ppo_kwargs,
+    train_expert,
+)
+
+SHIPPED = [t for t in TASKS if (SHIPPED_DIR / t / "card.json").is_file()]
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers(dest="command")
+    add_expert(sub).set_defaults(run=run_expert)
+    return p
+
+
+def test_hyperparameters_match_the_paper() -> None:
+    hp = PPO_HYPERPARAMETERS
+    assert hp["learning_rate"] == 3e-4 and hp["gamma"] == 0.99 and hp["gae_lambda"] == 0.95
+    assert hp["ent_coef"] == 0.0 and hp["vf_coef"] == 0.5 and hp["max_grad_norm"] == 0.5
+    assert hp["n_minibatches"] == 32 and hp["n_epochs"] == 10 and hp["clip_range"] == 0.1
+    assert hp["batch"] == 2048 and hp["adam_eps"] == 1e-5
+    assert tuple(hp["hidden"]) == (100, 100) and hp["activation"] == "tanh"
+    kw = ppo_kwargs(n_envs=2)
+    assert kw["n_steps"] * 2 == 2048 and kw["batch_size"] == 64
+    assert kw["policy_kwargs"]["net_arch"] == {"pi": [100, 100], "vf": [100, 100]}
+    assert kw["policy_kwargs"]["optimizer_kwargs"] == {"eps": 1e-5}
+
+
+@pytest.fixture(scope="module")
+def tiny_expert(tmp_path_factory) -> object:
+    """A 256-step PPO run on pick (one env, 128-step rollouts), with a tiny warm start."""
+    out = tmp_path_factory.mktemp("experts") / "pick"
+    card = train_expert("pick", out, steps=256, seed=1, n_envs=1, n_steps=128,
+                        warm_start="scripted", warm_episodes=1, warm_rounds=1,
+                        progress=False, eval_episodes=0, checkpoint_every=128)
+    return out, card
+
+
+def test_train_writes_checkpoint_and_resume_continues(tiny_expert) -> None:
+    out, card = tiny_expert
+    for name in ("model.zip", "vecnormalize.pkl", "card.json", "metrics.jsonl", "state.json"):
+        assert (out / name).is_file(), name
+    assert card["steps"] == 256 and card["warm_start"]["kind"] == "scripted"
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["timesteps"] for r in rows] == [128, 256]
+    copy = out.parent / "resumed"
+    shutil.copytree(out, copy)
+    card2 = train_expert("pick", copy, steps=512, seed=1, n_envs=1, n_steps=128, resume=True,
+                         progress=False, eval_episodes=0)
+    assert card2["steps"] == 512
+    rows = [json.loads(line) for line in (copy / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["timesteps"] == 512 and len(rows) == 4
+    assert len(card2["commands"]) == 2
+    with pytest.raises(NdpError, match="holds a 'pick' expert"):
+        train_expert("throw", copy, steps=1024, resume=True, progress=False, eval_episodes=0)
+
+
+def test_load_act_shapes_and_evaluate(tiny_expert) -> None:
+    out, _ = tiny_expert
+    expert = load_expert(out)
+    assert expert.task == "pick" and expert.card["task"] == "pick"
+    obs = np.zeros(TASK_SPECS["pick"].obs_dim, np.float32)
+    a = expert.act(obs)
+    assert a.shape == (7,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1)
+    batch = expert.act(np.stack([obs, obs + 0.1, obs - 0.1]))
+    assert batch.shape == (3, 7)
+    np.testing.assert_allclose(batch[0], a, atol=1e-6)
+    with pytest.raises(NdpError, match="expects observations"):
+        expert.act(np.zeros(5))
+    result = evaluate_expert(expert, "pick", episodes=2, seed=0)
+    assert 0.0 <= result["success_rate"] <= 1.0 and result["episodes"] == 2
+    assert np.isfinite(result["mean_return"])
+
+
+def test_errors(tiny_expert, tmp_path) -> None:
+    out, _ = tiny_expert
+    with pytest.raises(NdpError, match="unknown task"):
+        load_expert(out, task="juggle")
+    with pytest.raises(NdpError, match="no expert folder"):
+        load_expert(tmp_path / "nowhere")
+    with pytest.raises(NdpError, match="'pick', but 'throw' was requested"):
+        load_expert(out, task="throw")
+    with pytest.raises(NdpError, match="not 'throw'"):
+        evaluate_expert(load_expert(out), "throw", episodes=1)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(NdpError, match="missing model.zip"):
+        load_expert(tmp_path / "empty")
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    (bad / "model.zip").write_bytes(b"not a zip")
+    with pytest.raises(NdpError, match="corrupt expert"):
+        load_expert(bad)
+    with pytest.raises(NdpError, match="cannot resume"):
+        train_expert("pick", tmp_path / "none", steps=10, resume=True, progress=False)
+    with pytest.raises(NdpError, match="unknown task"):
+        train_expert("juggle", tmp_path / "x", steps=10, progress=False)
+
+
+def test_cli(tiny_expert, capsys) -> None:
+    out, _ = tiny_expert
+    p = _parser()
+    args = p.parse_args(["expert", "eval", "--task", "pick", "--expert", str(out),
+                         "--episodes", "1", "--seed", "3"])
+    assert args.run(args) == 0
+    assert "success rate" in capsys.readouterr().out
+    args = p.parse_args(["expert", "eval", "--task", "juggle"])
+    with pytest.raises(NdpError, match="unknown task"):
+        args.run(args)
+    args = p.parse_args(["expert", "train", "--task", "pick", "--out", str(out)])
+    with pytest.raises(NdpError, match="already exists"):
+        args.run(args)
+
+
+@pytest.mark.parametrize("task", SHIPPED)
+def test_shipped_expert_loads_with_card(task: str) -> None:
+    expert = load_expert(task)
+    card = expert.card
+    assert card["task"] == task and expert.task == task
+    for key in ("command", "seed", "steps", "warm_start", "wall_time_s", "evaluation"):
+        assert key in card, key
+    ev = card["evaluation"]
+    assert ev["episodes"] == 100 and ev["seed"] == 10_000
+    assert 0.0 <= ev["success_rate"] <= 1.0 and np.isfinite(ev["mean_return"])
+    assert round(ev["success_rate"] * 100) == pytest.approx(ev["success_rate"] * 100)
+    for name in ("model.zip", "vecnormalize.pkl", "card.json"):
+        assert (SHIPPED_DIR / task / name).stat().st_size < 1_000_000
+    a = expert.act(np.zeros(TASK_SPECS[task].obs_dim, np.float32))
+    assert a.shape == (TASK_SPECS[task].act_dim,)
+
+
+@pytest.mark.skipif("pick" not in SHIPPED, reason="no shipped pick expert")
+def test_shipped_pick_expert_succeeds() -> None:
+    expert = load_expert("pick")
+    result = evaluate_expert(expert, "pick", episodes=3, seed=10_000)
+    if expert.card["evaluation"]["success_rate"] >= 0.9:
+        assert result["success_rate"] >= 2 / 3
