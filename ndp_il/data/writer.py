@@ -10,7 +10,9 @@ pieces:
   ``create``, task table, buffered episode-metadata parquet writer and ``info`` layout;
 - the feature schema (``get_hf_features_from_features``) for the data parquet files;
 - the statistics (``get_feature_stats``, ``sample_indices``, ``aggregate_stats``), applied to the
-  same arrays, in the same dtypes and the same episode order as the stock path.
+  same arrays, in the same dtypes and the same episode order as the stock path; vector
+  features go through :func:`ndp_il.data.fast_stats.vector_stats`, a bit-identical, vectorised
+  form of lerobot's ``get_feature_stats`` (tested against it).
 
 Images are PNG-encoded in memory once per distinct frame (a static image repeated over an
 episode is encoded once and stored once per row group thanks to parquet's dictionary encoding).
@@ -27,7 +29,6 @@ Per frame the data holds the user features plus lerobot's defaults: ``timestamp`
 from __future__ import annotations
 
 import io
-import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -55,6 +56,7 @@ from lerobot.datasets.utils import (
 )
 from PIL import Image
 
+from ndp_il.data.fast_stats import vector_stats
 from ndp_il.errors import NdpError
 
 DEFAULT_REPO_ID = "local/ndp-il"
@@ -274,10 +276,7 @@ class LeRobotWriter:
             if key in self.image_keys:
                 episode_stats[key] = image_stats(value)
             else:
-                with warnings.catch_warnings():  # lerobot's histogram casts bool, noisily
-                    warnings.filterwarnings("ignore", "Converting input from bool")
-                    episode_stats[key] = get_feature_stats(value, axis=0,
-                                                           keepdims=value.ndim == 1)
+                episode_stats[key] = vector_stats(value)
 
         arrays = []
         for field in self.schema:
