@@ -35,7 +35,6 @@ def test_evaluate_reports_overall_per_class_and_mujoco_tracing(tiny_checkpoints,
     assert mujoco["traced"] == 4 and 0 < mujoco["lag_ms"] < 100
     assert mujoco["traced_vs_demo_px2"] > 0
     # the tracer follows the prediction closely, so traced error ~ prediction error
-    model, normalizer, _ = load_model(tiny_checkpoints["ndp"])
     assert mujoco["traced_vs_prediction_px2"] < 0.5 * report["test"]["px2"] + 1.0
 
 
