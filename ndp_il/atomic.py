@@ -31,6 +31,29 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
+def replace_file(path: str | os.PathLike, write) -> Path:
+    """Call ``write(tmp)`` on a temporary sibling of ``path``, then rename it onto ``path``.
+
+    For files rewritten in place (checkpoints every epoch, collection metadata): readers see the
+    old or the new file, never half of one. The temporary name keeps ``path``'s suffix, since
+    some writers (Stable-Baselines3's ``save``) append one otherwise.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def replace_text(path: str | os.PathLike, text: str) -> Path:
+    """:func:`replace_file` for a text file."""
+    return replace_file(path, lambda tmp: tmp.write_text(text))
+
+
 @contextlib.contextmanager
 def atomic_output(path: str | os.PathLike, *, overwrite: bool = False) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; move it to ``path`` when the block succeeds.

@@ -190,7 +190,6 @@ def run_compare(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from ndp_il.evaluate import (
-        check_reports,
         comparison_table,
         evaluate_checkpoint,
         figure_traced_digits,
@@ -203,7 +202,6 @@ def run_compare(args: argparse.Namespace) -> int:
         raise NdpError(f"output {out} already exists (pass --overwrite to replace it)")
     reports = [evaluate_checkpoint(c, args.dataset, trace_limit=args.trace_limit or None)
                for c in args.checkpoints]
-    check_reports(reports)
     out.mkdir(parents=True, exist_ok=True)
     table = comparison_table(reports) + "\n\nPer-class test px^2:\n\n" + per_class_table(reports)
     write_json(out / "reports.json", {"reports": reports})

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import check_writable
+from ndp_il.atomic import check_writable, replace_text
 from ndp_il.data.writer import LeRobotWriter
 from ndp_il.envs.registry import make_env, task_spec
 from ndp_il.errors import NdpError
@@ -227,9 +227,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
     def flush() -> None:
         writer.flush()
         meta["next_attempt"] = attempt
-        tmp = out / (PROJECT_META + ".tmp")
-        tmp.write_text(json.dumps(meta, indent=2))
-        tmp.replace(out / PROJECT_META)
+        replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
 
     previous_handler = signal.getsignal(signal.SIGTERM)
 

@@ -21,7 +21,6 @@ from ndp_il.atomic import atomic_output
 from ndp_il.data.digit_dataset import DigitArrays, load_digit_dataset
 from ndp_il.digit_data import to_tensors
 from ndp_il.envs.tracer import PenTracer, traced_error_px2
-from ndp_il.errors import NdpError
 from ndp_il.train import load_model, per_sample_px2, predict_px
 
 MODEL_ORDER = ("ndp", "cnn", "cnn-dmp")
@@ -206,9 +205,3 @@ def figure_traced_digits(checkpoints: dict[str, str | Path], dataset: str | Path
     with atomic_output(out, overwrite=overwrite) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
     return Path(out)
-
-
-def check_reports(reports: list[dict]) -> None:
-    """Refuse a comparison without any report."""
-    if not reports:
-        raise NdpError("no checkpoints to compare")

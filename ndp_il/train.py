@@ -21,7 +21,6 @@ continues exactly as an uninterrupted one.
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
+from ndp_il.atomic import replace_file, replace_text
 from ndp_il.data.digit_dataset import load_digit_dataset
 from ndp_il.digit_data import DigitTensors, PositionNormalizer, to_tensors
 from ndp_il.errors import NdpError
@@ -65,17 +65,6 @@ def resolve_device(name: str) -> torch.device:
     if not (name == "cpu" or name.startswith("cuda")):
         raise NdpError(f"unknown device {name!r}; use cpu or cuda")
     return torch.device(name)
-
-
-def atomic_write_bytes(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` then rename ``tmp_path`` onto ``path``."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
-def atomic_write_text(path: Path, text: str) -> None:  # noqa: D103
-    atomic_write_bytes(path, lambda tmp: tmp.write_text(text))
 
 
 @torch.no_grad()
@@ -126,7 +115,7 @@ def plot_curves(metrics: list[dict], path: Path, title: str) -> None:
     if ax_err.lines:
         ax_err.legend()
     fig.tight_layout()
-    atomic_write_bytes(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    replace_file(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
 
 
 def _write_config(out: Path, model_name: str, model, config: TrainConfig, dataset: Path,
@@ -134,17 +123,17 @@ def _write_config(out: Path, model_name: str, model, config: TrainConfig, datase
     payload = {"model": model_name, "model_config": model.config.to_dict(),
                "train_config": config.to_dict(), "dataset": str(dataset), "epoch": epoch,
                "kind": "digits"}
-    atomic_write_text(out / CONFIG_FILE, json.dumps(payload, indent=2))
+    replace_text(out / CONFIG_FILE, json.dumps(payload, indent=2))
 
 
 def save_checkpoint(out: Path, model_name: str, model, optimizer, config: TrainConfig,
                     dataset: Path, epoch: int, metrics: list[dict]) -> None:
     """Write every checkpoint file atomically (weights first, config last)."""
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    atomic_write_bytes(out / WEIGHTS_FILE, lambda tmp: save_file(state, str(tmp)))
-    atomic_write_bytes(out / STATE_FILE, lambda tmp: torch.save(
+    replace_file(out / WEIGHTS_FILE, lambda tmp: save_file(state, str(tmp)))
+    replace_file(out / STATE_FILE, lambda tmp: torch.save(
         {"optimizer": optimizer.state_dict(), "epoch": epoch}, tmp))
-    atomic_write_text(out / METRICS_FILE, "".join(json.dumps(m) + "\n" for m in metrics))
+    replace_text(out / METRICS_FILE, "".join(json.dumps(m) + "\n" for m in metrics))
     _write_config(out, model_name, model, config, dataset, epoch)
     plot_curves(metrics, out / CURVE_FILE, f"{model_name}, seed {config.seed}")
 

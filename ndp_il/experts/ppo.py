@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ndp_il.atomic import replace_file
 from ndp_il.envs.registry import TASKS, make_env, task_spec
 from ndp_il.errors import NdpError
 
@@ -118,26 +119,15 @@ def episode_success(task: str, info: dict[str, Any]) -> bool:
 
 
 # ------------------------------------------------------------------------------- checkpoints
-def _atomic_write_bytes(path: Path, write: Any) -> None:
-    """Call ``write(tmp_path)``, then move ``tmp_path`` onto ``path``."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{path.suffix}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    _atomic_write_bytes(path, lambda p: p.write_text(json.dumps(data, indent=2) + "\n"))
+    replace_file(path, lambda p: p.write_text(json.dumps(data, indent=2) + "\n"))
 
 
 def save_checkpoint(model: Any, vecnorm: Any, out_dir: Path, state: dict[str, Any]) -> None:
     """Write ``model.zip``, ``vecnormalize.pkl`` and ``state.json`` atomically."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    _atomic_write_bytes(out_dir / "model.zip", lambda p: model.save(str(p)))
-    _atomic_write_bytes(out_dir / "vecnormalize.pkl", lambda p: vecnorm.save(str(p)))
+    replace_file(out_dir / "model.zip", lambda p: model.save(str(p)))
+    replace_file(out_dir / "vecnormalize.pkl", lambda p: vecnorm.save(str(p)))
     _write_json(out_dir / "state.json", {**state, "num_timesteps": int(model.num_timesteps)})
 
 
