@@ -40,6 +40,28 @@ def add_expert(subparsers) -> argparse.ArgumentParser:
     t.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     t.add_argument("--warm-start", default="scripted", choices=("scripted", "none"))
     t.add_argument("--n-envs", type=int, default=2, help="parallel environments")
+    t.add_argument("--warm-episodes", type=int, default=None,
+                   help="scripted/DAgger episodes per warm-start round (default 40 Jaco, 20 "
+                        "Meta-World)")
+    t.add_argument("--warm-rounds", type=int, default=4, help="warm-start (DAgger) rounds")
+    t.add_argument("--warm-noise", type=float, default=0.1,
+                   help="action noise std of the scripted demos of round 0 (DART)")
+    t.add_argument("--warm-epochs", type=int, default=30, help="BC epochs per round")
+    t.add_argument("--warm-log-std", type=float, default=-2.5,
+                   help="the actor's log std after the warm start (PPO's exploration noise)")
+    t.add_argument("--critic-warmup", type=int, default=None,
+                   help="first PPO steps that train the critic only (default 20480 after a "
+                        "scripted warm start)")
+    t.add_argument("--learning-rate", type=float, default=None,
+                   help="PPO Adam step size (default: the paper's 3e-4)")
+    t.add_argument("--target-kl", type=float, default=None,
+                   help="stop an update's epochs once the KL from the rollout policy exceeds "
+                        "1.5x this (default: off, as the paper)")
+    t.add_argument("--select-every", type=int, default=0,
+                   help="validate the deterministic policy every N rollouts and keep the best "
+                        "in OUT/best (default 0: off, the expert is the last policy)")
+    t.add_argument("--select-episodes", type=int, default=50,
+                   help="validation episodes per selection (seeds 50000 + i)")
     t.add_argument("--eval-episodes", type=int, default=100,
                    help="seeded evaluation episodes written to the card (0: skip)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -84,12 +106,33 @@ def run_expert(args: argparse.Namespace) -> int:
             import shutil
 
             shutil.rmtree(out)
+        if (args.warm_episodes is not None and args.warm_episodes < 1) or args.warm_rounds < 1 \
+                or args.warm_epochs < 1 or not args.warm_noise >= 0 \
+                or (args.critic_warmup is not None and args.critic_warmup < 0):
+            raise NdpError("need --warm-episodes, --warm-rounds, --warm-epochs >= 1, "
+                           "--warm-noise >= 0 and --critic-warmup >= 0")
+        warm = "" if args.warm_start == "none" or args.resume else (
+            (f" --warm-episodes {args.warm_episodes}" if args.warm_episodes else "")
+            + f" --warm-rounds {args.warm_rounds} --warm-noise {args.warm_noise}"
+            f" --warm-epochs {args.warm_epochs} --warm-log-std {args.warm_log_std}")
         command = (f"ndp-il expert train --task {args.task} --steps {args.steps} "
-                   f"--seed {args.seed} --n-envs {args.n_envs} --warm-start {args.warm_start} "
-                   f"--out {shlex.quote(str(out))}" + (" --resume" if args.resume else ""))
+                   f"--seed {args.seed} --n-envs {args.n_envs} --warm-start {args.warm_start}"
+                   f"{warm}" + (f" --critic-warmup {args.critic_warmup}"
+                                if args.critic_warmup is not None else "")
+                   + (f" --learning-rate {args.learning_rate}" if args.learning_rate else "")
+                   + (f" --target-kl {args.target_kl}" if args.target_kl else "")
+                   + (f" --select-every {args.select_every} --select-episodes "
+                      f"{args.select_episodes}" if args.select_every else "")
+                   + f" --out {shlex.quote(str(out))}" + (" --resume" if args.resume else ""))
         card = train_expert(args.task, out, steps=args.steps, seed=args.seed,
                             n_envs=args.n_envs, resume=args.resume,
                             warm_start=args.warm_start, progress=not args.no_progress,
+                            warm_episodes=args.warm_episodes, warm_rounds=args.warm_rounds,
+                            warm_noise=args.warm_noise, warm_epochs=args.warm_epochs,
+                            warm_log_std=args.warm_log_std, critic_warmup=args.critic_warmup,
+                            learning_rate=args.learning_rate, target_kl=args.target_kl,
+                            select_every=args.select_every,
+                            select_episodes=args.select_episodes,
                             eval_episodes=args.eval_episodes, command=command)
         ev = card.get("evaluation")
         tail = (f": success {ev['success_rate']:.3f}, mean return {ev['mean_return']:.2f} over "

@@ -12,8 +12,14 @@ stream, stored as lossless PNG frames). The task string is the task's descriptio
 Interrupt safety: the dataset is flushed (parquet files closed, ``info.json``/``stats.json``
 written) after every ``flush_every`` episodes and whenever the collection stops: Ctrl-C
 (SIGINT) or a kill (SIGTERM, turned into the same clean stop) leaves a loadable dataset holding
-every completed episode; ``resume`` continues to the requested count. Only an uncatchable
-SIGKILL can lose the (at most ``flush_every - 1``) episodes since the last flush.
+every completed episode; ``resume`` continues to the requested count. With the background
+writer (the default where the platform can fork, :mod:`ndp_il.data.writer_process`) the
+periodic flushes are queued, not waited for (the worker performs them in order), and even a
+SIGKILL of the collecting process loses no completed episode: the worker flushes what it was
+sent when its pipe closes. ``resume`` reconciles ``meta/ndp_il.json`` with the data (the
+seeds of episodes written after its last update are read back from the data files). In
+process (``background_writer=False``), a SIGKILL can lose the (at most ``flush_every - 1``)
+episodes since the last flush.
 ``meta/ndp_il.json`` records the task, seed, the next attempt index and every episode's seed.
 """
 
@@ -33,6 +39,7 @@ from tqdm.auto import tqdm
 
 from ndp_il.atomic import check_writable, replace_text
 from ndp_il.data.writer import LeRobotWriter
+from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import make_env, task_spec
 from ndp_il.errors import NdpError
 
@@ -133,6 +140,41 @@ def rollout_episode(env, policy: Policy, seed: int, *, max_steps: int,
     return episode
 
 
+def _episode_seeds_on_disk(root: Path) -> list[int]:
+    """The ``episode_seed`` of every episode in the dataset's data files, by episode index."""
+    import pyarrow.parquet as pq
+
+    seeds: dict[int, int] = {}
+    for path in sorted((root / "data").glob("*/*.parquet")):
+        table = pq.read_table(path, columns=["episode_index", "episode_seed"])
+        for index, seed in zip(table["episode_index"].to_pylist(),
+                               table["episode_seed"].to_pylist(), strict=True):
+            seeds[int(index)] = int(seed[0] if isinstance(seed, list) else seed)
+    return [seeds[i] for i in sorted(seeds)]
+
+
+def _reconcile_meta(root: Path, meta: dict, total_episodes: int) -> None:
+    """Bring ``meta/ndp_il.json``'s bookkeeping up to the episodes actually on disk.
+
+    The background writer flushes every episode it received even when the collecting process
+    is SIGKILLed, after the last ``meta/ndp_il.json`` update; the seeds of those episodes are
+    read back from the data so that a resume continues after them.
+    """
+    recorded = len(meta["episode_seeds"])
+    if recorded == total_episodes:
+        return
+    seeds = _episode_seeds_on_disk(root)
+    if len(seeds) != total_episodes:
+        raise NdpError(f"{root}: {len(seeds)} episodes in the data files but {total_episodes} "
+                       f"in the metadata")
+    meta["episode_seeds"] = seeds
+    after_last = seeds[-1] - int(meta["seed"]) + 1 if seeds else 0
+    # more on disk than recorded: continue after them; fewer (the record ran ahead of a
+    # flush that never finished): redo the attempts after the last episode on disk
+    meta["next_attempt"] = (max(int(meta["next_attempt"]), after_last)
+                            if total_episodes > recorded else after_last)
+
+
 def _read_meta(root: Path) -> dict:
     path = root / PROJECT_META
     if not path.is_file():
@@ -145,7 +187,8 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             only_success: bool = False, max_steps: int | None = None,
             stop_after_success: int | None = -1, flush_every: int = 10,
             max_attempts: int | None = None, resume: bool = False, overwrite: bool = False,
-            progress: bool = True, policy_name: str = "") -> dict:
+            progress: bool = True, policy_name: str = "",
+            background_writer: bool = True) -> dict:
     """Roll out ``policy`` in ``task`` and write the episodes to a LeRobot dataset at ``out``.
 
     Args:
@@ -166,6 +209,9 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         overwrite: replace an existing ``out``.
         progress: show a progress bar with the success rate.
         policy_name: recorded in ``meta/ndp_il.json``.
+        background_writer: write in a worker process
+            (:class:`~ndp_il.data.writer_process.BackgroundWriter`), overlapping writing
+            with simulation, where the platform can fork; the files are the same.
 
     Returns:
         A summary: episodes written, attempts, success rate, frames, seconds, steps per second.
@@ -196,6 +242,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         if bool(camera_key) != video:
             raise NdpError(f"{out} was collected {'with' if camera_key else 'without'} video")
         camera = camera_key.removeprefix("observation.images.") if camera_key else None
+        _reconcile_meta(out, meta, writer.meta.total_episodes)
     else:
         check_writable(out, overwrite)
         if out.exists():
@@ -217,6 +264,9 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         (out / PROJECT_META).write_text(json.dumps(meta, indent=2))
 
     done = writer.meta.total_episodes
+    sink: LeRobotWriter | BackgroundWriter = writer
+    if background_writer and fork_available():
+        sink = BackgroundWriter(writer)
     attempt = int(meta["next_attempt"])
     max_attempts = max_attempts or 20 * episodes
     began, frames, successes, attempts_now = time.perf_counter(), 0, 0, 0
@@ -224,8 +274,11 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
                disable=not progress)
     pending = 0
 
-    def flush() -> None:
-        writer.flush()
+    def flush(wait: bool = True) -> None:
+        if isinstance(sink, BackgroundWriter):
+            sink.flush(wait=wait)  # the worker flushes in order; errors surface later
+        else:
+            sink.flush()
         meta["next_attempt"] = attempt
         replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
 
@@ -250,13 +303,13 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             meta["attempts_succeeded"] = int(meta.get("attempts_succeeded", 0)) + episode.success
             if only_success and not episode.success:
                 continue
-            writer.add_episode(episode.frames(camera), spec.description)
+            sink.add_episode(episode.frames(camera), spec.description)
             meta["episode_seeds"].append(episode.seed)
             frames += len(episode.actions)
             done += 1
             pending += 1
             if pending >= flush_every:
-                flush()
+                flush(wait=False)
                 pending = 0
             bar.update(1)
             bar.set_postfix(success=f"{successes / attempts_now:.2f}")
@@ -264,8 +317,12 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, previous_handler)
         bar.close()
-        flush()
-        env.close()
+        try:
+            flush()
+        finally:
+            if isinstance(sink, BackgroundWriter):
+                sink.close()
+            env.close()
         if done == 0 and not resume:  # nothing collected: leave no empty dataset behind
             shutil.rmtree(out, ignore_errors=True)
     seconds = time.perf_counter() - began

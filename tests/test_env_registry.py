@@ -62,7 +62,7 @@ def test_gym_make_with_registered_ids():
     register_envs()
     env = gym.make("ndp_il/Throw-v0", seed=1)
     obs, _ = env.reset()
-    assert obs.shape == (34,)
+    assert obs.shape == (35,)
     direct, _ = make_env("throw", seed=1).reset()
     np.testing.assert_array_equal(obs, direct)
     env = gym.make("ndp_il/Push-v0", max_steps=3)

@@ -11,6 +11,7 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
 
 from ndp_il.cli_expert import add_expert, run_expert
 from ndp_il.envs.registry import TASK_SPECS, TASKS
@@ -45,6 +46,63 @@ def test_hyperparameters_match_the_paper() -> None:
     assert kw["n_steps"] * 2 == 2048 and kw["batch_size"] == 64
     assert kw["policy_kwargs"]["net_arch"] == {"pi": [100, 100], "vf": [100, 100]}
     assert kw["policy_kwargs"]["optimizer_kwargs"] == {"eps": 1e-5}
+
+
+def test_ppo_overrides_are_applied_and_checked() -> None:
+    kw = ppo_kwargs(n_envs=2, overrides={"learning_rate": 1e-5, "target_kl": 0.02})
+    assert kw["learning_rate"] == 1e-5 and kw["target_kl"] == 0.02
+    assert ppo_kwargs(n_envs=2)["target_kl"] is None
+    with pytest.raises(NdpError, match="unknown PPO hyper-parameters"):
+        ppo_kwargs(overrides={"lr": 1e-5})
+
+
+def _actor_and_critic(out) -> tuple[dict, dict]:
+    policy = load_expert(out).policy
+    state = {k: v.clone() for k, v in policy.state_dict().items()}
+    actor = {k: v for k, v in state.items()
+             if k.startswith(("mlp_extractor.policy_net", "action_net", "log_std"))}
+    critic = {k: v for k, v in state.items() if k.startswith(("mlp_extractor.value_net",
+                                                               "value_net"))}
+    return actor, critic
+
+
+def test_critic_warmup_trains_the_critic_only(tmp_path) -> None:
+    common = {"seed": 3, "n_envs": 1, "n_steps": 128, "warm_start": "none", "progress": False,
+              "eval_episodes": 0}
+    train_expert("pick", tmp_path / "start", steps=0, **common)
+    card = train_expert("pick", tmp_path / "critic", steps=256, critic_warmup=256,
+                        learning_rate=1e-3, target_kl=0.05, **common)
+    train_expert("pick", tmp_path / "both", steps=256, critic_warmup=0, **common)
+    assert card["critic_warmup_steps"] == 256 and card["steps"] == 256
+    assert card["hyperparameters"]["learning_rate"] == 1e-3
+    assert card["hyperparameters"]["target_kl"] == 0.05
+    actor0, critic0 = _actor_and_critic(tmp_path / "start")
+    actor1, critic1 = _actor_and_critic(tmp_path / "critic")
+    actor2, _ = _actor_and_critic(tmp_path / "both")
+    assert all(torch.equal(actor0[k], actor1[k]) for k in actor0)  # frozen
+    assert not all(torch.equal(critic0[k], critic1[k]) for k in critic0)  # trained
+    assert not all(torch.equal(actor0[k], actor2[k]) for k in actor0)  # without warm-up
+    with pytest.raises(NdpError, match="learning_rate"):
+        train_expert("pick", tmp_path / "bad", steps=0, learning_rate=-1.0, **common)
+
+
+def test_selection_keeps_the_best_validated_policy_and_load_uses_it(tmp_path) -> None:
+    out = tmp_path / "sel"
+    card = train_expert("pick", out, steps=256, seed=2, n_envs=1, n_steps=128,
+                        warm_start="none", critic_warmup=0, select_every=1, select_episodes=2,
+                        progress=False, eval_episodes=1)
+    sel = card["selection"]
+    assert [t for t, _ in sel["history"]] == [0, 128, 256]
+    best = max(reversed(sel["history"]), key=lambda row: row[1])  # the latest of the highest
+    assert sel["best"] == {"timesteps": best[0], "success_rate": best[1]}
+    assert (out / "best" / "model.zip").is_file() and (out / "best" / "vecnormalize.pkl").is_file()
+    from stable_baselines3 import PPO
+
+    kept = PPO.load(str(out / "best" / "model.zip"), device="cpu").policy.state_dict()
+    loaded = load_expert(out).policy.state_dict()
+    assert all(torch.equal(kept[k], loaded[k]) for k in kept)
+    with pytest.raises(NdpError, match="select_every"):
+        train_expert("pick", tmp_path / "bad", steps=0, select_every=-1, progress=False)
 
 
 @pytest.fixture(scope="module")

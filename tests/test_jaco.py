@@ -70,7 +70,7 @@ def test_spaces_and_observation_layout(cls):
     obs, info = env.reset(seed=1)
     assert env.action_space.shape == (7,) and env.action_space.dtype == np.float32
     assert np.all(env.action_space.low == -1) and np.all(env.action_space.high == 1)
-    dim = 34 if cls is JacoThrowEnv else 31
+    dim = 35 if cls is JacoThrowEnv else 32
     assert obs.shape == (dim,) and obs.dtype == np.float32
     assert env.observation_space.contains(obs)
     assert info["is_success"] is False
@@ -79,6 +79,7 @@ def test_spaces_and_observation_layout(cls):
     np.testing.assert_allclose(obs[OBS_LAYOUT["arm_target"]], env.arm_target, atol=1e-5)
     np.testing.assert_allclose(obs[OBS_LAYOUT["finger_com"]], env.finger_com, atol=1e-5)
     np.testing.assert_allclose(obs[OBS_LAYOUT["cube_pos"]], env.cube_pos, atol=1e-5)
+    assert obs[OBS_LAYOUT["time"]] == pytest.approx([1 / env.max_steps])
     if cls is JacoThrowEnv:
         np.testing.assert_allclose(
             obs[OBS_LAYOUT["cube_to_bin"]], env.bin_target - env.cube_pos, atol=1e-5

@@ -4,6 +4,7 @@ import pytest
 
 from ndp_il.envs.metaworld_tasks import (
     METAWORLD_TASKS,
+    SoccerDribblePolicy,
     make_metaworld_env,
     scripted_policy,
 )
@@ -70,7 +71,7 @@ def test_max_steps_truncates():
     assert env.step(np.zeros(4, dtype=np.float32))[3] is False
 
 
-@pytest.mark.parametrize("task", ["push", "faucet"])
+@pytest.mark.parametrize("task", ["push", "soccer", "faucet"])
 def test_scripted_policy_succeeds(task):
     env = make_metaworld_env(task, seed=0)
     policy = scripted_policy(task)
@@ -102,6 +103,22 @@ def test_terminate_on_success():
         if terminated or truncated:
             break
     assert terminated and info["is_success"]
+
+
+def test_soccer_dribble_policy_rejects_unknown_parameters():
+    with pytest.raises(ValueError, match="speed"):
+        SoccerDribblePolicy(speed=1.0)
+
+
+def test_soccer_dribble_misses_when_pushing_away_from_the_goal():
+    env = make_metaworld_env("soccer", seed=0)
+    policy = SoccerDribblePolicy()
+    obs, _ = env.reset(seed=3)
+    for _ in range(150):  # the same controller, told the goal is behind the ball
+        wrong = obs.copy()
+        wrong[36:38] = 2 * obs[4:6] - obs[36:38]
+        obs, *_, info = env.step(policy.get_action(wrong))
+    assert info["success_once"] is False
 
 
 def test_unknown_task():

@@ -3,10 +3,15 @@
 For a task and policy, measures (medians over ``--repeats``) the steps per second of
 
 - ``bare``: the same episodes (same seeds, same policy) stepped in a plain loop, nothing kept;
-- ``collect``: :func:`ndp_il.collect.collect` writing them to a LeRobot dataset (flushed after
-  every episode, so interrupt-safe);
+- ``collect``: :func:`ndp_il.collect.collect` writing them to a LeRobot dataset with its
+  defaults (the writer in a worker process, :mod:`ndp_il.data.writer_process`, flushed every
+  10 episodes), so interrupt-safe;
+- ``collect_inline``: the same with the writer in the collecting process
+  (``background_writer=False``), for comparison;
 
-and prints both rates and the ratio. Target (issue 4): collect >= 80 % of bare, without video.
+and prints the rates and the ratios to bare. Target (issue 4): collect >= 80 % of bare,
+without video. The collect rates count the loop from the first episode to the final flush
+(dataset creation, a one-off ~50 ms, excluded).
 
 Usage::
 
@@ -58,7 +63,8 @@ def bare_rate(task: str, policy, episodes: int, seed: int, env_box: list) -> flo
     return steps / (time.perf_counter() - start)
 
 
-def collect_rate(task: str, policy, episodes: int, seed: int, env_box: list) -> float:
+def collect_rate(task: str, policy, episodes: int, seed: int, env_box: list,
+                 background: bool = True) -> float:
     folder = Path(tempfile.mkdtemp(prefix="bench-collect-"))
     real_make_env = collect_module.make_env
 
@@ -69,7 +75,7 @@ def collect_rate(task: str, policy, episodes: int, seed: int, env_box: list) -> 
     collect_module.make_env = make_and_bind
     try:
         summary = collect_module.collect(task, folder / "ds", episodes, policy, seed=seed,
-                                         progress=False)
+                                         progress=False, background_writer=background)
     finally:
         collect_module.make_env = real_make_env
         shutil.rmtree(folder, ignore_errors=True)
@@ -87,19 +93,29 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     env_box: list = [None]
     policy = make_policy(args.policy, args.task, env_box)
-    bare, coll = [], []
-    for _ in range(args.repeats):  # interleaved, so machine noise hits both alike
+    bare, coll, inline = [], [], []
+    for _ in range(args.repeats):  # interleaved, so machine noise hits all alike
         bare.append(bare_rate(args.task, policy, args.episodes, args.seed, env_box))
         coll.append(collect_rate(args.task, policy, args.episodes, args.seed, env_box))
+        inline.append(collect_rate(args.task, policy, args.episodes, args.seed, env_box,
+                                   background=False))
     result = {"task": args.task, "policy": args.policy, "episodes": args.episodes,
               "bare_steps_per_s": statistics.median(bare),
-              "collect_steps_per_s": statistics.median(coll)}
+              "collect_steps_per_s": statistics.median(coll),
+              "collect_inline_steps_per_s": statistics.median(inline)}
     result["collect_over_bare"] = result["collect_steps_per_s"] / result["bare_steps_per_s"]
+    result["collect_inline_over_bare"] = (result["collect_inline_steps_per_s"]
+                                          / result["bare_steps_per_s"])
+    result["median_paired_ratio"] = statistics.median(c / b for c, b in zip(coll, bare,
+                                                                           strict=True))
     result["target_met"] = result["collect_over_bare"] >= 0.8
     print(f"{args.task} with the {args.policy} policy, {args.episodes} episodes, median of "
           f"{args.repeats}: bare {result['bare_steps_per_s']:.0f} steps/s, collect "
           f"{result['collect_steps_per_s']:.0f} steps/s, ratio {result['collect_over_bare']:.2f}"
-          f" (target >= 0.80: {'MET' if result['target_met'] else 'MISSED'})")
+          f" (target >= 0.80: {'MET' if result['target_met'] else 'MISSED'}; median of the "
+          f"paired ratios {result['median_paired_ratio']:.2f}); in-process "
+          f"writer {result['collect_inline_steps_per_s']:.0f} steps/s, ratio "
+          f"{result['collect_inline_over_bare']:.2f}")
     if args.json:
         print(json.dumps(result))
 

@@ -174,7 +174,8 @@ class LeRobotWriter:
         return writer
 
     # ------------------------------------------------------------------------------ writing
-    def _check_episode(self, frames: Mapping[str, np.ndarray]) -> int:
+    def check_episode(self, frames: Mapping[str, np.ndarray]) -> int:
+        """Validate one episode against the features; return its length (NdpError if bad)."""
         missing = set(self.user_keys) - set(frames)
         extra = set(frames) - set(self.user_keys)
         if missing or extra:
@@ -249,7 +250,7 @@ class LeRobotWriter:
         Returns:
             The new episode's ``episode_index``.
         """
-        length = self._check_episode(frames)
+        length = self.check_episode(frames)
         tasks = [task] * length if isinstance(task, str) else list(task)
         if len(tasks) != length:
             raise NdpError(f"got {len(tasks)} task strings for {length} frames")

@@ -43,8 +43,13 @@ slice       size   content
 24          1      finger command in [-1, 1] (last ``a[6]``)
 25:28       3      finger centre of mass (mass-weighted, the 3 proximal + 3 distal links), m
 28:31       3      cube centre position, m
-31:34       3      Throw only: vector from the cube centre to the bin target point, m
+31          1      episode time ``t / max_steps`` in [0, 1] (``t`` = steps taken so far)
+32:35       3      Throw only: vector from the cube centre to the bin target point, m
 ==========  =====  ======================================================================
+
+The time entry makes the tasks Markov under their fixed horizon (the scripted throw is timed
+by the step count, and a policy must know when the episode ends; without it the behaviour-
+cloned throw expert reached 0.10 success).
 
 Scene. A floor plane, two lights, an 8 cm, 0.2 kg cube on a free joint, the robot base at the
 world origin. The start pose :data:`HOME_Q` (keyframe ``home``) puts the pinch site at about
@@ -169,7 +174,8 @@ OBS_LAYOUT: dict[str, slice] = {
     "finger_command": slice(24, 25),
     "finger_com": slice(25, 28),
     "cube_pos": slice(28, 31),
-    "cube_to_bin": slice(31, 34),
+    "time": slice(31, 32),
+    "cube_to_bin": slice(32, 35),
 }
 """Named slices of the observation (``cube_to_bin`` exists for Throw only)."""
 
@@ -392,7 +398,7 @@ class JacoEnv(gym.Env):
                 self.target_low[i], self.target_high[i] = _ARM_JOINT_LIMITS[joint]
 
         self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), dtype=np.float32)
-        obs_dim = 34 if self.with_bin else 31
+        obs_dim = 35 if self.with_bin else 32
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), dtype=np.float32)
         self.arm_target = home.copy()
         self.finger_command = -1.0
@@ -511,7 +517,7 @@ class JacoEnv(gym.Env):
             d.qpos[self._arm_qadr], d.qpos[self._finger_qadr],
             d.qvel[self._arm_vadr], d.qvel[self._finger_vadr],
             self.arm_target, [self.finger_command], self.finger_com, self.cube_pos,
-            *self._extra_obs(),
+            [self.step_count / self.max_steps], *self._extra_obs(),
         ]
         return np.concatenate(parts).astype(np.float32)
 
@@ -586,7 +592,7 @@ class JacoEnv(gym.Env):
 
 
 class JacoPickEnv(JacoEnv):
-    """Jaco Pick: lift the cube off the floor and hold it (31-D observation, 7-D action).
+    """Jaco Pick: lift the cube off the floor and hold it (32-D observation, 7-D action).
 
     Reward = cube height while near the fingers; success = held above 0.08 m at the end
     (see the module docstring). Constructor arguments as :class:`JacoEnv`.
@@ -603,7 +609,7 @@ class JacoPickEnv(JacoEnv):
 
 
 class JacoThrowEnv(JacoEnv):
-    """Jaco Throw: throw the cube into the open bin 1.5 m away (34-D observation, 7-D action).
+    """Jaco Throw: throw the cube into the open bin 1.5 m away (35-D observation, 7-D action).
 
     Reward ``40 * (1 - min(1, d / d0))`` (40 in the bin); success = at rest in the bin (see
     the module docstring).

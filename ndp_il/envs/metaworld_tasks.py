@@ -44,9 +44,10 @@ reads); ``info["success_once"]`` is whether it has held at any step of the episo
 (Meta-World's own evaluation counts that, stopping an episode at its first success, which
 ``terminate_on_success=True`` does).
 
-Scripted policies. :func:`scripted_policy` returns metaworld's own hand-written policy for a
-task (``SawyerPushV3Policy`` etc.): ``policy.get_action(s)`` gives an action; a cross-check
-that success is reachable and a possible warm start.
+Scripted policies. :func:`scripted_policy` returns a hand-written policy for a task:
+metaworld's own ``SawyerPushV3Policy`` and ``SawyerFaucetOpenV3Policy``, and our
+:class:`SoccerDribblePolicy` for Soccer; ``policy.get_action(s)`` gives an action; a
+cross-check that success is reachable and the experts' warm start.
 
 Rendering. ``render_mode="rgb_array"`` with ``camera_name`` (default ``"corner"``) makes
 ``render()`` return ``(height, width, 3)`` uint8 frames. Meta-World mounts its ``corner``
@@ -237,22 +238,86 @@ def make_metaworld_env(
     return MetaWorldTask(env, max_steps=max_steps, upright=upright)
 
 
+SOCCER_SCRIPT: dict[str, float] = {"back": 0.05, "tol": 0.01, "enter": 0.03, "through": 0.06,
+                                   "z": 0.03, "z_travel": 0.1, "v_push": 0.3, "lead": 1.0,
+                                   "gain": 25.0}
+"""Parameters of :class:`SoccerDribblePolicy` (m, m per step, steps; ``gain`` in action units
+per m)."""
+
+
+class SoccerDribblePolicy:
+    """A closed-loop Soccer controller that dribbles the ball along the ball-to-goal line.
+
+    Meta-World's ``SawyerSoccerV3Policy`` pushes along the table axes and, as the ball rolls
+    almost without friction, knocks it to and fro across its 5 cm alignment band: it scored
+    in 85 of 100 of our seeded episodes (seeds 10000-10099). This one works on the line from
+    the ball to the goal instead. With ``b`` the ball position ``lead`` steps ahead (from
+    the ball's velocity ``v``, the difference of the two stacked frames) and ``d`` the unit
+    vector from ``b`` to the goal (all in the table plane):
+
+    * when the hand is ``enter`` behind ``b`` along ``d`` and within ``tol`` of the line, it
+      pushes through the ball (towards ``b + through d``) at table height, at most ``v_push``
+      (0.3 cm per step, so that the ball rolls slowly and stays steerable);
+    * otherwise it moves to the approach point ``b - back d``, travelling at ``z_travel``
+      (above the ball) and lowering only over that point;
+    * its commanded motion is ``gain (target - hand)`` scaled as one vector (no per-axis
+      clipping, which would bend the push direction) plus ``v`` fed forward, so that it keeps
+      up with a rolling ball; the gripper stays closed.
+
+    Measured (100 seeded episodes each, success at any step within 500 steps): 0.98 on seeds
+    10000-10099 and 0.97 on seeds 2000-2099.
+    """
+
+    def __init__(self, **params: float) -> None:
+        unknown = set(params) - set(SOCCER_SCRIPT)
+        if unknown:
+            raise ValueError(f"unknown SoccerDribblePolicy parameters {sorted(unknown)}")
+        self.params = {**SOCCER_SCRIPT, **params}
+
+    def get_action(self, obs: np.ndarray) -> np.ndarray:
+        """The action ``(4,)`` float32 for a Soccer observation ``(39,)``."""
+        p = self.params
+        obs = np.asarray(obs, dtype=np.float64)
+        hand, ball, goal = obs[0:3], obs[4:7], obs[36:39]
+        vel = ball[:2] - obs[22:24]
+        ahead = ball[:2] + p["lead"] * vel
+        to_goal = goal[:2] - ahead
+        d = to_goal / (np.linalg.norm(to_goal) + 1e-9)
+        rel = hand[:2] - ahead
+        along = float(rel @ d)
+        off_line = float(np.linalg.norm(rel - along * d))
+        approach = ahead - p["back"] * d
+        v_max = 1.0
+        if along < -p["enter"] and off_line < p["tol"] and hand[2] < p["z"] + 0.02:
+            target = np.r_[ahead + p["through"] * d, p["z"]]
+            v_max = p["v_push"]
+        else:
+            above = np.linalg.norm(hand[:2] - approach) <= p["tol"]
+            target = np.r_[approach, p["z"] if above else p["z_travel"]]
+        move = p["gain"] * (target - hand)
+        move[:2] += vel * 100.0  # the ball's motion in action units (1 cm per unit)
+        largest = float(np.abs(move).max())
+        if largest > v_max:
+            move *= v_max / largest
+        return np.r_[move, 1.0].astype(np.float32)
+
+
 def scripted_policy(task: str) -> Any:
-    """Meta-World's hand-written policy for ``task`` (``get_action(s) -> a``).
+    """A hand-written policy for ``task`` (``get_action(s) -> a``).
+
+    Push and Faucet: Meta-World's own (``SawyerPushV3Policy``, ``SawyerFaucetOpenV3Policy``).
+    Soccer: :class:`SoccerDribblePolicy` (Meta-World's ``SawyerSoccerV3Policy`` succeeds too
+    rarely to clone a 0.9 expert from).
 
     Args:
         task: ``push``, ``soccer`` or ``faucet``.
 
     Returns:
-        A ``metaworld.policies.policy.Policy``.
+        An object with ``get_action(s)``.
     """
-    from metaworld.policies import (
-        SawyerFaucetOpenV3Policy,
-        SawyerPushV3Policy,
-        SawyerSoccerV3Policy,
-    )
+    from metaworld.policies import SawyerFaucetOpenV3Policy, SawyerPushV3Policy
 
-    policies = {"push": SawyerPushV3Policy, "soccer": SawyerSoccerV3Policy,
+    policies = {"push": SawyerPushV3Policy, "soccer": SoccerDribblePolicy,
                 "faucet": SawyerFaucetOpenV3Policy}
     if task not in policies:
         raise ValueError(f"unknown Meta-World task {task!r}; choose from {sorted(policies)}")

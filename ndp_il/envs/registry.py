@@ -6,8 +6,8 @@ acts on (Jaco: the joint targets ``q*``; Meta-World: the hand position).
 =======  ====================  =====  =====  =====  ======  ===============================
 name     gymnasium id          obs    act    steps  Hz      module
 =======  ====================  =====  =====  =====  ======  ===============================
-throw    ``ndp_il/Throw-v0``   34     7      50     20      :mod:`ndp_il.envs.jaco`
-pick     ``ndp_il/Pick-v0``    31     7      50     20      :mod:`ndp_il.envs.jaco`
+throw    ``ndp_il/Throw-v0``   35     7      50     20      :mod:`ndp_il.envs.jaco`
+pick     ``ndp_il/Pick-v0``    32     7      50     20      :mod:`ndp_il.envs.jaco`
 push     ``ndp_il/Push-v0``    39     4      500    80      :mod:`ndp_il.envs.metaworld_tasks`
 soccer   ``ndp_il/Soccer-v0``  39     4      500    80      :mod:`ndp_il.envs.metaworld_tasks`
 faucet   ``ndp_il/Faucet-v0``  39     4      500    80      :mod:`ndp_il.envs.metaworld_tasks`
@@ -68,9 +68,9 @@ class TaskSpec:
 
 TASK_SPECS: dict[str, TaskSpec] = {
     "throw": TaskSpec("throw", "ndp_il/Throw-v0", "jaco", 50, 20.0,
-                      "throw the cube into the bin", 34, 7),
+                      "throw the cube into the bin", 35, 7),
     "pick": TaskSpec("pick", "ndp_il/Pick-v0", "jaco", 50, 20.0,
-                     "pick up the cube and hold it up", 31, 7),
+                     "pick up the cube and hold it up", 32, 7),
     "push": TaskSpec("push", "ndp_il/Push-v0", "metaworld", 500, 80.0,
                      "push the puck to the goal", 39, 4),
     "soccer": TaskSpec("soccer", "ndp_il/Soccer-v0", "metaworld", 500, 80.0,

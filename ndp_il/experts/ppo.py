@@ -13,15 +13,28 @@ environments (``DummyVecEnv``; ``n_steps = 2048 // n_envs`` so that a rollout is
 With ``warm_start="scripted"`` the actor is first behaviour-cloned from the task's scripted
 controller (:mod:`ndp_il.experts.warm_start`: DAgger, the observation statistics fitted on
 the demo observations and frozen, then ``log_std`` lowered to -2.5, std 0.08: with -1.5 the
-exploration noise alone made pick fail) and PPO fine-tunes it for ``steps``.
+exploration noise alone made pick fail) and PPO fine-tunes it for ``steps``. The first
+``critic_warmup`` PPO steps (default 10 rollouts after a warm start) train the critic alone,
+the actor frozen (:func:`set_actor_trainable`): with a random critic the first advantage
+estimates are noise, and the first actor updates wrecked the cloned throw and soccer
+policies.
+
+Checkpoint selection (``select_every > 0``): PPO optimises the return of the noisy policy, and
+fine-tuning can erode the precision of the deterministic one the expert runs (the cloned
+throw: 0.99 -> 0.88 success in 40k steps even at a tenth of the paper's step size), so
+the deterministic policy is validated every ``select_every`` rollouts on 50 seeded
+episodes (seeds 50000 + i, disjoint from the test seeds) and the best is kept in ``best/``
+(SB3's ``EvalCallback`` idea); :func:`load_expert` loads it, and the card records the
+history and the choice.
 
 Expert folder: ``model.zip`` (SB3 PPO), ``vecnormalize.pkl`` (the observation/return
-statistics), ``card.json`` (task, command, seed, steps, warm start, wall time, evaluation),
-``metrics.jsonl`` (one line per rollout: timesteps, rolling success rate and return over the
-last 100 training episodes) and ``state.json`` (bookkeeping for ``resume``). Checkpoints are
-written atomically (temporary file, then ``os.replace``) every ``checkpoint_every`` steps and
-at the end; ``resume=True`` continues from the last one (``num_timesteps`` continues) until
-``steps`` fine-tuning steps are done in total.
+statistics), ``best/`` (the selected policy, with selection on), ``card.json`` (task,
+command, seed, steps, warm start, wall time, evaluation), ``metrics.jsonl`` (one line per
+rollout: timesteps, rolling success rate and return over the last 100 training episodes)
+and ``state.json`` (bookkeeping for ``resume``). Checkpoints are written atomically
+(temporary file, then ``os.replace``) every ``checkpoint_every`` steps and at the end;
+``resume=True`` continues from the last one (``num_timesteps`` continues) until ``steps``
+fine-tuning steps are done in total.
 
 Loading (:func:`load_expert`) needs no environment: :class:`Expert` holds the policy and the
 observation statistics and normalises ``s`` itself.
@@ -77,17 +90,26 @@ split into ``n_minibatches`` minibatches (SB3's ``batch_size`` = 2048 / 32 = 64)
 CHECKPOINT_FILES = ("model.zip", "vecnormalize.pkl")
 
 
-def ppo_kwargs(n_envs: int = 2, n_steps: int | None = None) -> dict[str, Any]:
+def ppo_kwargs(n_envs: int = 2, n_steps: int | None = None,
+               overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Keyword arguments of ``stable_baselines3.PPO`` for :data:`PPO_HYPERPARAMETERS`.
 
     Args:
         n_envs: Parallel environments.
         n_steps: Steps per env per rollout (default ``2048 // n_envs``; smaller for tests).
+        overrides: Replacements of :data:`PPO_HYPERPARAMETERS` entries, plus ``target_kl``
+            (SB3's early stop of an update's epochs once the approximate KL divergence from
+            the rollout policy exceeds 1.5 ``target_kl``; None, the paper's setting, is off).
 
     Returns:
         The PPO constructor keywords (no ``policy``/``env``).
     """
-    hp = PPO_HYPERPARAMETERS
+    overrides = dict(overrides or {})
+    target_kl = overrides.pop("target_kl", None)
+    unknown = set(overrides) - set(PPO_HYPERPARAMETERS)
+    if unknown:
+        raise NdpError(f"unknown PPO hyper-parameters {sorted(unknown)}")
+    hp = {**PPO_HYPERPARAMETERS, **overrides}
     if n_steps is None:
         n_steps = hp["batch"] // n_envs
     batch = n_steps * n_envs
@@ -103,6 +125,7 @@ def ppo_kwargs(n_envs: int = 2, n_steps: int | None = None) -> dict[str, Any]:
         "ent_coef": hp["ent_coef"],
         "vf_coef": hp["vf_coef"],
         "max_grad_norm": hp["max_grad_norm"],
+        "target_kl": target_kl,
         "policy_kwargs": {
             "net_arch": {"pi": list(hp["hidden"]), "vf": list(hp["hidden"])},
             "activation_fn": act,
@@ -131,6 +154,43 @@ def save_checkpoint(model: Any, vecnorm: Any, out_dir: Path, state: dict[str, An
     _write_json(out_dir / "state.json", {**state, "num_timesteps": int(model.num_timesteps)})
 
 
+def select_policy(model: Any, vecnorm: Any, task: str, out_dir: Path, state: dict[str, Any],
+                  timesteps: int) -> float:
+    """Validate the current policy; keep it in ``out_dir / "best"`` if it is the best so far.
+
+    The policy is run deterministically on ``state["selection"]["episodes"]`` validation
+    episodes (seeds ``selection["seed"] + i``, disjoint from the card's test seeds); the policy
+    with the highest success rate is kept (``best/model.zip``, ``best/vecnormalize.pkl``), the
+    latest of equals (the one PPO trained longest).
+
+    Args:
+        model: The PPO model.
+        vecnorm: Its VecNormalize (observation statistics).
+        task: Task name.
+        out_dir: Expert folder.
+        state: Training state holding ``selection`` (updated in place: history and best).
+        timesteps: PPO steps that trained this policy.
+
+    Returns:
+        The validation success rate.
+    """
+    sel = state["selection"]
+    expert = Expert(task=task, card={}, policy=model.policy,
+                    obs_mean=np.asarray(vecnorm.obs_rms.mean, np.float64),
+                    obs_var=np.asarray(vecnorm.obs_rms.var, np.float64),
+                    clip_obs=float(vecnorm.clip_obs), epsilon=float(vecnorm.epsilon))
+    rate = evaluate_expert(expert, task, episodes=sel["episodes"], seed=sel["seed"])[
+        "success_rate"]
+    sel["history"].append([int(timesteps), rate])
+    if sel.get("best") is None or rate >= sel["best"]["success_rate"]:
+        best = out_dir / "best"
+        best.mkdir(parents=True, exist_ok=True)
+        replace_file(best / "model.zip", lambda p: model.save(str(p)))
+        replace_file(best / "vecnormalize.pkl", lambda p: vecnorm.save(str(p)))
+        sel["best"] = {"timesteps": int(timesteps), "success_rate": rate}
+    return rate
+
+
 def _make_callbacks(task: str, out_dir: Path, total: int, start: int, checkpoint_every: int,
                     progress: bool, state: dict[str, Any], t0: float) -> Any:
     from stable_baselines3.common.callbacks import BaseCallback
@@ -145,6 +205,7 @@ def _make_callbacks(task: str, out_dir: Path, total: int, start: int, checkpoint
             self.episodes = 0
             self.last_ckpt = start
             self.bar: Any = None
+            self.rollouts = 0
 
         def _on_training_start(self) -> None:
             if progress:
@@ -172,6 +233,14 @@ def _make_callbacks(task: str, out_dir: Path, total: int, start: int, checkpoint
             save_checkpoint(self.model, self.model.get_env(), out_dir, st)
 
         def _on_rollout_end(self) -> None:
+            self.rollouts += 1
+            sel = state.get("selection")
+            actor_trains = bool(self.model.policy.log_std.requires_grad)
+            if sel and self.rollouts % sel["every"] == 0 and (actor_trains or not sel["history"]):
+                # the policy that collected this rollout, before the update that follows it
+                trained = self.num_timesteps - self.model.n_steps * self.model.n_envs
+                if not sel["history"] or sel["history"][-1][0] != trained:
+                    select_policy(self.model, self.model.get_env(), task, out_dir, state, trained)
             row = {"timesteps": int(self.num_timesteps), "episodes": self.episodes,
                    "success_rate": float(np.mean(self.success)) if self.success else None,
                    "mean_return": float(np.mean(self.returns)) if self.returns else None,
@@ -186,6 +255,18 @@ def _make_callbacks(task: str, out_dir: Path, total: int, start: int, checkpoint
                 self.bar.close()
 
     return ExpertCallback()
+
+
+def set_actor_trainable(policy: Any, trainable: bool) -> None:
+    """Freeze or unfreeze the actor (policy MLP, action head, ``log_std``) of an SB3 policy.
+
+    Frozen parameters get no gradient, so PPO's optimiser leaves them unchanged while the
+    critic (value MLP and head) trains.
+    """
+    params = [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters(),
+              policy.log_std]
+    for param in params:
+        param.requires_grad_(trainable)
 
 
 def _make_venv(task: str, n_envs: int, seed: int) -> Any:
@@ -215,7 +296,15 @@ def train_expert(
     checkpoint_every: int = 20 * ROLLOUT_STEPS,
     warm_episodes: int | None = None,
     warm_rounds: int = 4,
+    warm_noise: float = 0.1,
+    warm_epochs: int = 30,
     warm_log_std: float = -2.5,
+    critic_warmup: int | None = None,
+    learning_rate: float | None = None,
+    target_kl: float | None = None,
+    select_every: int = 0,
+    select_episodes: int = 50,
+    select_seed: int = 50_000,
     eval_episodes: int = 100,
     eval_seed: int = 10_000,
     command: str | None = None,
@@ -238,7 +327,22 @@ def train_expert(
         warm_episodes: Scripted/DAgger episodes per warm-start round (default 40 for Jaco, 20
             for Meta-World).
         warm_rounds: Warm-start rounds (see :func:`ndp_il.experts.warm_start.behaviour_clone`).
+        warm_noise: Action noise std of the scripted demos of round 0.
+        warm_epochs: BC epochs per warm-start round.
         warm_log_std: The actor's ``log_std`` after the warm start.
+        critic_warmup: The first PPO steps train the critic only (actor and ``log_std``
+            frozen), so that the first actor updates use a value baseline fitted to the
+            cloned policy rather than a random one (default: 10 rollouts after a scripted
+            warm start, 0 without one); counted in ``steps``.
+        learning_rate: Adam step size instead of the paper's 3e-4 (a new run only).
+        target_kl: SB3's KL early stop of each update (see :func:`ppo_kwargs`; a new run
+            only); None (the paper's PPO) is off.
+        select_every: Checkpoint selection: every this many rollouts of actor training (and
+            once before it) the deterministic policy is validated by :func:`select_policy`
+            and the best one kept in ``out_dir/best``, which :func:`load_expert` then loads
+            (a new run only; 0 = off: the expert is the last policy).
+        select_episodes: Validation episodes per selection.
+        select_seed: Seed of validation episode 0 (disjoint from ``eval_seed``'s range).
         eval_episodes: Seeded evaluation episodes at the end (0: skip); written to the card.
         eval_seed: Evaluation episode ``i`` uses seed ``eval_seed + i``.
         command: The command line recorded in the card (default: the equivalent CLI call).
@@ -259,6 +363,18 @@ def train_expert(
     if steps < 0 or n_envs < 1:
         raise NdpError(f"need steps >= 0 and n_envs >= 1, got {steps} and {n_envs}")
     out = Path(out_dir)
+    overrides: dict[str, Any] = {}
+    if learning_rate is not None:
+        if not learning_rate > 0:
+            raise NdpError(f"learning_rate must be > 0, got {learning_rate}")
+        overrides["learning_rate"] = float(learning_rate)
+    if target_kl is not None:
+        if not target_kl > 0:
+            raise NdpError(f"target_kl must be > 0, got {target_kl}")
+        overrides["target_kl"] = float(target_kl)
+    if select_every < 0 or select_episodes < 1:
+        raise NdpError(f"need select_every >= 0 and select_episodes >= 1, got {select_every}, "
+                       f"{select_episodes}")
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
@@ -288,8 +404,12 @@ def train_expert(
         vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=True,
                                gamma=PPO_HYPERPARAMETERS["gamma"])
         model = PPO("MlpPolicy", vecnorm, seed=seed, device="cpu", verbose=0,
-                    **ppo_kwargs(n_envs, n_steps))
+                    **ppo_kwargs(n_envs, n_steps, overrides))
         state = {"task": task, "seed": seed, "n_envs": n_envs, "wall_time_s": 0.0,
+                 "hyperparameter_overrides": overrides,
+                 "selection": ({"every": int(select_every), "episodes": int(select_episodes),
+                                "seed": int(select_seed), "history": [], "best": None}
+                               if select_every > 0 else None),
                  "warm_start": {"kind": warm_start}, "commands": [command]}
         out.mkdir(parents=True, exist_ok=True)
         (out / "metrics.jsonl").write_text("")
@@ -301,17 +421,31 @@ def train_expert(
                 warm_episodes = 40 if spec.family == "jaco" else 20
             summary = behaviour_clone(model, vecnorm, task, episodes=warm_episodes,
                                       rounds=warm_rounds, seed=seed + 100_000,
+                                      noise=warm_noise, epochs=warm_epochs,
                                       log_std=warm_log_std, log=log)
             summary["time_s"] = round(time.time() - t0, 1)
             state["warm_start"] = {"kind": "scripted", **summary}
         save_checkpoint(model, vecnorm, out,
                         {**state, "wall_time_s": state["wall_time_s"] + time.time() - t0})
     state["steps"] = int(steps)
-    remaining = max(0, int(steps) - int(model.num_timesteps))
-    if remaining > 0:
+    if "critic_warmup" not in state:
+        scripted = state["warm_start"].get("kind") == "scripted"
+        state["critic_warmup"] = int(critic_warmup if critic_warmup is not None
+                                     else (10 * ROLLOUT_STEPS if scripted else 0))
+    phases = [(min(int(steps), state["critic_warmup"]), False), (int(steps), True)]
+    for until, actor_trains in phases:
+        remaining = until - int(model.num_timesteps)
+        if remaining <= 0:
+            continue
+        set_actor_trainable(model.policy, actor_trains)
         callback = _make_callbacks(task, out, steps, int(model.num_timesteps), checkpoint_every,
                                    progress, state, t0)
         model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
+    set_actor_trainable(model.policy, True)
+    if state.get("selection") and (not state["selection"]["history"]
+                                   or state["selection"]["history"][-1][0]
+                                   != int(model.num_timesteps)):
+        select_policy(model, vecnorm, task, out, state, int(model.num_timesteps))
     state["wall_time_s"] = round(state["wall_time_s"] + time.time() - t0, 1)
     save_checkpoint(model, vecnorm, out, state)
     venv.close()
@@ -325,8 +459,11 @@ def train_expert(
         "steps": int(model.num_timesteps),
         "n_envs": state.get("n_envs", n_envs),
         "warm_start": state["warm_start"],
-        "hyperparameters": {k: (list(v) if isinstance(v, tuple) else v)
-                            for k, v in PPO_HYPERPARAMETERS.items()},
+        "critic_warmup_steps": state["critic_warmup"],
+        "selection": state.get("selection"),
+        "hyperparameters": {k: (list(v) if isinstance(v, tuple) else v) for k, v in
+                            {**PPO_HYPERPARAMETERS, "target_kl": None,
+                             **state.get("hyperparameter_overrides", {})}.items()},
         "wall_time_s": state["wall_time_s"],
         "success_definition": ("is_success at any step (success_once)"
                                if spec.family == "metaworld" else "is_success at the last step"),
@@ -407,6 +544,9 @@ def resolve_expert_dir(task_or_dir: str | os.PathLike) -> Path:
 def load_expert(task_or_dir: str | os.PathLike, task: str | None = None) -> Expert:
     """Load an expert folder (or the shipped expert of a task name).
 
+    The policy is ``best/`` (the selected checkpoint, see :func:`select_policy`) when the folder
+    has one, else the folder's last checkpoint.
+
     Args:
         task_or_dir: A task name (loads ``ndp_il/experts/shipped/<task>``) or a folder.
         task: The task the caller needs (default: the name given, or the card's task).
@@ -437,10 +577,12 @@ def load_expert(task_or_dir: str | os.PathLike, task: str | None = None) -> Expe
         raise NdpError(f"corrupt expert card {path / 'card.json'}: {exc}") from None
     if task is not None and card_task != task:
         raise NdpError(f"expert {path} is for task {card_task!r}, but {task!r} was requested")
+    policy_dir = path / "best" if all((path / "best" / f).is_file()
+                                      for f in CHECKPOINT_FILES) else path
     try:
-        with open(path / "vecnormalize.pkl", "rb") as f:
+        with open(policy_dir / "vecnormalize.pkl", "rb") as f:
             vecnorm = pickle.load(f)
-        model = PPO.load(str(path / "model.zip"), device="cpu")
+        model = PPO.load(str(policy_dir / "model.zip"), device="cpu")
     except Exception as exc:  # noqa: BLE001
         raise NdpError(f"corrupt expert in {path}: {type(exc).__name__}: {exc}") from None
     policy = model.policy

@@ -1,0 +1,197 @@
+"""A :class:`~ndp_il.data.writer.LeRobotWriter` running in a worker process.
+
+Collection alternates simulation (policy + physics) and writing (statistics, parquet); with
+the writer in a second process the two overlap, and the collection loop only pays for
+validating an episode and sending its arrays down a pipe. The worker is a ``fork`` of the
+caller made after the dataset is created or opened, so it starts at once and holds the same
+writer state; the files it writes are exactly those the same writer would write in-process,
+in the same order (tested).
+
+Lifetime and safety. The worker ignores SIGINT (a Ctrl-C reaches the whole process group and
+is the caller's to handle): it stops when told to (:meth:`BackgroundWriter.close`), on
+SIGTERM (after the message at hand), or when the pipe closes because the caller exited for
+any reason, SIGKILL included; in every case it first flushes what it has received, so the
+dataset on disk holds every episode handed to :meth:`BackgroundWriter.add_episode` before. An
+error in the worker is reported by the next :meth:`BackgroundWriter.flush` (as
+:class:`~ndp_il.errors.NdpError`); episodes after it are not written.
+
+Notation: an episode is a mapping of feature name -> array with frames along axis 0, as for
+:meth:`LeRobotWriter.add_episode`.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+from collections.abc import Mapping
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from ndp_il.data.writer import LeRobotWriter
+from ndp_il.errors import NdpError
+
+
+def fork_available() -> bool:
+    """Whether this platform can fork worker processes (Linux; not Windows)."""
+    return "fork" in mp.get_all_start_methods()
+
+
+class _StopRequestedError(Exception):
+    """SIGTERM while the worker waits for a message."""
+
+
+def _serve(writer: LeRobotWriter, conn: Connection, parent_end: Connection) -> None:
+    """Worker loop: write episodes, flush on request; stop on ``close``, EOF or SIGTERM."""
+    parent_end.close()  # so that the caller's exit closes the pipe for good
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the caller's to handle
+    state = {"stop": False, "waiting": False}
+
+    def on_sigterm(signum: int, frame: Any) -> None:  # finish the current message, then stop
+        state["stop"] = True
+        if state["waiting"]:
+            raise _StopRequestedError
+
+    signal.signal(signal.SIGTERM, on_sigterm)
+    error: str | None = None
+    while True:
+        try:
+            state["waiting"] = True
+            if state["stop"]:
+                raise _StopRequestedError
+            message = conn.recv()
+        except (EOFError, OSError, _StopRequestedError):  # caller gone, or told to stop
+            message = ("close",)
+        finally:
+            state["waiting"] = False
+        kind = message[0]
+        try:
+            if kind == "episode" and error is None:
+                writer.add_episode(message[1], message[2])
+            elif kind == "splits" and error is None:
+                writer.set_splits(message[1])
+            if (kind in ("flush", "close") or state["stop"]) and error is None:
+                writer.flush()
+        except Exception as exc:  # noqa: BLE001 - reported to the caller at the next flush
+            error = f"{type(exc).__name__}: {exc}"
+        if kind in ("flush", "close"):
+            try:
+                conn.send(error)
+            except (BrokenPipeError, OSError):
+                pass
+        if kind == "close" or state["stop"]:
+            conn.close()
+            raise SystemExit(0 if error is None else 1)
+
+
+class BackgroundWriter:
+    """The interface of :class:`LeRobotWriter` that collection uses, written by a worker.
+
+    Args:
+        writer: A writer from :meth:`LeRobotWriter.create` or :meth:`LeRobotWriter.open`
+            with no open files (call :meth:`LeRobotWriter.flush` first). The worker gets a
+            copy of it; the caller's copy is only used to validate episodes and must not
+            write any more.
+
+    Raises:
+        NdpError: If the platform cannot fork.
+    """
+
+    def __init__(self, writer: LeRobotWriter) -> None:
+        if not fork_available():
+            raise NdpError("BackgroundWriter needs the 'fork' start method (Linux)")
+        context = mp.get_context("fork")
+        self._conn, child_end = context.Pipe()
+        self._validator = writer
+        self.features = writer.features
+        self.total_episodes = writer.meta.total_episodes
+        self._process = context.Process(target=_serve, args=(writer, child_end, self._conn),
+                                        name="ndp-il-writer", daemon=True)
+        self._process.start()
+        child_end.close()
+        self._closed = False
+        self._pending = 0  # flush replies not read yet
+
+    def _send(self, message: tuple[Any, ...]) -> None:
+        if self._closed:
+            raise NdpError("the background writer is closed")
+        try:
+            self._conn.send(message)
+        except (BrokenPipeError, OSError):
+            raise NdpError("the dataset writer process died") from None
+
+    def _take_reply(self, block: bool) -> bool:
+        """Read one flush/close reply (waiting if ``block``); raise the worker's error."""
+        if not block and not self._conn.poll():
+            return False
+        try:
+            error = self._conn.recv()
+        except (EOFError, OSError):
+            raise NdpError("the dataset writer process died") from None
+        self._pending -= 1
+        if error is not None:
+            raise NdpError(f"writing the dataset failed: {error}")
+        return True
+
+    def add_episode(self, frames: Mapping[str, np.ndarray], task: str | list[str]) -> int:
+        """Validate an episode here, hand it to the worker and return its episode index.
+
+        Raises:
+            NdpError: A bad episode, or an error the worker reported since the last call.
+        """
+        self._validator.check_episode(frames)
+        while self._pending and self._take_reply(block=False):
+            pass
+        self._send(("episode", dict(frames), task))
+        self.total_episodes += 1
+        return self.total_episodes - 1
+
+    def set_splits(self, splits: Mapping[str, str]) -> None:
+        """Record named episode ranges in ``info.json`` (at the next flush)."""
+        self._send(("splits", dict(splits)))
+
+    def flush(self, wait: bool = True) -> None:
+        """Have the worker flush after the episodes sent so far (the dataset is then loadable).
+
+        Args:
+            wait: Block until it is done (and raise its error, if any); with False the flush
+                is queued and its outcome is checked by later calls.
+        """
+        self._send(("flush",))
+        self._pending += 1
+        while wait and self._pending:
+            self._take_reply(block=True)
+
+    def close(self) -> None:
+        """Flush, stop the worker and wait for it; idempotent.
+
+        A worker that already stopped on its own after a clean flush (SIGTERM) is fine; one
+        that failed raises :class:`~ndp_il.errors.NdpError`.
+        """
+        if self._closed:
+            return
+        self._closed = True
+        error = None
+        try:
+            self._conn.send(("close",))
+            self._pending += 1
+            while self._pending and error is None:
+                error = self._conn.recv()
+                self._pending -= 1
+        except (BrokenPipeError, EOFError, OSError):
+            error = None
+            self._process.join(timeout=60)
+            if self._process.exitcode != 0:
+                error = f"the process ended with exit code {self._process.exitcode}"
+        finally:
+            self._conn.close()
+        self._process.join(timeout=60)
+        if error is not None:
+            raise NdpError(f"writing the dataset failed: {error}")
+
+    def __enter__(self) -> BackgroundWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

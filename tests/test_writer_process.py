@@ -1,0 +1,154 @@
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from ndp_il.collect import collect
+from ndp_il.data.backend import video_backend
+from ndp_il.data.writer import LeRobotWriter
+from ndp_il.data.writer_process import BackgroundWriter
+from ndp_il.errors import NdpError
+
+FEATURES = {
+    "observation.state": {"dtype": "float32", "shape": (3,), "names": None},
+    "action": {"dtype": "float32", "shape": (2,), "names": None},
+    "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+}
+
+
+def episodes(n=5, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        length = 20 + 3 * i
+        out.append({
+            "observation.state": rng.normal(size=(length, 3)).astype(np.float32),
+            "action": rng.normal(size=(length, 2)).astype(np.float32),
+            "next.success": rng.random((length, 1)) < 0.5,
+        })
+    return out
+
+
+def write(root, sink_factory):
+    base = LeRobotWriter.create(root, fps=20, features=FEATURES)
+    base.flush()
+    sink = sink_factory(base)
+    for i, frames in enumerate(episodes()):
+        sink.add_episode(frames, f"task {i % 2}")
+        if i == 1:
+            sink.flush()
+    if isinstance(sink, BackgroundWriter):
+        sink.close()
+    else:
+        sink.finalize()
+
+
+def tables(root):
+    return {str(p.relative_to(root)): pq.read_table(p) for p in sorted(root.glob("**/*.parquet"))}
+
+
+def test_background_writer_writes_what_the_writer_writes_in_process(tmp_path):
+    write(tmp_path / "inline", lambda w: w)
+    write(tmp_path / "worker", BackgroundWriter)
+    a, b = tables(tmp_path / "inline"), tables(tmp_path / "worker")
+    assert a.keys() == b.keys() and len(a) >= 3  # data, episodes and tasks files
+    for name in a:
+        assert a[name].equals(b[name]), name
+    for name in ("meta/info.json", "meta/stats.json"):
+        assert json.loads((tmp_path / "inline" / name).read_text()) == \
+            json.loads((tmp_path / "worker" / name).read_text())
+    ds = LeRobotDataset("local/x", root=tmp_path / "worker", video_backend=video_backend())
+    assert ds.num_episodes == 5
+
+
+def test_background_writer_rejects_bad_episodes_in_the_caller(tmp_path):
+    base = LeRobotWriter.create(tmp_path / "ds", fps=20, features=FEATURES)
+    base.flush()
+    with BackgroundWriter(base) as sink:
+        bad = dict(episodes(1)[0])
+        bad["action"] = bad["action"].astype(np.float64)
+        with pytest.raises(NdpError, match="action"):
+            sink.add_episode(bad, "t")
+        bad["action"] = np.full((20, 2), np.nan, np.float32)
+        with pytest.raises(NdpError, match="NaN"):
+            sink.add_episode(bad, "t")
+        assert sink.add_episode(episodes(1)[0], "t") == 0
+    with pytest.raises(NdpError, match="closed"):
+        sink.add_episode(episodes(1)[0], "t")
+    sink.close()  # idempotent
+
+
+def test_a_failure_in_the_worker_is_reported_at_the_next_flush(tmp_path):
+    root = tmp_path / "ds"
+    base = LeRobotWriter.create(root, fps=20, features=FEATURES)
+    base.flush()
+    sink = BackgroundWriter(base)
+    shutil.rmtree(root)
+    root.write_text("not a folder")  # the worker cannot create its data file
+    sink.add_episode(episodes(1)[0], "t")
+    with pytest.raises(NdpError, match="writing the dataset failed"):
+        sink.flush()
+    with pytest.raises(NdpError, match="writing the dataset failed"):
+        sink.close()
+
+
+def test_sigkill_of_the_collector_loses_no_completed_episode_and_resume_continues(tmp_path):
+    script = f"""
+import os, signal, numpy as np
+from ndp_il.collect import collect
+calls = [0]
+def policy(obs):
+    calls[0] += 1
+    if calls[0] == 50 * 3 + 7:  # inside the 4th episode, before any periodic flush
+        os.kill(os.getpid(), signal.SIGKILL)
+    return np.full(7, 0.1 * (calls[0] // 50 % 3), np.float32)
+collect("pick", r"{tmp_path / 'killed'}", 5, policy, seed=4, progress=False)
+"""
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert result.returncode == -9
+    ds = LeRobotDataset("local/x", root=tmp_path / "killed", video_backend=video_backend())
+    assert ds.num_episodes == 3 and ds.num_frames == 150
+
+    def policy(obs, calls=[150]):  # noqa: B006 - continues the killed run's call count
+        calls[0] += 1
+        return np.full(7, 0.1 * (calls[0] // 50 % 3), np.float32)
+
+    collect("pick", tmp_path / "killed", 5, policy, seed=4, resume=True, progress=False)
+    meta = json.loads((tmp_path / "killed" / "meta/ndp_il.json").read_text())
+    assert meta["episode_seeds"] == [4, 5, 6, 7, 8] and meta["next_attempt"] == 5
+
+
+def test_a_queued_flush_reports_a_failure_later(tmp_path):
+    root = tmp_path / "ds"
+    base = LeRobotWriter.create(root, fps=20, features=FEATURES)
+    base.flush()
+    sink = BackgroundWriter(base)
+    sink.add_episode(episodes(1)[0], "t")
+    sink.flush(wait=False)  # fine: returns at once
+    sink.flush()
+    shutil.rmtree(root)
+    root.write_text("not a folder")
+    sink.add_episode(episodes(1)[0], "t")
+    sink.flush(wait=False)
+    with pytest.raises(NdpError, match="writing the dataset failed"):
+        sink.close()
+
+
+def test_resume_redoes_episodes_the_record_claimed_but_the_data_lacks(tmp_path):
+    def policy(obs):
+        return np.zeros(7, np.float32)
+
+    collect("pick", tmp_path / "ds", 3, policy, seed=10, progress=False)
+    meta_path = tmp_path / "ds" / "meta/ndp_il.json"
+    meta = json.loads(meta_path.read_text())
+    meta["episode_seeds"].append(13)  # as if a queued flush never finished
+    meta["next_attempt"] = 4
+    meta_path.write_text(json.dumps(meta))
+    collect("pick", tmp_path / "ds", 5, policy, seed=10, resume=True, progress=False)
+    meta = json.loads(meta_path.read_text())
+    assert meta["episode_seeds"] == [10, 11, 12, 13, 14] and meta["next_attempt"] == 5
