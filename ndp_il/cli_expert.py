@@ -26,7 +26,7 @@ def add_expert(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("expert", help="train or evaluate a PPO expert of a robot task",
                               description="PPO experts (stable-baselines3, the paper's settings) "
                                           "of throw, pick, push, soccer and faucet.")
-    actions = p.add_subparsers(dest="expert_action", metavar="{train,eval}")
+    actions = p.add_subparsers(dest="expert_action", metavar="{train,eval,plot}")
     actions.required = True
     t = actions.add_parser("train", help="train (or resume) a PPO expert",
                            description="Behaviour-clone the scripted controller (warm start), "
@@ -74,6 +74,14 @@ def add_expert(subparsers) -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=10_000, help="seed of episode 0")
     e.add_argument("--progress", action="store_true", help="show a progress bar")
+    pl = actions.add_parser("plot", help="PNG of an expert's training curves",
+                            description="Training and validation success and the return of "
+                                        "an expert folder (metrics.jsonl, card.json).")
+    pl.add_argument("--task", required=True, help="throw | pick | push | soccer | faucet")
+    pl.add_argument("--expert", default=None,
+                    help="expert folder (default: the shipped expert of --task)")
+    pl.add_argument("--out", default=None,
+                    help="PNG path (default outputs/experts/TASK_training.png)")
     return p
 
 
@@ -138,6 +146,23 @@ def run_expert(args: argparse.Namespace) -> int:
         tail = (f": success {ev['success_rate']:.3f}, mean return {ev['mean_return']:.2f} over "
                 f"{ev['episodes']} episodes" if ev else "")
         print(f"wrote {out} ({card['steps']} steps, {card['wall_time_s']:.0f} s){tail}")
+        return 0
+    if args.expert_action == "plot":
+        from ndp_il.experts.ppo import plot_training, resolve_expert_dir
+
+        folder = resolve_expert_dir(args.expert if args.expert else args.task)
+        card = folder / "card.json"
+        if card.is_file():
+            import json
+
+            try:
+                card_task = json.loads(card.read_text()).get("task")
+            except ValueError:
+                raise NdpError(f"corrupt expert card {card}") from None
+            if card_task != args.task:
+                raise NdpError(f"expert {folder} is for task {card_task!r}, not {args.task!r}")
+        path = plot_training(folder, args.out or f"outputs/experts/{args.task}_training.png")
+        print(f"wrote {path}")
         return 0
     from ndp_il.experts.ppo import evaluate_expert, load_expert
 

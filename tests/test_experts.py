@@ -175,9 +175,16 @@ def test_errors(tiny_expert, tmp_path) -> None:
         train_expert("juggle", tmp_path / "x", steps=10, progress=False)
 
 
-def test_cli(tiny_expert, capsys) -> None:
+def test_cli(tiny_expert, capsys, tmp_path) -> None:
     out, _ = tiny_expert
+    assert (out / "training.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     p = _parser()
+    png = tmp_path / "curves.png"
+    args = p.parse_args(["expert", "plot", "--task", "throw", "--out", str(png)])
+    assert args.run(args) == 0 and png.read_bytes()[:4] == b"\x89PNG"
+    args = p.parse_args(["expert", "plot", "--task", "throw", "--expert", str(out)])
+    with pytest.raises(NdpError, match="not 'throw'"):
+        args.run(args)
     args = p.parse_args(["expert", "eval", "--task", "pick", "--expert", str(out),
                          "--episodes", "1", "--seed", "3"])
     assert args.run(args) == 0

@@ -11,9 +11,10 @@ from ndp_il.experts.ppo import (
     Expert,
     evaluate_expert,
     load_expert,
+    plot_training,
     ppo_kwargs,
     train_expert,
 )
 
 __all__ = ["PPO_HYPERPARAMETERS", "SHIPPED_DIR", "Expert", "evaluate_expert", "load_expert",
-           "ppo_kwargs", "train_expert"]
+           "plot_training", "ppo_kwargs", "train_expert"]

@@ -34,7 +34,8 @@ rollout: timesteps, rolling success rate and return over the last 100 training e
 and ``state.json`` (bookkeeping for ``resume``). Checkpoints are written atomically
 (temporary file, then ``os.replace``) every ``checkpoint_every`` steps and at the end;
 ``resume=True`` continues from the last one (``num_timesteps`` continues) until ``steps``
-fine-tuning steps are done in total.
+fine-tuning steps are done in total. ``training.png`` (:func:`plot_training`) shows the
+training and validation success rates and the return.
 
 Loading (:func:`load_expert`) needs no environment: :class:`Expert` holds the policy and the
 observation statistics and normalises ``s`` itself.
@@ -475,7 +476,64 @@ def train_expert(
         card["evaluation"] = {**result, "seed": eval_seed,
                               "seeds": f"{eval_seed} + i, i < {eval_episodes}"}
         _write_json(out / "card.json", card)
+    plot_training(out)
     return card
+
+
+def plot_training(expert_dir: str | os.PathLike, out: str | os.PathLike | None = None) -> Path:
+    """PNG of an expert's training: rolling success and return, validation, the choice.
+
+    Left: the success rate of the last 100 training episodes (the noisy policy) per rollout,
+    the validation success of the deterministic policy (checkpoint selection), the end of the
+    critic warm-up and the selected policy. Right: the mean training return.
+
+    Args:
+        expert_dir: An expert folder (with ``metrics.jsonl`` and ``card.json``).
+        out: The PNG path (default ``expert_dir/training.png``).
+
+    Returns:
+        The path written.
+
+    Raises:
+        NdpError: If the folder has no ``metrics.jsonl``/``card.json``.
+    """
+    from matplotlib.figure import Figure
+
+    folder = Path(expert_dir)
+    if not (folder / "metrics.jsonl").is_file() or not (folder / "card.json").is_file():
+        raise NdpError(f"{folder} has no metrics.jsonl and card.json to plot")
+    card = json.loads((folder / "card.json").read_text())
+    rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()
+            if line.strip()]
+    fig = Figure(figsize=(10, 3.8))
+    ax_s, ax_r = fig.subplots(1, 2)
+    points = [(r["timesteps"], r["success_rate"]) for r in rows if r["success_rate"] is not None]
+    if points:
+        ax_s.plot(*zip(*points, strict=True), label="training (noisy policy, last 100 eps)")
+    sel = card.get("selection") or {}
+    if sel.get("history"):
+        ax_s.plot(*zip(*sel["history"], strict=True), "o-",
+                  label=f"validation (deterministic, {sel['episodes']} eps)")
+        if sel.get("best"):
+            ax_s.plot([sel["best"]["timesteps"]], [sel["best"]["success_rate"]], "*",
+                      markersize=16, label="selected")
+    if card.get("critic_warmup_steps"):
+        ax_s.axvline(card["critic_warmup_steps"], color="gray", linestyle="--",
+                     label="end of critic warm-up")
+    test = (card.get("evaluation") or {}).get("success_rate")
+    title = f"{card.get('task', '?')} expert" + (f": test success {test:.2f}" if test is not None
+                                                 else "")
+    ax_s.set(xlabel="PPO steps", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
+    ax_s.legend(fontsize=7, loc="lower left")
+    returns = [(r["timesteps"], r["mean_return"]) for r in rows if r["mean_return"] is not None]
+    if returns:
+        ax_r.plot(*zip(*returns, strict=True))
+    ax_r.set(xlabel="PPO steps", ylabel="mean episode return", title="training return")
+    fig.tight_layout()
+    path = Path(out) if out is not None else folder / "training.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    replace_file(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    return path
 
 
 # ------------------------------------------------------------------------------- inference
