@@ -8,10 +8,15 @@ Notation: ``s`` observation, ``a`` action, ``R`` episode return, success = the t
 from __future__ import annotations
 
 import argparse
-import shlex
 from pathlib import Path
 
 from ndp_il.errors import NdpError
+
+
+def _add_task_and_expert(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", required=True, help="throw | pick | push | soccer | faucet")
+    parser.add_argument("--expert", default=None,
+                        help="expert folder (default: the shipped expert of --task)")
 
 
 def add_expert(subparsers) -> argparse.ArgumentParser:
@@ -68,18 +73,14 @@ def add_expert(subparsers) -> argparse.ArgumentParser:
     e = actions.add_parser("eval", help="success rate and mean return of an expert",
                            description="Run seeded episodes (episode i uses seed S + i) with "
                                        "the expert's deterministic action.")
-    e.add_argument("--task", required=True, help="throw | pick | push | soccer | faucet")
-    e.add_argument("--expert", default=None,
-                   help="expert folder (default: the shipped expert of --task)")
+    _add_task_and_expert(e)
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=10_000, help="seed of episode 0")
     e.add_argument("--progress", action="store_true", help="show a progress bar")
     pl = actions.add_parser("plot", help="PNG of an expert's training curves",
                             description="Training and validation success and the return of "
                                         "an expert folder (metrics.jsonl, card.json).")
-    pl.add_argument("--task", required=True, help="throw | pick | push | soccer | faucet")
-    pl.add_argument("--expert", default=None,
-                    help="expert folder (default: the shipped expert of --task)")
+    _add_task_and_expert(pl)
     pl.add_argument("--out", default=None,
                     help="PNG path (default outputs/experts/TASK_training.png)")
     return p
@@ -104,36 +105,8 @@ def run_expert(args: argparse.Namespace) -> int:
         from ndp_il.experts.ppo import train_expert
 
         out = Path(args.out or f"outputs/experts/{args.task}")
-        if args.steps < 0 or args.n_envs < 1:
-            raise NdpError(f"need --steps >= 0 and --n-envs >= 1, got {args.steps}, "
-                           f"{args.n_envs}")
-        if out.exists() and any(out.iterdir()) and not (args.resume or args.overwrite):
-            raise NdpError(f"output {out} already exists (pass --resume to continue it or "
-                           f"--overwrite to replace it)")
-        if args.overwrite and not args.resume and out.exists():
-            import shutil
-
-            shutil.rmtree(out)
-        if (args.warm_episodes is not None and args.warm_episodes < 1) or args.warm_rounds < 1 \
-                or args.warm_epochs < 1 or not args.warm_noise >= 0 \
-                or (args.critic_warmup is not None and args.critic_warmup < 0):
-            raise NdpError("need --warm-episodes, --warm-rounds, --warm-epochs >= 1, "
-                           "--warm-noise >= 0 and --critic-warmup >= 0")
-        warm = "" if args.warm_start == "none" or args.resume else (
-            (f" --warm-episodes {args.warm_episodes}" if args.warm_episodes else "")
-            + f" --warm-rounds {args.warm_rounds} --warm-noise {args.warm_noise}"
-            f" --warm-epochs {args.warm_epochs} --warm-log-std {args.warm_log_std}")
-        command = (f"ndp-il expert train --task {args.task} --steps {args.steps} "
-                   f"--seed {args.seed} --n-envs {args.n_envs} --warm-start {args.warm_start}"
-                   f"{warm}" + (f" --critic-warmup {args.critic_warmup}"
-                                if args.critic_warmup is not None else "")
-                   + (f" --learning-rate {args.learning_rate}" if args.learning_rate else "")
-                   + (f" --target-kl {args.target_kl}" if args.target_kl else "")
-                   + (f" --select-every {args.select_every} --select-episodes "
-                      f"{args.select_episodes}" if args.select_every else "")
-                   + f" --out {shlex.quote(str(out))}" + (" --resume" if args.resume else ""))
         card = train_expert(args.task, out, steps=args.steps, seed=args.seed,
-                            n_envs=args.n_envs, resume=args.resume,
+                            n_envs=args.n_envs, resume=args.resume, overwrite=args.overwrite,
                             warm_start=args.warm_start, progress=not args.no_progress,
                             warm_episodes=args.warm_episodes, warm_rounds=args.warm_rounds,
                             warm_noise=args.warm_noise, warm_epochs=args.warm_epochs,
@@ -141,27 +114,17 @@ def run_expert(args: argparse.Namespace) -> int:
                             learning_rate=args.learning_rate, target_kl=args.target_kl,
                             select_every=args.select_every,
                             select_episodes=args.select_episodes,
-                            eval_episodes=args.eval_episodes, command=command)
+                            eval_episodes=args.eval_episodes)
         ev = card.get("evaluation")
         tail = (f": success {ev['success_rate']:.3f}, mean return {ev['mean_return']:.2f} over "
                 f"{ev['episodes']} episodes" if ev else "")
         print(f"wrote {out} ({card['steps']} steps, {card['wall_time_s']:.0f} s){tail}")
         return 0
     if args.expert_action == "plot":
-        from ndp_il.experts.ppo import plot_training, resolve_expert_dir
+        from ndp_il.experts.ppo import load_expert, plot_training
 
-        folder = resolve_expert_dir(args.expert if args.expert else args.task)
-        card = folder / "card.json"
-        if card.is_file():
-            import json
-
-            try:
-                card_task = json.loads(card.read_text()).get("task")
-            except ValueError:
-                raise NdpError(f"corrupt expert card {card}") from None
-            if card_task != args.task:
-                raise NdpError(f"expert {folder} is for task {card_task!r}, not {args.task!r}")
-        path = plot_training(folder, args.out or f"outputs/experts/{args.task}_training.png")
+        expert = load_expert(args.expert if args.expert else args.task, task=args.task)
+        path = plot_training(expert.path, args.out or f"outputs/experts/{args.task}_training.png")
         print(f"wrote {path}")
         return 0
     from ndp_il.experts.ppo import evaluate_expert, load_expert

@@ -38,6 +38,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ndp_il.atomic import check_writable, replace_text
+from ndp_il.data.reader import read_columns, read_layout, vector_frames
 from ndp_il.data.writer import LeRobotWriter
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import make_env, task_spec
@@ -142,15 +143,12 @@ def rollout_episode(env, policy: Policy, seed: int, *, max_steps: int,
 
 def _episode_seeds_on_disk(root: Path) -> list[int]:
     """The ``episode_seed`` of every episode in the dataset's data files, by episode index."""
-    import pyarrow.parquet as pq
-
-    seeds: dict[int, int] = {}
-    for path in sorted((root / "data").glob("*/*.parquet")):
-        table = pq.read_table(path, columns=["episode_index", "episode_seed"])
-        for index, seed in zip(table["episode_index"].to_pylist(),
-                               table["episode_seed"].to_pylist(), strict=True):
-            seeds[int(index)] = int(seed[0] if isinstance(seed, list) else seed)
-    return [seeds[i] for i in sorted(seeds)]
+    layout = read_layout(root)
+    columns = read_columns(layout, ["episode_index", "episode_seed"])
+    episode = columns["episode_index"].to_numpy()
+    seed = vector_frames(columns["episode_seed"], "int64").reshape(-1)
+    first = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])  # frames are in order
+    return [int(s) for s in seed[first]]
 
 
 def _reconcile_meta(root: Path, meta: dict, total_episodes: int) -> None:
@@ -274,11 +272,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
                disable=not progress)
     pending = 0
 
-    def flush(wait: bool = True) -> None:
-        if isinstance(sink, BackgroundWriter):
-            sink.flush(wait=wait)  # the worker flushes in order; errors surface later
-        else:
-            sink.flush()
+    def write_meta() -> None:
         meta["next_attempt"] = attempt
         replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
 
@@ -309,7 +303,11 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             done += 1
             pending += 1
             if pending >= flush_every:
-                flush(wait=False)
+                if isinstance(sink, BackgroundWriter):
+                    sink.flush(wait=False)  # queued: the worker flushes in order
+                else:
+                    sink.flush()
+                write_meta()
                 pending = 0
             bar.update(1)
             bar.set_postfix(success=f"{successes / attempts_now:.2f}")
@@ -318,10 +316,9 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             signal.signal(signal.SIGTERM, previous_handler)
         bar.close()
         try:
-            flush()
+            sink.finalize()
+            write_meta()
         finally:
-            if isinstance(sink, BackgroundWriter):
-                sink.close()
             env.close()
         if done == 0 and not resume:  # nothing collected: leave no empty dataset behind
             shutil.rmtree(out, ignore_errors=True)

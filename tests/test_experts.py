@@ -183,7 +183,7 @@ def test_cli(tiny_expert, capsys, tmp_path) -> None:
     args = p.parse_args(["expert", "plot", "--task", "throw", "--out", str(png)])
     assert args.run(args) == 0 and png.read_bytes()[:4] == b"\x89PNG"
     args = p.parse_args(["expert", "plot", "--task", "throw", "--expert", str(out)])
-    with pytest.raises(NdpError, match="not 'throw'"):
+    with pytest.raises(NdpError, match="'pick', but 'throw' was requested"):
         args.run(args)
     args = p.parse_args(["expert", "eval", "--task", "pick", "--expert", str(out),
                          "--episodes", "1", "--seed", "3"])
@@ -195,6 +195,11 @@ def test_cli(tiny_expert, capsys, tmp_path) -> None:
     args = p.parse_args(["expert", "train", "--task", "pick", "--out", str(out)])
     with pytest.raises(NdpError, match="already exists"):
         args.run(args)
+    args = p.parse_args(["expert", "train", "--task", "pick", "--out", str(out), "--overwrite",
+                         "--warm-rounds", "0"])
+    with pytest.raises(NdpError, match="warm_rounds"):
+        args.run(args)
+    assert (out / "model.zip").is_file()  # bad arguments remove nothing
 
 
 @pytest.mark.parametrize("task", SHIPPED)

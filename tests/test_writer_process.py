@@ -42,10 +42,7 @@ def write(root, sink_factory):
         sink.add_episode(frames, f"task {i % 2}")
         if i == 1:
             sink.flush()
-    if isinstance(sink, BackgroundWriter):
-        sink.close()
-    else:
-        sink.finalize()
+    sink.finalize()
 
 
 def tables(root):
@@ -80,7 +77,7 @@ def test_background_writer_rejects_bad_episodes_in_the_caller(tmp_path):
         assert sink.add_episode(episodes(1)[0], "t") == 0
     with pytest.raises(NdpError, match="closed"):
         sink.add_episode(episodes(1)[0], "t")
-    sink.close()  # idempotent
+    sink.finalize()  # idempotent
 
 
 def test_a_failure_in_the_worker_is_reported_at_the_next_flush(tmp_path):
@@ -94,7 +91,7 @@ def test_a_failure_in_the_worker_is_reported_at_the_next_flush(tmp_path):
     with pytest.raises(NdpError, match="writing the dataset failed"):
         sink.flush()
     with pytest.raises(NdpError, match="writing the dataset failed"):
-        sink.close()
+        sink.finalize()
 
 
 def test_sigkill_of_the_collector_loses_no_completed_episode_and_resume_continues(tmp_path):
@@ -136,7 +133,7 @@ def test_a_queued_flush_reports_a_failure_later(tmp_path):
     sink.add_episode(episodes(1)[0], "t")
     sink.flush(wait=False)
     with pytest.raises(NdpError, match="writing the dataset failed"):
-        sink.close()
+        sink.finalize()
 
 
 def test_resume_redoes_episodes_the_record_claimed_but_the_data_lacks(tmp_path):

@@ -8,7 +8,7 @@ writer state; the files it writes are exactly those the same writer would write 
 in the same order (tested).
 
 Lifetime and safety. The worker ignores SIGINT (a Ctrl-C reaches the whole process group and
-is the caller's to handle): it stops when told to (:meth:`BackgroundWriter.close`), on
+is the caller's to handle): it stops when told to (:meth:`BackgroundWriter.finalize`), on
 SIGTERM (after the message at hand), or when the pipe closes because the caller exited for
 any reason, SIGKILL included; in every case it first flushes what it has received, so the
 dataset on disk holds every episode handed to :meth:`BackgroundWriter.add_episode` before. An
@@ -69,8 +69,6 @@ def _serve(writer: LeRobotWriter, conn: Connection, parent_end: Connection) -> N
         try:
             if kind == "episode" and error is None:
                 writer.add_episode(message[1], message[2])
-            elif kind == "splits" and error is None:
-                writer.set_splits(message[1])
             if (kind in ("flush", "close") or state["stop"]) and error is None:
                 writer.flush()
         except Exception as exc:  # noqa: BLE001 - reported to the caller at the next flush
@@ -147,10 +145,6 @@ class BackgroundWriter:
         self.total_episodes += 1
         return self.total_episodes - 1
 
-    def set_splits(self, splits: Mapping[str, str]) -> None:
-        """Record named episode ranges in ``info.json`` (at the next flush)."""
-        self._send(("splits", dict(splits)))
-
     def flush(self, wait: bool = True) -> None:
         """Have the worker flush after the episodes sent so far (the dataset is then loadable).
 
@@ -163,8 +157,8 @@ class BackgroundWriter:
         while wait and self._pending:
             self._take_reply(block=True)
 
-    def close(self) -> None:
-        """Flush, stop the worker and wait for it; idempotent.
+    def finalize(self) -> None:
+        """Flush, stop the worker and wait for it (the dataset is complete); idempotent.
 
         A worker that already stopped on its own after a clean flush (SIGTERM) is fine; one
         that failed raises :class:`~ndp_il.errors.NdpError`.
@@ -194,4 +188,4 @@ class BackgroundWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.close()
+        self.finalize()

@@ -47,6 +47,7 @@ import json
 import os
 import pickle
 import shlex
+import shutil
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -170,16 +171,16 @@ def select_policy(model: Any, vecnorm: Any, task: str, out_dir: Path, state: dic
         task: Task name.
         out_dir: Expert folder.
         state: Training state holding ``selection`` (updated in place: history and best).
-        timesteps: PPO steps that trained this policy.
+        timesteps: PPO steps that trained this policy (validated once: a repeat returns the
+            recorded rate).
 
     Returns:
         The validation success rate.
     """
     sel = state["selection"]
-    expert = Expert(task=task, card={}, policy=model.policy,
-                    obs_mean=np.asarray(vecnorm.obs_rms.mean, np.float64),
-                    obs_var=np.asarray(vecnorm.obs_rms.var, np.float64),
-                    clip_obs=float(vecnorm.clip_obs), epsilon=float(vecnorm.epsilon))
+    if sel["history"] and sel["history"][-1][0] == int(timesteps):  # validated already
+        return sel["history"][-1][1]
+    expert = Expert.from_sb3(task, {}, model.policy, vecnorm)
     rate = evaluate_expert(expert, task, episodes=sel["episodes"], seed=sel["seed"])[
         "success_rate"]
     sel["history"].append([int(timesteps), rate])
@@ -240,8 +241,7 @@ def _make_callbacks(task: str, out_dir: Path, total: int, start: int, checkpoint
             if sel and self.rollouts % sel["every"] == 0 and (actor_trains or not sel["history"]):
                 # the policy that collected this rollout, before the update that follows it
                 trained = self.num_timesteps - self.model.n_steps * self.model.n_envs
-                if not sel["history"] or sel["history"][-1][0] != trained:
-                    select_policy(self.model, self.model.get_env(), task, out_dir, state, trained)
+                select_policy(self.model, self.model.get_env(), task, out_dir, state, trained)
             row = {"timesteps": int(self.num_timesteps), "episodes": self.episodes,
                    "success_rate": float(np.mean(self.success)) if self.success else None,
                    "mean_return": float(np.mean(self.returns)) if self.returns else None,
@@ -291,6 +291,7 @@ def train_expert(
     seed: int = 0,
     n_envs: int = 2,
     resume: bool = False,
+    overwrite: bool = False,
     warm_start: str = "scripted",
     progress: bool = True,
     n_steps: int | None = None,
@@ -320,6 +321,8 @@ def train_expert(
         seed: Seeds torch/NumPy, the envs and the warm-start demos.
         n_envs: Parallel environments (``DummyVecEnv``).
         resume: Continue from the checkpoint in ``out_dir`` (the warm start is not redone).
+        overwrite: Replace a non-empty ``out_dir`` (removed only after the arguments are
+            checked); without it (or ``resume``) an existing one is an error.
         warm_start: ``"scripted"`` (behaviour cloning from the scripted controller first) or
             ``"none"``.
         progress: Show a tqdm progress bar.
@@ -376,12 +379,34 @@ def train_expert(
     if select_every < 0 or select_episodes < 1:
         raise NdpError(f"need select_every >= 0 and select_episodes >= 1, got {select_every}, "
                        f"{select_episodes}")
+    if (warm_episodes is not None and warm_episodes < 1) or warm_rounds < 1 or warm_epochs < 1 \
+            or not warm_noise >= 0 or (critic_warmup is not None and critic_warmup < 0):
+        raise NdpError("need warm_episodes, warm_rounds, warm_epochs >= 1, warm_noise >= 0 and "
+                       "critic_warmup >= 0")
+    if not resume and out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise NdpError(f"output {out} already exists (pass --resume to continue it or "
+                           f"--overwrite to replace it)")
+        shutil.rmtree(out)
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
-    command = command or (f"ndp-il expert train --task {task} --steps {steps} --seed {seed} "
-                          f"--n-envs {n_envs} --warm-start {warm_start} "
-                          f"--out {shlex.quote(str(out))}")
+    if command is None:  # the CLI call that repeats this run
+        options: list[tuple[str, Any]] = [
+            ("task", task), ("steps", steps), ("seed", seed), ("n-envs", n_envs),
+            ("warm-start", warm_start)]
+        if warm_start == "scripted" and not resume:
+            options += [("warm-episodes", warm_episodes), ("warm-rounds", warm_rounds),
+                        ("warm-noise", warm_noise), ("warm-epochs", warm_epochs),
+                        ("warm-log-std", warm_log_std)]
+        options += [("critic-warmup", critic_warmup), ("learning-rate", learning_rate),
+                    ("target-kl", target_kl)]
+        if select_every:
+            options += [("select-every", select_every), ("select-episodes", select_episodes)]
+        options.append(("out", shlex.quote(str(out))))
+        command = "ndp-il expert train " + " ".join(
+            f"--{name} {value}" for name, value in options if value is not None)
+        command += " --resume" if resume else ""
     venv = _make_venv(task, n_envs, seed)
     t0 = time.time()
     if resume:
@@ -443,9 +468,7 @@ def train_expert(
                                    progress, state, t0)
         model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
     set_actor_trainable(model.policy, True)
-    if state.get("selection") and (not state["selection"]["history"]
-                                   or state["selection"]["history"][-1][0]
-                                   != int(model.num_timesteps)):
+    if state.get("selection"):  # the policy after the last update
         select_policy(model, vecnorm, task, out, state, int(model.num_timesteps))
     state["wall_time_s"] = round(state["wall_time_s"] + time.time() - t0, 1)
     save_checkpoint(model, vecnorm, out, state)
@@ -561,6 +584,16 @@ class Expert:
     epsilon: float = 1e-8
     path: Path = field(default_factory=Path)
 
+    @classmethod
+    def from_sb3(cls, task: str, card: dict[str, Any], policy: Any, vecnorm: Any,
+                 path: Path | None = None) -> Expert:
+        """An expert from an SB3 policy and its VecNormalize (observation statistics)."""
+        return cls(task=task, card=card, policy=policy,
+                   obs_mean=np.asarray(vecnorm.obs_rms.mean, np.float64),
+                   obs_var=np.asarray(vecnorm.obs_rms.var, np.float64),
+                   clip_obs=float(vecnorm.clip_obs), epsilon=float(vecnorm.epsilon),
+                   path=path or Path())
+
     @property
     def obs_dim(self) -> int:
         """Length of ``s``."""
@@ -646,13 +679,11 @@ def load_expert(task_or_dir: str | os.PathLike, task: str | None = None) -> Expe
     policy = model.policy
     policy.set_training_mode(False)
     spec = task_spec(card_task)
-    mean = np.asarray(vecnorm.obs_rms.mean, np.float64)
-    if mean.shape != (spec.obs_dim,):
-        raise NdpError(f"expert {path} has observation size {mean.shape}, task {card_task!r} "
-                       f"needs {spec.obs_dim}")
-    return Expert(task=card_task, card=card, policy=policy, obs_mean=mean,
-                  obs_var=np.asarray(vecnorm.obs_rms.var, np.float64),
-                  clip_obs=float(vecnorm.clip_obs), epsilon=float(vecnorm.epsilon), path=path)
+    expert = Expert.from_sb3(card_task, card, policy, vecnorm, path)
+    if expert.obs_mean.shape != (spec.obs_dim,):
+        raise NdpError(f"expert {path} has observation size {expert.obs_mean.shape}, task "
+                       f"{card_task!r} needs {spec.obs_dim}")
+    return expert
 
 
 def evaluate_expert(
