@@ -9,20 +9,28 @@ become one line on stderr and exit status 2; set ``NDP_IL_DEBUG=1`` to see the t
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
 import sys
 from collections.abc import Callable
 
 from ndp_il import __version__
+from ndp_il.atomic import FILE, FOLDER, OutputSpec
+from ndp_il.cli_args import (
+    Parser,
+    add_output,
+    add_seed,
+    float_in,
+    guard_output,
+    int_in,
+    print_stdout_closed,
+)
 from ndp_il.errors import NdpError
 
 EXIT_USER_ERROR = 2
-
-
-def add_seed(parser: argparse.ArgumentParser) -> None:
-    """Add the ``--seed`` option every command takes."""
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+# dmp-demo draws every path: beyond these the picture is unreadable and the memory large
+DEMO_MAX_DMPS, DEMO_MAX_STEPS, DEMO_MAX_BASIS = 100, 20_000, 1_000
 
 
 def add_dmp_demo(subparsers) -> argparse.ArgumentParser:
@@ -32,12 +40,14 @@ def add_dmp_demo(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("dmp-demo", help="plot rollouts of random DMPs to a PNG",
                               description="Roll out random (w, g) through the DMP layer and "
                                           "plot the paths, basis functions and forcing term.")
-    p.add_argument("--out", default="outputs/dmp_demo.png", help="PNG to write")
-    p.add_argument("--num", type=int, default=6, help="number of random DMPs")
-    p.add_argument("--n-basis", type=int, default=30, help="basis functions N")
-    p.add_argument("--n-steps", type=int, default=300, help="Euler steps T")
+    add_output(p, OutputSpec(FILE, default="outputs/dmp_demo.png"), "PNG to write")
+    p.add_argument("--num", type=int_in(1, DEMO_MAX_DMPS), default=6,
+                   help=f"number of random DMPs (1..{DEMO_MAX_DMPS})")
+    p.add_argument("--n-basis", type=int_in(1, DEMO_MAX_BASIS), default=30,
+                   help=f"basis functions N (1..{DEMO_MAX_BASIS})")
+    p.add_argument("--n-steps", type=int_in(1, DEMO_MAX_STEPS), default=300,
+                   help=f"Euler steps T (1..{DEMO_MAX_STEPS})")
     p.add_argument("--kernel", default="gaussian", choices=KERNELS)
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     add_seed(p)
     return p
 
@@ -46,8 +56,6 @@ def run_dmp_demo(args: argparse.Namespace) -> int:
     """Run ``ndp-il dmp-demo``."""
     from ndp_il.dmp_demo import plot_dmp_demo
 
-    if args.num < 1:
-        raise NdpError(f"--num must be at least 1, got {args.num}")
     out = plot_dmp_demo(args.out, n=args.num, n_basis=args.n_basis, n_steps=args.n_steps,
                         kernel=args.kernel, seed=args.seed, overwrite=args.overwrite)
     print(f"wrote {out}")
@@ -59,11 +67,11 @@ def add_synth_digits(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("synth-digits", help="synthesise a digit-writing LeRobot dataset",
                               description="Synthesise digit images with the pen trajectories "
                                           "that write them into a LeRobot v3.0 dataset.")
-    p.add_argument("--num", type=int, default=12_000, help="digits (default 12000)")
-    p.add_argument("--test-fraction", type=float, default=1 / 6,
+    p.add_argument("--num", type=int_in(1), default=12_000,
+                   help="digits (default 12000; refused when the disk cannot hold them)")
+    p.add_argument("--test-fraction", type=float_in(0.0, 0.99), default=1 / 6,
                    help="share held out as the test split (default 1/6: 10000 + 2000)")
-    p.add_argument("--out", default="datasets/digits", help="dataset folder")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    add_output(p, OutputSpec(FOLDER, default="datasets/digits"), "dataset folder")
     add_seed(p)
     return p
 
@@ -85,20 +93,28 @@ def add_train(subparsers) -> argparse.ArgumentParser:
 
     d = TrainConfig()
     p = subparsers.add_parser("train", help="train a model by behaviour cloning",
-                              description="Train ndp | cnn | cnn-dmp on a digit dataset.")
+                              description="Train ndp | cnn | cnn-dmp on a digit dataset. With "
+                                          "--resume, options not given are the run's own; "
+                                          "given ones must match it (except --epochs and "
+                                          "--device).")
     p.add_argument("--model", required=True, help=f"one of {', '.join(sorted(MODEL_REGISTRY))}")
-    p.add_argument("--dataset", default="datasets/digits", help="digit dataset folder")
-    p.add_argument("--out", default=None, help="checkpoint folder (default checkpoints/MODEL)")
-    p.add_argument("--epochs", type=int, default=d.epochs)
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--eval-every", type=int, default=d.eval_every, help="epochs between evals")
-    p.add_argument("--device", default=d.device, help="cpu or cuda")
+    p.add_argument("--dataset", default=None,
+                   help="digit dataset folder (default datasets/digits, or the resumed run's)")
+    add_output(p, OutputSpec(FOLDER, inputs=("dataset",), resume="resume",
+                             default="checkpoints/{model}"), "checkpoint folder")
+    p.add_argument("--epochs", type=int_in(1, 1_000_000), default=None,
+                   help=f"epochs in total (default {d.epochs})")
+    p.add_argument("--batch-size", type=int_in(1, 1_000_000), default=None,
+                   help=f"default {d.batch_size}")
+    p.add_argument("--lr", type=float_in(0.0, 10.0, low_open=True), default=None,
+                   help=f"Adam step size (default {d.lr:g})")
+    p.add_argument("--eval-every", type=int_in(1), default=None,
+                   help=f"epochs between evals (default {d.eval_every})")
+    p.add_argument("--device", default=None, help="cpu or cuda (default cpu)")
     p.add_argument("--model-config", default=None,
                    help='JSON of model options, e.g. \'{"n_basis": 20}\'')
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
-    p.add_argument("--overwrite", action="store_true", help="start over in an existing --out")
-    add_seed(p)
+    add_seed(p, default=None, help_text="random seed (default 0, or the resumed run's)")
     return p
 
 
@@ -117,18 +133,24 @@ def _json_option(text: str | None, name: str) -> dict | None:
 def run_train(args: argparse.Namespace) -> int:
     """Run ``ndp-il train``."""
     from ndp_il.models import model_class
-    from ndp_il.train import TrainConfig, train
+    from ndp_il.train import TrainConfig, read_checkpoint_config, resume_config, train
 
     model_class(args.model)
-    config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                         eval_every=args.eval_every, seed=args.seed, device=args.device)
-    out = args.out or f"checkpoints/{args.model}"
-    metrics = train(args.model, args.dataset, out, config,
+    given = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
+             "eval_every": args.eval_every, "seed": args.seed, "device": args.device}
+    dataset = args.dataset
+    if args.resume:
+        saved = read_checkpoint_config(args.out)
+        config = resume_config(saved, given)
+        dataset = dataset or saved.get("dataset")
+    else:
+        config = TrainConfig.from_dict({k: v for k, v in given.items() if v is not None})
+    metrics = train(args.model, dataset or "datasets/digits", args.out, config,
                     _json_option(args.model_config, "--model-config"),
                     resume=args.resume, overwrite=args.overwrite)
     last = metrics[-1] if metrics else {}
     print(f"{args.model}: epoch {last.get('epoch')}, train loss {last.get('train_loss'):.4g}, "
-          f"test {last.get('test_px2', float('nan')):.3f} px^2; checkpoint {out}")
+          f"test {last.get('test_px2', float('nan')):.3f} px^2; checkpoint {args.out}")
     return 0
 
 
@@ -139,9 +161,11 @@ def add_eval(subparsers) -> argparse.ArgumentParser:
                                           "train and test, and MuJoCo pen-robot tracing.")
     p.add_argument("--checkpoint", required=True, help="checkpoint folder")
     p.add_argument("--dataset", default=None, help="digit dataset (default: the training one)")
-    p.add_argument("--out", default=None, help="write the report as JSON here")
+    add_output(p, OutputSpec(FILE, inputs=("checkpoint", "dataset")),
+               "write the report as JSON here")
     p.add_argument("--no-trace", action="store_true", help="skip the MuJoCo rollouts")
-    p.add_argument("--trace-limit", type=int, default=500, help="test digits traced (0 = all)")
+    p.add_argument("--trace-limit", type=int_in(0), default=500,
+                   help="test digits traced (0 = all)")
     p.add_argument("--device", default="cpu")
     add_seed(p)
     return p
@@ -166,7 +190,8 @@ def run_eval(args: argparse.Namespace) -> int:
         print(f"MuJoCo tracing of {m['traced']} test predictions: traced vs demonstration "
               f"{m['traced_vs_demo_px2']:.3f} px^2, lag {m['lag_ms']:.1f} ms")
     if args.out:
-        write_json(args.out, report)
+        write_json(args.out, report, overwrite=args.overwrite,
+                   inputs=[args.checkpoint, args.dataset])
         print(f"wrote {args.out}")
     return 0
 
@@ -178,9 +203,10 @@ def add_compare(subparsers) -> argparse.ArgumentParser:
                                           "and write a Table 2 style table and a Figure 4 PNG.")
     p.add_argument("--checkpoints", nargs="+", required=True, help="checkpoint folders")
     p.add_argument("--dataset", default=None, help="digit dataset (default: the training one)")
-    p.add_argument("--out", default="outputs/compare", help="folder for table.md, reports, PNG")
-    p.add_argument("--trace-limit", type=int, default=500, help="test digits traced per model")
-    p.add_argument("--overwrite", action="store_true", help="replace files in --out")
+    add_output(p, OutputSpec(FOLDER, inputs=("checkpoints", "dataset"),
+                             default="outputs/compare"), "folder for table.md, reports, PNG")
+    p.add_argument("--trace-limit", type=int_in(0), default=500,
+                   help="test digits traced per model (0 = all)")
     add_seed(p)
     return p
 
@@ -189,6 +215,7 @@ def run_compare(args: argparse.Namespace) -> int:
     """Run ``ndp-il compare``."""
     from pathlib import Path
 
+    from ndp_il.atomic import atomic_output
     from ndp_il.evaluate import (
         comparison_table,
         evaluate_checkpoint,
@@ -198,21 +225,21 @@ def run_compare(args: argparse.Namespace) -> int:
     )
 
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()) and not args.overwrite:
-        raise NdpError(f"output {out} already exists (pass --overwrite to replace it)")
+    inputs = [*args.checkpoints, args.dataset]
     reports = [evaluate_checkpoint(c, args.dataset, trace_limit=args.trace_limit or None)
                for c in args.checkpoints]
-    out.mkdir(parents=True, exist_ok=True)
     table = comparison_table(reports) + "\n\nPer-class test px^2:\n\n" + per_class_table(reports)
-    write_json(out / "reports.json", {"reports": reports})
-    (out / "table.md").write_text(table + "\n")
     first = {}
     for report in reports:
         first.setdefault(report["model"], report["checkpoint"])
-    figure = figure_traced_digits(first, args.dataset or reports[0]["dataset"],
-                                  out / "traced_digits.png")
+    with atomic_output(out, overwrite=args.overwrite, kind=FOLDER, inputs=inputs) as tmp:
+        tmp.mkdir()
+        write_json(tmp / "reports.json", {"reports": reports})
+        (tmp / "table.md").write_text(table + "\n")
+        figure_traced_digits(first, args.dataset or reports[0]["dataset"],
+                             tmp / "traced_digits.png")
     print(table)
-    print(f"wrote {out / 'table.md'}, {out / 'reports.json'} and {figure}")
+    print(f"wrote {out / 'table.md'}, {out / 'reports.json'} and {out / 'traced_digits.png'}")
     return 0
 
 
@@ -221,11 +248,11 @@ def add_demo(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("demo", help="the main job: digits end to end on a small default",
                               description="Synthesise digits, train NDP, CNN and CNN-DMP, "
                                           "evaluate (metric + MuJoCo tracing), print the table.")
-    p.add_argument("--out", default="outputs/demo", help="folder for everything it writes")
-    p.add_argument("--num", type=int, default=2000, help="digits to synthesise")
-    p.add_argument("--epochs", type=int, default=15, help="training epochs per model")
+    add_output(p, OutputSpec(FOLDER, default="outputs/demo"), "folder for everything it writes")
+    p.add_argument("--num", type=int_in(20), default=2000, help="digits to synthesise")
+    p.add_argument("--epochs", type=int_in(1, 1_000_000), default=15,
+                   help="training epochs per model")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     add_seed(p)
     return p
 
@@ -263,45 +290,48 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
                               description="Roll out the shipped (or a given) PPO expert of a "
                                           "task and write a LeRobot v3.0 dataset.")
     p.add_argument("--task", required=True, help="throw | pick | push | soccer | faucet")
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--out", default=None, help="dataset folder (default datasets/TASK)")
+    p.add_argument("--episodes", type=int_in(1), default=100)
+    add_output(p, OutputSpec(FOLDER, inputs=("expert",), resume="resume",
+                             default="datasets/{task}"), "dataset folder")
     p.add_argument("--expert", default=None, help="expert folder (default: the shipped one)")
     p.add_argument("--video", action="store_true", help="add a camera stream")
     p.add_argument("--camera", default=None, help="camera name for --video")
-    p.add_argument("--only-success", action="store_true", help="keep successful episodes only")
-    p.add_argument("--max-steps", type=int, default=None, help="cap on steps per episode")
-    p.add_argument("--stop-after-success", type=int, default=-1,
+    p.add_argument("--only-success", action="store_true", default=None,
+                   help="keep successful episodes only")
+    p.add_argument("--max-steps", type=int_in(1), default=None,
+                   help="cap on steps per episode (default: the task's length)")
+    p.add_argument("--stop-after-success", type=int_in(-1), default=None,
                    help="end an episode N steps after its first success (default: 10 for "
                         "Meta-World, off for Jaco; -1 = that default)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted collection")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
-    add_seed(p)
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted collection (options not given are its own; "
+                        "given ones must match)")
+    add_seed(p, default=None, help_text="seed of attempt 0 (default 0, or the resumed "
+                                        "collection's)")
     return p
 
 
 def run_collect(args: argparse.Namespace) -> int:
     """Run ``ndp-il collect``."""
-    from ndp_il.atomic import check_writable
     from ndp_il.collect import collect
     from ndp_il.envs.registry import task_spec
 
     task_spec(args.task)
-    out = args.out or f"datasets/{args.task}"
-    if not args.resume:
-        check_writable(out, args.overwrite)
     from ndp_il.experts import load_expert
 
     expert = load_expert(args.expert or args.task)
     if expert.task != args.task:
         raise NdpError(f"expert {args.expert} is for task {expert.task!r}, not {args.task!r}")
-    summary = collect(args.task, out, args.episodes, expert.act,
+    summary = collect(args.task, args.out, args.episodes, expert.act,
                       seed=args.seed, video=args.video, camera=args.camera,
                       only_success=args.only_success, max_steps=args.max_steps,
                       stop_after_success=args.stop_after_success, resume=args.resume,
                       overwrite=args.overwrite, policy_name=str(args.expert or "shipped"))
+    new = (f"; this run: {summary['new_episodes']} episodes from {summary['new_attempts']} "
+           f"attempts" if args.resume and "new_episodes" in summary else "")
     print(f"{args.task}: {summary['episodes']} episodes ({summary['frames']} frames) from "
           f"{summary['attempts']} attempts, success rate {summary['success_rate']:.2f}, "
-          f"{summary['steps_per_s']:.0f} steps/s")
+          f"{summary['steps_per_s']:.0f} steps/s{new}")
     return 0
 
 
@@ -334,7 +364,7 @@ COMMANDS: dict[str, tuple[Callable, Callable]] = {
 
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with one subparser per entry of :data:`COMMANDS`."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="ndp-il",
         description="Neural Dynamic Policies for imitation learning (Bahl et al., 2020).",
     )
@@ -346,20 +376,45 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# OS errors a user's environment causes (a full disk, a read-only or missing path): one line
+ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENAMETOOLONG,
+                      errno.ENOENT, errno.ENOTDIR, errno.EISDIR, errno.EEXIST, errno.EDQUOT,
+                      errno.EFBIG, errno.EIO, errno.ENOTEMPTY}
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err).strip()
+    if isinstance(err, OSError) and err.strerror:
+        text = f"{err.strerror}: {err.filename}" if err.filename else err.strerror
+    return text.splitlines()[0] if text else type(err).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ndp-il`` console script; returns the exit status."""
-    args = build_parser().parse_args(argv)
     try:
-        return int(args.run(args) or 0)
+        args = build_parser().parse_args(argv)
+    except BrokenPipeError:
+        return print_stdout_closed()
+    try:
+        guard_output(args)
+        status = int(args.run(args) or 0)
+        sys.stdout.flush()
+        return status
     except KeyboardInterrupt:
         print("ndp-il: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return print_stdout_closed()
     except (NdpError, ValueError, FileNotFoundError, FileExistsError, NotADirectoryError,
-            PermissionError) as err:
+            PermissionError, OSError) as err:
         if os.environ.get("NDP_IL_DEBUG"):
             raise
-        message = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        print(f"ndp-il {args.command}: error: {message}", file=sys.stderr)
+        if isinstance(err, OSError) and not isinstance(err, (FileNotFoundError, FileExistsError,
+                                                             NotADirectoryError,
+                                                             PermissionError)) \
+                and err.errno not in ENVIRONMENT_ERRNOS:
+            raise
+        print(f"ndp-il {args.command}: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_USER_ERROR
 
 

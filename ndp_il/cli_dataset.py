@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
+from ndp_il.atomic import FILE, FOLDER, OutputSpec
+from ndp_il.cli_args import add_output, add_seed, int_in
 from ndp_il.errors import NdpError
 
 FORMATS = ("hdf5",)
@@ -26,7 +27,7 @@ EXIT_INVALID = 1
 
 
 def _add_seed(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seed", type=int, default=0, help="random seed (unused; default 0)")
+    add_seed(parser, help_text="random seed (unused; every command takes one)")
 
 
 def add_dataset(subparsers) -> argparse.ArgumentParser:
@@ -51,28 +52,27 @@ def add_dataset(subparsers) -> argparse.ArgumentParser:
                            description="Digit datasets: images with their pen paths; robot "
                                        "datasets: state/action curves.")
     a.add_argument("path", help="dataset folder")
-    a.add_argument("--out", default=None, help="PNG to write (default outputs/<name>.png)")
+    add_output(a, OutputSpec(FILE, inputs=("path",), default="outputs/{path_name}.png"),
+               "PNG to write")
     a.add_argument("--episodes", default=None,
                    help="episodes, e.g. '0,3,5' or '0:8' (default: the first 16 images or "
                         "3 curve episodes)")
-    a.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     _add_seed(a)
 
     a = actions.add_parser("export", help="write a dataset to another format (hdf5)",
                            description="Export a LeRobot dataset, e.g. to robomimic HDF5.")
     a.add_argument("path", help="dataset folder")
     a.add_argument("--format", default="hdf5", help="output format: hdf5 (default)")
-    a.add_argument("--out", required=True, help="file to write")
-    a.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    add_output(a, OutputSpec(FILE, inputs=("path",)), "file to write", required=True)
     _add_seed(a)
 
     a = actions.add_parser("import", help="read a robomimic HDF5 file into a LeRobot dataset",
                            description="Import an HDF5 file (robomimic layout) as a LeRobot "
                                        "v3.0 dataset; files from 'export' come back exactly.")
     a.add_argument("file", help="HDF5 file")
-    a.add_argument("--out", required=True, help="dataset folder to write")
-    a.add_argument("--overwrite", action="store_true", help="replace an existing --out")
-    a.add_argument("--fps", type=int, default=None,
+    add_output(a, OutputSpec(FOLDER, inputs=("file",)), "dataset folder to write",
+               required=True)
+    a.add_argument("--fps", type=int_in(1, 10_000), default=None,
                    help="frames per second (default: the exported dataset's, or 20)")
     a.add_argument("--task", default=None,
                    help="task of every episode of a foreign file (default: env_args env_name)")
@@ -107,8 +107,8 @@ def _run_validate(args: argparse.Namespace) -> int:
 def _run_plot(args: argparse.Namespace) -> int:
     from ndp_il.data.inspect import plot_dataset
 
-    out = args.out or f"outputs/{Path(args.path).name or 'dataset'}.png"
-    print(f"wrote {plot_dataset(args.path, out, episodes=args.episodes, overwrite=args.overwrite)}")
+    out = plot_dataset(args.path, args.out, episodes=args.episodes, overwrite=args.overwrite)
+    print(f"wrote {out}")
     return 0
 
 

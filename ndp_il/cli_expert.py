@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ndp_il.atomic import FILE, FOLDER, OutputSpec
+from ndp_il.cli_args import add_output, add_seed, float_in, int_in
 from ndp_il.errors import NdpError
 
 
@@ -38,51 +40,52 @@ def add_expert(subparsers) -> argparse.ArgumentParser:
                                        "then fine-tune with PPO; checkpoints, metrics.jsonl "
                                        "and card.json go to --out.")
     t.add_argument("--task", required=True, help="throw | pick | push | soccer | faucet")
-    t.add_argument("--steps", type=int, default=1_000_000, help="PPO env steps in total")
-    t.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    t.add_argument("--out", default=None, help="expert folder (default outputs/experts/TASK)")
+    t.add_argument("--steps", type=int_in(1), default=1_000_000, help="PPO env steps in total")
+    add_seed(t)
+    add_output(t, OutputSpec(FOLDER, resume="resume", default="outputs/experts/{task}"),
+               "expert folder")
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
-    t.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     t.add_argument("--warm-start", default="scripted", choices=("scripted", "none"))
-    t.add_argument("--n-envs", type=int, default=2, help="parallel environments")
-    t.add_argument("--warm-episodes", type=int, default=None,
+    t.add_argument("--n-envs", type=int_in(1, 64), default=2, help="parallel environments")
+    t.add_argument("--warm-episodes", type=int_in(1), default=None,
                    help="scripted/DAgger episodes per warm-start round (default 40 Jaco, 20 "
                         "Meta-World)")
-    t.add_argument("--warm-rounds", type=int, default=4, help="warm-start (DAgger) rounds")
-    t.add_argument("--warm-noise", type=float, default=0.1,
+    t.add_argument("--warm-rounds", type=int_in(0), default=4, help="warm-start (DAgger) rounds")
+    t.add_argument("--warm-noise", type=float_in(0.0), default=0.1,
                    help="action noise std of the scripted demos of round 0 (DART)")
-    t.add_argument("--warm-epochs", type=int, default=30, help="BC epochs per round")
-    t.add_argument("--warm-log-std", type=float, default=-2.5,
+    t.add_argument("--warm-epochs", type=int_in(1), default=30, help="BC epochs per round")
+    t.add_argument("--warm-log-std", type=float_in(-20.0, 2.0), default=-2.5,
                    help="the actor's log std after the warm start (PPO's exploration noise)")
-    t.add_argument("--critic-warmup", type=int, default=None,
+    t.add_argument("--critic-warmup", type=int_in(0), default=None,
                    help="first PPO steps that train the critic only (default 20480 after a "
                         "scripted warm start)")
-    t.add_argument("--learning-rate", type=float, default=None,
+    t.add_argument("--learning-rate", type=float_in(0.0, 1.0, low_open=True), default=None,
                    help="PPO Adam step size (default: the paper's 3e-4)")
-    t.add_argument("--target-kl", type=float, default=None,
+    t.add_argument("--target-kl", type=float_in(0.0, low_open=True), default=None,
                    help="stop an update's epochs once the KL from the rollout policy exceeds "
                         "1.5x this (default: off, as the paper)")
-    t.add_argument("--select-every", type=int, default=0,
+    t.add_argument("--select-every", type=int_in(0), default=0,
                    help="validate the deterministic policy every N rollouts and keep the best "
                         "in OUT/best (default 0: off, the expert is the last policy)")
-    t.add_argument("--select-episodes", type=int, default=50,
+    t.add_argument("--select-episodes", type=int_in(1), default=50,
                    help="validation episodes per selection (seeds 50000 + i)")
-    t.add_argument("--eval-episodes", type=int, default=100,
+    t.add_argument("--eval-episodes", type=int_in(0), default=100,
                    help="seeded evaluation episodes written to the card (0: skip)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     e = actions.add_parser("eval", help="success rate and mean return of an expert",
                            description="Run seeded episodes (episode i uses seed S + i) with "
                                        "the expert's deterministic action.")
     _add_task_and_expert(e)
-    e.add_argument("--episodes", type=int, default=100)
-    e.add_argument("--seed", type=int, default=10_000, help="seed of episode 0")
+    e.add_argument("--episodes", type=int_in(1), default=100)
+    add_seed(e, default=10_000, help_text="seed of episode 0 (default 10000)")
     e.add_argument("--progress", action="store_true", help="show a progress bar")
     pl = actions.add_parser("plot", help="PNG of an expert's training curves",
                             description="Training and validation success and the return of "
                                         "an expert folder (metrics.jsonl, card.json).")
     _add_task_and_expert(pl)
-    pl.add_argument("--out", default=None,
-                    help="PNG path (default outputs/experts/TASK_training.png)")
+    add_output(pl, OutputSpec(FILE, inputs=("expert",),
+                              default="outputs/experts/{task}_training.png"), "PNG path")
+    add_seed(pl, help_text="random seed (unused; every command takes one)")
     return p
 
 
@@ -104,7 +107,7 @@ def run_expert(args: argparse.Namespace) -> int:
     if args.expert_action == "train":
         from ndp_il.experts.ppo import train_expert
 
-        out = Path(args.out or f"outputs/experts/{args.task}")
+        out = Path(args.out)
         card = train_expert(args.task, out, steps=args.steps, seed=args.seed,
                             n_envs=args.n_envs, resume=args.resume, overwrite=args.overwrite,
                             warm_start=args.warm_start, progress=not args.no_progress,
@@ -124,7 +127,7 @@ def run_expert(args: argparse.Namespace) -> int:
         from ndp_il.experts.ppo import load_expert, plot_training
 
         expert = load_expert(args.expert if args.expert else args.task, task=args.task)
-        path = plot_training(expert.path, args.out or f"outputs/experts/{args.task}_training.png")
+        path = plot_training(expert.path, args.out, overwrite=args.overwrite)
         print(f"wrote {path}")
         return 0
     from ndp_il.experts.ppo import evaluate_expert, load_expert

@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 from matplotlib.figure import Figure
 
-from ndp_il.atomic import atomic_output
+from ndp_il.atomic import FILE, atomic_output
 from ndp_il.dmp import basis_activations, forcing_basis, phase, rollout_states
 
 
@@ -53,6 +53,6 @@ def plot_dmp_demo(out: str | Path, *, n: int = 6, n_basis: int = 30, n_steps: in
     axes[3].set(title="forcing term of sample 0", xlabel="t / tau")
     axes[3].legend(loc="best")
     fig.tight_layout()
-    with atomic_output(out, overwrite=overwrite) as tmp:
+    with atomic_output(out, overwrite=overwrite, kind=FILE) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
     return Path(out)

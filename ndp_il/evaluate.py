@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ndp_il.atomic import atomic_output
+from ndp_il.atomic import FILE, atomic_output
 from ndp_il.data.digit_dataset import DigitArrays, load_digit_dataset
 from ndp_il.digit_data import to_tensors
 from ndp_il.envs.tracer import PenTracer, traced_error_px2
@@ -103,9 +103,10 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: str | Path | None = Non
     return report
 
 
-def write_json(path: str | Path, payload: dict, overwrite: bool = True) -> None:
-    """Write a JSON report atomically."""
-    with atomic_output(path, overwrite=overwrite) as tmp:
+def write_json(path: str | Path, payload: dict, overwrite: bool = False,
+               inputs: list[str | Path | None] | tuple = ()) -> None:
+    """Write a JSON report atomically (an existing file only with ``overwrite``)."""
+    with atomic_output(path, overwrite=overwrite, kind=FILE, inputs=inputs) as tmp:
         tmp.write_text(json.dumps(payload, indent=2))
 
 
@@ -153,7 +154,7 @@ def per_class_table(reports: list[dict], split: str = "test") -> str:
 
 
 def figure_traced_digits(checkpoints: dict[str, str | Path], dataset: str | Path, out: str | Path,
-                         *, count: int = 8, overwrite: bool = True) -> Path:
+                         *, count: int = 8, overwrite: bool = False) -> Path:
     """Figure 4 style PNG: input image | NDP | CNN | CNN-DMP traced paths on held-out digits.
 
     Args:
@@ -202,6 +203,7 @@ def figure_traced_digits(checkpoints: dict[str, str | Path], dataset: str | Path
     fig.suptitle("held-out digits: demonstration (grey), traced by the MuJoCo pen robot (orange);"
                  " number = px^2 of the prediction", fontsize=8)
     fig.tight_layout()
-    with atomic_output(out, overwrite=overwrite) as tmp:
+    with atomic_output(out, overwrite=overwrite, kind=FILE,
+                       inputs=[*checkpoints.values(), dataset]) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
     return Path(out)

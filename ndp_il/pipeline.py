@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ndp_il.atomic import check_writable
+from ndp_il.atomic import FOLDER, check_output, replace_text
 from ndp_il.data.digit_dataset import write_digit_dataset
 from ndp_il.evaluate import (
     comparison_table,
@@ -31,7 +31,7 @@ def run_digit_pipeline(out: str | Path = "outputs/demo", *, num: int = 2000, epo
     Writes ``out/digits`` (dataset), ``out/checkpoints/<model>``, ``out/table.md``,
     ``out/reports.json`` and ``out/traced_digits.png``; returns the table.
     """
-    out = check_writable(out, overwrite)
+    out = check_output(out, overwrite=overwrite, kind=FOLDER)
     for name in models:
         model_class(name)
     dataset = write_digit_dataset(out / "digits", num=num, seed=seed, overwrite=True,
@@ -45,7 +45,7 @@ def run_digit_pipeline(out: str | Path = "outputs/demo", *, num: int = 2000, epo
     reports = [evaluate_checkpoint(path, dataset, trace_limit=trace_limit)
                for path in checkpoints.values()]
     table = comparison_table(reports) + "\n\nPer-class test px^2:\n\n" + per_class_table(reports)
-    (out / "table.md").write_text(table + "\n")
-    write_json(out / "reports.json", {"reports": reports})
-    figure_traced_digits(checkpoints, dataset, out / "traced_digits.png")
+    replace_text(out / "table.md", table + "\n")
+    write_json(out / "reports.json", {"reports": reports}, overwrite=True)
+    figure_traced_digits(checkpoints, dataset, out / "traced_digits.png", overwrite=True)
     return table

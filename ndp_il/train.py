@@ -13,9 +13,10 @@ A checkpoint is a folder:
 - ``metrics.jsonl``: one JSON line per epoch (train loss; test/train px^2 when evaluated);
 - ``loss_curve.png``: the curves.
 
-Every file is written to a temporary sibling and renamed, so a kill leaves the previous epoch's
-checkpoint intact. The data order of epoch ``e`` depends only on ``(seed, e)``, so a resumed run
-continues exactly as an uninterrupted one.
+Each epoch's checkpoint is written whole into a temporary folder and swapped in
+(:func:`ndp_il.atomic.atomic_output`): a kill or a full disk leaves the previous epoch's
+checkpoint intact, and a failed first epoch leaves no folder. The data order of epoch ``e``
+depends only on ``(seed, e)``, so a resumed run continues exactly as an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -30,13 +31,13 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import replace_file, replace_text
+from ndp_il.atomic import FOLDER, atomic_output, check_output, describe_write_failure
 from ndp_il.data.digit_dataset import load_digit_dataset
 from ndp_il.digit_data import DigitTensors, PositionNormalizer, to_tensors
 from ndp_il.errors import NdpError
 from ndp_il.models import build_model, model_class
-from ndp_il.models.config import StrictConfig
-from ndp_il.seeding import seed_everything
+from ndp_il.models.config import StrictConfig, option
+from ndp_il.seeding import MAX_SEED, seed_everything
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
@@ -49,13 +50,35 @@ CURVE_FILE = "loss_curve.png"
 class TrainConfig(StrictConfig):
     """Options of a training run (defaults: the paper's digit setting)."""
 
-    epochs: int = 71
-    batch_size: int = 100
-    lr: float = 1e-3
-    eval_every: int = 5
-    eval_train_samples: int = 2000
-    seed: int = 0
+    epochs: int = option(71, low=1, high=1_000_000)
+    batch_size: int = option(100, low=1, high=1_000_000)
+    lr: float = option(1e-3, low=0.0, low_open=True, high=10.0)
+    eval_every: int = option(5, low=1)
+    eval_train_samples: int = option(2000, low=0)
+    seed: int = option(0, low=0, high=MAX_SEED)
     device: str = "cpu"
+
+
+# Options a resumed run may change: more epochs, another device. Every other option must
+# match the run being resumed, or the checkpoint would mix two runs.
+RESUMABLE_CHANGES = ("epochs", "device")
+
+
+def resume_config(saved: dict, given: dict) -> TrainConfig:
+    """The config of a resumed run: the saved one with the ``given`` (explicit) options.
+
+    Raises:
+        NdpError: naming the first given option that contradicts the saved run.
+    """
+    base = dict(saved.get("train_config") or {})
+    for name, value in given.items():
+        if value is None:
+            continue
+        if name not in RESUMABLE_CHANGES and name in base and base[name] != value:
+            raise NdpError(f"--{name.replace('_', '-')} {value} contradicts the run being "
+                           f"resumed ({base[name]})")
+        base[name] = value
+    return TrainConfig.from_dict(base)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -115,27 +138,36 @@ def plot_curves(metrics: list[dict], path: Path, title: str) -> None:
     if ax_err.lines:
         ax_err.legend()
     fig.tight_layout()
-    replace_file(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
-
-
-def _write_config(out: Path, model_name: str, model, config: TrainConfig, dataset: Path,
-                  epoch: int) -> None:
-    payload = {"model": model_name, "model_config": model.config.to_dict(),
-               "train_config": config.to_dict(), "dataset": str(dataset), "epoch": epoch,
-               "kind": "digits"}
-    replace_text(out / CONFIG_FILE, json.dumps(payload, indent=2))
+    fig.savefig(path, format="png", dpi=100)
 
 
 def save_checkpoint(out: Path, model_name: str, model, optimizer, config: TrainConfig,
-                    dataset: Path, epoch: int, metrics: list[dict]) -> None:
-    """Write every checkpoint file atomically (weights first, config last)."""
+                    dataset: Path, epoch: int, metrics: list[dict],
+                    normalizer: PositionNormalizer) -> None:
+    """Write the whole checkpoint of ``epoch`` into a temporary folder, then swap it in.
+
+    The folder changes only by whole, consistent epochs: a failure (a full disk, a kill)
+    leaves the previous epoch's checkpoint, or nothing on a first epoch.
+    """
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    replace_file(out / WEIGHTS_FILE, lambda tmp: save_file(state, str(tmp)))
-    replace_file(out / STATE_FILE, lambda tmp: torch.save(
-        {"optimizer": optimizer.state_dict(), "epoch": epoch}, tmp))
-    replace_text(out / METRICS_FILE, "".join(json.dumps(m) + "\n" for m in metrics))
-    _write_config(out, model_name, model, config, dataset, epoch)
-    plot_curves(metrics, out / CURVE_FILE, f"{model_name}, seed {config.seed}")
+    payload = {"model": model_name, "model_config": model.config.to_dict(),
+               "train_config": config.to_dict(), "dataset": str(dataset), "epoch": epoch,
+               "kind": "digits"}
+    try:
+        with atomic_output(out, overwrite=True, kind=FOLDER, inputs=[dataset]) as tmp:
+            tmp.mkdir()
+            save_file(state, str(tmp / WEIGHTS_FILE))
+            torch.save({"optimizer": optimizer.state_dict(), "epoch": epoch}, tmp / STATE_FILE)
+            (tmp / METRICS_FILE).write_text("".join(json.dumps(m) + "\n" for m in metrics))
+            normalizer.save(tmp)
+            plot_curves(metrics, tmp / CURVE_FILE, f"{model_name}, seed {config.seed}")
+            (tmp / CONFIG_FILE).write_text(json.dumps(payload, indent=2))
+    except NdpError:
+        raise
+    except Exception as err:  # noqa: BLE001 - OSError, torch's and safetensors' write errors
+        kept = f"epoch {epoch - 1} is kept" if epoch > 1 else "nothing was written"
+        raise NdpError(f"cannot write the checkpoint of epoch {epoch} to {out} "
+                       f"({describe_write_failure(err, out)}); {kept}") from None
 
 
 def read_checkpoint_config(folder: str | Path) -> dict:
@@ -154,6 +186,33 @@ def read_checkpoint_config(folder: str | Path) -> dict:
         raise NdpError(f"{folder / CONFIG_FILE} lacks 'model'/'model_config'")
     model_class(config["model"])  # unknown names fail here
     return config
+
+
+def _read_train_state(folder: Path, epoch: int) -> dict:
+    """``train_state.pt`` of a checkpoint, checked against the epoch of its ``config.json``."""
+    path = folder / STATE_FILE
+    if not path.is_file():
+        raise NdpError(f"cannot resume: {folder} has no {STATE_FILE}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - truncated files raise several types
+        first = str(err).strip().splitlines()[0][:120] if str(err).strip() else type(err).__name__
+        raise NdpError(f"cannot resume: {path} is unreadable (truncated or corrupt: "
+                       f"{first})") from None
+    if not isinstance(state, dict) or "optimizer" not in state or "epoch" not in state:
+        raise NdpError(f"cannot resume: {path} lacks the optimiser state or the epoch")
+    if int(state["epoch"]) != epoch:
+        raise NdpError(f"cannot resume: {path} is at epoch {int(state['epoch'])} but "
+                       f"{folder / CONFIG_FILE} at epoch {epoch}")
+    return state
+
+
+def _read_metrics(folder: Path) -> list[dict]:
+    try:
+        return [json.loads(line) for line in (folder / METRICS_FILE).read_text().splitlines()
+                if line.strip()]
+    except (OSError, ValueError) as err:
+        raise NdpError(f"cannot resume: {folder / METRICS_FILE} is unreadable ({err})") from None
 
 
 def load_model(folder: str | Path, device: str | torch.device = "cpu"):
@@ -195,15 +254,32 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
     device = resolve_device(config.device)
     dataset, out = Path(dataset), Path(out)
     model_class(model_name)
-    if config.epochs < 1 or config.batch_size < 1:
-        raise NdpError("--epochs and --batch-size must be at least 1")
+    if resume and overwrite:
+        raise NdpError("--resume and --overwrite contradict each other: --resume continues "
+                       "the run in --out, --overwrite starts it over")
+    check_output(out, overwrite=overwrite, kind=FOLDER, inputs=[dataset], resume=resume)
+    start_epoch, metrics, saved_state = 0, [], None
     if resume:
         saved = read_checkpoint_config(out)
         if saved["model"] != model_name:
             raise NdpError(f"{out} holds a {saved['model']!r} checkpoint, not {model_name!r}")
+        for key, value in (model_config or {}).items():
+            old = saved["model_config"].get(key)
+            if key not in saved["model_config"] or old != value:
+                raise NdpError(f"--model-config {key}={json.dumps(value)} contradicts the run "
+                               f"being resumed ({key}={json.dumps(old)})")
         model_config = saved["model_config"]
-    elif out.exists() and any(out.iterdir()) and not overwrite:
-        raise NdpError(f"output {out} already exists (pass --overwrite, or --resume)")
+        resume_config(saved, {k: v for k, v in config.to_dict().items()})
+        saved_dataset = Path(saved.get("dataset", ""))
+        if saved_dataset.resolve() != dataset.resolve():
+            raise NdpError(f"--dataset {dataset} contradicts the run being resumed "
+                           f"({saved_dataset})")
+        saved_state = _read_train_state(out, int(saved.get("epoch", -1)))
+        start_epoch = int(saved_state["epoch"])
+        if config.epochs < start_epoch:
+            raise NdpError(f"--epochs {config.epochs} is fewer than the {start_epoch} epochs "
+                           f"{out} already holds")
+        metrics = _read_metrics(out)[:start_epoch]
 
     splits = load_digit_dataset(dataset)
     if "train" not in splits or len(splits["train"]) == 0:
@@ -216,24 +292,20 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
     seed_everything(config.seed)
     model = build_model(model_name, model_config)
     prepare_targets(model, train_data, [test_data] if test_data is not None else [])
-    start_epoch, metrics = 0, []
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
-    if resume:
+    if saved_state is not None:
         loaded, _, _ = load_model(out)
         model.load_state_dict(loaded.state_dict())
-        state = torch.load(out / STATE_FILE, map_location="cpu", weights_only=True)
-        optimizer.load_state_dict(state["optimizer"])
-        start_epoch = int(state["epoch"])
-        metrics = [json.loads(line) for line in (out / METRICS_FILE).read_text().splitlines()
-                   if line.strip()][:start_epoch]
+        try:
+            optimizer.load_state_dict(saved_state["optimizer"])
+        except (KeyError, ValueError) as err:
+            raise NdpError(f"{out / STATE_FILE} does not fit the model ({err})") from None
     model.to(device)
     for group in optimizer.state.values():
         for key, value in group.items():
             if isinstance(value, torch.Tensor) and value.dim() > 0:
                 group[key] = value.to(device)
     train_data, test_data = train_data.to(device), test_data.to(device) if test_data else None
-    out.mkdir(parents=True, exist_ok=True)
-    normalizer.save(out)
     train_eval = train_data.batch(torch.arange(min(config.eval_train_samples, len(train_data)),
                                                device=device))
     train_eval_px = normalizer.denormalize(train_eval["trajectory"]).cpu()
@@ -242,34 +314,37 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
     bar = tqdm(total=(config.epochs - start_epoch) * n_batches, desc=f"train {model_name}",
                unit="batch", disable=not progress)
     model.train()
-    for epoch in range(start_epoch, config.epochs):
-        began = time.perf_counter()
-        epoch_generator = torch.Generator().manual_seed(config.seed * 100003 + epoch)
-        order = torch.randperm(len(train_data), generator=epoch_generator)
-        losses = []
-        for b in range(n_batches):
-            index = order[b * config.batch_size:(b + 1) * config.batch_size].to(device)
-            loss, _ = model.loss(train_data.batch(index))
-            if not torch.isfinite(loss):
-                raise NdpError(f"training diverged: loss {float(loss)} at epoch {epoch + 1}")
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            losses.append(float(loss.detach()))
-            bar.update(1)
-        record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
-                  "epoch_time_s": time.perf_counter() - began}
-        if (epoch + 1) % config.eval_every == 0 or epoch + 1 == config.epochs:
-            if test_data is not None:
-                test_px = normalizer.denormalize(test_data.trajectory).cpu()
-                record["test_px2"] = float(per_sample_px2(
-                    predict_px(model, test_data, normalizer), test_px).mean())
-            subset = DigitTensors(train_eval["image"], train_eval["trajectory"], train_eval["y0"],
-                                  train_data.label[:len(train_eval_px)])
-            record["train_px2"] = float(per_sample_px2(
-                predict_px(model, subset, normalizer), train_eval_px).mean())
-            bar.set_postfix(test_px2=record.get("test_px2"), train_px2=record["train_px2"])
-        metrics.append(record)
-        save_checkpoint(out, model_name, model, optimizer, config, dataset, epoch + 1, metrics)
-    bar.close()
+    try:
+        for epoch in range(start_epoch, config.epochs):
+            began = time.perf_counter()
+            epoch_generator = torch.Generator().manual_seed(config.seed * 100003 + epoch)
+            order = torch.randperm(len(train_data), generator=epoch_generator)
+            losses = []
+            for b in range(n_batches):
+                index = order[b * config.batch_size:(b + 1) * config.batch_size].to(device)
+                loss, _ = model.loss(train_data.batch(index))
+                if not torch.isfinite(loss):
+                    raise NdpError(f"training diverged: loss {float(loss)} at epoch {epoch + 1}")
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                losses.append(float(loss.detach()))
+                bar.update(1)
+            record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
+                      "epoch_time_s": time.perf_counter() - began}
+            if (epoch + 1) % config.eval_every == 0 or epoch + 1 == config.epochs:
+                if test_data is not None:
+                    test_px = normalizer.denormalize(test_data.trajectory).cpu()
+                    record["test_px2"] = float(per_sample_px2(
+                        predict_px(model, test_data, normalizer), test_px).mean())
+                subset = DigitTensors(train_eval["image"], train_eval["trajectory"],
+                                      train_eval["y0"], train_data.label[:len(train_eval_px)])
+                record["train_px2"] = float(per_sample_px2(
+                    predict_px(model, subset, normalizer), train_eval_px).mean())
+                bar.set_postfix(test_px2=record.get("test_px2"), train_px2=record["train_px2"])
+            metrics.append(record)
+            save_checkpoint(out, model_name, model, optimizer, config, dataset, epoch + 1, metrics,
+                            normalizer)
+    finally:
+        bar.close()
     return metrics

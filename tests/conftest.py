@@ -35,3 +35,27 @@ def tiny_checkpoints(tiny_digits, tmp_path_factory):
         paths[name] = folder / name
         train(name, tiny_digits, paths[name], config, progress=False)
     return paths
+
+
+@pytest.fixture
+def small_filesystem(tmp_path):
+    """``make(size_kb, read_only=False)`` -> a folder on a real tmpfs of that size, or None
+    where this machine cannot mount one (tests then inject the same OS error instead)."""
+    import subprocess
+
+    mounted = []
+
+    def make(size_kb: int, read_only: bool = False):
+        folder = tmp_path / f"fs{len(mounted)}"
+        folder.mkdir()
+        options = f"size={size_kb}k" + (",ro" if read_only else "")
+        result = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)],
+                                capture_output=True)
+        if result.returncode != 0:
+            return None
+        mounted.append(folder)
+        return folder
+
+    yield make
+    for folder in mounted:
+        subprocess.run(["umount", "-l", str(folder)], capture_output=True)

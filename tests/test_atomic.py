@@ -36,3 +36,120 @@ def test_atomic_output_replaces_folder_with_overwrite(tmp_path):
         tmp.mkdir()
         (tmp / "new.txt").write_text("new")
     assert sorted(p.name for p in out.iterdir()) == ["new.txt"]
+
+
+def test_overwrite_never_changes_kind_and_outputs_avoid_inputs(tmp_path):
+    from ndp_il.atomic import check_output
+
+    folder, file = tmp_path / "folder", tmp_path / "file.json"
+    folder.mkdir()
+    (folder / "keep").write_text("keep")
+    file.write_text("{}")
+    with pytest.raises(NdpError, match="is a folder; this command writes a file"):
+        check_output(folder, overwrite=True, kind="file")
+    with pytest.raises(NdpError, match="is a file; this command writes a folder"):
+        check_output(file, overwrite=True, kind="folder")
+    with pytest.raises(NdpError, match="is the input"):
+        check_output(folder, overwrite=True, kind="folder", inputs=[folder])
+    with pytest.raises(NdpError, match="is inside the input"):
+        check_output(folder / "x.png", kind="file", inputs=[folder])
+    with pytest.raises(NdpError, match="contains the input"):
+        check_output(tmp_path, overwrite=True, kind="folder", inputs=[file])
+    (tmp_path / "empty").mkdir()
+    assert check_output(tmp_path / "empty", kind="folder") == tmp_path / "empty"
+    assert (folder / "keep").read_text() == "keep" and file.read_text() == "{}"
+
+
+def test_outputs_never_go_inside_datasets_or_checkpoints(tmp_path):
+    from ndp_il.atomic import check_output
+
+    dataset = tmp_path / "ds"
+    (dataset / "meta").mkdir(parents=True)
+    (dataset / "meta" / "info.json").write_text("{}")
+    checkpoint = tmp_path / "ck"
+    checkpoint.mkdir()
+    (checkpoint / "config.json").write_text("{}")
+    (checkpoint / "model.safetensors").write_text("")
+    with pytest.raises(NdpError, match="inside the LeRobot dataset"):
+        check_output(dataset / "sub" / "new", kind="folder")
+    with pytest.raises(NdpError, match="inside the ndp-il checkpoint"):
+        check_output(checkpoint / "report.json", kind="file")
+
+
+def test_names_and_paths_too_long_are_refused(tmp_path):
+    from ndp_il.atomic import check_output
+
+    with pytest.raises(NdpError, match="is too long"):
+        check_output(tmp_path / ("n" * 300), kind="folder")
+    deep = tmp_path.joinpath(*["d" * 200] * 25)
+    with pytest.raises(NdpError, match="path is too long"):
+        check_output(deep, kind="folder")
+
+
+def test_read_only_file_system_is_refused(tmp_path, small_filesystem, monkeypatch):
+    import os
+
+    from ndp_il.atomic import check_output
+
+    folder = small_filesystem(64, read_only=True)
+    if folder is None:  # no mount here: report the flag a read-only mount sets
+        folder = tmp_path
+        real = os.statvfs
+
+        class ReadOnly:
+            def __init__(self, result):
+                self._result = result
+                self.f_flag = result.f_flag | os.ST_RDONLY
+
+        monkeypatch.setattr(os, "statvfs", lambda p: ReadOnly(real(p)))
+    with pytest.raises(NdpError, match="read-only file system"):
+        check_output(folder / "new", kind="folder")
+
+
+def test_stale_temporaries_of_killed_writers_are_removed(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from ndp_il.atomic import OWNER_FILE, remove_stale_temporaries
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True)
+    dead_pid = int(dead.stdout)
+    out = tmp_path / "result"
+    stale = tmp_path / f".result.ndp-{dead_pid}-abc.tmp"
+    stale.mkdir()
+    (stale / OWNER_FILE).write_text(json.dumps({"name": "result", "pid": dead_pid}))
+    (stale / "result").mkdir()
+    (stale / "previous").mkdir()  # killed between the two renames of a replacement
+    (stale / "previous" / "old.txt").write_text("old")
+    alive = tmp_path / ".result.ndp-1-abc.tmp"  # pid 1 is alive: not ours to remove
+    alive.mkdir()
+    (alive / OWNER_FILE).write_text(json.dumps({"name": "result", "pid": 1}))
+    other = tmp_path / f".other.ndp-{dead_pid}-abc.tmp"  # another output's
+    other.mkdir()
+    (other / OWNER_FILE).write_text(json.dumps({"name": "other", "pid": dead_pid}))
+    assert remove_stale_temporaries(out) == [stale]
+    assert (out / "old.txt").read_text() == "old"  # the moved-aside output is back
+    assert alive.exists() and other.exists() and not stale.exists()
+    with atomic_output(out, overwrite=True, kind="folder") as tmp:
+        tmp.mkdir()
+        (tmp / "new.txt").write_text("new")
+    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [alive.name, other.name, "result"])
+
+
+def test_a_failed_write_on_a_full_disk_keeps_the_old_output(tmp_path, small_filesystem):
+    import errno
+
+    folder = small_filesystem(200)
+    out = (folder or tmp_path) / "data.bin"
+    out.write_bytes(b"old")
+    with pytest.raises(NdpError, match="No space left on device.*the existing one is kept"), \
+            atomic_output(out, overwrite=True, kind="file") as tmp:
+        if folder is None:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        tmp.write_bytes(b"x" * 400_000)
+    assert out.read_bytes() == b"old"
+    assert [p.name for p in out.parent.iterdir()] == ["data.bin"]

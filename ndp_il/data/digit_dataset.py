@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import atomic_output
+from ndp_il.atomic import FOLDER, atomic_output, check_free_space, check_output
 from ndp_il.data.digits import IMAGE_SIZE, N_POINTS, DigitStyle, synthesise
 from ndp_il.data.reader import (
     check_features,
@@ -37,6 +37,9 @@ from ndp_il.data.writer import LeRobotWriter
 from ndp_il.errors import NdpError
 
 DIGIT_FPS = 100
+# upper estimate of the bytes one digit episode takes on disk (data, episode metadata with
+# its statistics); refuses a --num the file system cannot hold before hours of work
+BYTES_PER_DIGIT = 25_000
 PROJECT_META = "meta/ndp_il.json"
 DIGIT_FEATURES = {
     "observation.image": {"dtype": "image", "shape": (IMAGE_SIZE, IMAGE_SIZE, 3),
@@ -96,7 +99,9 @@ def write_digit_dataset(out: str | Path, *, num: int = 12_000, seed: int = 0,
         raise NdpError(f"--num must be at least 1, got {num}")
     n_train, n_test = split_sizes(num, test_fraction)
     out = Path(out)
-    with atomic_output(out, overwrite=overwrite) as tmp:
+    check_output(out, overwrite=overwrite, kind=FOLDER)
+    check_free_space(out, num * BYTES_PER_DIGIT, f"--num {num}")
+    with atomic_output(out, overwrite=overwrite, kind=FOLDER) as tmp:
         writer = LeRobotWriter.create(tmp, fps=DIGIT_FPS, features=DIGIT_FEATURES,
                                       robot_type="pen_tracer", repo_id=f"local/{out.name}")
         with tqdm(total=num, desc="synthesising digits", unit="digit",

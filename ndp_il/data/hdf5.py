@@ -52,7 +52,7 @@ import h5py
 import numpy as np
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import atomic_output
+from ndp_il.atomic import FILE, FOLDER, atomic_output
 from ndp_il.data.inspect import (
     DEFAULT_KEYS,
     PROJECT_META,
@@ -186,7 +186,7 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
     out = Path(out_file)
     total = 0
     episode_tasks = []
-    with atomic_output(out, overwrite=overwrite) as tmp:
+    with atomic_output(out, overwrite=overwrite, kind=FILE, inputs=[dataset_root]) as tmp:
         try:
             handle = h5py.File(tmp, "w", libver=LIBVER)
         except OSError as err:
@@ -510,7 +510,7 @@ def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
         else:
             plan = _foreign_plan(data[demos[0]], env_args, path, fps, task)
             plan.splits, masks = _foreign_splits(h5, demos, path)
-        with atomic_output(out, overwrite=overwrite) as tmp:
+        with atomic_output(out, overwrite=overwrite, kind=FOLDER, inputs=[path]) as tmp:
             writer = LeRobotWriter.create(tmp, fps=plan.fps, features=plan.features,
                                           robot_type=plan.robot_type, repo_id=f"local/{out.name}")
             if plan.chunk_settings:

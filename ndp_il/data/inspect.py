@@ -30,7 +30,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ndp_il.atomic import atomic_output
+from ndp_il.atomic import FILE, atomic_output
 from ndp_il.data.reader import (
     INFO_FILE,
     DatasetLayout,
@@ -938,6 +938,6 @@ def plot_dataset(root: str | Path, out_png: str | Path, episodes: str | Sequence
     else:
         _plot_curves(figure, layout, chosen)
     out = Path(out_png)
-    with atomic_output(out, overwrite=overwrite) as tmp:
+    with atomic_output(out, overwrite=overwrite, kind=FILE, inputs=[root]) as tmp:
         figure.savefig(tmp, format="png")
     return out

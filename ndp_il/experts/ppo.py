@@ -58,7 +58,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ndp_il.atomic import replace_file
+from ndp_il.atomic import FILE, atomic_output, replace_file
 from ndp_il.envs.registry import TASKS, make_env, task_spec
 from ndp_il.errors import NdpError
 
@@ -503,7 +503,8 @@ def train_expert(
     return card
 
 
-def plot_training(expert_dir: str | os.PathLike, out: str | os.PathLike | None = None) -> Path:
+def plot_training(expert_dir: str | os.PathLike, out: str | os.PathLike | None = None, *,
+                  overwrite: bool = False) -> Path:
     """PNG of an expert's training: rolling success and return, validation, the choice.
 
     Left: the success rate of the last 100 training episodes (the noisy policy) per rollout,
@@ -512,7 +513,9 @@ def plot_training(expert_dir: str | os.PathLike, out: str | os.PathLike | None =
 
     Args:
         expert_dir: An expert folder (with ``metrics.jsonl`` and ``card.json``).
-        out: The PNG path (default ``expert_dir/training.png``).
+        out: The PNG path (default ``expert_dir/training.png``, redrawn in place); refused
+            if it exists unless ``overwrite``, and never inside ``expert_dir``.
+        overwrite: Replace an existing ``out``.
 
     Returns:
         The path written.
@@ -553,10 +556,13 @@ def plot_training(expert_dir: str | os.PathLike, out: str | os.PathLike | None =
         ax_r.plot(*zip(*returns, strict=True))
     ax_r.set(xlabel="PPO steps", ylabel="mean episode return", title="training return")
     fig.tight_layout()
-    path = Path(out) if out is not None else folder / "training.png"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    replace_file(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
-    return path
+    if out is None:  # the expert's own picture, redrawn in place
+        path = folder / "training.png"
+        replace_file(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+        return path
+    with atomic_output(out, overwrite=overwrite, kind=FILE, inputs=[folder]) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    return Path(out)
 
 
 # ------------------------------------------------------------------------------- inference

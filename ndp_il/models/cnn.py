@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ndp_il.models.config import StrictConfig
+from ndp_il.models.config import MAX_STEPS, StrictConfig, option
 from ndp_il.models.digit_base import DigitTrajectoryModel
 from ndp_il.models.registry import register_model
 
@@ -19,7 +19,7 @@ from ndp_il.models.registry import register_model
 class CNNConfig(StrictConfig):
     """Options of the ``cnn`` model."""
 
-    n_steps: int = 300
+    n_steps: int = option(300, low=1, high=MAX_STEPS)
 
 
 @register_model("cnn")

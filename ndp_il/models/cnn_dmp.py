@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import torch
 
 from ndp_il.dmp import DMPLayer, fit
-from ndp_il.models.config import DMPConfig
+from ndp_il.models.config import DMPConfig, option
 from ndp_il.models.digit_base import DigitTrajectoryModel
 from ndp_il.models.registry import register_model
 
@@ -31,8 +31,8 @@ from ndp_il.models.registry import register_model
 class CNNDMPConfig(DMPConfig):
     """Options of the ``cnn-dmp`` model."""
 
-    fit_ridge: float = 1e-2
-    bound_quantile: float = 0.0
+    fit_ridge: float = option(1e-2, low=0.0)
+    bound_quantile: float = option(0.0, low=0.0, high=0.49)
 
 
 @register_model("cnn-dmp")

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import torch
 
 from ndp_il.dmp import DMPLayer
-from ndp_il.models.config import DMPConfig
+from ndp_il.dmp.layer import MODES
+from ndp_il.models.config import DMPConfig, option
 from ndp_il.models.digit_base import DigitTrajectoryModel
 from ndp_il.models.registry import register_model
 
@@ -24,8 +25,8 @@ from ndp_il.models.registry import register_model
 class NDPConfig(DMPConfig):
     """Options of the ``ndp`` model (DMP constants as in the paper)."""
 
-    mode: str = "full"
-    w_scale: float = 1000.0
+    mode: str = option("full", choices=MODES)
+    w_scale: float = option(1000.0, low=0.0, low_open=True)
 
 
 @register_model("ndp")
