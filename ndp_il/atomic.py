@@ -41,6 +41,14 @@ _TMP_PREFIX_CHARS = 64  # of the output's name in its temporary folder's name
 NO_SPACE = os.strerror(errno.ENOSPC)
 
 
+class OutputWriteError(NdpError):
+    """Writing an output failed (a full disk, say); ``reason`` is the short cause."""
+
+    def __init__(self, message: str, reason: str):
+        super().__init__(message)
+        self.reason = reason
+
+
 @dataclass(frozen=True)
 class OutputSpec:
     """How a command's ``--out`` is guarded (declared once per command, checked by the CLI).
@@ -315,9 +323,12 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str
             os.replace(tmp, final)
     except Exception as err:
         reason = describe_write_failure(err, final)
-        if isinstance(err, OSError) or reason == NO_SPACE:
+        # an NdpError that names the output is already the message; one that names the
+        # temporary folder (a writer's own) or a raw OSError / ENOSPC is restated for final
+        stated = isinstance(err, NdpError) and str(tmp_dir) not in str(err)
+        if not stated and (isinstance(err, OSError) or reason == NO_SPACE):
             kept = "the existing one is kept" if _exists(final) else "nothing was written"
-            raise NdpError(f"cannot write {final} ({reason}); {kept}") from None
+            raise OutputWriteError(f"cannot write {final} ({reason}); {kept}", reason) from None
         raise
     finally:
         shutil.rmtree(tmp_dir, ignore_errors=True)

@@ -29,14 +29,15 @@ from ndp_il.cli_args import (
 from ndp_il.errors import NdpError
 
 EXIT_USER_ERROR = 2
+# names the parser offers without importing torch (tests check them against the registries)
+MODEL_NAMES = ("ndp", "cnn", "cnn-dmp")
+KERNEL_NAMES = ("gaussian", "linear", "multiquadric", "inverse_quadric", "inverse_multiquadric")
 # dmp-demo draws every path: beyond these the picture is unreadable and the memory large
 DEMO_MAX_DMPS, DEMO_MAX_STEPS, DEMO_MAX_BASIS = 100, 20_000, 1_000
 
 
 def add_dmp_demo(subparsers) -> argparse.ArgumentParser:
     """Declare ``ndp-il dmp-demo``."""
-    from ndp_il.dmp import KERNELS
-
     p = subparsers.add_parser("dmp-demo", help="plot rollouts of random DMPs to a PNG",
                               description="Roll out random (w, g) through the DMP layer and "
                                           "plot the paths, basis functions and forcing term.")
@@ -47,7 +48,7 @@ def add_dmp_demo(subparsers) -> argparse.ArgumentParser:
                    help=f"basis functions N (1..{DEMO_MAX_BASIS})")
     p.add_argument("--n-steps", type=int_in(1, DEMO_MAX_STEPS), default=300,
                    help=f"Euler steps T (1..{DEMO_MAX_STEPS})")
-    p.add_argument("--kernel", default="gaussian", choices=KERNELS)
+    p.add_argument("--kernel", default="gaussian", choices=KERNEL_NAMES)
     add_seed(p)
     return p
 
@@ -88,8 +89,7 @@ def run_synth_digits(args: argparse.Namespace) -> int:
 
 def add_train(subparsers) -> argparse.ArgumentParser:
     """Declare ``ndp-il train``."""
-    from ndp_il.models import MODEL_REGISTRY
-    from ndp_il.train import TrainConfig
+    from ndp_il.train_config import TrainConfig
 
     d = TrainConfig()
     p = subparsers.add_parser("train", help="train a model by behaviour cloning",
@@ -97,7 +97,7 @@ def add_train(subparsers) -> argparse.ArgumentParser:
                                           "--resume, options not given are the run's own; "
                                           "given ones must match it (except --epochs and "
                                           "--device).")
-    p.add_argument("--model", required=True, help=f"one of {', '.join(sorted(MODEL_REGISTRY))}")
+    p.add_argument("--model", required=True, help=f"one of {', '.join(MODEL_NAMES)}")
     p.add_argument("--dataset", default=None,
                    help="digit dataset folder (default datasets/digits, or the resumed run's)")
     add_output(p, OutputSpec(FOLDER, inputs=("dataset",), resume="resume",
@@ -133,7 +133,8 @@ def _json_option(text: str | None, name: str) -> dict | None:
 def run_train(args: argparse.Namespace) -> int:
     """Run ``ndp-il train``."""
     from ndp_il.models import model_class
-    from ndp_il.train import TrainConfig, read_checkpoint_config, resume_config, train
+    from ndp_il.train import read_checkpoint_config, train
+    from ndp_il.train_config import TrainConfig, resume_config
 
     model_class(args.model)
     given = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
@@ -395,6 +396,8 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
     except BrokenPipeError:
         return print_stdout_closed()
+    except SystemExit as done:  # --help, --version, or a one-line argument error
+        return done.code if isinstance(done.code, int) else 2
     try:
         guard_output(args)
         status = int(args.run(args) or 0)

@@ -19,12 +19,25 @@ SIGKILL of the collecting process loses no completed episode: the worker flushes
 sent when its pipe closes. ``resume`` reconciles ``meta/ndp_il.json`` with the data (the
 seeds of episodes written after its last update are read back from the data files). In
 process (``background_writer=False``), a SIGKILL can lose the (at most ``flush_every - 1``)
-episodes since the last flush.
-``meta/ndp_il.json`` records the task, seed, the next attempt index and every episode's seed.
+episodes since the last flush; ``resume`` drops the file such a kill leaves unfinished.
+
+Write failures (a full disk, any ``OSError`` of the writer, in process or in the worker): the
+dataset is rolled back to its last successful flush
+(:meth:`~ndp_il.data.writer.LeRobotWriter.rollback`), ``meta/ndp_il.json`` is brought in line
+with the episodes kept (the attempts whose episodes were lost are made again by ``resume``),
+and the one-line :class:`~ndp_il.errors.NdpError` says why and how many episodes were kept; a
+new collection that kept none is removed. ``resume`` refuses a dataset that does not pass
+:func:`~ndp_il.data.inspect.validate_dataset` (naming the first problem), one with no
+episodes, and options that contradict the recorded ones.
+
+``meta/ndp_il.json`` records the task, the options (seed, only_success, max_steps,
+stop_after_success, camera), the next attempt index, the successful attempts and every
+episode's seed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import signal
@@ -35,11 +48,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from ndp_il.atomic import check_writable, replace_text
-from ndp_il.data.reader import read_columns, read_layout, vector_frames
-from ndp_il.data.writer import LeRobotWriter
+from ndp_il.data.inspect import validate_dataset
+from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
+from ndp_il.data.writer import DatasetWriteError, LeRobotWriter, error_reason
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import make_env, task_spec
 from ndp_il.errors import NdpError
@@ -141,27 +157,39 @@ def rollout_episode(env, policy: Policy, seed: int, *, max_steps: int,
     return episode
 
 
-def _episode_seeds_on_disk(root: Path) -> list[int]:
-    """The ``episode_seed`` of every episode in the dataset's data files, by episode index."""
+def _episodes_on_disk(root: Path, family: str) -> tuple[list[int], list[bool]]:
+    """The ``episode_seed`` and success of every episode in the data files, by episode index.
+
+    Success is judged as :attr:`Episode.success`: at any step for Meta-World, at the last
+    step for Jaco.
+    """
     layout = read_layout(root)
-    columns = read_columns(layout, ["episode_index", "episode_seed"])
+    columns = read_columns(layout, ["episode_index", "episode_seed", "next.success"])
     episode = columns["episode_index"].to_numpy()
     seed = vector_frames(columns["episode_seed"], "int64").reshape(-1)
+    success = vector_frames(columns["next.success"], "bool").reshape(-1)
+    if not len(episode):
+        return [], []
     first = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])  # frames are in order
-    return [int(s) for s in seed[first]]
+    last = np.r_[first[1:], len(episode)] - 1
+    judged = np.logical_or.reduceat(success, first) if family == "metaworld" else success[last]
+    return [int(s) for s in seed[first]], [bool(s) for s in judged]
 
 
-def _reconcile_meta(root: Path, meta: dict, total_episodes: int) -> None:
+def _reconcile_meta(root: Path, meta: dict, total_episodes: int, *, rewind: bool = False) -> None:
     """Bring ``meta/ndp_il.json``'s bookkeeping up to the episodes actually on disk.
 
     The background writer flushes every episode it received even when the collecting process
     is SIGKILLed, after the last ``meta/ndp_il.json`` update; the seeds of those episodes are
-    read back from the data so that a resume continues after them.
+    read back from the data so that a resume continues after them. With ``rewind`` (after a
+    failed write, rolled back) the next attempt is the one after the last episode kept, so
+    that the attempts whose episodes were lost are made again.
     """
     recorded = len(meta["episode_seeds"])
-    if recorded == total_episodes:
+    if recorded == total_episodes and not rewind:
         return
-    seeds = _episode_seeds_on_disk(root)
+    family = task_spec(meta["task"]).family
+    seeds, successes = _episodes_on_disk(root, family) if total_episodes else ([], [])
     if len(seeds) != total_episodes:
         raise NdpError(f"{root}: {len(seeds)} episodes in the data files but {total_episodes} "
                        f"in the metadata")
@@ -170,41 +198,203 @@ def _reconcile_meta(root: Path, meta: dict, total_episodes: int) -> None:
     # more on disk than recorded: continue after them; fewer (the record ran ahead of a
     # flush that never finished): redo the attempts after the last episode on disk
     meta["next_attempt"] = (max(int(meta["next_attempt"]), after_last)
-                            if total_episodes > recorded else after_last)
+                            if total_episodes > recorded and not rewind else after_last)
+    # every attempt is kept without --only-success; with it, the attempts not kept failed
+    meta["attempts_succeeded"] = int(sum(successes))
 
 
 def _read_meta(root: Path) -> dict:
     path = root / PROJECT_META
     if not path.is_file():
         raise NdpError(f"{root} was not written by `ndp-il collect` (no {PROJECT_META})")
-    return json.loads(path.read_text())
+    try:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise NdpError(f"{path} is not valid JSON: {err}") from None
+    missing = [k for k in ("task", "seed", "next_attempt", "episode_seeds") if k not in meta]
+    if not isinstance(meta, dict) or missing:
+        raise NdpError(f"{path} lacks {missing}: not written by `ndp-il collect`")
+    return meta
+
+
+def _drop_unfinished_files(root: Path) -> list[Path]:
+    """Remove the parquet files an interrupted write left after the dataset's last flush.
+
+    ``info.json`` is written last at a flush: data and episode-metadata files beyond the
+    episodes it counts (a process killed while writing in-process, or mid-flush) are
+    removed, so that the dataset is the one of that flush. Nothing is removed when the
+    files before that point do not add up (:func:`validate_dataset` then names the problem).
+
+    Returns:
+        The removed files.
+    """
+    try:
+        info = json.loads((root / INFO_FILE).read_text())
+        total, data_path = int(info["total_episodes"]), str(info["data_path"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    episode_files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    rows, kept = 0, []
+    for path in episode_files:
+        if rows >= total:
+            break
+        try:
+            rows += pq.read_metadata(path).num_rows
+        except (pa.ArrowException, OSError):
+            return []
+        kept.append(path)
+    if rows != total:
+        return []
+    referenced = set()
+    for path in kept:
+        try:
+            table = pq.read_table(path, columns=["data/chunk_index", "data/file_index"])
+        except (pa.ArrowException, OSError, KeyError):
+            return []
+        referenced |= {root / data_path.format(chunk_index=int(c), file_index=int(f))
+                       for c, f in zip(table["data/chunk_index"].to_pylist(),
+                                       table["data/file_index"].to_pylist(), strict=True)}
+    last = max(referenced, default=None)
+    data_files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
+    leftovers = episode_files[len(kept):] + [
+        p for p in data_files if p not in referenced and (last is None or p > last)]
+    for path in leftovers:
+        path.unlink()
+    return leftovers
+
+
+def _check_resumable(out: Path) -> None:
+    """Refuse (one line) a dataset that cannot be continued: empty or not valid."""
+    try:
+        total = json.loads((out / INFO_FILE).read_text()).get("total_episodes")
+    except (OSError, ValueError, AttributeError):
+        total = None
+    if total == 0:
+        raise NdpError(f"cannot resume: {out} holds no episodes yet; start again with "
+                       f"--overwrite")
+    problems = validate_dataset(out)
+    if problems:
+        raise NdpError(f"cannot resume: {out} is not a valid dataset ({problems[0]})")
+
+
+def _show(value: object) -> str:
+    if value is None or isinstance(value, bool):
+        return {None: "off", True: "on", False: "off"}[value]
+    return str(value)
+
+
+def _settle(given: dict[str, object], meta: dict) -> dict[str, object]:
+    """The options of a resumed collection: given ones must equal the recorded ones.
+
+    Args:
+        given: option name -> value, None where not given.
+        meta: the recorded ``meta/ndp_il.json``.
+
+    Returns:
+        The options with the recorded value where none was given.
+    """
+    settled = {}
+    for key, value in given.items():
+        if key not in meta:  # recorded by a later version only: take what is given
+            settled[key] = value
+        elif value is None or value == meta[key]:
+            settled[key] = meta[key]
+        else:
+            raise NdpError(f"--{key.replace('_', '-')} {_show(value)} contradicts the "
+                           f"collection being resumed ({key} {_show(meta[key])})")
+    return settled
+
+
+def _cameras(env, family: str) -> tuple[list[str], str]:
+    """The camera names of ``env``'s MuJoCo model and the one it renders with."""
+    base = env.unwrapped
+    names = [base.model.camera(i).name for i in range(base.model.ncam)]
+    current = base.camera if family == "jaco" else base.camera_name
+    return names, current
+
+
+def _make_camera_env(task: str, family: str, seed: int, camera: str | None, *,
+                     legacy: bool = False):
+    """The env of ``task`` rendering from ``camera`` (None: its default) and that camera.
+
+    Args:
+        task: the task.
+        family: its family.
+        seed: seed of the env.
+        camera: the camera; an unknown name is refused (one line naming the choices).
+        legacy: an unknown name is the stream name of a collection made before cameras were
+            recorded (``main``), which rendered from the default camera: use that one.
+    """
+    env = make_env(task, seed=seed, render_mode="rgb_array")
+    names, current = _cameras(env, family)
+    if camera is None or camera == current or (legacy and camera not in names):
+        return env, current
+    env.close()
+    if camera not in names:
+        raise NdpError(f"unknown camera {camera!r}; choose one of {', '.join(names)}")
+    kwargs = {"camera": camera} if family == "jaco" else {"camera_name": camera}
+    return make_env(task, seed=seed, render_mode="rgb_array", **kwargs), camera
+
+
+def _check_options(spec, seed: int | None, max_steps: int | None,
+                   stop_after_success: int | None) -> None:
+    if seed is not None and seed < 0:
+        raise NdpError(f"--seed must be >= 0, got {seed}")
+    if max_steps is not None and not 1 <= max_steps <= spec.max_steps:
+        raise NdpError(f"--max-steps must be between 1 and {spec.max_steps} (the episode "
+                       f"length of {spec.name}), got {max_steps}")
+    if stop_after_success is not None and stop_after_success < -1:
+        raise NdpError(f"--stop-after-success must be >= 0 (or -1 for the default), got "
+                       f"{stop_after_success}")
+
+
+def _failure_message(reason: str, kept: int, out: Path, removed: bool,
+                     rollback_problem: str | None) -> str:
+    if removed:
+        message = f"writing the dataset failed ({reason}); 0 episodes kept, {out} removed"
+    else:
+        noun = "episode" if kept == 1 else "episodes"
+        message = (f"writing the dataset failed ({reason}); {kept} {noun} kept in {out}, "
+                   f"continue with --resume")
+    if rollback_problem:
+        message += (f" (rolling back failed too: {rollback_problem}; check it with "
+                    f"`ndp-il dataset validate {out}`)")
+    return message
 
 
 def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = None, *,
-            seed: int = 0, video: bool = False, camera: str | None = None,
-            only_success: bool = False, max_steps: int | None = None,
-            stop_after_success: int | None = -1, flush_every: int = 10,
+            seed: int | None = None, video: bool = False, camera: str | None = None,
+            only_success: bool | None = None, max_steps: int | None = None,
+            stop_after_success: int | None = None, flush_every: int = 10,
             max_attempts: int | None = None, resume: bool = False, overwrite: bool = False,
             progress: bool = True, policy_name: str = "",
             background_writer: bool = True) -> dict:
     """Roll out ``policy`` in ``task`` and write the episodes to a LeRobot dataset at ``out``.
+
+    ``seed``, ``only_success``, ``max_steps``, ``stop_after_success`` and ``camera`` default
+    to None, "not given": a new collection then uses the defaults below, a resumed one the
+    values recorded in ``meta/ndp_il.json``; a given value that differs from the recorded one
+    is refused (the resumed dataset would mix two collections).
 
     Args:
         task: a task name of :mod:`ndp_il.envs.registry`.
         out: dataset folder.
         episodes: number of episodes the dataset should hold.
         policy: observation -> action; the CLI passes a PPO expert's deterministic action.
-        seed: base seed; attempt ``i`` resets with ``seed + i``.
+        seed: base seed (>= 0, default 0); attempt ``i`` resets with ``seed + i``.
         video: record a camera stream.
-        camera: camera name for ``video`` (default: the env's default camera).
-        only_success: keep successful episodes only.
-        max_steps: cap on steps per episode (default: the task's length).
-        stop_after_success: end an episode this many steps after its first success; ``-1``:
-            10 for Meta-World tasks, off for Jaco (whose success is judged at the end).
+        camera: camera name for ``video``, one of the env's cameras (default: the env's
+            default camera: ``corner`` for Meta-World, ``side`` for Pick, ``wide`` for Throw).
+        only_success: keep successful episodes only (default False).
+        max_steps: cap on steps per episode, 1 to the task's length (the default).
+        stop_after_success: end an episode this many steps after its first success; None or
+            ``-1``: 10 for Meta-World tasks, off for Jaco (whose success is judged at the end).
         flush_every: episodes between flushes (1 = every episode survives even SIGKILL).
         max_attempts: give up after this many attempts (default ``20 * episodes``).
-        resume: continue an existing collection at ``out`` up to ``episodes``.
-        overwrite: replace an existing ``out``.
+        resume: continue an existing collection at ``out`` up to ``episodes``; the dataset
+            must validate (:func:`~ndp_il.data.inspect.validate_dataset`) after the files of
+            an unfinished write are dropped.
+        overwrite: replace an existing ``out`` (not with ``resume``).
         progress: show a progress bar with the success rate.
         policy_name: recorded in ``meta/ndp_il.json``.
         background_writer: write in a worker process
@@ -212,21 +402,32 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             with simulation, where the platform can fork; the files are the same.
 
     Returns:
-        A summary: episodes written, attempts, success rate, frames, seconds, steps per second.
+        A summary of the whole dataset: ``episodes``, ``frames``, ``attempts`` (all attempts
+        recorded, failed ones included) and ``success_rate`` (over those attempts); of this
+        run: ``new_episodes``, ``new_frames``, ``new_attempts``, ``new_success_rate``,
+        ``seconds`` and ``steps_per_s`` (kept frames per second); and ``task``.
+
+    Raises:
+        NdpError: A bad or contradictory option, a dataset that cannot be resumed, or a failed
+            write (a full disk, say): the dataset then holds the episodes of its last
+            successful flush (``meta/ndp_il.json`` agrees, so ``resume`` continues), and the
+            one-line message says why and how many episodes were kept.
     """
     spec = task_spec(task)
     if episodes < 1:
         raise NdpError(f"--episodes must be at least 1, got {episodes}")
     if policy is None:
         raise NdpError("no policy given")
+    if resume and overwrite:
+        raise NdpError("--resume and --overwrite contradict each other")
+    _check_options(spec, seed, max_steps, stop_after_success)
+    if camera is not None and not video:
+        raise NdpError(f"--camera {camera} needs --video")
     out = Path(out)
-    max_steps = max_steps or spec.max_steps
     if stop_after_success == -1:
-        stop_after_success = 10 if spec.family == "metaworld" else None
-    render_mode = "rgb_array" if video else None
-    env_kwargs = {"camera_name": camera} if (video and camera and spec.family == "metaworld") \
-        else {}
-    env = make_env(task, seed=seed, render_mode=render_mode, **env_kwargs)
+        stop_after_success = None
+    given = {"seed": seed, "only_success": only_success, "max_steps": max_steps,
+             "stop_after_success": stop_after_success}
 
     if resume:
         if not out.exists():
@@ -234,34 +435,64 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         meta = _read_meta(out)
         if meta.get("task") != task:
             raise NdpError(f"{out} holds task {meta.get('task')!r}, not {task!r}")
-        writer = LeRobotWriter.open(out)
-        camera_key = next((k for k in writer.features if k.startswith("observation.images.")),
-                          None)
+        settled = _settle(given, meta)
+        _drop_unfinished_files(out)
+        _check_resumable(out)
+        features = read_layout(out).features
+        camera_key = next((k for k in features if k.startswith("observation.images.")), None)
         if bool(camera_key) != video:
             raise NdpError(f"{out} was collected {'with' if camera_key else 'without'} video")
-        camera = camera_key.removeprefix("observation.images.") if camera_key else None
+        image_name = camera_key.removeprefix("observation.images.") if camera_key else None
+        recorded_camera = meta.get("camera", image_name)
+        if camera is not None and camera != recorded_camera:
+            raise NdpError(f"--camera {camera} contradicts the collection being resumed "
+                           f"(camera {recorded_camera})")
+        seed, only_success = int(settled["seed"]), bool(settled["only_success"])
+        max_steps = int(settled["max_steps"] or spec.max_steps)
+        stop_after_success = settled["stop_after_success"]
+        writer = LeRobotWriter.open(out)
         _reconcile_meta(out, meta, writer.meta.total_episodes)
-    else:
-        check_writable(out, overwrite)
-        if out.exists():
-            shutil.rmtree(out)
-        camera = (camera or getattr(env, "camera_name", None) or "main") if video else None
-        image_shape = None
         if video:
+            env, camera = _make_camera_env(task, spec.family, seed, recorded_camera,
+                                           legacy="camera" not in meta)
+        else:
+            env, camera = make_env(task, seed=seed), None
+        meta.setdefault("camera", camera)
+    else:
+        seed = 0 if seed is None else seed
+        only_success = bool(only_success)
+        max_steps = max_steps or spec.max_steps
+        if stop_after_success is None:
+            stop_after_success = 10 if spec.family == "metaworld" else None
+        check_writable(out, overwrite)
+        if video:
+            env, camera = _make_camera_env(task, spec.family, seed, camera)
             env.reset(seed=seed)
             image_shape = env.render().shape
+        else:
+            env, image_shape = make_env(task, seed=seed), None
+        image_name = camera
         meta = {"kind": "robot", "task": task, "description": spec.description, "seed": seed,
                 "policy": policy_name, "only_success": only_success, "max_steps": max_steps,
-                "stop_after_success": stop_after_success, "next_attempt": 0,
+                "stop_after_success": stop_after_success, "camera": camera, "next_attempt": 0,
                 "episode_seeds": [], "attempts_succeeded": 0}
-        writer = LeRobotWriter.create(out, fps=int(spec.control_hz),
-                                      features=robot_features(spec.obs_dim, spec.act_dim, camera,
-                                                              image_shape),
-                                      robot_type=spec.family, repo_id=f"local/{out.name}")
-        writer.flush()
-        (out / PROJECT_META).write_text(json.dumps(meta, indent=2))
+        try:
+            if out.exists():
+                shutil.rmtree(out)
+            writer = LeRobotWriter.create(out, fps=int(spec.control_hz),
+                                          features=robot_features(spec.obs_dim, spec.act_dim,
+                                                                  camera, image_shape),
+                                          robot_type=spec.family, repo_id=f"local/{out.name}")
+            writer.flush()
+            replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
+        except (OSError, DatasetWriteError) as err:
+            env.close()
+            shutil.rmtree(out, ignore_errors=True)
+            reason = err.reason if isinstance(err, DatasetWriteError) else error_reason(err)
+            raise NdpError(_failure_message(reason, 0, out, True, None)) from None
 
-    done = writer.meta.total_episodes
+    done = done_before = writer.meta.total_episodes
+    frames_before = writer.meta.total_frames
     sink: LeRobotWriter | BackgroundWriter = writer
     if background_writer and fork_available():
         sink = BackgroundWriter(writer)
@@ -274,13 +505,19 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
 
     def write_meta() -> None:
         meta["next_attempt"] = attempt
-        replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
+        try:
+            replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
+        except OSError as err:
+            raise _MetaWriteError(error_reason(err)) from err
 
     previous_handler = signal.getsignal(signal.SIGTERM)
 
     def on_sigterm(signum, frame):  # a kill stops like Ctrl-C: the finally below flushes
         raise KeyboardInterrupt
 
+    failure: DatasetWriteError | None = None  # the first write failure: it says why
+    kept: int | None = None  # episodes on disk after it (None: not known yet)
+    writer_failed = False  # the sink failed (and rolled back): an in-process one has no more
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, on_sigterm)
     try:
@@ -297,7 +534,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             meta["attempts_succeeded"] = int(meta.get("attempts_succeeded", 0)) + episode.success
             if only_success and not episode.success:
                 continue
-            sink.add_episode(episode.frames(camera), spec.description)
+            sink.add_episode(episode.frames(image_name), spec.description)
             meta["episode_seeds"].append(episode.seed)
             frames += len(episode.actions)
             done += 1
@@ -311,18 +548,66 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
                 pending = 0
             bar.update(1)
             bar.set_postfix(success=f"{successes / attempts_now:.2f}")
+    except DatasetWriteError as err:
+        failure, kept, writer_failed = err, err.kept, True
+    except _MetaWriteError as err:  # the dataset itself is intact
+        failure = DatasetWriteError(err.reason, None, out)
     finally:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, previous_handler)
         bar.close()
         try:
-            sink.finalize()
-            write_meta()
+            try:
+                if not writer_failed or isinstance(sink, BackgroundWriter):
+                    sink.finalize()  # (the worker has to be stopped even after a failure)
+            except DatasetWriteError as err:
+                failure = failure or err
+                kept = err.kept if kept is None else kept
+            if failure is None:
+                try:
+                    write_meta()
+                except _MetaWriteError as err:
+                    failure, kept = DatasetWriteError(err.reason, done, out), done
         finally:
             env.close()
-        if done == 0 and not resume:  # nothing collected: leave no empty dataset behind
+        if failure is not None:
+            if kept is None:  # unknown (the writer process died): as the files say
+                _drop_unfinished_files(out)
+                kept = _episodes_in(out)
+            removed = kept == 0 and not resume
+            if removed:  # nothing collected: leave no empty dataset behind
+                shutil.rmtree(out, ignore_errors=True)
+            else:
+                with contextlib.suppress(NdpError, OSError):  # resume reconciles otherwise
+                    _reconcile_meta(out, meta, kept, rewind=True)
+                    replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
+            failure_text = _failure_message(failure.reason, kept, out, removed,
+                                            failure.rollback_problem)
+        elif done == 0 and not resume:  # nothing collected: leave no empty dataset behind
             shutil.rmtree(out, ignore_errors=True)
+    if failure is not None:
+        raise NdpError(failure_text)
     seconds = time.perf_counter() - began
-    return {"task": task, "episodes": done, "attempts": attempts_now,
-            "success_rate": successes / max(attempts_now, 1), "frames": frames,
+    total_attempts = int(meta["next_attempt"])
+    return {"task": task, "episodes": done, "frames": frames_before + frames,
+            "attempts": total_attempts,
+            "success_rate": int(meta.get("attempts_succeeded", 0)) / max(total_attempts, 1),
+            "new_episodes": done - done_before, "new_frames": frames,
+            "new_attempts": attempts_now, "new_success_rate": successes / max(attempts_now, 1),
             "seconds": seconds, "steps_per_s": frames / seconds if seconds else 0.0}
+
+
+class _MetaWriteError(Exception):
+    """``meta/ndp_il.json`` could not be written (its previous version is intact)."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+def _episodes_in(root: Path) -> int:
+    """``total_episodes`` of ``info.json`` (0 when it cannot be read)."""
+    try:
+        return int(json.loads((root / INFO_FILE).read_text())["total_episodes"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,54 +30,25 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import FOLDER, atomic_output, check_output, describe_write_failure
+from ndp_il.atomic import (
+    FOLDER,
+    OutputWriteError,
+    atomic_output,
+    check_output,
+    describe_write_failure,
+)
 from ndp_il.data.digit_dataset import load_digit_dataset
 from ndp_il.digit_data import DigitTensors, PositionNormalizer, to_tensors
 from ndp_il.errors import NdpError
 from ndp_il.models import build_model, model_class
-from ndp_il.models.config import StrictConfig, option
-from ndp_il.seeding import MAX_SEED, seed_everything
+from ndp_il.seeding import seed_everything
+from ndp_il.train_config import TrainConfig, resume_config
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 STATE_FILE = "train_state.pt"
 METRICS_FILE = "metrics.jsonl"
 CURVE_FILE = "loss_curve.png"
-
-
-@dataclass(frozen=True)
-class TrainConfig(StrictConfig):
-    """Options of a training run (defaults: the paper's digit setting)."""
-
-    epochs: int = option(71, low=1, high=1_000_000)
-    batch_size: int = option(100, low=1, high=1_000_000)
-    lr: float = option(1e-3, low=0.0, low_open=True, high=10.0)
-    eval_every: int = option(5, low=1)
-    eval_train_samples: int = option(2000, low=0)
-    seed: int = option(0, low=0, high=MAX_SEED)
-    device: str = "cpu"
-
-
-# Options a resumed run may change: more epochs, another device. Every other option must
-# match the run being resumed, or the checkpoint would mix two runs.
-RESUMABLE_CHANGES = ("epochs", "device")
-
-
-def resume_config(saved: dict, given: dict) -> TrainConfig:
-    """The config of a resumed run: the saved one with the ``given`` (explicit) options.
-
-    Raises:
-        NdpError: naming the first given option that contradicts the saved run.
-    """
-    base = dict(saved.get("train_config") or {})
-    for name, value in given.items():
-        if value is None:
-            continue
-        if name not in RESUMABLE_CHANGES and name in base and base[name] != value:
-            raise NdpError(f"--{name.replace('_', '-')} {value} contradicts the run being "
-                           f"resumed ({base[name]})")
-        base[name] = value
-    return TrainConfig.from_dict(base)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -162,12 +132,14 @@ def save_checkpoint(out: Path, model_name: str, model, optimizer, config: TrainC
             normalizer.save(tmp)
             plot_curves(metrics, tmp / CURVE_FILE, f"{model_name}, seed {config.seed}")
             (tmp / CONFIG_FILE).write_text(json.dumps(payload, indent=2))
-    except NdpError:
-        raise
     except Exception as err:  # noqa: BLE001 - OSError, torch's and safetensors' write errors
+        if isinstance(err, NdpError) and not isinstance(err, OutputWriteError):
+            raise
+        reason = err.reason if isinstance(err, OutputWriteError) else \
+            describe_write_failure(err, out)
         kept = f"epoch {epoch - 1} is kept" if epoch > 1 else "nothing was written"
-        raise NdpError(f"cannot write the checkpoint of epoch {epoch} to {out} "
-                       f"({describe_write_failure(err, out)}); {kept}") from None
+        raise NdpError(f"cannot write the checkpoint of epoch {epoch} to {out} ({reason}); "
+                       f"{kept}") from None
 
 
 def read_checkpoint_config(folder: str | Path) -> dict:

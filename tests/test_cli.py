@@ -39,7 +39,8 @@ def test_dmp_demo_is_reproducible(tmp_path):
 
 def test_bad_values_give_one_line_errors(tmp_path):
     result = run_cli("dmp-demo", "--out", str(tmp_path / "x.png"), "--num", "0")
-    assert result.returncode == 2 and "--num must be at least 1" in result.stderr
+    assert result.returncode == 2 and "argument --num: must be >= 1" in result.stderr
+    assert result.stderr.count("\n") == 1
     assert "Traceback" not in result.stderr
     result = run_cli("dmp-demo", "--kernel", "cubic")
     assert result.returncode == 2 and "invalid choice" in result.stderr
@@ -81,3 +82,16 @@ def test_eval_and_compare_from_the_command_line(tmp_path, tiny_digits, tiny_chec
     assert result.returncode == 0, result.stderr
     assert "| ndp | 1 |" in result.stdout
     assert {p.name for p in out.iterdir()} == {"table.md", "reports.json", "traced_digits.png"}
+
+
+def test_parser_names_match_the_registries_and_stay_torch_free():
+    from ndp_il.cli import KERNEL_NAMES, MODEL_NAMES
+    from ndp_il.dmp import KERNELS
+    from ndp_il.models import MODEL_REGISTRY
+
+    assert set(MODEL_NAMES) == set(MODEL_REGISTRY)
+    assert tuple(KERNEL_NAMES) == tuple(KERNELS)
+    check = ("import sys; from ndp_il.cli import build_parser; build_parser(); "
+             "print(sorted(m for m in ('torch', 'lerobot') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -1,4 +1,7 @@
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -76,6 +79,8 @@ def test_interrupted_collection_loads_and_resumes_to_the_same_dataset(tmp_path, 
     collect("pick", tmp_path / "part", 3, again, seed=1, resume=True, progress=False)
     a, b = load(tmp_path / "full"), load(tmp_path / "part")
     assert a.num_frames == b.num_frames == 150
+    for name in ("meta/info.json", "meta/stats.json"):
+        assert (tmp_path / "full" / name).read_bytes() == (tmp_path / "part" / name).read_bytes()
     for i in (0, 60, 149):
         assert torch.equal(a[i]["observation.state"], b[i]["observation.state"])
         assert torch.equal(a[i]["action"], b[i]["action"])
@@ -151,3 +156,42 @@ collect("pick", r"{tmp_path / 'killed'}", 10, policy, seed=0, progress=False)
     assert result.returncode != 0  # it was interrupted
     ds = load(tmp_path / "killed")
     assert ds.num_episodes == 3 and ds.num_frames == 150
+
+
+COLLECT_SCRIPT = """
+import numpy as np
+from ndp_il.collect import collect
+collect("pick", {root!r}, 3, lambda obs: np.tanh(obs[:7]), seed=2, max_steps=5, flush_every=2,
+        progress=False)
+"""
+
+
+def test_the_same_seed_gives_the_same_bytes_in_another_process(tmp_path):
+    """Every file, stats.json included (lerobot's aggregate_stats iterates a set)."""
+    here, there = tmp_path / "here", tmp_path / "there"
+    collect("pick", here, 3, lambda obs: np.tanh(obs[:7]), seed=2, max_steps=5, flush_every=2,
+            progress=False)
+    hash_seed = "2" if os.environ.get("PYTHONHASHSEED") == "1" else "1"
+    subprocess.run([sys.executable, "-c", COLLECT_SCRIPT.format(root=str(there))], check=True,
+                   env={**os.environ, "PYTHONHASHSEED": hash_seed})
+    files = sorted(p.relative_to(here) for p in here.rglob("*") if p.is_file())
+    assert sorted(p.relative_to(there) for p in there.rglob("*") if p.is_file()) == files
+    assert len(files) >= 8
+    for name in files:
+        assert (here / name).read_bytes() == (there / name).read_bytes(), name
+
+
+def test_a_resumed_summary_counts_the_whole_dataset_and_this_run_apart(tmp_path, bind_env):
+    first, second = EveryOtherEpisodeFails(), EveryOtherEpisodeFails()
+    bind_env(first)
+    bind_env(second)
+    collect("pick", tmp_path / "x", 2, first, seed=0, only_success=True, progress=False)
+    # attempts 0 (success), 1 (failure), 2 (success); the resumed run: 3 (success)
+    summary = collect("pick", tmp_path / "x", 3, second, resume=True, progress=False)
+    assert (summary["episodes"], summary["frames"], summary["attempts"]) == (3, 150, 4)
+    assert summary["success_rate"] == pytest.approx(3 / 4)
+    assert (summary["new_episodes"], summary["new_frames"], summary["new_attempts"]) == \
+        (1, 50, 1)
+    assert summary["new_success_rate"] == 1.0 and summary["steps_per_s"] > 0
+    meta = json.loads((tmp_path / "x" / "meta" / "ndp_il.json").read_text())
+    assert meta["attempts_succeeded"] == 3 and meta["next_attempt"] == 4

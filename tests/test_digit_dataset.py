@@ -106,3 +106,25 @@ def test_broken_datasets_give_clear_errors(tmp_path, tiny_digits, damage):
             message = "not a digit-writing dataset"
     with pytest.raises(NdpError, match=message):
         load_digit_dataset(root)
+
+
+def test_a_sigkilled_synthesis_leaves_a_temporary_that_the_next_run_removes(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "digits"
+    script = ("import sys; from ndp_il.data.digit_dataset import write_digit_dataset; "
+              "write_digit_dataset(sys.argv[1], num=200000, progress=False, chunk=20)")
+    child = subprocess.Popen([sys.executable, "-c", script, str(out)])
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not any(
+            (p / "digits" / "data").exists() for p in tmp_path.glob(".digits.ndp-*.tmp")):
+        time.sleep(0.2)
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    stale = list(tmp_path.glob(".digits.ndp-*.tmp"))
+    assert len(stale) == 1 and not out.exists()
+    write_digit_dataset(out, num=3, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["digits"]

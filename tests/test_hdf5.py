@@ -292,8 +292,10 @@ def test_existing_outputs_are_refused_and_kept(robot, tmp_path):
     export_hdf5(robot, out, overwrite=True)
     assert h5py.is_hdf5(out)
     (tmp_path / "ds").mkdir()
+    (tmp_path / "ds" / "notes.txt").write_text("keep")  # an empty folder may be filled
     with pytest.raises(NdpError, match="already exists"):
         import_hdf5(out, tmp_path / "ds")
+    assert (tmp_path / "ds" / "notes.txt").read_text() == "keep"
     with pytest.raises(NdpError, match="does not exist"):
         export_hdf5(tmp_path / "nothing", tmp_path / "x.hdf5")
     assert not (tmp_path / "x.hdf5").exists()

@@ -62,3 +62,58 @@ def test_training_refuses_bad_requests(tiny_digits, tiny_checkpoints, tmp_path, 
     with pytest.raises(NdpError, match="CUDA is not available"):
         train("ndp", tiny_digits, tmp_path / "z", TrainConfig(device="cuda"), progress=False)
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+def _files(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_a_failed_overwrite_run_leaves_the_previous_checkpoint_untouched(tiny_digits, tmp_path,
+                                                                         monkeypatch):
+    import ndp_il.train as train_module
+
+    out = tmp_path / "ck"
+    train("ndp", tiny_digits, out, TrainConfig(epochs=1, batch_size=10), progress=False)
+    before = _files(out)
+
+    def broken_plot(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(train_module, "plot_curves", broken_plot)
+    with pytest.raises(NdpError, match="No space left on device.*nothing was written"):
+        train("ndp", tiny_digits, tmp_path / "fresh", TrainConfig(epochs=1, batch_size=10),
+              progress=False)
+    assert not (tmp_path / "fresh").exists()
+    with pytest.raises(NdpError, match="epoch 1 to"):
+        train("ndp", tiny_digits, out, TrainConfig(epochs=2, batch_size=20, seed=1),
+              overwrite=True, progress=False)
+    assert _files(out) == before  # normalization.json included: the old score still holds
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ck"]  # no temporary left
+
+
+def test_a_checkpoint_changes_only_by_whole_epochs(tiny_digits, tmp_path, monkeypatch):
+    import ndp_il.train as train_module
+
+    out = tmp_path / "ck"
+    real_plot = train_module.plot_curves
+
+    def fail_at_epoch_3(metrics, path, title):
+        if len(metrics) == 3:
+            raise RuntimeError("killed while writing")
+        real_plot(metrics, path, title)
+
+    monkeypatch.setattr(train_module, "plot_curves", fail_at_epoch_3)
+    with pytest.raises(NdpError, match="epoch 3.*epoch 2 is kept"):
+        train("cnn", tiny_digits, out, TrainConfig(epochs=4, batch_size=10, eval_every=1),
+              progress=False)
+    config = json.loads((out / "config.json").read_text())
+    state = torch.load(out / "train_state.pt", weights_only=True)
+    metrics = (out / "metrics.jsonl").read_text().splitlines()
+    assert config["epoch"] == state["epoch"] == len(metrics) == 2
+    monkeypatch.setattr(train_module, "plot_curves", real_plot)
+    resumed = train("cnn", tiny_digits, out, TrainConfig(epochs=4, batch_size=10, eval_every=1),
+                    resume=True, progress=False)
+    full = train("cnn", tiny_digits, tmp_path / "full",
+                 TrainConfig(epochs=4, batch_size=10, eval_every=1), progress=False)
+    assert [m["train_loss"] for m in resumed] == pytest.approx(
+        [m["train_loss"] for m in full], rel=1e-6)

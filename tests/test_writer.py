@@ -1,4 +1,6 @@
+import errno
 import json
+import os
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -7,7 +9,8 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from ndp_il.data.backend import video_backend
-from ndp_il.data.writer import LeRobotWriter
+from ndp_il.data.inspect import validate_dataset
+from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
 from ndp_il.errors import NdpError
 
 FEATURES = {
@@ -68,10 +71,11 @@ def test_writer_matches_the_stock_lerobot_writer(tmp_path):
         for episode, task in zip(episodes, TASKS, strict=True):
             writer.add_episode(episode, task)
 
-    for name in ("meta/info.json", "meta/stats.json"):
-        stock_json = json.loads((tmp_path / "stock" / name).read_text())
-        fast_json = json.loads((tmp_path / "fast" / name).read_text())
-        assert stock_json == fast_json, name  # bit-identical numbers
+    assert (tmp_path / "stock/meta/info.json").read_bytes() == \
+        (tmp_path / "fast/meta/info.json").read_bytes()
+    stock_stats = json.loads((tmp_path / "stock/meta/stats.json").read_text())
+    fast_stats = json.loads((tmp_path / "fast/meta/stats.json").read_text())
+    assert stock_stats == fast_stats  # bit-identical numbers (lerobot's key order varies)
     for name in ("meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet",
                  "data/chunk-000/file-000.parquet"):
         a, b = pq.read_table(tmp_path / "stock" / name), pq.read_table(tmp_path / "fast" / name)
@@ -111,8 +115,8 @@ def test_open_continues_a_dataset_with_identical_stats(tmp_path):
     with LeRobotWriter.open(tmp_path / "twice") as writer:
         assert writer.add_episode(episodes[2], TASKS[2]) == 2
     for name in ("meta/info.json", "meta/stats.json"):
-        assert json.loads((tmp_path / "once" / name).read_text()) == \
-            json.loads((tmp_path / "twice" / name).read_text())
+        assert (tmp_path / "once" / name).read_bytes() == \
+            (tmp_path / "twice" / name).read_bytes(), name
     assert_same_items(load(tmp_path / "once"), load(tmp_path / "twice"))
 
 
@@ -152,3 +156,121 @@ def test_bad_episodes_are_refused_with_a_clear_error(tmp_path):
         assert writer.meta.total_episodes == 0, name
     with pytest.raises(NdpError, match="already exists"):
         LeRobotWriter.create(tmp_path / "ds", fps=10, features=FEATURES)
+
+
+def test_stats_json_has_a_fixed_key_order_whatever_lerobot_aggregates_in(tmp_path,
+                                                                          monkeypatch):
+    """lerobot's aggregate_stats iterates a set: its key order changes with the hash seed."""
+    import ndp_il.data.writer as module
+
+    def write(root):
+        with LeRobotWriter.create(root, fps=10, features=FEATURES) as writer:
+            for episode, task in zip(make_episodes(), TASKS, strict=True):
+                writer.add_episode(episode, task)
+                writer.flush()
+
+    write(tmp_path / "a")
+    real = module.aggregate_stats
+
+    def reversed_order(stats_list):
+        stats = real(stats_list)
+        return {k: dict(reversed(stats[k].items())) for k in reversed(list(stats))}
+
+    monkeypatch.setattr(module, "aggregate_stats", reversed_order)
+    write(tmp_path / "b")
+    for name in ("meta/info.json", "meta/stats.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    stats = json.loads((tmp_path / "a/meta/stats.json").read_text())
+    info = json.loads((tmp_path / "a/meta/info.json").read_text())
+    assert list(stats) == [k for k in info["features"] if k in stats]
+    assert list(stats["action"]) == ["min", "max", "mean", "std", "count",
+                                     "q01", "q10", "q50", "q90", "q99"]
+
+
+def snapshot(root):
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file()}
+
+
+class FailingWrites:
+    """Make pyarrow's parquet writes of files under ``data/`` fail like a full disk."""
+
+    def __init__(self, monkeypatch):
+        self.on = False
+        original = pq.ParquetWriter.write_table
+
+        def write_table(writer, table, *args, **kwargs):
+            if self.on and "/data/chunk-" in str(writer.where):
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            return original(writer, table, *args, **kwargs)
+
+        monkeypatch.setattr(pq.ParquetWriter, "write_table", write_table)
+
+
+def test_a_failed_write_rolls_back_to_the_last_flush_and_writing_can_go_on(tmp_path,
+                                                                           monkeypatch):
+    episodes = make_episodes(lengths=(10, 12, 9, 8))
+    fail = FailingWrites(monkeypatch)
+    root = tmp_path / "ds"
+    writer = LeRobotWriter.create(root, fps=10, features=FEATURES)
+    writer.add_episode(episodes[0], TASKS[0])
+    writer.add_episode(episodes[1], TASKS[1])
+    writer.flush()
+    flushed = snapshot(root)
+    writer.add_episode(episodes[2], TASKS[2])  # goes to a new data file
+    writer.add_episode(episodes[3], "a new task")  # a new task: tasks.parquet rewritten
+    fail.on = True
+    with pytest.raises(DatasetWriteError) as caught:
+        writer.add_episode(episodes[0], TASKS[0])
+    assert str(caught.value) == (f"writing the dataset failed (No space left on device); "
+                                 f"2 episodes kept in {root}")
+    assert caught.value.kept == 2 and caught.value.reason == "No space left on device"
+    assert snapshot(root) == flushed  # byte for byte; the new files are gone
+    assert validate_dataset(root) == [] and load(root).num_episodes == 2
+    fail.on = False
+    writer.add_episode(episodes[3], TASKS[2])
+    writer.finalize()
+    with LeRobotWriter.create(tmp_path / "clean", fps=10, features=FEATURES) as clean:
+        clean.add_episode(episodes[0], TASKS[0])
+        clean.add_episode(episodes[1], TASKS[1])
+        clean.flush()
+        clean.add_episode(episodes[3], TASKS[2])
+    for name in ("meta/info.json", "meta/stats.json"):
+        assert (root / name).read_bytes() == (tmp_path / "clean" / name).read_bytes(), name
+    assert_same_items(load(root), load(tmp_path / "clean"))
+
+
+def test_a_failed_flush_rolls_back_and_never_truncates_info_or_stats(tmp_path, monkeypatch):
+    episodes = make_episodes(lengths=(10, 12, 9))
+    root = tmp_path / "ds"
+    writer = LeRobotWriter.create(root, fps=10, features=FEATURES)
+    writer.add_episode(episodes[0], TASKS[0])
+    writer.flush()
+    flushed = snapshot(root)
+    writer.add_episode(episodes[1], TASKS[1])
+    real_write_text = type(root).write_text
+
+    def half_then_full(path, text, *args, **kwargs):  # a disk that fills up mid-file
+        if path.name.startswith(".stats"):
+            real_write_text(path, text[: len(text) // 2], *args, **kwargs)
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write_text(path, text, *args, **kwargs)
+
+    monkeypatch.setattr(type(root), "write_text", half_then_full)
+    with pytest.raises(DatasetWriteError, match=r"No space left on device\); 1 episode kept"):
+        writer.flush()
+    monkeypatch.undo()
+    assert snapshot(root) == flushed
+    assert not list(root.glob("meta/.*"))  # no temporary file left
+    writer.add_episode(episodes[2], TASKS[2])
+    writer.finalize()
+    ds = load(root)
+    assert ds.num_episodes == 2 and ds.num_frames == 19
+
+
+def test_open_refuses_what_lerobot_would_look_for_on_the_hub(tmp_path):
+    with pytest.raises(NdpError, match="no meta/info.json"):
+        LeRobotWriter.open(tmp_path)
+    LeRobotWriter.create(tmp_path / "empty", fps=10, features=FEATURES).finalize()
+    with pytest.raises(NdpError, match="no episode metadata"):
+        LeRobotWriter.open(tmp_path / "empty")

@@ -1,4 +1,6 @@
+import errno
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -10,7 +12,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from ndp_il.collect import collect
 from ndp_il.data.backend import video_backend
-from ndp_il.data.writer import LeRobotWriter
+from ndp_il.data.inspect import validate_dataset
+from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
 from ndp_il.data.writer_process import BackgroundWriter
 from ndp_il.errors import NdpError
 
@@ -57,8 +60,8 @@ def test_background_writer_writes_what_the_writer_writes_in_process(tmp_path):
     for name in a:
         assert a[name].equals(b[name]), name
     for name in ("meta/info.json", "meta/stats.json"):
-        assert json.loads((tmp_path / "inline" / name).read_text()) == \
-            json.loads((tmp_path / "worker" / name).read_text())
+        assert (tmp_path / "inline" / name).read_bytes() == \
+            (tmp_path / "worker" / name).read_bytes(), name
     ds = LeRobotDataset("local/x", root=tmp_path / "worker", video_backend=video_backend())
     assert ds.num_episodes == 5
 
@@ -149,3 +152,36 @@ def test_resume_redoes_episodes_the_record_claimed_but_the_data_lacks(tmp_path):
     collect("pick", tmp_path / "ds", 5, policy, seed=10, resume=True, progress=False)
     meta = json.loads(meta_path.read_text())
     assert meta["episode_seeds"] == [10, 11, 12, 13, 14] and meta["next_attempt"] == 5
+
+
+def test_a_full_disk_in_the_worker_rolls_back_and_says_how_many_episodes_were_kept(
+        tmp_path, monkeypatch):
+    writes = [0]
+    original = pq.ParquetWriter.write_table
+
+    def write_table(writer, table, *args, **kwargs):  # the 4th data row group fills the disk
+        if "/data/chunk-" in str(writer.where):
+            writes[0] += 1
+            if writes[0] == 4:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return original(writer, table, *args, **kwargs)
+
+    monkeypatch.setattr(pq.ParquetWriter, "write_table", write_table)  # the fork inherits it
+    root = tmp_path / "ds"
+    base = LeRobotWriter.create(root, fps=20, features=FEATURES)
+    base.flush()
+    sink = BackgroundWriter(base)
+    for i, frames in enumerate(episodes()):
+        sink.add_episode(frames, "t")
+        if i == 1:
+            sink.flush()  # episodes 0 and 1 are safe; 2 is lost with 3
+    with pytest.raises(DatasetWriteError) as caught:
+        sink.finalize()
+    assert str(caught.value) == (f"writing the dataset failed (No space left on device); "
+                                 f"2 episodes kept in {root}")
+    assert caught.value.kept == 2
+    assert validate_dataset(root) == []
+    ds = LeRobotDataset("local/x", root=root, video_backend=video_backend())
+    assert ds.num_episodes == 2 and ds.num_frames == 20 + 23
+    assert json.loads((root / "meta/stats.json").read_text())["action"]["count"] == [43]
+    assert sorted(p.name for p in (root / "data/chunk-000").iterdir()) == ["file-000.parquet"]

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -52,7 +53,7 @@ import h5py
 import numpy as np
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import FILE, FOLDER, atomic_output
+from ndp_il.atomic import FILE, FOLDER, NO_SPACE, atomic_output
 from ndp_il.data.inspect import (
     DEFAULT_KEYS,
     PROJECT_META,
@@ -146,6 +147,19 @@ def _demo_names(span: range) -> np.ndarray:
 
 
 # -------------------------------------------------------------------------------- export
+# HDF5 crashes the process (segmentation fault) when a write fails for lack of space, so the
+# export stops cleanly while this much (plus twice the largest episode, uncompressed) is free.
+SPACE_RESERVE = 8 * 1024 * 1024
+
+
+def ensure_free_space(probe: Path, out: Path, needed: int) -> None:
+    """Raise NdpError (nothing is kept) when the file system of ``probe`` has under ``needed``."""
+    free = shutil.disk_usage(probe.parent).free
+    if free < needed:
+        raise NdpError(f"cannot write {out} ({NO_SPACE}: {free / 1e6:.1f} MB free, at least "
+                       f"{needed / 1e6:.1f} MB more needed); nothing was written")
+
+
 def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool = False,
                 progress: bool = False) -> Path:
     """Write a LeRobot dataset to an HDF5 file in robomimic's layout (see the module doc).
@@ -194,10 +208,13 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
         with handle as h5, tqdm(total=layout.num_episodes, desc="exporting episodes",
                                 unit="episode", disable=not progress) as bar:
             data = h5.create_group("data")
+            largest = 0
             for episode in iter_episodes(layout, [*user, "task_index"]):
                 demo = data.create_group(f"demo_{episode.episode_index}")
                 n = episode.length
                 frames = {key: feature_frames(episode.table[key], ft) for key, ft in user.items()}
+                largest = max(largest, sum(v.nbytes for v in frames.values()))
+                ensure_free_space(tmp, out, SPACE_RESERVE + 2 * largest)
                 for key, values in frames.items():
                     path = paths[key]
                     _write_dataset(demo, path, _store_array(values, user[key], path),

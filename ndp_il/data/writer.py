@@ -21,6 +21,16 @@ episode is encoded once and stored once per row group thanks to parquet's dictio
 a complete, loadable dataset holding every episode added so far (what interrupt-safe
 collection needs). :meth:`LeRobotWriter.open` continues an existing dataset in new files.
 
+Write failures. ``info.json`` and ``stats.json`` are replaced atomically (a temporary sibling,
+then ``os.replace``), so a full disk never truncates them; ``stats.json`` holds lerobot's
+numbers with a fixed key order (features in ``info.json`` order, then :data:`STAT_ORDER`),
+so equal datasets give equal bytes (lerobot's ``aggregate_stats`` iterates a set). When
+writing fails (``ENOSPC`` or any other error while an episode or a flush is written) the
+writer rolls the dataset back to its last successful flush (:meth:`LeRobotWriter.rollback`:
+the parquet files written since are removed, ``info.json``, ``stats.json`` and
+``meta/tasks.parquet`` are those of that flush) and raises :class:`DatasetWriteError`, which
+says why and how many episodes the dataset still holds.
+
 Per frame the data holds the user features plus lerobot's defaults: ``timestamp``
 (``frame_index / fps``), ``frame_index``, ``episode_index``, ``index`` (global frame index) and
 ``task_index``.
@@ -28,8 +38,13 @@ Per frame the data holds the user features plus lerobot's defaults: ``timestamp`
 
 from __future__ import annotations
 
+import copy
 import io
+import json
+import os
+import re
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -50,16 +65,109 @@ from lerobot.datasets.utils import (
     get_file_size_in_mb,
     get_hf_features_from_features,
     load_stats,
+    serialize_dict,
     update_chunk_file_indices,
-    write_info,
-    write_stats,
 )
 from PIL import Image
 
+from ndp_il.atomic import replace_file
 from ndp_il.data.fast_stats import vector_stats
+from ndp_il.data.reader import INFO_FILE, read_layout
 from ndp_il.errors import NdpError
 
 DEFAULT_REPO_ID = "local/ndp-il"
+STATS_FILE = "meta/stats.json"
+TASKS_FILE = "meta/tasks.parquet"
+STAT_ORDER = ("min", "max", "mean", "std", "count")  # then the quantiles q01, q10, ...
+
+
+def error_reason(exc: BaseException) -> str:
+    """A short reason for a failed write: the system's words for its errno, else its text.
+
+    pyarrow's I/O errors carry the errno in their message only (``[errno 28] ...``).
+    """
+    code = getattr(exc, "errno", None)
+    if not isinstance(code, int):
+        found = re.search(r"\[errno (\d+)\]", str(exc), flags=re.IGNORECASE)
+        code = int(found.group(1)) if found else None
+    if code:
+        return os.strerror(code)
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _episodes(n: int) -> str:
+    return f"{n} episode{'' if n == 1 else 's'}"
+
+
+class DatasetWriteError(NdpError):
+    """Writing a dataset failed; it was rolled back to its last successful flush.
+
+    Attributes:
+        reason: Why, e.g. ``"No space left on device"``.
+        kept: Episodes the dataset on disk holds now (None: unknown, the writer process died).
+        root: The dataset folder.
+        rollback_problem: Why the rollback itself failed (None: it succeeded).
+    """
+
+    def __init__(self, reason: str, kept: int | None, root: str | Path,
+                 rollback_problem: str | None = None) -> None:
+        self.reason, self.kept, self.root = reason, kept, Path(root)
+        self.rollback_problem = rollback_problem
+        message = f"writing the dataset failed ({reason})"
+        if kept is not None:
+            message += f"; {_episodes(kept)} kept in {root}"
+        if rollback_problem:
+            message += f"; rolling back failed too ({rollback_problem})"
+        super().__init__(message)
+
+
+def ordered_stats(stats: Mapping[str, Mapping], features: Mapping[str, dict]) -> dict:
+    """``stats`` with a fixed key order: features in ``features`` order, stats in STAT_ORDER.
+
+    Quantiles (``qNN``) follow in increasing order, any other names sorted; features missing
+    from ``features`` come last, sorted.
+    """
+    def stat_key(name: str) -> tuple:
+        if name in STAT_ORDER:
+            return (0, STAT_ORDER.index(name), "")
+        if name[:1] == "q" and name[1:].isdigit():
+            return (1, int(name[1:]), "")
+        return (2, 0, name)
+
+    names = [k for k in features if k in stats] + sorted(k for k in stats if k not in features)
+    return {name: {key: stats[name][key] for key in sorted(stats[name], key=stat_key)}
+            for name in names}
+
+
+def _json_text(data: Mapping) -> str:
+    """JSON as lerobot's ``write_json`` writes it."""
+    return json.dumps(data, indent=4, ensure_ascii=False)
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    replace_file(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def _same_text(path: Path, text: str) -> bool:
+    try:
+        return path.read_text(encoding="utf-8") == text
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+@dataclass(frozen=True)
+class _Checkpoint:
+    """The writer's state at its last successful flush (what :meth:`rollback` restores)."""
+
+    info: dict
+    stats: dict | None
+    tasks: object  # a pandas DataFrame, or None before the first task
+    episodes: object  # lerobot's ``meta.episodes`` then
+    chunk_file: tuple[int, int]
+    file_has_data: bool
+    files: frozenset[Path]  # data and episode-metadata parquet files on disk then
 
 
 def _png_bytes(image: np.ndarray) -> bytes:
@@ -150,6 +258,7 @@ class LeRobotWriter:
             last = meta.episodes[-1]
             self._chunk_file = (last["data/chunk_index"], last["data/file_index"])
             self._file_has_data = True
+        self._flushed = self._checkpoint()
 
     # ----------------------------------------------------------------------------- creation
     @classmethod
@@ -167,11 +276,108 @@ class LeRobotWriter:
     @classmethod
     def open(cls, root: str | Path, repo_id: str = DEFAULT_REPO_ID,
              metadata_buffer_size: int = 100) -> LeRobotWriter:
-        """Continue an existing dataset: new episodes go to new parquet files."""
+        """Continue an existing dataset: new episodes go to new parquet files.
+
+        Raises:
+            NdpError: If ``root`` is not a readable dataset with at least one episode (lerobot
+                would look for it on the Hugging Face Hub).
+        """
+        read_layout(root)
         meta = LeRobotDatasetMetadata(repo_id, root=root, metadata_buffer_size=metadata_buffer_size)
-        writer = cls(meta)
-        writer.meta.stats = load_stats(writer.root)
-        return writer
+        meta.stats = load_stats(Path(root))
+        return cls(meta)
+
+    # ------------------------------------------------------------------------ checkpoints
+    @property
+    def flushed_episodes(self) -> int:
+        """Episodes in the dataset as of the last successful flush."""
+        return int(self._flushed.info["total_episodes"])
+
+    def _parquet_files(self) -> set[Path]:
+        return {*self.root.glob("data/*/*.parquet"), *self.root.glob("meta/episodes/*/*.parquet")}
+
+    def _checkpoint(self) -> _Checkpoint:
+        meta = self.meta
+        return _Checkpoint(info=copy.deepcopy(meta.info), stats=copy.deepcopy(meta.stats),
+                           tasks=None if meta.tasks is None else meta.tasks.copy(),
+                           episodes=meta.episodes, chunk_file=self._chunk_file,
+                           file_has_data=self._file_has_data,
+                           files=frozenset(self._parquet_files()))
+
+    def _failed(self, exc: BaseException) -> DatasetWriteError:
+        """Roll back after ``exc`` and describe both for the caller."""
+        problem = None
+        try:
+            self.rollback()
+        except NdpError as err:
+            problem = str(err)
+        return DatasetWriteError(error_reason(exc), self.flushed_episodes, self.root, problem)
+
+    def rollback(self) -> int:
+        """Return the dataset, on disk and in this writer, to its last successful flush.
+
+        Open parquet files are abandoned, the data and episode-metadata parquet files created
+        since that flush are removed, and ``info.json``, ``stats.json`` and
+        ``meta/tasks.parquet`` are put back as they were (rewritten only where they differ).
+        Episodes added since are lost; the writer can go on adding episodes.
+
+        Returns:
+            The number of episodes the dataset holds.
+
+        Raises:
+            NdpError: If a file could not be removed or restored (the first such problem).
+        """
+        meta, state = self.meta, self._flushed
+        problems: list[str] = []
+        meta.metadata_buffer = []
+        for writer in (self._writer, meta.writer):
+            if writer is not None:
+                try:
+                    writer.close()
+                except Exception:  # noqa: BLE001, S110 - its file is removed below
+                    pass
+        self._writer, meta.writer = None, None
+        for path in sorted(self._parquet_files() - state.files):
+            try:
+                path.unlink()
+            except FileNotFoundError:
+                pass
+            except OSError as err:
+                problems.append(f"cannot remove {path}: {error_reason(err)}")
+        wanted = {INFO_FILE: _json_text(state.info)}
+        if state.stats is not None:
+            wanted[STATS_FILE] = _json_text(ordered_stats(serialize_dict(state.stats),
+                                                          state.info["features"]))
+        for name, text in wanted.items():
+            if not _same_text(self.root / name, text):
+                try:
+                    _write_text_atomic(self.root / name, text)
+                except OSError as err:
+                    problems.append(f"cannot restore {name}: {error_reason(err)}")
+        restore_tasks = meta.tasks is not None and (state.tasks is None
+                                                     or len(meta.tasks) != len(state.tasks))
+        unwanted = ([STATS_FILE] if state.stats is None else []) + \
+            ([TASKS_FILE] if state.tasks is None else [])
+        for name in unwanted:
+            try:
+                (self.root / name).unlink(missing_ok=True)
+            except OSError as err:
+                problems.append(f"cannot remove {name}: {error_reason(err)}")
+        if restore_tasks and state.tasks is not None:
+            try:
+                replace_file(self.root / TASKS_FILE, state.tasks.to_parquet)
+            except OSError as err:
+                problems.append(f"cannot restore {TASKS_FILE}: {error_reason(err)}")
+        meta.info = copy.deepcopy(state.info)
+        meta.stats = copy.deepcopy(state.stats)
+        meta.tasks = None if state.tasks is None else state.tasks.copy()
+        meta.episodes, meta.latest_episode = state.episodes, None
+        self.features = meta.features
+        self._chunk_file, self._file_has_data = state.chunk_file, state.file_has_data
+        self._stats_dirty = False
+        if problems:
+            raise NdpError(f"rolling back {self.root} failed: {problems[0]}")
+        return self.flushed_episodes
 
     # ------------------------------------------------------------------------------ writing
     def check_episode(self, frames: Mapping[str, np.ndarray]) -> int:
@@ -254,6 +460,13 @@ class LeRobotWriter:
         tasks = [task] * length if isinstance(task, str) else list(task)
         if len(tasks) != length:
             raise NdpError(f"got {len(tasks)} task strings for {length} frames")
+        try:
+            return self._write_episode(frames, tasks, length)
+        except Exception as exc:  # noqa: BLE001 - rolled back and reported as one error
+            raise self._failed(exc) from exc
+
+    def _write_episode(self, frames: Mapping[str, np.ndarray], tasks: list[str],
+                       length: int) -> int:
         episode_index = self.meta.total_episodes
         start = self.meta.total_frames
         episode_tasks = list(dict.fromkeys(tasks))
@@ -319,13 +532,23 @@ class LeRobotWriter:
         self.meta.info["splits"] = dict(splits)
 
     def flush(self) -> None:
-        """Close the open parquet files and write ``info.json``/``stats.json``: loadable now."""
-        self._close_data_file()
-        self._close_episodes_file()
-        write_info(self.meta.info, self.root)
-        if self.meta.stats is not None and self._stats_dirty:
-            write_stats(self.meta.stats, self.root)
-            self._stats_dirty = False
+        """Close the open parquet files and write ``info.json``/``stats.json``: loadable now.
+
+        Raises:
+            DatasetWriteError: Writing failed; the dataset was rolled back to the last flush.
+        """
+        try:
+            self._close_data_file()
+            self._close_episodes_file()
+            if self.meta.stats is not None and self._stats_dirty:
+                _write_text_atomic(self.root / STATS_FILE, _json_text(
+                    ordered_stats(serialize_dict(self.meta.stats), self.features)))
+            if self.meta.info != self._flushed.info:  # info.json last: it commits the totals
+                _write_text_atomic(self.root / INFO_FILE, _json_text(self.meta.info))
+        except Exception as exc:  # noqa: BLE001 - rolled back and reported as one error
+            raise self._failed(exc) from exc
+        self._stats_dirty = False
+        self._flushed = self._checkpoint()
 
     def finalize(self) -> None:
         """Flush; the dataset is complete (parquet footers written)."""

@@ -11,9 +11,12 @@ Lifetime and safety. The worker ignores SIGINT (a Ctrl-C reaches the whole proce
 is the caller's to handle): it stops when told to (:meth:`BackgroundWriter.finalize`), on
 SIGTERM (after the message at hand), or when the pipe closes because the caller exited for
 any reason, SIGKILL included; in every case it first flushes what it has received, so the
-dataset on disk holds every episode handed to :meth:`BackgroundWriter.add_episode` before. An
-error in the worker is reported by the next :meth:`BackgroundWriter.flush` (as
-:class:`~ndp_il.errors.NdpError`); episodes after it are not written.
+dataset on disk holds every episode handed to :meth:`BackgroundWriter.add_episode` before. A
+write error in the worker (a full disk, say) rolls the dataset back to its last successful
+flush (:meth:`~ndp_il.data.writer.LeRobotWriter.rollback`) and is reported by the next call
+of the caller (at the latest :meth:`BackgroundWriter.finalize`) as a
+:class:`~ndp_il.data.writer.DatasetWriteError` that says how many episodes were kept; the
+episodes sent after it are not written.
 
 Notation: an episode is a mapping of feature name -> array with frames along axis 0, as for
 :meth:`LeRobotWriter.add_episode`.
@@ -29,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from ndp_il.data.writer import LeRobotWriter
+from ndp_il.data.writer import DatasetWriteError, LeRobotWriter, error_reason
 from ndp_il.errors import NdpError
 
 
@@ -42,8 +45,25 @@ class _StopRequestedError(Exception):
     """SIGTERM while the worker waits for a message."""
 
 
+def _failure(writer: LeRobotWriter, exc: Exception) -> dict[str, Any]:
+    """What the caller needs to raise a :class:`DatasetWriteError` for ``exc``."""
+    if isinstance(exc, DatasetWriteError):  # the writer rolled back already
+        return {"reason": exc.reason, "kept": exc.kept, "rollback_problem": exc.rollback_problem}
+    problem = None
+    try:
+        writer.rollback()
+    except Exception as err:  # noqa: BLE001 - reported with the failure
+        problem = error_reason(err)
+    return {"reason": error_reason(exc), "kept": writer.flushed_episodes,
+            "rollback_problem": problem}
+
+
 def _serve(writer: LeRobotWriter, conn: Connection, parent_end: Connection) -> None:
-    """Worker loop: write episodes, flush on request; stop on ``close``, EOF or SIGTERM."""
+    """Worker loop: write episodes, flush on request; stop on ``close``, EOF or SIGTERM.
+
+    After a failure (rolled back) it writes nothing more and answers every flush and the
+    close with the failure.
+    """
     parent_end.close()  # so that the caller's exit closes the pipe for good
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the caller's to handle
     state = {"stop": False, "waiting": False}
@@ -54,7 +74,7 @@ def _serve(writer: LeRobotWriter, conn: Connection, parent_end: Connection) -> N
             raise _StopRequestedError
 
     signal.signal(signal.SIGTERM, on_sigterm)
-    error: str | None = None
+    error: dict[str, Any] | None = None
     while True:
         try:
             state["waiting"] = True
@@ -72,7 +92,7 @@ def _serve(writer: LeRobotWriter, conn: Connection, parent_end: Connection) -> N
             if (kind in ("flush", "close") or state["stop"]) and error is None:
                 writer.flush()
         except Exception as exc:  # noqa: BLE001 - reported to the caller at the next flush
-            error = f"{type(exc).__name__}: {exc}"
+            error = _failure(writer, exc)
         if kind in ("flush", "close"):
             try:
                 conn.send(error)
@@ -102,6 +122,7 @@ class BackgroundWriter:
         context = mp.get_context("fork")
         self._conn, child_end = context.Pipe()
         self._validator = writer
+        self.root = writer.root
         self.features = writer.features
         self.total_episodes = writer.meta.total_episodes
         self._process = context.Process(target=_serve, args=(writer, child_end, self._conn),
@@ -111,13 +132,19 @@ class BackgroundWriter:
         self._closed = False
         self._pending = 0  # flush replies not read yet
 
+    def _died(self) -> DatasetWriteError:
+        self._process.join(timeout=5)
+        code = self._process.exitcode
+        reason = "the writer process died" + (f" (exit code {code})" if code else "")
+        return DatasetWriteError(reason, None, self.root)
+
     def _send(self, message: tuple[Any, ...]) -> None:
         if self._closed:
             raise NdpError("the background writer is closed")
         try:
             self._conn.send(message)
         except (BrokenPipeError, OSError):
-            raise NdpError("the dataset writer process died") from None
+            raise self._died() from None
 
     def _take_reply(self, block: bool) -> bool:
         """Read one flush/close reply (waiting if ``block``); raise the worker's error."""
@@ -126,17 +153,18 @@ class BackgroundWriter:
         try:
             error = self._conn.recv()
         except (EOFError, OSError):
-            raise NdpError("the dataset writer process died") from None
+            raise self._died() from None
         self._pending -= 1
         if error is not None:
-            raise NdpError(f"writing the dataset failed: {error}")
+            raise DatasetWriteError(root=self.root, **error)
         return True
 
     def add_episode(self, frames: Mapping[str, np.ndarray], task: str | list[str]) -> int:
         """Validate an episode here, hand it to the worker and return its episode index.
 
         Raises:
-            NdpError: A bad episode, or an error the worker reported since the last call.
+            NdpError: A bad episode.
+            DatasetWriteError: The worker failed since the last call (and rolled back).
         """
         self._validator.check_episode(frames)
         while self._pending and self._take_reply(block=False):
@@ -151,6 +179,9 @@ class BackgroundWriter:
         Args:
             wait: Block until it is done (and raise its error, if any); with False the flush
                 is queued and its outcome is checked by later calls.
+
+        Raises:
+            DatasetWriteError: The worker failed (and rolled back).
         """
         self._send(("flush",))
         self._pending += 1
@@ -161,12 +192,13 @@ class BackgroundWriter:
         """Flush, stop the worker and wait for it (the dataset is complete); idempotent.
 
         A worker that already stopped on its own after a clean flush (SIGTERM) is fine; one
-        that failed raises :class:`~ndp_il.errors.NdpError`.
+        that failed raises :class:`~ndp_il.data.writer.DatasetWriteError`.
         """
         if self._closed:
             return
         self._closed = True
         error = None
+        died = False
         try:
             self._conn.send(("close",))
             self._pending += 1
@@ -176,13 +208,15 @@ class BackgroundWriter:
         except (BrokenPipeError, EOFError, OSError):
             error = None
             self._process.join(timeout=60)
-            if self._process.exitcode != 0:
-                error = f"the process ended with exit code {self._process.exitcode}"
+            died = self._process.exitcode != 0
         finally:
             self._conn.close()
         self._process.join(timeout=60)
+        if died:
+            reason = f"the writer process ended with exit code {self._process.exitcode}"
+            raise DatasetWriteError(reason, None, self.root)
         if error is not None:
-            raise NdpError(f"writing the dataset failed: {error}")
+            raise DatasetWriteError(root=self.root, **error)
 
     def __enter__(self) -> BackgroundWriter:
         return self

@@ -1,0 +1,49 @@
+"""Options of a training run, checked, and how a resumed run's options are settled.
+
+Torch-free (the CLI declares its options from these defaults without importing torch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ndp_il.config import StrictConfig, option
+from ndp_il.errors import NdpError
+from ndp_il.seeding import MAX_SEED
+
+__all__ = ["RESUMABLE_CHANGES", "TrainConfig", "resume_config"]
+
+
+@dataclass(frozen=True)
+class TrainConfig(StrictConfig):
+    """Options of a training run (defaults: the paper's digit setting)."""
+
+    epochs: int = option(71, low=1, high=1_000_000)
+    batch_size: int = option(100, low=1, high=1_000_000)
+    lr: float = option(1e-3, low=0.0, low_open=True, high=10.0)
+    eval_every: int = option(5, low=1)
+    eval_train_samples: int = option(2000, low=0)
+    seed: int = option(0, low=0, high=MAX_SEED)
+    device: str = "cpu"
+
+
+# Options a resumed run may change: more epochs, another device. Every other option must
+# match the run being resumed, or the checkpoint would mix two runs.
+RESUMABLE_CHANGES = ("epochs", "device")
+
+
+def resume_config(saved: dict, given: dict) -> TrainConfig:
+    """The config of a resumed run: the saved one with the ``given`` (explicit) options.
+
+    Raises:
+        NdpError: naming the first given option that contradicts the saved run.
+    """
+    base = dict(saved.get("train_config") or {})
+    for name, value in given.items():
+        if value is None:
+            continue
+        if name not in RESUMABLE_CHANGES and name in base and base[name] != value:
+            raise NdpError(f"--{name.replace('_', '-')} {value} contradicts the run being "
+                           f"resumed ({base[name]})")
+        base[name] = value
+    return TrainConfig.from_dict(base)

@@ -1,0 +1,337 @@
+"""The fault sweep: bad inputs a careless or unlucky user tries, as a table.
+
+Each row is (case, command line, fragment of the expected message). Every case must exit 2
+with one line on stderr that holds the fragment, and must leave the workspace (datasets, a
+checkpoint, an HDF5 file, reports, the shipped expert) byte for byte as it was: a hash of
+every file's path and content is taken before and after. A second table covers the
+environment faults (read-only and full file systems) on real tmpfs mounts where the machine
+allows them, else by injecting the same OS error.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ndp_il.cli import build_parser, main
+from ndp_il.cli_args import iter_parsers, options_of
+
+SHIPPED_PICK = Path(__file__).resolve().parents[1] / "ndp_il" / "experts" / "shipped" / "pick"
+LONG_NAME = "n" * 300
+DEEP = "/".join(["d" * 200] * 25)
+
+CASES = [
+    # --- data lost or overwritten ---------------------------------------------------------
+    ("eval-out-is-a-dataset", "eval --checkpoint {ws}/ck --out {ws}/digits --no-trace",
+     "is a folder; this command writes a file"),
+    ("eval-out-is-the-checkpoint", "eval --checkpoint {ws}/ck --out {ws}/ck --no-trace "
+     "--overwrite", "is a folder; this command writes a file"),
+    ("eval-out-existing-json", "eval --checkpoint {ws}/ck --out {ws}/report.json --no-trace",
+     "already exists"),
+    ("eval-out-inside-checkpoint", "eval --checkpoint {ws}/ck --out {ws}/ck/r.json --no-trace",
+     "inside the input"),
+    ("expert-plot-existing-png", "expert plot --task pick --out {ws}/picture.png",
+     "already exists"),
+    ("expert-plot-onto-folder", "expert plot --task pick --out {ws}/digits --overwrite",
+     "is a folder"),
+    ("export-onto-its-dataset", "dataset export {ws}/digits --out {ws}/digits --overwrite",
+     "is a folder; this command writes a file"),
+    ("export-into-its-dataset", "dataset export {ws}/digits --out {ws}/digits/x.hdf5",
+     "inside the input"),
+    ("import-onto-folder-of-file", "dataset import {ws}/digits.hdf5 --out {ws} --overwrite",
+     "contains the input"),
+    ("import-onto-the-file", "dataset import {ws}/digits.hdf5 --out {ws}/digits.hdf5 "
+     "--overwrite", "is a file; this command writes a folder"),
+    ("dmp-demo-onto-a-dataset", "dmp-demo --out {ws}/digits --overwrite", "is a folder"),
+    ("synth-inside-a-dataset", "synth-digits --num 3 --out {ws}/digits/inner --overwrite",
+     "inside the LeRobot dataset"),
+    ("synth-onto-a-file", "synth-digits --num 3 --out {ws}/report.json --overwrite",
+     "is a file; this command writes a folder"),
+    ("train-out-is-the-dataset", "train --model ndp --dataset {ws}/digits --out {ws}/digits "
+     "--overwrite", "is the input"),
+    ("train-out-inside-the-dataset", "train --model ndp --dataset {ws}/digits "
+     "--out {ws}/digits/ck", "inside the input"),
+    ("plot-into-its-dataset", "dataset plot {ws}/digits --out {ws}/digits/p.png",
+     "inside the input"),
+    ("compare-onto-a-checkpoint", "compare --checkpoints {ws}/ck --out {ws}/ck --overwrite",
+     "is the input"),
+    ("collect-into-a-checkpoint", "collect --task pick --episodes 1 --out {ws}/ck/data",
+     "inside the ndp-il checkpoint"),
+    ("collect-onto-a-file", "collect --task pick --episodes 1 --out {ws}/report.json "
+     "--overwrite", "is a file; this command writes a folder"),
+    ("demo-onto-a-file", "demo --out {ws}/picture.png --overwrite", "is a file"),
+    # --- tracebacks before: now one line -------------------------------------------------
+    ("train-eval-every-0", "train --model ndp --dataset {ws}/digits --out {ws}/new "
+     "--eval-every 0", "argument --eval-every: must be >= 1"),
+    ("model-config-string", "train --model ndp --dataset {ws}/digits --out {ws}/new "
+     "--model-config {{\"n_basis\":\"twenty\"}}", "NDPConfig.n_basis must be an integer"),
+    ("model-config-negative", "train --model cnn-dmp --dataset {ws}/digits --out {ws}/new "
+     "--model-config {{\"n_basis\":-3}}", "CNNDMPConfig.n_basis must be an integer >= 1"),
+    ("model-config-fraction", "train --model ndp --dataset {ws}/digits --out {ws}/new "
+     "--model-config {{\"n_basis\":2.5}}", "n_basis must be an integer"),
+    ("model-config-no-steps", "train --model cnn --dataset {ws}/digits --out {ws}/new "
+     "--model-config {{\"n_steps\":0}}", "CNNConfig.n_steps must be an integer >= 1"),
+    ("model-config-tau-0", "train --model ndp --dataset {ws}/digits --out {ws}/new "
+     "--model-config {{\"tau\":0}}", "NDPConfig.tau must be a number > 0"),
+    ("model-config-bool", "train --model ndp --dataset {ws}/digits --out {ws}/new "
+     "--model-config {{\"n_basis\":true}}", "n_basis must be an integer, got True"),
+    ("model-config-unknown-kernel", "train --model ndp --dataset {ws}/digits --out {ws}/new "
+     "--model-config {{\"kernel\":\"cubic\"}}", "kernel must be one of gaussian"),
+    ("model-config-not-object", "train --model ndp --dataset {ws}/digits --out {ws}/new "
+     "--model-config [1]", "--model-config must be a JSON object"),
+    ("dmp-demo-no-steps", "dmp-demo --out {ws}/new.png --n-steps 0",
+     "argument --n-steps: must be >= 1"),
+    ("dmp-demo-negative-basis", "dmp-demo --out {ws}/new.png --n-basis -4",
+     "argument --n-basis: must be >= 1"),
+    ("dmp-demo-huge-steps", "dmp-demo --out {ws}/new.png --n-steps 100000000",
+     "<= 20000, got 100000000"),
+    ("dmp-demo-huge-num", "dmp-demo --out {ws}/new.png --num 1000000000", "<= 100"),
+    ("out-name-too-long", "synth-digits --num 3 --out {ws}/" + LONG_NAME, "is too long"),
+    ("out-path-too-long", "train --model ndp --dataset {ws}/digits --out {ws}/" + DEEP,
+     "is too long"),
+    ("out-under-a-file", "eval --checkpoint {ws}/ck --out {ws}/report.json/x.json --no-trace",
+     "is not a folder"),
+    ("resume-truncated-state", "train --model ndp --out {ws}/ck_truncated --epochs 3 --resume",
+     "train_state.pt is unreadable"),
+    ("collect-resume-no-info", "collect --task pick --episodes 3 --out {ws}/robot_no_info "
+     "--resume", "meta/info.json is missing"),
+    ("collect-resume-no-episodes", "collect --task pick --episodes 3 "
+     "--out {ws}/robot_no_episodes --resume", "meta/episodes"),
+    # --- bad input accepted before: now refused ------------------------------------------
+    ("lr-inf", "train --model ndp --dataset {ws}/digits --out {ws}/new --lr inf",
+     "argument --lr: must be a finite number"),
+    ("lr-nan", "train --model ndp --dataset {ws}/digits --out {ws}/new --lr nan",
+     "argument --lr: must be a finite number"),
+    ("lr-zero", "train --model ndp --dataset {ws}/digits --out {ws}/new --lr 0",
+     "argument --lr: must be > 0"),
+    ("eval-every-negative", "train --model ndp --dataset {ws}/digits --out {ws}/new "
+     "--eval-every -2", "argument --eval-every: must be >= 1"),
+    ("trace-limit-negative", "eval --checkpoint {ws}/ck --trace-limit -1",
+     "argument --trace-limit: must be >= 0"),
+    ("stop-after-success-negative", "collect --task pick --episodes 1 --out {ws}/new "
+     "--stop-after-success -7", "argument --stop-after-success: must be >= -1"),
+    ("max-steps-zero", "collect --task pick --episodes 1 --out {ws}/new --max-steps 0",
+     "argument --max-steps: must be >= 1"),
+    ("max-steps-beyond-episode", "collect --task pick --episodes 1 --out {ws}/new "
+     "--max-steps 100000", "--max-steps"),
+    ("unknown-camera", "collect --task push --episodes 1 --out {ws}/new --video "
+     "--camera nosuchcam", "unknown camera 'nosuchcam'"),
+    ("num-beyond-the-disk", "synth-digits --num 1000000000 --out {ws}/new", "needs about"),
+    ("num-zero", "synth-digits --num 0 --out {ws}/new", "argument --num: must be >= 1"),
+    ("test-fraction-one", "synth-digits --num 5 --test-fraction 1 --out {ws}/new",
+     "argument --test-fraction"),
+    ("import-fps-zero", "dataset import {ws}/digits.hdf5 --out {ws}/new --fps 0",
+     "argument --fps: must be >= 1"),
+    ("train-resume-and-overwrite", "train --model ndp --out {ws}/ck --resume --overwrite",
+     "--resume and --overwrite contradict each other"),
+    ("collect-resume-and-overwrite", "collect --task pick --episodes 3 --out {ws}/robot "
+     "--resume --overwrite", "--resume and --overwrite contradict each other"),
+    ("expert-resume-and-overwrite", "expert train --task pick --steps 10 --out {ws}/new "
+     "--resume --overwrite", "--resume and --overwrite contradict each other"),
+    ("train-resume-model-config", "train --model ndp --out {ws}/ck --epochs 3 --resume "
+     "--model-config {{\"n_basis\":20}}", "--model-config n_basis=20 contradicts the run"),
+    ("train-resume-other-lr", "train --model ndp --out {ws}/ck --epochs 3 --resume --lr 0.1",
+     "--lr 0.1 contradicts the run being resumed"),
+    ("train-resume-other-seed", "train --model ndp --out {ws}/ck --epochs 3 --resume --seed 9",
+     "--seed 9 contradicts the run being resumed"),
+    ("train-resume-other-dataset", "train --model ndp --out {ws}/ck --epochs 3 --resume "
+     "--dataset {ws}/robot", "--dataset"),
+    ("train-resume-fewer-epochs", "train --model ndp --out {ws}/ck --epochs 1 --resume",
+     "fewer than the 2 epochs"),
+    ("train-resume-missing", "train --model ndp --out {ws}/nothing --resume",
+     "cannot resume: {ws}/nothing does not exist"),
+    ("collect-resume-other-seed", "collect --task pick --episodes 3 --out {ws}/robot --resume "
+     "--seed 5", "--seed 5 contradicts"),
+    ("collect-resume-only-success", "collect --task pick --episodes 3 --out {ws}/robot "
+     "--resume --only-success", "--only-success"),
+    ("collect-resume-other-max-steps", "collect --task pick --episodes 3 --out {ws}/robot "
+     "--resume --max-steps 7", "--max-steps 7 contradicts"),
+    ("collect-resume-invalid-dataset", "collect --task pick --episodes 3 "
+     "--out {ws}/robot_truncated --resume", "robot_truncated"),
+    ("collect-resume-other-task", "collect --task throw --episodes 3 --out {ws}/robot "
+     "--resume", "'pick'"),
+    ("unknown-model", "train --model transformer --dataset {ws}/digits --out {ws}/new",
+     "unknown model 'transformer'"),
+    ("unknown-task", "collect --task juggle --out {ws}/new", "unknown task 'juggle'"),
+    ("robot-dataset-for-digits", "train --model ndp --dataset {ws}/robot --out {ws}/new",
+     "not a digit-writing dataset"),
+]
+
+
+def tree_hash(*roots: Path) -> str:
+    """Hash of every path (files, folders, symlinks) and file content under ``roots``."""
+    digest = hashlib.sha256()
+    for root in roots:
+        for path in sorted([root, *root.rglob("*")]):
+            digest.update(str(path.relative_to(root.parent)).encode())
+            if path.is_file() and not path.is_symlink():
+                digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def one_line_error(capsys, argv: list[str]) -> tuple[int, list[str]]:
+    code = main(argv)
+    err = capsys.readouterr().err.replace("\r", "\n")
+    return code, [line for line in err.splitlines() if line.strip() and "%|" not in line]
+
+
+@pytest.fixture(scope="module")
+def workspace(tiny_digits, tiny_checkpoints, tmp_path_factory):
+    """Datasets, a checkpoint, an HDF5 file and reports that no refused command may touch."""
+    from ndp_il.collect import collect
+    from ndp_il.data.hdf5 import export_hdf5
+    from ndp_il.experts import load_expert
+
+    ws = tmp_path_factory.mktemp("sweep") / "ws"
+    ws.mkdir()
+    shutil.copytree(tiny_digits, ws / "digits")
+    shutil.copytree(tiny_checkpoints["ndp"], ws / "ck")
+    config = json.loads((ws / "ck" / "config.json").read_text())
+    config["dataset"] = str(ws / "digits")
+    (ws / "ck" / "config.json").write_text(json.dumps(config, indent=2))
+    shutil.copytree(ws / "ck", ws / "ck_truncated")
+    state = ws / "ck_truncated" / "train_state.pt"
+    state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])
+    export_hdf5(ws / "digits", ws / "digits.hdf5")
+    (ws / "report.json").write_text('{"kept": true}\n')
+    (ws / "picture.png").write_bytes(b"\x89PNG not really")
+    collect("pick", ws / "robot", 2, load_expert("pick").act, seed=3, progress=False)
+    for name in ("robot_no_info", "robot_no_episodes", "robot_truncated"):
+        shutil.copytree(ws / "robot", ws / name)
+    (ws / "robot_no_info" / "meta" / "info.json").unlink()
+    shutil.rmtree(ws / "robot_no_episodes" / "meta" / "episodes")
+    data = next((ws / "robot_truncated" / "data").rglob("*.parquet"))
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 3])
+    return ws
+
+
+@pytest.mark.parametrize("case,command,fragment", CASES, ids=[c[0] for c in CASES])
+def test_sweep_case(capsys, workspace, case, command, fragment):
+    ws = str(workspace)
+    argv = command.format(ws=ws).split()
+    before = tree_hash(workspace, SHIPPED_PICK)
+    code, lines = one_line_error(capsys, argv)
+    assert code == 2, (case, lines)
+    assert len(lines) == 1, (case, lines)
+    assert fragment.format(ws=ws) in lines[0], (case, lines[0])
+    assert tree_hash(workspace, SHIPPED_PICK) == before, f"{case} changed files on disk"
+
+
+def test_sweep_has_every_case_once():
+    names = [c[0] for c in CASES]
+    assert len(names) == len(set(names))
+    assert len(CASES) >= 60
+
+
+@pytest.mark.parametrize("command", [" ".join(path) for path, _ in iter_parsers(build_parser())])
+def test_every_command_refuses_a_negative_seed(capsys, command):
+    code, lines = one_line_error(capsys, [*command.split(), "--seed", "-1"])
+    assert code == 2 and len(lines) == 1, lines
+    assert "argument --seed: must be from 0 to" in lines[0]
+
+
+# required arguments of every command that writes --out, with {ws} for the workspace
+OUTPUT_COMMANDS = {
+    "dmp-demo": "",
+    "synth-digits": "--num 3",
+    "train": "--model ndp --dataset {ws}/digits",
+    "eval": "--checkpoint {ws}/ck --no-trace",
+    "compare": "--checkpoints {ws}/ck",
+    "demo": "",
+    "collect": "--task pick --episodes 1",
+    "dataset plot": "{ws}/digits",
+    "dataset export": "{ws}/digits",
+    "dataset import": "{ws}/digits.hdf5",
+    "expert train": "--task pick --steps 10",
+    "expert plot": "--task pick",
+}
+
+
+def test_every_out_goes_through_the_guarded_output_path(capsys, workspace):
+    """A command that declares --out without add_output (the guard) fails here."""
+    writers = {" ".join(path): parser for path, parser in iter_parsers(build_parser())
+               if "--out" in options_of(parser)}
+    assert set(writers) == set(OUTPUT_COMMANDS), "add the new command to OUTPUT_COMMANDS"
+    before = tree_hash(workspace)
+    for command, parser in writers.items():
+        spec = parser.get_default("output_spec")
+        assert spec is not None and spec.kind in ("file", "folder"), command
+        assert "--overwrite" in options_of(parser), command
+        taken = workspace / ("report.json" if spec.kind == "file" else "digits")
+        argv = [*command.split(), *OUTPUT_COMMANDS[command].format(ws=workspace).split(),
+                "--out", str(taken)]
+        code, lines = one_line_error(capsys, argv)
+        assert code == 2 and len(lines) == 1 and "already exists" in lines[0], (command, lines)
+    assert tree_hash(workspace) == before
+
+
+def test_a_closed_stdout_is_one_line(workspace):
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # like `| head -1` having exited
+    result = subprocess.run([sys.executable, "-m", "ndp_il.cli", "dataset", "info",
+                             str(workspace / "digits")], stdout=write_end,
+                            stderr=subprocess.PIPE, text=True)
+    os.close(write_end)
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "broken pipe" in lines[0], result.stderr
+
+
+# --- environment faults: read-only and full file systems --------------------------------
+FS_CASES = [
+    ("read-only", "synth-digits --num 3 --out {fs}/digits", "read-only file system"),
+    ("read-only", "dmp-demo --out {fs}/demo.png", "read-only file system"),
+    ("read-only", "eval --checkpoint {ws}/ck --no-trace --out {fs}/r.json",
+     "read-only file system"),
+    ("read-only", "train --model ndp --dataset {ws}/digits --out {fs}/ck --epochs 1",
+     "read-only file system"),
+    ("full", "synth-digits --num 6 --out {fs}/digits", "No space left on device"),
+    ("full", "train --model ndp --dataset {ws}/digits --out {fs}/ck --epochs 2",
+     "No space left on device"),
+    ("full", "dataset export {ws}/digits --out {fs}/d.hdf5", "No space left on device"),
+    ("full", "dataset import {ws}/digits.hdf5 --out {fs}/back", "No space left on device"),
+    ("full", "dmp-demo --out {fs}/demo.png", "No space left on device"),
+]
+
+
+@pytest.mark.parametrize("kind,command,fragment", FS_CASES,
+                         ids=[f"{c[0]}-{'-'.join(c[1].split()[:2])}" for c in FS_CASES])
+def test_file_system_faults_are_one_line(capsys, workspace, small_filesystem, monkeypatch,
+                                         tmp_path, kind, command, fragment):
+    fs = small_filesystem(64 if kind == "read-only" else 160, read_only=kind == "read-only")
+    if fs is None:  # cannot mount here: inject the error the kernel would give
+        fs = tmp_path / "fs"
+        fs.mkdir()
+        if kind == "read-only":
+            real = os.statvfs
+
+            class ReadOnly:
+                f_flag = os.ST_RDONLY
+
+            monkeypatch.setattr(os, "statvfs", lambda p: ReadOnly() if str(p).startswith(
+                str(fs)) else real(p))
+        else:
+            import ndp_il.atomic as atomic
+
+            real_replace = atomic.os.replace
+
+            def full(src, dst, *args, **kwargs):
+                if str(dst).startswith(str(fs)):
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(dst))
+                return real_replace(src, dst, *args, **kwargs)
+
+            monkeypatch.setattr(atomic.os, "replace", full)
+    before = tree_hash(workspace)
+    code, lines = one_line_error(capsys, command.format(ws=workspace, fs=fs).split())
+    assert code == 2 and len(lines) == 1, lines
+    assert fragment in lines[0], lines[0]
+    assert tree_hash(workspace) == before
+    assert [p.name for p in fs.iterdir()] == [], "a failed write left files behind"
