@@ -164,3 +164,17 @@ def test_gradcheck_unscaled_forcing():
     assert torch.autograd.gradcheck(
         lambda w, g, y0: rollout(w, g, y0, dy0, n_steps=15, method="fast", scale_forcing=False),
         (w, g, y0))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16, torch.float64])
+def test_impulse_responses_hold_no_subnormal_numbers(dtype):
+    from ndp_il.dmp import impulse_responses
+    from ndp_il.dmp.rollout import _impulse_responses_float64, negligible_magnitude
+
+    tiny, floor = torch.finfo(dtype).tiny, negligible_magnitude(dtype)
+    raw = _impulse_responses_float64(300, 30, 25.0, 6.25, 1.0, 1.0, "gaussian").to(dtype)
+    if dtype != torch.float64:  # the rounding makes them: the test must see some to mean much
+        assert ((raw != 0) & (raw.abs() < tiny)).sum() > 100
+    k = impulse_responses(300, 30, dtype=dtype)
+    assert not ((k != 0) & (k.abs() < floor)).any()
+    assert torch.equal(k[k.abs() >= floor], raw[raw.abs() >= floor])  # nothing else changed

@@ -5,7 +5,11 @@ over repeats, forward and forward+backward of
 
 - ``reference``: :func:`ndp_il.dmp.reference_rollout` (the Euler loop);
 - ``fast``: :func:`ndp_il.dmp.rollout` with ``method="fast"`` (one matrix product);
-- ``matmul``: a bare ``(B*D, N+3) @ (N+3, T+1)`` product, the floor for ``fast``;
+- ``matmul``: a bare ``(B*D, N+3) @ (N+3, T+1)`` product with the layer's responses, the
+  floor for ``fast``;
+- ``clean``: the same product with a random matrix of that shape, which holds no subnormal
+  numbers (the layer's responses must not either: subnormal operands slow CPU products
+  several-fold, so ``fast/clean`` near ``fast/matmul`` shows that they are gone);
 
 where forward+backward is the forward pass followed by the backward pass of a fixed random
 upstream gradient (gradients w.r.t. ``w``, ``g``, ``y0``); and prints the ratios
@@ -56,6 +60,8 @@ def make_inputs(b: int, d: int, n: int, seed: int = 0):
 def bench_setting(b: int, d: int, n: int, t: int, repeats: int) -> dict:
     w, g, y0, dy0 = make_inputs(b, d, n)
     k = impulse_responses(t, n, dtype=torch.float32)[0]
+    clean = torch.randn(k.shape, generator=torch.Generator().manual_seed(1))
+    subnormals = int(((k != 0) & (k.abs() < torch.finfo(k.dtype).tiny)).sum())
     u = torch.randn(b * d, n + 3, requires_grad=True)
     # forward+backward = forward, then backward of a fixed upstream gradient dL/dy, so that the
     # timing holds the layer alone (a loss on 2 M outputs would cost as much as the layer)
@@ -83,6 +89,13 @@ def bench_setting(b: int, d: int, n: int, t: int, repeats: int) -> dict:
     def matmul_bwd():
         (u @ k.T).backward(grad_u)
 
+    def clean_fwd():
+        with torch.no_grad():
+            u @ clean.T
+
+    def clean_bwd():
+        (u @ clean.T).backward(grad_u)
+
     slow_repeats = max(5, repeats // 5)
     row = {
         "setting": f"B={b} D={d} N={n} T={t}",
@@ -92,10 +105,14 @@ def bench_setting(b: int, d: int, n: int, t: int, repeats: int) -> dict:
         "fast_fwdbwd_ms": median_seconds(fast_bwd, repeats) * 1e3,
         "matmul_fwd_ms": median_seconds(matmul_fwd, repeats) * 1e3,
         "matmul_fwdbwd_ms": median_seconds(matmul_bwd, repeats) * 1e3,
+        "clean_fwd_ms": median_seconds(clean_fwd, repeats) * 1e3,
+        "clean_fwdbwd_ms": median_seconds(clean_bwd, repeats) * 1e3,
+        "subnormals_in_responses": subnormals,
     }
     for phase in ("fwd", "fwdbwd"):
         row[f"reference_over_fast_{phase}"] = row[f"reference_{phase}_ms"] / row[f"fast_{phase}_ms"]
         row[f"fast_over_matmul_{phase}"] = row[f"fast_{phase}_ms"] / row[f"matmul_{phase}_ms"]
+        row[f"fast_over_clean_{phase}"] = row[f"fast_{phase}_ms"] / row[f"clean_{phase}_ms"]
     return row
 
 
@@ -110,15 +127,19 @@ def main(argv: list[str] | None = None) -> None:
 
     rows = [bench_setting(*setting, args.repeats) for setting in SETTINGS]
     header = (f"{'setting':<24}{'pass':<8}{'reference ms':>14}{'fast ms':>10}{'matmul ms':>11}"
-              f"{'ref/fast':>10}{'fast/matmul':>13}")
+              f"{'clean ms':>10}{'ref/fast':>10}{'fast/matmul':>13}{'fast/clean':>12}")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, float32, CPU; medians")
     print(header)
     for row in rows:
         for phase, label in (("fwd", "fwd"), ("fwdbwd", "fwd+bwd")):
             print(f"{row['setting']:<24}{label:<8}{row[f'reference_{phase}_ms']:>14.3f}"
                   f"{row[f'fast_{phase}_ms']:>10.3f}{row[f'matmul_{phase}_ms']:>11.3f}"
+                  f"{row[f'clean_{phase}_ms']:>10.3f}"
                   f"{row[f'reference_over_fast_{phase}']:>10.1f}"
-                  f"{row[f'fast_over_matmul_{phase}']:>13.2f}")
+                  f"{row[f'fast_over_matmul_{phase}']:>13.2f}"
+                  f"{row[f'fast_over_clean_{phase}']:>12.2f}")
+    print("subnormal numbers in the float32 responses: "
+          + ", ".join(f"{row['setting']}: {row['subnormals_in_responses']}" for row in rows))
     worst_speedup = min(row["reference_over_fast_fwdbwd"] for row in rows)
     worst_floor = max(row["fast_over_matmul_fwdbwd"] for row in rows)
     ok = worst_speedup >= 100 and worst_floor <= 3

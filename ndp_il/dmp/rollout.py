@@ -157,13 +157,30 @@ def impulse_responses(n_steps: int, n_basis: int, *, alpha_z: float = 25.0, beta
     ``K[0] @ u`` is the position trajectory of one DMP with features
     ``u = (y0, dy0, g, (g - y0) * w)``; ``K[1]`` and ``K[2]`` give velocities and accelerations.
     Computed once per configuration in float64 (by the same Euler recursion, applied to the unit
-    vectors of feature space) and cached per dtype and device.
+    vectors of feature space) and cached per dtype and device. Entries smaller than
+    ``tiny / eps`` of ``dtype`` (the decayed tails of early responses; the responses peak at 1)
+    are set to zero: they add nothing a sum in ``dtype`` can hold, and they are, or multiply
+    into, subnormal numbers, which slow CPU matrix products several-fold.
     """
     check_kernel(kernel)
     beta = alpha_z / 4.0 if beta_z is None else beta_z
     base = _impulse_responses_float64(int(n_steps), int(n_basis), float(alpha_z), float(beta),
                                       float(alpha_x), float(tau), kernel)
-    return base.to(dtype=dtype, device=device)
+    return drop_negligible(base.to(dtype=dtype), dtype).to(device=device)
+
+
+def negligible_magnitude(dtype: torch.dtype) -> float:
+    """``tiny / eps`` of a float dtype: 2**-103 for float32, about 1e-292 for float64."""
+    info = torch.finfo(dtype)
+    return info.tiny / info.eps
+
+
+def drop_negligible(values: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``values`` with the entries below :func:`negligible_magnitude` set to zero."""
+    if not dtype.is_floating_point:
+        return values
+    small = values.abs() < negligible_magnitude(dtype)
+    return torch.where(small, torch.zeros((), dtype=values.dtype), values)
 
 
 def features(w, g, y0, dy0, scale_forcing: bool = True):
