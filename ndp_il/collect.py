@@ -43,8 +43,6 @@ import shutil
 import signal
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -58,10 +56,10 @@ from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_fram
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter, error_reason
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import make_env, task_spec
+from ndp_il.envs.rollout import Episode, Policy, run_episode
 from ndp_il.errors import NdpError
 
 PROJECT_META = "meta/ndp_il.json"
-Policy = Callable[[np.ndarray], np.ndarray]
 
 
 def robot_features(obs_dim: int, act_dim: int, camera: str | None = None,
@@ -81,87 +79,29 @@ def robot_features(obs_dim: int, act_dim: int, camera: str | None = None,
     return features
 
 
-@dataclass
-class Episode:
-    """The frames of one rolled-out episode."""
-
-    seed: int
-    success_at_any_step: bool = False
-    states: list[np.ndarray] = field(default_factory=list)
-    actions: list[np.ndarray] = field(default_factory=list)
-    rewards: list[float] = field(default_factory=list)
-    successes: list[bool] = field(default_factory=list)
-    images: list[np.ndarray] = field(default_factory=list)
-
-    @property
-    def success(self) -> bool:
-        """Success at the last step (Jaco), or at any step (Meta-World, as its evaluation)."""
-        if not self.successes:
-            return False
-        return any(self.successes) if self.success_at_any_step else self.successes[-1]
-
-    def frames(self, camera: str | None) -> dict[str, np.ndarray]:
-        """Arrays for :meth:`LeRobotWriter.add_episode`."""
-        n = len(self.actions)
-        done = np.zeros((n, 1), dtype=bool)
-        done[-1] = True
-        frames = {
-            "observation.state": np.asarray(self.states, dtype=np.float32),
-            "action": np.asarray(self.actions, dtype=np.float32),
-            "next.reward": np.asarray(self.rewards, dtype=np.float32)[:, None],
-            "next.success": np.asarray(self.successes, dtype=bool)[:, None],
-            "next.done": done,
-            "episode_seed": np.full((n, 1), self.seed, dtype=np.int64),
-        }
-        if camera is not None:
-            frames[f"observation.images.{camera}"] = np.asarray(self.images, dtype=np.uint8)
-        return frames
+def episode_frames(episode: Episode, camera: str | None) -> dict[str, np.ndarray]:
+    """The arrays of one episode for :meth:`LeRobotWriter.add_episode`."""
+    n = len(episode.actions)
+    done = np.zeros((n, 1), dtype=bool)
+    done[-1] = True
+    frames = {
+        "observation.state": np.asarray(episode.states, dtype=np.float32),
+        "action": np.asarray(episode.actions, dtype=np.float32),
+        "next.reward": np.asarray(episode.rewards, dtype=np.float32)[:, None],
+        "next.success": np.asarray(episode.successes, dtype=bool)[:, None],
+        "next.done": done,
+        "episode_seed": np.full((n, 1), episode.seed, dtype=np.int64),
+    }
+    if camera is not None:
+        frames[f"observation.images.{camera}"] = np.asarray(episode.images, dtype=np.uint8)
+    return frames
 
 
-def rollout_episode(env, policy: Policy, seed: int, *, max_steps: int,
-                    stop_after_success: int | None, render: bool = False,
-                    success_at_any_step: bool = False) -> Episode:
-    """Run one episode of ``policy`` in ``env`` from ``reset(seed=seed)``.
-
-    Args:
-        env: a gymnasium env of the tasks registry.
-        policy: maps an observation to an action.
-        seed: reset seed.
-        max_steps: at most this many steps.
-        stop_after_success: end the episode this many steps after the first success
-            (None: run to the end).
-        render: also record ``env.render()`` frames.
-        success_at_any_step: how :attr:`Episode.success` is judged.
-    """
-    obs, _ = env.reset(seed=seed)
-    episode = Episode(seed=seed, success_at_any_step=success_at_any_step)
-    first_success = None
-    for step in range(max_steps):
-        if render:
-            episode.images.append(env.render())
-        action = np.asarray(policy(obs), dtype=np.float32).reshape(env.action_space.shape)
-        if not np.isfinite(action).all():
-            raise NdpError(f"the policy returned a non-finite action at step {step}")
-        episode.states.append(obs)
-        episode.actions.append(action)
-        obs, reward, terminated, truncated, info = env.step(action)
-        episode.rewards.append(float(reward))
-        episode.successes.append(bool(info.get("is_success", False)))
-        if episode.successes[-1] and first_success is None:
-            first_success = step
-        if terminated or truncated:
-            break
-        if stop_after_success is not None and first_success is not None \
-                and step - first_success >= stop_after_success:
-            break
-    return episode
-
-
-def _episodes_on_disk(root: Path, family: str) -> tuple[list[int], list[bool]]:
+def _episodes_on_disk(root: Path, at_any_step: bool) -> tuple[list[int], list[bool]]:
     """The ``episode_seed`` and success of every episode in the data files, by episode index.
 
-    Success is judged as :attr:`Episode.success`: at any step for Meta-World, at the last
-    step for Jaco.
+    Success is :meth:`TaskSpec.episode_success` on whole columns (``at_any_step``: the task's
+    rule).
     """
     layout = read_layout(root)
     columns = read_columns(layout, ["episode_index", "episode_seed", "next.success"])
@@ -172,7 +112,7 @@ def _episodes_on_disk(root: Path, family: str) -> tuple[list[int], list[bool]]:
         return [], []
     first = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])  # frames are in order
     last = np.r_[first[1:], len(episode)] - 1
-    judged = np.logical_or.reduceat(success, first) if family == "metaworld" else success[last]
+    judged = np.logical_or.reduceat(success, first) if at_any_step else success[last]
     return [int(s) for s in seed[first]], [bool(s) for s in judged]
 
 
@@ -188,8 +128,8 @@ def _reconcile_meta(root: Path, meta: dict, total_episodes: int, *, rewind: bool
     recorded = len(meta["episode_seeds"])
     if recorded == total_episodes and not rewind:
         return
-    family = task_spec(meta["task"]).family
-    seeds, successes = _episodes_on_disk(root, family) if total_episodes else ([], [])
+    any_step = task_spec(meta["task"]).success_at_any_step
+    seeds, successes = _episodes_on_disk(root, any_step) if total_episodes else ([], [])
     if len(seeds) != total_episodes:
         raise NdpError(f"{root}: {len(seeds)} episodes in the data files but {total_episodes} "
                        f"in the metadata")
@@ -525,16 +465,16 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             if attempt >= max_attempts:
                 raise NdpError(f"gave up after {attempt} attempts: {done} of {episodes} "
                                f"episodes collected (success rate too low for --only-success)")
-            episode = rollout_episode(env, policy, seed + attempt, max_steps=max_steps,
+            episode = run_episode(env, policy, seed + attempt, max_steps=max_steps,
                                       stop_after_success=stop_after_success, render=video,
-                                      success_at_any_step=spec.family == "metaworld")
+                                      success_at_any_step=spec.success_at_any_step)
             attempt += 1
             attempts_now += 1
             successes += episode.success
             meta["attempts_succeeded"] = int(meta.get("attempts_succeeded", 0)) + episode.success
             if only_success and not episode.success:
                 continue
-            sink.add_episode(episode.frames(image_name), spec.description)
+            sink.add_episode(episode_frames(episode, image_name), spec.description)
             meta["episode_seeds"].append(episode.seed)
             frames += len(episode.actions)
             done += 1

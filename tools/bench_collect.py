@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 
 import ndp_il.collect as collect_module
-from ndp_il.collect import rollout_episode
 from ndp_il.envs.registry import make_env, task_spec
+from ndp_il.envs.rollout import run_episode
 
 
 def make_policy(kind: str, task: str, env_box: list):
@@ -56,8 +56,9 @@ def bare_rate(task: str, policy, episodes: int, seed: int, env_box: list) -> flo
     stop = 10 if spec.family == "metaworld" else None
     start, steps = time.perf_counter(), 0
     for i in range(episodes):
-        episode = rollout_episode(env, policy, seed + i, max_steps=spec.max_steps,
-                                  stop_after_success=stop)
+        episode = run_episode(env, policy, seed + i, max_steps=spec.max_steps,
+                              stop_after_success=stop,
+                              success_at_any_step=spec.success_at_any_step)
         steps += len(episode.actions)
     env.close()
     return steps / (time.perf_counter() - start)

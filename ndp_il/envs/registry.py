@@ -30,6 +30,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
+from collections.abc import Sequence  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -54,6 +55,11 @@ class TaskSpec:
         description: Task text for LeRobot datasets (``task`` column).
         obs_dim: Length of the float32 observation ``s``.
         act_dim: Length of the action ``a`` (in ``[-1, 1]``).
+
+    An episode's success (:meth:`episode_success`) is the one predicate that expert
+    evaluation, collection, the DAgger warm start and policy evaluation all use: Jaco tasks
+    judge ``is_success`` at the last step (the cube must end in the bin or up), Meta-World
+    tasks at any step (as Meta-World's own evaluation).
     """
 
     name: str
@@ -64,6 +70,22 @@ class TaskSpec:
     description: str
     obs_dim: int
     act_dim: int
+
+    @property
+    def success_at_any_step(self) -> bool:
+        """Meta-World: success at any step; Jaco: at the last step."""
+        return self.family == "metaworld"
+
+    def episode_success(self, step_successes: Sequence[bool]) -> bool:
+        """Whether an episode with these per-step ``is_success`` flags succeeded."""
+        return judge_success(step_successes, self.success_at_any_step)
+
+
+def judge_success(step_successes: Sequence[bool], at_any_step: bool) -> bool:
+    """The success predicate: any step's ``is_success`` (Meta-World) or the last one's (Jaco)."""
+    if len(step_successes) == 0:
+        return False
+    return bool(any(step_successes)) if at_any_step else bool(step_successes[-1])
 
 
 TASK_SPECS: dict[str, TaskSpec] = {

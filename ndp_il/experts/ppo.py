@@ -137,7 +137,12 @@ def ppo_kwargs(n_envs: int = 2, n_steps: int | None = None,
 
 
 def episode_success(task: str, info: dict[str, Any]) -> bool:
-    """Whether an episode that ended with ``info`` succeeded (see the module docstring)."""
+    """Whether a PPO training episode that ended with ``info`` succeeded.
+
+    The training envs step inside SB3's vectorised loop, so only the last ``info`` is seen:
+    Meta-World's ``success_once`` carries the any-step rule of
+    :meth:`ndp_il.envs.registry.TaskSpec.episode_success` into it.
+    """
     if task_spec(task).family == "metaworld":
         return bool(info.get("success_once", info.get("is_success", False)))
     return bool(info.get("is_success", False))
@@ -496,7 +501,8 @@ def train_expert(
     if eval_episodes > 0:
         result = evaluate_expert(load_expert(out, task=task), task, episodes=eval_episodes,
                                  seed=eval_seed, progress=progress)
-        card["evaluation"] = {**result, "seed": eval_seed,
+        summary = {k: v for k, v in result.items() if k != "per_episode"}
+        card["evaluation"] = {**summary, "seed": eval_seed,
                               "seeds": f"{eval_seed} + i, i < {eval_episodes}"}
         _write_json(out / "card.json", card)
     plot_training(out)
@@ -708,34 +714,16 @@ def evaluate_expert(
         progress: Show a tqdm bar.
 
     Returns:
-        ``{"success_rate", "mean_return", "episodes"}``.
+        ``{"success_rate", "mean_return", "episodes", "per_episode"}`` from
+        :func:`ndp_il.envs.rollout.evaluate_policy` (the one episode loop).
 
     Raises:
         NdpError: If ``task`` is not the expert's task, or ``episodes < 1``.
     """
+    from ndp_il.envs.rollout import evaluate_policy
+
     task_spec(task)
     if expert.task != task:
         raise NdpError(f"expert is for task {expert.task!r}, not {task!r}")
-    if episodes < 1:
-        raise NdpError(f"episodes must be >= 1, got {episodes}")
-    env = make_env(task, seed=seed)
-    successes, returns = [], []
-    it: Any = range(episodes)
-    if progress:
-        from tqdm.auto import tqdm
-
-        it = tqdm(it, desc=f"eval {task}", unit="ep")
-    try:
-        for i in it:
-            obs, info = env.reset(seed=seed + i)
-            total, done = 0.0, False
-            while not done:
-                obs, reward, term, trunc, info = env.step(expert.act(obs))
-                total += float(reward)
-                done = term or trunc
-            successes.append(episode_success(task, info))
-            returns.append(total)
-    finally:
-        env.close()
-    return {"success_rate": float(np.mean(successes)), "mean_return": float(np.mean(returns)),
-            "episodes": episodes}
+    result = evaluate_policy(task, expert.act, episodes, seed, progress=progress)
+    return result

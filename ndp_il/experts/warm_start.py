@@ -38,6 +38,7 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from torch import nn
 
 from ndp_il.envs.registry import make_env, task_spec
+from ndp_il.envs.rollout import run_episode
 
 
 class FrozenRunningMeanStd(RunningMeanStd):
@@ -83,12 +84,6 @@ def scripted_teacher(task: str) -> Teacher:
     return mw_teacher
 
 
-def _episode_success(task: str, info: dict[str, Any]) -> bool:
-    if task_spec(task).family == "metaworld":
-        return bool(info.get("success_once", info.get("is_success", False)))
-    return bool(info.get("is_success", False))
-
-
 def collect_labelled(
     task: str,
     teacher: Teacher,
@@ -111,24 +106,25 @@ def collect_labelled(
         ``(S, A*, success_rate)``: observations ``(n, obs_dim)``, labels ``(n, act_dim)``, and
         the success rate of the executed behaviour.
     """
+    spec = task_spec(task)
     env = make_env(task, seed=seed)
     rng = np.random.default_rng(seed)
     obs_list, act_list, succ = [], [], 0
+
+    def labelled_policy(obs: np.ndarray) -> np.ndarray:
+        label = teacher(env, obs)
+        obs_list.append(obs.copy())
+        act_list.append(label)
+        act = label if actor is None else actor(obs)
+        if noise > 0:
+            act = act + noise * rng.standard_normal(act.shape)
+        return np.clip(act, -1.0, 1.0).astype(np.float32)
+
     try:
         for i in range(episodes):
-            obs, info = env.reset(seed=seed + i)
-            done = False
-            while not done:
-                label = teacher(env, obs)
-                obs_list.append(obs.copy())
-                act_list.append(label)
-                act = label if actor is None else actor(obs)
-                if noise > 0:
-                    act = act + noise * rng.standard_normal(act.shape)
-                act = np.clip(act, -1.0, 1.0).astype(np.float32)
-                obs, _, term, trunc, info = env.step(act)
-                done = term or trunc
-            succ += _episode_success(task, info)
+            episode = run_episode(env, labelled_policy, seed + i,
+                                  success_at_any_step=spec.success_at_any_step)
+            succ += episode.success
     finally:
         env.close()
     return np.asarray(obs_list, np.float32), np.asarray(act_list, np.float32), succ / episodes

@@ -1,0 +1,137 @@
+"""The one seeded episode loop and success-rate evaluation of a policy in a task.
+
+Notation: observation ``s``, action ``a`` (float32, in ``[-1, 1]``), reward ``r``; episode
+``i`` of an evaluation resets with seed ``seed + i``. Success is the task spec's predicate
+(:meth:`ndp_il.envs.registry.TaskSpec.episode_success`). Expert evaluation, ``collect``, the
+DAgger warm start and behaviour-cloning evaluation all run episodes through
+:func:`run_episode`, so every policy is scored exactly like the experts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ndp_il.envs.registry import judge_success, make_env, task_spec
+from ndp_il.errors import NdpError
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass
+class Episode:
+    """The frames of one rolled-out episode: ``s_t``, ``a_t``, ``r_t`` and ``is_success``."""
+
+    seed: int
+    success_at_any_step: bool = False
+    states: list[np.ndarray] = field(default_factory=list)
+    actions: list[np.ndarray] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+    successes: list[bool] = field(default_factory=list)
+    images: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def success(self) -> bool:
+        """Success at the last step (Jaco), or at any step (Meta-World)."""
+        return judge_success(self.successes, self.success_at_any_step)
+
+    @property
+    def total_reward(self) -> float:
+        """The return ``R`` (undiscounted sum of rewards)."""
+        return float(sum(self.rewards))
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+def run_episode(env, policy: Policy, seed: int, *, success_at_any_step: bool,
+                max_steps: int | None = None, stop_after_success: int | None = None,
+                render: bool = False) -> Episode:
+    """Run one episode of ``policy`` in ``env`` from ``reset(seed=seed)``.
+
+    Args:
+        env: A gymnasium env of the tasks registry.
+        policy: Maps an observation to an action (reshaped to the action space, float32).
+        seed: Reset seed.
+        success_at_any_step: The task's success rule (:attr:`TaskSpec.success_at_any_step`).
+        max_steps: At most this many steps (None: until the env ends the episode).
+        stop_after_success: End the episode this many steps after the first success (None:
+            run to the end).
+        render: Also record ``env.render()`` frames (before each step).
+
+    Raises:
+        NdpError: If the policy returns a non-finite action.
+    """
+    obs, _ = env.reset(seed=seed)
+    episode = Episode(seed=seed, success_at_any_step=success_at_any_step)
+    first_success = None
+    limit = math.inf if max_steps is None else max_steps
+    step = 0
+    while step < limit:
+        if render:
+            episode.images.append(env.render())
+        action = np.asarray(policy(obs), dtype=np.float32).reshape(env.action_space.shape)
+        if not np.isfinite(action).all():
+            raise NdpError(f"the policy returned a non-finite action at step {step}")
+        episode.states.append(np.array(obs, copy=True))
+        episode.actions.append(action)
+        obs, reward, terminated, truncated, info = env.step(action)
+        episode.rewards.append(float(reward))
+        episode.successes.append(bool(info.get("is_success", False)))
+        if episode.successes[-1] and first_success is None:
+            first_success = step
+        step += 1
+        if terminated or truncated:
+            break
+        if stop_after_success is not None and first_success is not None \
+                and step - 1 - first_success >= stop_after_success:
+            break
+    return episode
+
+
+def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
+                    progress: bool = False, reset: Callable[[], Any] | None = None,
+                    desc: str | None = None) -> dict[str, Any]:
+    """Success rate and mean return of ``policy`` over seeded episodes of ``task``.
+
+    Args:
+        task: A task name.
+        policy: ``s -> a``.
+        episodes: Number of episodes; episode ``i`` resets with ``seed + i``.
+        seed: Seed of episode 0.
+        progress: Show a progress bar.
+        reset: Called before every episode (a policy's ``reset()``, which clears an action
+            queue).
+        desc: Progress-bar label.
+
+    Returns:
+        ``{"success_rate", "mean_return", "episodes", "per_episode": [{"seed", "success",
+        "return", "steps"}, ...]}``.
+    """
+    spec = task_spec(task)
+    if episodes < 1:
+        raise NdpError(f"episodes must be >= 1, got {episodes}")
+    env = make_env(task, seed=seed)
+    per_episode = []
+    indices: Any = range(episodes)
+    if progress:
+        from tqdm.auto import tqdm
+
+        indices = tqdm(indices, desc=desc or f"eval {task}", unit="ep")
+    try:
+        for i in indices:
+            if reset is not None:
+                reset()
+            episode = run_episode(env, policy, seed + i,
+                                  success_at_any_step=spec.success_at_any_step)
+            per_episode.append({"seed": seed + i, "success": bool(episode.success),
+                                "return": episode.total_reward, "steps": len(episode)})
+    finally:
+        env.close()
+    return {"success_rate": float(np.mean([e["success"] for e in per_episode])),
+            "mean_return": float(np.mean([e["return"] for e in per_episode])),
+            "episodes": episodes, "per_episode": per_episode}
