@@ -8,7 +8,7 @@ import pyarrow.parquet as pq
 import pytest
 from PIL import Image
 
-from ndp_il.cli_dataset import add_dataset, run_dataset
+from ndp_il.cli.dataset import add_dataset, run_dataset
 from ndp_il.data.digit_dataset import write_digit_dataset
 from ndp_il.data.inspect import (
     dataset_info,

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from ndp_il.cli import build_parser, main
-from ndp_il.cli_args import iter_parsers, options_of
+from ndp_il.cli.args import iter_parsers, options_of
 
 SHIPPED_PICK = Path(__file__).resolve().parents[1] / "ndp_il" / "experts" / "shipped" / "pick"
 LONG_NAME = "n" * 300

@@ -20,7 +20,7 @@ import sys
 import time
 
 from ndp_il.cli import build_parser
-from ndp_il.cli_args import iter_parsers
+from ndp_il.cli.args import iter_parsers
 
 TARGET_S = 0.5
 

@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 from ndp_il import __version__
 from ndp_il.atomic import FILE, FOLDER, OutputSpec
-from ndp_il.cli_args import (
+from ndp_il.cli.args import (
     Parser,
     add_output,
     add_seed,
@@ -273,14 +273,14 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def add_dataset(subparsers) -> argparse.ArgumentParser:
     """Declare ``ndp-il dataset info|validate|plot|export|import``."""
-    from ndp_il.cli_dataset import add_dataset as add
+    from ndp_il.cli.dataset import add_dataset as add
 
     return add(subparsers)
 
 
 def run_dataset(args: argparse.Namespace) -> int:
     """Run ``ndp-il dataset ...``."""
-    from ndp_il.cli_dataset import run_dataset as run
+    from ndp_il.cli.dataset import run_dataset as run
 
     return run(args)
 
@@ -338,14 +338,14 @@ def run_collect(args: argparse.Namespace) -> int:
 
 def add_expert(subparsers) -> argparse.ArgumentParser:
     """Declare ``ndp-il expert train|eval``."""
-    from ndp_il.cli_expert import add_expert as add
+    from ndp_il.cli.expert import add_expert as add
 
     return add(subparsers)
 
 
 def run_expert(args: argparse.Namespace) -> int:
     """Run ``ndp-il expert ...``."""
-    from ndp_il.cli_expert import run_expert as run
+    from ndp_il.cli.expert import run_expert as run
 
     return run(args)
 
@@ -419,7 +419,3 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"ndp-il {args.command}: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_USER_ERROR
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 
 from ndp_il.atomic import FILE, FOLDER, OutputSpec
-from ndp_il.cli_args import add_output, add_seed, float_in, int_in
+from ndp_il.cli.args import add_output, add_seed, float_in, int_in
 from ndp_il.errors import NdpError
 
 

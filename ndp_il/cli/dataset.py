@@ -19,7 +19,7 @@ import argparse
 import json
 
 from ndp_il.atomic import FILE, FOLDER, OutputSpec
-from ndp_il.cli_args import add_output, add_seed, int_in
+from ndp_il.cli.args import add_output, add_seed, int_in
 from ndp_il.errors import NdpError
 
 FORMATS = ("hdf5",)
