@@ -27,7 +27,7 @@ dataset is rolled back to its last successful flush
 with the episodes kept (the attempts whose episodes were lost are made again by ``resume``),
 and the one-line :class:`~ndp_il.errors.NdpError` says why and how many episodes were kept; a
 new collection that kept none is removed. ``resume`` refuses a dataset that does not pass
-:func:`~ndp_il.data.inspect.validate_dataset` (naming the first problem), one with no
+:func:`~ndp_il.data.validate.validate_dataset` (naming the first problem), one with no
 episodes, and options that contradict the recorded ones.
 
 ``meta/ndp_il.json`` records the task, the options (seed, only_success, max_steps,
@@ -51,8 +51,8 @@ import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from ndp_il.atomic import check_writable, replace_text
-from ndp_il.data.inspect import validate_dataset
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
+from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter, error_reason
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import make_env, task_spec
@@ -332,7 +332,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         flush_every: episodes between flushes (1 = every episode survives even SIGKILL).
         max_attempts: give up after this many attempts (default ``20 * episodes``).
         resume: continue an existing collection at ``out`` up to ``episodes``; the dataset
-            must validate (:func:`~ndp_il.data.inspect.validate_dataset`) after the files of
+            must validate (:func:`~ndp_il.data.validate.validate_dataset`) after the files of
             an unfinished write are dropped.
         overwrite: replace an existing ``out`` (not with ``resume``).
         progress: show a progress bar with the success rate.

@@ -22,8 +22,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from ndp_il.collect import collect
 from ndp_il.data.backend import video_backend
-from ndp_il.data.inspect import validate_dataset
 from ndp_il.data.reader import read_columns, read_layout, vector_frames
+from ndp_il.data.validate import validate_dataset
 from ndp_il.errors import NdpError
 
 KEPT = re.compile(r"^writing the dataset failed \(No space left on device\); (\d+) episodes? "

@@ -10,13 +10,9 @@ from PIL import Image
 
 from ndp_il.cli.dataset import add_dataset, run_dataset
 from ndp_il.data.digit_dataset import write_digit_dataset
-from ndp_il.data.inspect import (
-    dataset_info,
-    expected_arrow_type,
-    plot_dataset,
-    render_info,
-    validate_dataset,
-)
+from ndp_il.data.info import dataset_info, render_info
+from ndp_il.data.plot import plot_dataset
+from ndp_il.data.validate import expected_arrow_type, validate_dataset
 from ndp_il.data.writer import LeRobotWriter
 from ndp_il.errors import NdpError
 

@@ -10,7 +10,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from ndp_il.data.backend import video_backend
 from ndp_il.data.digit_dataset import write_digit_dataset
 from ndp_il.data.hdf5 import export_hdf5, import_hdf5
-from ndp_il.data.inspect import validate_dataset
+from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import LeRobotWriter
 from ndp_il.errors import NdpError
 

@@ -9,7 +9,7 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from ndp_il.data.backend import video_backend
-from ndp_il.data.inspect import validate_dataset
+from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
 from ndp_il.errors import NdpError
 

@@ -81,7 +81,7 @@ def add_dataset(subparsers) -> argparse.ArgumentParser:
 
 
 def _run_info(args: argparse.Namespace) -> int:
-    from ndp_il.data.inspect import dataset_info, render_info
+    from ndp_il.data.info import dataset_info, render_info
 
     summary = dataset_info(args.path)
     print(json.dumps(summary, indent=2) if args.json else render_info(summary))
@@ -89,8 +89,8 @@ def _run_info(args: argparse.Namespace) -> int:
 
 
 def _run_validate(args: argparse.Namespace) -> int:
-    from ndp_il.data.inspect import validate_dataset
     from ndp_il.data.reader import read_layout
+    from ndp_il.data.validate import validate_dataset
 
     problems = validate_dataset(args.path)
     if problems:
@@ -105,7 +105,7 @@ def _run_validate(args: argparse.Namespace) -> int:
 
 
 def _run_plot(args: argparse.Namespace) -> int:
-    from ndp_il.data.inspect import plot_dataset
+    from ndp_il.data.plot import plot_dataset
 
     out = plot_dataset(args.path, args.out, episodes=args.episodes, overwrite=args.overwrite)
     print(f"wrote {out}")

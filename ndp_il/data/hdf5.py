@@ -54,7 +54,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ndp_il.atomic import FILE, FOLDER, NO_SPACE, atomic_output
-from ndp_il.data.inspect import (
+from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     PROJECT_META,
     feature_frames,

@@ -1,0 +1,131 @@
+"""``ndp-il dataset info``: a dataset summarised.
+
+Episodes, frames, fps, features, tasks, splits and compact statistics (``meta/stats.json``).
+
+Notation (episodes, frames, features) as in :mod:`ndp_il.data.episodes`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ndp_il.data.episodes import (
+    DEFAULT_KEYS,
+    STATS_FILE,
+    read_project_meta,
+    read_tasks,
+)
+from ndp_il.data.reader import (
+    parse_range,
+    read_layout,
+)
+from ndp_il.errors import NdpError
+
+
+def _compact_stats(stats: Mapping) -> dict[str, list[float]]:
+    out = {}
+    for key in ("mean", "std", "min", "max"):
+        if key in stats:
+            out[key] = [float(v) for v in np.asarray(stats[key], dtype=np.float64).reshape(-1)]
+    return out
+
+
+def dataset_info(root: str | Path) -> dict:
+    """Summarise a dataset.
+
+    Returns:
+        ``root, codebase_version, episodes, frames, episode_length (min/max/mean), fps,
+        robot_type, features ({name: {dtype, shape, names}}), tasks ({count, first}), splits,
+        stats ({feature: {mean, std, min, max}} as flat lists), data_files, size_bytes`` and
+        ``project`` (the content of ``meta/ndp_il.json`` or None).
+
+    Raises:
+        NdpError: when ``root`` is not a readable LeRobot v3.0 dataset.
+    """
+    layout = read_layout(root)
+    info = layout.info
+    lengths = layout.episodes["length"].to_numpy()
+    tasks = read_tasks(layout.root)
+    stats_path = layout.root / STATS_FILE
+    stats = {}
+    if stats_path.is_file():
+        try:
+            raw = json.loads(stats_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise NdpError(f"{stats_path} is not valid JSON: {err}") from None
+        stats = {name: _compact_stats(value) for name, value in raw.items()
+                 if isinstance(value, dict)}
+    size = sum(p.stat().st_size for p in layout.root.rglob("*") if p.is_file())
+    return {
+        "root": str(layout.root),
+        "codebase_version": info.get("codebase_version"),
+        "episodes": layout.num_episodes,
+        "frames": int(info.get("total_frames", int(lengths.sum()))),
+        "episode_length": ({"min": int(lengths.min()), "max": int(lengths.max()),
+                            "mean": float(lengths.mean())} if len(lengths) else None),
+        "fps": info.get("fps"),
+        "robot_type": info.get("robot_type"),
+        "features": {name: {"dtype": ft.get("dtype"), "shape": list(ft.get("shape", [])),
+                            "names": ft.get("names")}
+                     for name, ft in layout.features.items()},
+        "tasks": {"count": len(tasks), "first": tasks[:5]},
+        "splits": dict(info.get("splits") or {}),
+        "stats": stats,
+        "data_files": len(layout.data_files),
+        "size_bytes": size,
+        "project": read_project_meta(layout.root),
+    }
+
+
+def _numbers(values: Sequence[float], limit: int = 8) -> str:
+    shown = ", ".join(f"{v:.4g}" for v in values[:limit])
+    return f"[{shown}{', ...' if len(values) > limit else ''}]"
+
+
+def render_info(summary: Mapping) -> str:
+    """A few lines of text for :func:`dataset_info`'s result (what ``dataset info`` prints)."""
+    lengths = summary["episode_length"]
+    length_text = (f"{lengths['min']}..{lengths['max']} frames per episode, mean "
+                   f"{lengths['mean']:.1f}" if lengths else "no episodes")
+    size_mb = summary["size_bytes"] / 1e6
+    lines = [
+        f"{summary['root']}: LeRobot {summary['codebase_version']} dataset, "
+        f"{size_mb:.1f} MB in {summary['data_files']} data file(s)",
+        f"  {summary['episodes']} episodes, {summary['frames']} frames ({length_text}), "
+        f"fps {summary['fps']}, robot_type {summary['robot_type']}",
+    ]
+    splits = summary["splits"]
+    if splits:
+        parts = []
+        for name, text in splits.items():
+            try:
+                span = parse_range(str(text))
+                parts.append(f"{name} {text} ({len(span)} episodes)")
+            except NdpError:
+                parts.append(f"{name} {text!r}")
+        lines.append("  splits: " + ", ".join(parts))
+    tasks = summary["tasks"]
+    more = ", ..." if tasks["count"] > len(tasks["first"]) else ""
+    lines.append(f"  tasks: {tasks['count']}: " + ", ".join(repr(t) for t in tasks["first"])
+                 + more)
+    lines.append("  features:")
+    width = max((len(name) for name in summary["features"]), default=0)
+    for name, ft in summary["features"].items():
+        names = ft["names"]
+        names_text = f"  names {names}" if names else ""
+        if isinstance(names, list) and len(names) > 8:
+            names_text = f"  names [{', '.join(map(str, names[:8]))}, ...]"
+        lines.append(f"    {name:<{width}}  {ft['dtype']:<8} {tuple(ft['shape'])!s:<14}"
+                     f"{names_text}".rstrip())
+        stats = summary["stats"].get(name)
+        if stats and name not in DEFAULT_KEYS:
+            lines.append(" " * (width + 6) + "  ".join(f"{key} {_numbers(values)}"
+                                                      for key, values in stats.items()))
+    project = summary.get("project")
+    if project:
+        lines.append(f"  meta/ndp_il.json: kind {project.get('kind')!r}")
+    return "\n".join(lines)

@@ -1,0 +1,470 @@
+"""``ndp-il dataset validate``: every problem of a dataset as a list (empty = valid).
+
+Notation (episodes, frames, features) as in :mod:`ndp_il.data.episodes`.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ndp_il.data.episodes import (
+    DEFAULT_KEYS,
+    EPISODE_COLUMNS,
+    FLOAT_DTYPES,
+    STATS_FILE,
+    TASKS_FILE,
+    TIMESTAMP_TOLERANCE_S,
+    first_line,
+    read_tasks,
+)
+from ndp_il.data.reader import (
+    INFO_FILE,
+    decode_image,
+    parse_range,
+)
+from ndp_il.errors import NdpError
+
+
+class _Problems:
+    """Collects problem lines, at most ``limit`` per kind (then a count of the rest)."""
+
+    def __init__(self, limit: int = 8):
+        self.limit = limit
+        self.lines: list[str] = []
+        self.counts: Counter[str] = Counter()
+
+    def add(self, kind: str, message: str) -> None:
+        self.counts[kind] += 1
+        if self.counts[kind] <= self.limit:
+            self.lines.append(message)
+
+    def result(self) -> list[str]:
+        extra = [f"... and {n - self.limit} more {kind} problems"
+                 for kind, n in self.counts.items() if n > self.limit]
+        return self.lines + extra
+
+
+def _check_info(root: Path, problems: _Problems) -> dict | None:
+    path = root / INFO_FILE
+    if not path.is_file():
+        problems.add("files", f"{INFO_FILE} is missing")
+        return None
+    try:
+        info = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as err:
+        problems.add("files", f"{INFO_FILE} is not readable JSON: {first_line(err)}")
+        return None
+    if not isinstance(info, dict):
+        problems.add("info", f"{INFO_FILE} is not a JSON object")
+        return None
+    if info.get("codebase_version") != "v3.0":
+        problems.add("info", f"codebase_version is {info.get('codebase_version')!r}, "
+                             f"expected 'v3.0'")
+    for key in ("total_episodes", "total_frames", "total_tasks", "fps"):
+        if not isinstance(info.get(key), int) or info[key] < 0:
+            problems.add("info", f"{INFO_FILE}: {key} = {info.get(key)!r} is not a count")
+    if not isinstance(info.get("data_path"), str):
+        problems.add("info", f"{INFO_FILE} lacks data_path")
+        return None
+    features = info.get("features")
+    if not isinstance(features, dict) or not features:
+        problems.add("info", f"{INFO_FILE} lacks features")
+        return None
+    good = {}
+    for name, ft in features.items():
+        shape = ft.get("shape") if isinstance(ft, dict) else None
+        if not isinstance(ft, dict) or not isinstance(ft.get("dtype"), str) \
+                or not isinstance(shape, list | tuple) or not shape \
+                or not all(isinstance(s, int) and s > 0 for s in shape):
+            problems.add("info", f"feature {name!r} has a bad dtype/shape: {ft!r}")
+            continue
+        if ft["dtype"] == "image" and (len(shape) != 3 or shape[-1] not in (1, 3, 4)):
+            problems.add("info", f"image feature {name!r} has shape {list(shape)}, expected "
+                                 f"[H, W, C]")
+        good[name] = {**ft, "shape": tuple(shape)}
+    missing_default = [k for k in DEFAULT_KEYS if k not in good]
+    if missing_default:
+        problems.add("info", f"{INFO_FILE} features lack lerobot's {missing_default}")
+    total = info.get("total_episodes")
+    for name, text in (info.get("splits") or {}).items():
+        try:
+            span = parse_range(str(text))
+        except NdpError:
+            problems.add("info", f"split {name!r} = {text!r} is not 'start:stop'")
+            continue
+        if isinstance(total, int) and not 0 <= span.start <= span.stop <= total:
+            problems.add("info", f"split {name!r} = {text} is outside the {total} episodes")
+    return {**info, "features": good, "declared": list(features)}
+
+
+def _check_tasks(root: Path, info: dict, problems: _Problems) -> list[str] | None:
+    try:
+        tasks = read_tasks(root)
+    except NdpError as err:
+        problems.add("files", str(err).replace(f"{root}: ", ""))
+        return None
+    if isinstance(info.get("total_tasks"), int) and len(tasks) != info["total_tasks"]:
+        problems.add("totals", f"info.json total_tasks = {info['total_tasks']}, "
+                               f"{TASKS_FILE} has {len(tasks)}")
+    return tasks
+
+
+def _check_stats(root: Path, info: dict, problems: _Problems) -> None:
+    path = root / STATS_FILE
+    if not path.is_file():
+        problems.add("files", f"{STATS_FILE} is missing")
+        return
+    try:
+        stats = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as err:
+        problems.add("files", f"{STATS_FILE} is not readable JSON: {first_line(err)}")
+        return
+    for name, ft in info["features"].items():
+        if ft["dtype"] == "string":
+            continue
+        if name not in stats:
+            problems.add("stats", f"{STATS_FILE} has no statistics for {name!r}")
+            continue
+        for key, value in stats[name].items():
+            values = np.asarray(value, dtype=np.float64).reshape(-1) \
+                if not isinstance(value, str) else np.array([0.0])
+            if not np.isfinite(values).all():
+                problems.add("stats", f"{STATS_FILE}: {name}/{key} contains NaN or inf")
+
+
+def _check_episodes(root: Path, info: dict, tasks: list[str] | None,
+                    problems: _Problems) -> tuple[pa.Table | None, bool]:
+    """The episode table (sorted) and whether its frame ranges are consistent."""
+    files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    if not files:
+        problems.add("files", "no episode metadata (meta/episodes/chunk-*/file-*.parquet)")
+        return None, False
+    tables = []
+    for path in files:
+        rel = path.relative_to(root)
+        try:
+            table = pq.read_table(path)
+        except (pa.ArrowException, OSError) as err:
+            problems.add("files", f"cannot read {rel}: {first_line(err)}")
+            continue
+        missing = [c for c in EPISODE_COLUMNS if c not in table.column_names]
+        if missing:
+            problems.add("episodes", f"{rel} lacks the columns {missing}")
+            continue
+        tables.append(table.select(list(EPISODE_COLUMNS)))
+    if len(tables) != len(files):
+        return None, False
+    episodes = pa.concat_tables(tables).sort_by("episode_index")
+    count = episodes.num_rows
+    if count != info.get("total_episodes"):
+        problems.add("totals", f"info.json total_episodes = {info.get('total_episodes')}, the "
+                               f"episode table has {count} rows")
+    index = episodes["episode_index"].to_numpy()
+    start = episodes["dataset_from_index"].to_numpy()
+    stop = episodes["dataset_to_index"].to_numpy()
+    length = episodes["length"].to_numpy()
+    consistent = True
+    if not np.array_equal(index, np.arange(count)):
+        problems.add("episodes", f"episode_index values are not 0..{count - 1} "
+                                 f"(first wrong at row {int(np.argmax(index != np.arange(count)))})"
+                     if len(set(index.tolist())) == count else
+                     "episode_index has duplicates")
+        consistent = False
+    for row in np.flatnonzero(stop - start != length):
+        problems.add("episodes", f"episode {index[row]}: length {length[row]} but frames "
+                                 f"{start[row]}..{stop[row]} ({stop[row] - start[row]})")
+        consistent = False
+    for row in np.flatnonzero(length <= 0):
+        problems.add("episodes", f"episode {index[row]} has no frames")
+        consistent = False
+    if count and start[0] != 0:
+        problems.add("episodes", f"episode {index[0]} starts at frame {start[0]}, not 0")
+        consistent = False
+    for row in np.flatnonzero(start[1:] != stop[:-1]) + 1:
+        problems.add("episodes", f"episode {index[row]} starts at frame {start[row]} but "
+                                 f"episode {index[row - 1]} ends at {stop[row - 1]}: ranges "
+                                 f"are not contiguous")
+        consistent = False
+    total_frames = int(stop[-1]) if count else 0
+    if total_frames != info.get("total_frames"):
+        problems.add("totals", f"info.json total_frames = {info.get('total_frames')}, the "
+                               f"episodes cover {total_frames} frames")
+    if tasks is not None:
+        known = set(tasks)
+        for row, names in enumerate(episodes["tasks"].to_pylist()):
+            unknown = [t for t in (names or []) if t not in known]
+            if unknown:
+                problems.add("episodes", f"episode {index[row]} has tasks {unknown} that are "
+                                         f"not in {TASKS_FILE}")
+    return episodes, consistent
+
+
+def _type_matches(actual: pa.DataType, expected: pa.DataType) -> bool:
+    if pa.types.is_fixed_size_list(expected) or pa.types.is_list(expected):
+        if not (pa.types.is_fixed_size_list(actual) or pa.types.is_list(actual)):
+            return False
+        if pa.types.is_fixed_size_list(expected) and pa.types.is_fixed_size_list(actual) \
+                and actual.list_size != expected.list_size:
+            return False
+        return _type_matches(actual.value_type, expected.value_type)
+    if pa.types.is_struct(expected):
+        return pa.types.is_struct(actual) and all(
+            actual.get_field_index(f.name) >= 0
+            and _type_matches(actual.field(f.name).type, f.type) for f in expected)
+    if pa.types.is_string(expected) or pa.types.is_large_string(expected):
+        return pa.types.is_string(actual) or pa.types.is_large_string(actual)
+    if pa.types.is_binary(expected) or pa.types.is_large_binary(expected):
+        return pa.types.is_binary(actual) or pa.types.is_large_binary(actual)
+    return actual.equals(expected)
+
+
+IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+
+
+def expected_arrow_type(feature: Mapping) -> pa.DataType | None:
+    """The parquet column type lerobot uses for a feature (None: not checked).
+
+    The types of ``lerobot.datasets.utils.get_hf_features_from_features`` without importing
+    lerobot (and torch): images are ``{bytes, path}`` structs, shape ``(1,)`` a scalar, shape
+    ``(k,)`` a fixed-size list; multi-dimensional arrays (extension types) are not checked.
+    """
+    dtype, shape = feature.get("dtype"), tuple(feature.get("shape", ()))
+    if dtype == "image":
+        return IMAGE_TYPE
+    try:
+        value = pa.string() if dtype == "string" else pa.from_numpy_dtype(np.dtype(dtype))
+    except (TypeError, pa.ArrowNotImplementedError):
+        return None
+    if shape == (1,):
+        return value
+    if len(shape) == 1:
+        return pa.list_(value, shape[0])
+    return None
+
+
+def _list_lengths(column: pa.ChunkedArray) -> np.ndarray | None:
+    if not pa.types.is_list(column.type):
+        return None
+    array = column.combine_chunks()
+    offsets = array.offsets.to_numpy()
+    return np.diff(offsets)
+
+
+def _flat_floats(column: pa.ChunkedArray) -> np.ndarray:
+    array = column.combine_chunks()
+    while pa.types.is_fixed_size_list(array.type) or pa.types.is_list(array.type):
+        array = array.flatten()
+    return array.to_numpy(zero_copy_only=False)
+
+
+def _check_data(root: Path, info: dict, episodes: pa.Table, consistent: bool,
+                num_tasks: int | None, problems: _Problems) -> None:
+    features = info["features"]
+    data_keys = [k for k, ft in features.items() if ft["dtype"] != "video"]
+    image_keys = [k for k in data_keys if features[k]["dtype"] == "image"]
+    float_keys = [k for k in data_keys if features[k]["dtype"] in FLOAT_DTYPES
+                  and k != "timestamp"]
+    scalar_keys = [k for k in data_keys if k not in image_keys]
+    start = episodes["dataset_from_index"].to_numpy()
+    stop = episodes["dataset_to_index"].to_numpy()
+    ep_index = episodes["episode_index"].to_numpy()
+    keys = list(zip(episodes["data/chunk_index"].to_pylist(),
+                    episodes["data/file_index"].to_pylist(), strict=True))
+    by_file: dict[tuple[int, int], list[int]] = {}
+    for row, key in enumerate(keys):
+        by_file.setdefault(key, []).append(row)
+    paths = {key: root / info["data_path"].format(chunk_index=key[0], file_index=key[1])
+             for key in by_file}
+    on_disk = {p.resolve() for p in (root / "data").rglob("*.parquet")} \
+        if (root / "data").is_dir() else set()
+    for extra in sorted(on_disk - {p.resolve() for p in paths.values()}):
+        problems.add("files", f"data file {extra.relative_to(root.resolve())} is not referenced "
+                              f"by any episode (lerobot would load it)")
+    expected_next = 0  # global index the next data file should start at
+    for key in sorted(by_file):
+        rows = by_file[key]
+        path = paths[key]
+        rel = path.relative_to(root)
+        file_frames = int(sum(stop[r] - start[r] for r in rows))
+        first_frame = int(min(start[r] for r in rows))
+        if not path.is_file():
+            problems.add("files", f"data file {rel} is missing (episodes {ep_index[rows[0]]}.."
+                                  f"{ep_index[rows[-1]]})")
+            expected_next = first_frame + file_frames
+            continue
+        try:
+            parquet = pq.ParquetFile(path)
+        except (pa.ArrowException, OSError) as err:
+            problems.add("files", f"cannot read {rel} (truncated or not parquet?): "
+                                  f"{first_line(err)}")
+            expected_next = first_frame + file_frames
+            continue
+        file_schema = parquet.schema_arrow
+        present = []
+        for name in data_keys:
+            if name not in file_schema.names:
+                problems.add("columns", f"{rel} has no column for feature {name!r}")
+                continue
+            present.append(name)
+            expected = expected_arrow_type(features[name])
+            if expected is not None:
+                actual = file_schema.field(name).type
+                if not _type_matches(actual, expected):
+                    problems.add("columns", f"{rel}: column {name!r} is {actual}, info.json "
+                                            f"({features[name]['dtype']} "
+                                            f"{list(features[name]['shape'])}) needs {expected}")
+        for name in file_schema.names:
+            if name not in info["declared"] and not name.startswith("__"):
+                problems.add("columns", f"{rel} has a column {name!r} that info.json does not "
+                                        f"declare")
+        if parquet.metadata.num_rows != file_frames:
+            problems.add("episodes", f"{rel} holds {parquet.metadata.num_rows} frames, its "
+                                     f"episodes {file_frames}")
+        if consistent and first_frame != expected_next:
+            problems.add("episodes", f"{rel} starts at frame {first_frame}, the previous data "
+                                     f"files end at {expected_next}")
+        expected_next = first_frame + file_frames
+        _check_rows(rel, parquet, info, present, scalar_keys, image_keys, float_keys,
+                    first_frame, start, stop, ep_index, consistent, num_tasks, problems)
+
+
+def _check_rows(rel: Path, parquet: pq.ParquetFile, info: dict, present: list[str],
+                scalar_keys: list[str], image_keys: list[str], float_keys: list[str],
+                first_frame: int, start: np.ndarray, stop: np.ndarray, ep_index: np.ndarray,
+                consistent: bool, num_tasks: int | None, problems: _Problems) -> None:
+    """Row-group-wise value checks of one data file."""
+    features = info["features"]
+    fps = info.get("fps") if isinstance(info.get("fps"), int) and info.get("fps") else None
+    row0 = 0
+    for group in range(parquet.metadata.num_row_groups):
+        try:
+            table = parquet.read_row_group(group, columns=[k for k in scalar_keys
+                                                           if k in present], use_threads=False)
+        except (pa.ArrowException, OSError) as err:
+            problems.add("files", f"cannot read row group {group} of {rel}: {first_line(err)}")
+            return
+        n = table.num_rows
+        frames = np.arange(first_frame + row0, first_frame + row0 + n)
+        where = f"{rel} rows {row0}..{row0 + n - 1}"
+        columns = {name: table[name] for name in table.column_names}
+        for name, column in columns.items():
+            lengths = _list_lengths(column)
+            width = features[name]["shape"][0]
+            if lengths is not None and len(features[name]["shape"]) == 1 \
+                    and (lengths != width).any():
+                problems.add("values", f"{where}: {name!r} has frames of length "
+                                       f"{sorted(set(lengths.tolist()))[:3]}, not {width}")
+        for name in float_keys:
+            if name not in columns:
+                continue
+            values = _flat_floats(columns[name])
+            bad = ~np.isfinite(values)
+            if bad.any():
+                width = max(1, len(values) // max(n, 1))
+                frame = int(frames[int(np.argmax(bad)) // width])
+                problems.add("nan", f"{name!r} has {int(bad.sum())} NaN/inf values in {where} "
+                                    f"(first at frame index {frame})")
+        if consistent:
+            episode = np.clip(np.searchsorted(stop, frames, side="right"), 0, len(stop) - 1)
+            expect = {"index": frames, "episode_index": ep_index[episode],
+                      "frame_index": frames - start[episode]}
+            for name, wanted in expect.items():
+                if name not in columns:
+                    continue
+                got = columns[name].to_numpy()
+                wrong = np.flatnonzero(got != wanted)
+                if len(wrong):
+                    i = int(wrong[0])
+                    problems.add("frames", f"{where}: {name} is {got[i]} at global frame "
+                                           f"{frames[i]}, expected {wanted[i]} "
+                                           f"({len(wrong)} such frames)")
+            if fps and "timestamp" in columns and "frame_index" in columns:
+                stamp = columns["timestamp"].to_numpy().astype(np.float64)
+                late = np.abs(stamp - expect["frame_index"] / fps) > TIMESTAMP_TOLERANCE_S
+                if late.any():
+                    problems.add("frames", f"{where}: {int(late.sum())} timestamps differ from "
+                                           f"frame_index / fps")
+            starting = np.flatnonzero((start >= frames[0]) & (start <= frames[-1])) if n else []
+            if len(starting):
+                _check_images(rel, parquet, group, [(int(start[r] - frames[0]), int(ep_index[r]))
+                                                    for r in starting],
+                              image_keys, present, features, problems)
+        if num_tasks is not None and "task_index" in columns:
+            task = columns["task_index"].to_numpy()
+            if ((task < 0) | (task >= num_tasks)).any():
+                problems.add("frames", f"{where}: task_index outside 0..{num_tasks - 1}")
+        row0 += n
+
+
+def _check_images(rel: Path, parquet: pq.ParquetFile, group: int,
+                  firsts: list[tuple[int, int]], image_keys: list[str], present: list[str],
+                  features: dict, problems: _Problems) -> None:
+    """Decode the first frame of each episode in ``firsts`` (row in row group, episode)."""
+    keys = [k for k in image_keys if k in present]
+    if not keys:
+        return
+    try:
+        table = parquet.read_row_group(group, columns=keys, use_threads=False)
+    except (pa.ArrowException, OSError) as err:
+        problems.add("files", f"cannot read row group {group} of {rel}: {first_line(err)}")
+        return
+    for row, episode in firsts:
+        for key in keys:
+            try:
+                image = decode_image(table[key][row].as_py())
+            except (OSError, TypeError, KeyError, ValueError) as err:
+                problems.add("images", f"episode {episode}: {key!r} frame 0 cannot be decoded: "
+                                       f"{first_line(err)}")
+                continue
+            shape = tuple(features[key]["shape"])
+            if image.dtype != np.uint8 or tuple(image.shape) != shape:
+                problems.add("images", f"episode {episode}: {key!r} decodes to {image.dtype} "
+                                       f"{tuple(image.shape)}, info.json says uint8 {shape}")
+
+
+def validate_dataset(root: str | Path) -> list[str]:
+    """Check a dataset's files and values; return the problems found (empty = valid).
+
+    Checked: ``meta/info.json``, ``meta/tasks.parquet``, ``meta/stats.json`` and the episode
+    table are present and readable; every data parquet file opens (a truncated file fails at
+    its footer) and holds exactly the columns of ``info.json`` with matching types (vector
+    lengths, value types, image structs; the first frame of every episode is decoded and its
+    shape compared); float columns hold no NaN/inf; episode ranges are contiguous, lengths
+    match, ``index`` runs ``0..N-1``, ``episode_index`` and ``frame_index`` match the episode
+    table, timestamps are ``frame_index / fps``; the totals of ``info.json`` match.
+
+    Args:
+        root: the dataset folder.
+
+    Returns:
+        One line per problem (at most a few per kind, then a count).
+
+    Raises:
+        NdpError: when ``root`` does not exist or is not a dataset folder at all (no ``meta/``
+            and no ``data/``); a broken dataset gives problems instead.
+    """
+    root = Path(root)
+    if not root.exists():
+        raise NdpError(f"dataset {root} does not exist")
+    if not root.is_dir():
+        raise NdpError(f"dataset {root} is not a folder")
+    if not (root / "meta").is_dir() and not (root / "data").is_dir():
+        raise NdpError(f"{root} is not a LeRobot dataset (no meta/ or data/ folder)")
+    problems = _Problems()
+    info = _check_info(root, problems)
+    if info is None:
+        return problems.result()
+    tasks = _check_tasks(root, info, problems)
+    _check_stats(root, info, problems)
+    episodes, consistent = _check_episodes(root, info, tasks, problems)
+    if episodes is not None and episodes.num_rows:
+        _check_data(root, info, episodes, consistent, None if tasks is None else len(tasks),
+                    problems)
+    return problems.result()
