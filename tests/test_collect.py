@@ -10,7 +10,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from ndp_il.collect import collect
 from ndp_il.data.backend import video_backend
-from ndp_il.envs.jaco import scripted_pick_action
+from ndp_il.envs.jaco_scripted import scripted_pick_action
 from ndp_il.errors import NdpError
 
 

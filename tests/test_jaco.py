@@ -5,17 +5,9 @@ import numpy as np
 import pytest
 
 from ndp_il.envs import jaco
-from ndp_il.envs.jaco import (
-    ARM_JOINTS,
-    BIN_HALF,
-    FINGER_JOINTS,
-    HOME_Q,
-    OBS_LAYOUT,
-    JacoPickEnv,
-    JacoThrowEnv,
-    scripted_pick_action,
-    scripted_throw_action,
-)
+from ndp_il.envs.jaco import OBS_LAYOUT, JacoPickEnv, JacoThrowEnv
+from ndp_il.envs.jaco_scene import ARM_JOINTS, BIN_HALF, FINGER_JOINTS, HOME_Q, jaco_asset_dir
+from ndp_il.envs.jaco_scripted import scripted_pick_action, scripted_throw_action
 
 ENVS = [JacoPickEnv, JacoThrowEnv]
 
@@ -37,7 +29,7 @@ def do_nothing(env):
 
 
 def test_assets_come_from_the_installed_dm_control():
-    folder = jaco.jaco_asset_dir()
+    folder = jaco_asset_dir()
     assert (folder / "jaco_hand.xml").is_file() and (folder / "meshes_decimated").is_dir()
     assert "site-packages" in folder.parts  # read from the installed wheel, never copied
     repo = Path(__file__).resolve().parents[1]

@@ -42,7 +42,7 @@ def make_policy(kind: str, task: str, env_box: list):
 
         return load_expert(task).act
     if kind == "scripted":
-        from ndp_il.envs import jaco
+        from ndp_il.envs import jaco_scripted as jaco
 
         script = {"pick": jaco.scripted_pick_action, "throw": jaco.scripted_throw_action}[task]
         return lambda obs: script(env_box[0])

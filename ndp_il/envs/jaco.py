@@ -1,25 +1,12 @@
 """Kinova Jaco Throw and Pick: joint-angle position control tasks in MuJoCo (gymnasium API).
 
+The scene (robot, servos, cube, bin) is built in :mod:`ndp_il.envs.jaco_scene`; the scripted
+controllers are in :mod:`ndp_il.envs.jaco_scripted`.
+
 Notation (as in the NDP paper). ``s`` is the observation, ``a`` the action, ``q`` the joint
 angles, ``q*`` the joint targets the position servos track, and ``y`` the robot state a
 Dynamic Movement Primitive acts on (here ``y = q*``, the servo targets, which a policy moves
 by bounded deltas).
-
-Robot. The Kinova Jaco arm (6 hinges ``joint_1 .. joint_6``) with its 3-finger hand
-(hinges ``hand/finger_1 .. 3``, range ``[0.15, 1.35]`` rad, 0.15 = open, 1.35 = closed), both
-from the BSD-3-Clause assets that ship inside the ``dm_control`` wheel
-(``dm_control/third_party/kinova``; :func:`jaco_asset_dir`), loaded from site-packages and
-composed with :class:`mujoco.MjSpec` (the hand attached at the arm's ``wristsite`` with the
-prefix ``hand/``). Nothing from the assets is copied into this repository.
-
-Control. Position servos ``tau = kp (q* - q) - kv dq`` on the 6 arm joints and on the 3
-finger joints, with gravity compensation (``gravcomp`` on the robot bodies, routed through
-the actuators by ``actgravcomp`` on the joints), so a constant ``q*`` holds a pose without
-sag. Arm gains ``kp`` 2400 / 600 N m/rad (joints 1-3 / 4-6), ``kv`` about critical for the
-assets' rotor armature (4 and 2 kg m^2), torque limits 250 / 80 N m; finger gains ``kp``
-8 N m/rad with a 5 N m limit, both doubled for finger 1 (the thumb), which closes alone
-against fingers 2 and 3. Physics timestep 0.01 s (implicit-fast integrator), 5 substeps per
-action: 20 Hz control, 50 steps (2.5 s) per episode by default.
 
 Action ``a`` in ``Box(-1, 1, (7,), float32)``:
 
@@ -51,12 +38,6 @@ The time entry makes the tasks Markov under their fixed horizon (the scripted th
 by the step count, and a policy must know when the episode ends; without it the behaviour-
 cloned throw expert reached 0.10 success).
 
-Scene. A floor plane, two lights, an 8 cm, 0.2 kg cube on a free joint, the robot base at the
-world origin. The start pose :data:`HOME_Q` (keyframe ``home``) puts the pinch site at about
-``(0.5, 0, 0.1)`` pointing down, fingers open, above the cube's nominal position
-``(0.5, 0, 0.04)``. Each reset adds uniform cube position noise of ``+-cube_noise`` (3 cm) in
-``x`` and ``y``; Throw also moves the bin (below).
-
 Pick (:class:`JacoPickEnv`). Reward per step = the cube centre height ``z`` (m) while the cube
 centre is within 0.15 m of the finger centre of mass, else 0. Success (``info["is_success"]``,
 the predicate on the current state; the episode's success is its value at the last step): the
@@ -79,17 +60,6 @@ constructor's ``seed`` is used by the first ``reset()`` that gets none. The same
 the same first observation, and the same actions then give the same rollout (MuJoCo is
 deterministic on one machine).
 
-Scripted controllers. :func:`scripted_pick_action` (above the cube, open, descend, close,
-lift) and :func:`scripted_throw_action` (grasp, wind up, swing, release towards the bin) map
-the current state of an env to an action; they use damped least-squares inverse kinematics of
-the pinch site (:meth:`JacoEnv.solve_ik`) and keep their per-episode memory in
-:attr:`JacoEnv.script_memory`, which ``reset`` clears. Measured here: the pick script
-succeeded in 100 of 100 seeded episodes (seeds 2000-2099) and the throw script in 97 of 100
-(the same seeds; its swing was tuned by a cross-entropy search over random seeds). The throw
-is a real throw: the cube leaves the fingertips during the swing about 0.7 m from the base
-(in 40 of 40 checked episodes at step 24, one step before the fingers open) and lands in the
-bin about 0.8 m further on; it is at rest there from step 37-43 on.
-
 Rendering. ``render_mode="rgb_array"`` makes :meth:`JacoEnv.render` return an
 ``(height, width, 3)`` uint8 frame from the fixed camera ``camera`` (Pick ``"side"``, Throw
 ``"wide"``; also ``"front"``). Offscreen rendering needs an OpenGL backend: this module sets
@@ -105,45 +75,30 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
-import importlib.util  # noqa: E402
 import math  # noqa: E402
-from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-ARM_JOINTS: tuple[str, ...] = tuple(f"joint_{i}" for i in range(1, 7))
-"""The six arm hinges, base to wrist."""
-FINGER_JOINTS: tuple[str, ...] = tuple(f"hand/finger_{i}" for i in range(1, 4))
-"""The three finger hinges (one per finger; the distal link is rigid on the proximal one)."""
-FINGER_BODIES: tuple[str, ...] = tuple(
-    f"hand/b_finger{part}_{i}" for i in range(1, 4) for part in ("", "_tip")
+from ndp_il.envs.jaco_scene import (  # noqa: E402
+    ARM_JOINT_LIMITS,
+    ARM_JOINTS,
+    BIN_HALF,
+    BIN_PLATE,
+    BIN_START,
+    BIN_WALL_HEIGHT,
+    CUBE_HALF,
+    CUBE_START,
+    FINGER_BODIES,
+    FINGER_CLOSED,
+    FINGER_JOINTS,
+    FINGER_OPEN,
+    HOME_Q,
+    build_jaco_spec,
 )
-"""The six finger links whose mass-weighted centre is the observed finger centre of mass."""
-HOME_Q: tuple[float, ...] = (0.122, 2.294, 4.602, 0.258, -0.972, 0.161)
-"""Start arm pose: pinch site at about (0.5, 0, 0.1), pointing down (keyframe ``home``)."""
-FINGER_OPEN: float = 0.15
-"""Finger joint angle of a fully open hand (lower joint limit), rad."""
-FINGER_CLOSED: float = 1.35
-"""Finger joint angle of a fully closed hand (upper joint limit), rad."""
-CUBE_HALF: float = 0.04
-"""Half the cube's edge (8 cm cube), m."""
-CUBE_MASS: float = 0.2
-"""Cube mass, kg."""
-CUBE_START: tuple[float, float, float] = (0.5, 0.0, CUBE_HALF)
-"""Nominal cube centre at reset (resting on the floor)."""
-BIN_START: tuple[float, float, float] = (1.5, 0.0, 0.0)
-"""Nominal bin position (centre of the base plate's bottom face)."""
-BIN_HALF: float = 0.125
-"""Half the bin's inner width (0.25 x 0.25 m footprint), m."""
-BIN_PLATE: float = 0.01
-"""Thickness of the bin's base plate, m."""
-BIN_WALL_HEIGHT: float = 0.10
-"""Height of the bin walls above the base plate, m."""
-BIN_WALL: float = 0.01
-"""Thickness of the bin walls, m."""
+
 PICK_NEAR: float = 0.15
 """Pick: the cube counts as near the fingers within this distance of their centre of mass, m."""
 PICK_HEIGHT: float = 0.08
@@ -152,19 +107,6 @@ THROW_REST_SPEED: float = 0.25
 """Throw: the cube counts as at rest below this speed, m/s."""
 THROW_REWARD: float = 40.0
 """Throw: the reward scale (the reward while the cube is in the bin)."""
-GRASP_YAW_OFFSET: float = -0.30
-"""Scripted grasps: pinch-site azimuth minus the cube face azimuth, rad. Found by trials: with
-the pinch site 5 mm below the cube centre, -0.28 .. -0.31 lifted 30 of 30 seeded cubes;
--0.12 lifted none."""
-
-_KP_ARM = (2400.0, 2400.0, 2400.0, 600.0, 600.0, 600.0)  # N m/rad
-_KV_ARM = (210.0, 210.0, 210.0, 70.0, 70.0, 70.0)  # N m s/rad, about critical with armature
-_FORCE_ARM = (250.0, 250.0, 250.0, 80.0, 80.0, 80.0)  # N m
-_KP_FINGER = 8.0
-_FORCE_FINGER = 5.0
-_FINGER_SHARE = (2.0, 1.0, 1.0)  # finger 1 (the thumb) opposes fingers 2 and 3 alone
-_ARM_JOINT_LIMITS = {"joint_2": (0.820305, 5.462881), "joint_3": (0.331613, 5.951573)}
-
 OBS_LAYOUT: dict[str, slice] = {
     "arm_q": slice(0, 6),
     "finger_q": slice(6, 9),
@@ -178,147 +120,6 @@ OBS_LAYOUT: dict[str, slice] = {
     "cube_to_bin": slice(32, 35),
 }
 """Named slices of the observation (``cube_to_bin`` exists for Throw only)."""
-
-
-def jaco_asset_dir() -> Path:
-    """Folder of the Jaco arm and hand MJCF files inside the installed ``dm_control`` package.
-
-    Returns:
-        ``.../site-packages/dm_control/third_party/kinova``.
-
-    Raises:
-        FileNotFoundError: If dm-control is not installed or lacks the Kinova assets.
-    """
-    spec = importlib.util.find_spec("dm_control")
-    if spec is None or spec.origin is None:
-        raise FileNotFoundError("dm-control is not installed: it provides the Jaco arm assets")
-    folder = Path(spec.origin).parent / "third_party" / "kinova"
-    if not (folder / "jaco_arm.xml").is_file():
-        raise FileNotFoundError(f"no jaco_arm.xml in {folder}")
-    return folder
-
-
-def _look_at(pos: tuple[float, float, float], target: tuple[float, float, float]) -> list:
-    """Quaternion of a camera at ``pos`` looking at ``target`` with world ``z`` up."""
-    forward = np.asarray(target, float) - np.asarray(pos, float)
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.stack([right, up, -forward], axis=1).ravel())
-    return quat.tolist()
-
-
-def _position_servo(spec: mujoco.MjSpec, joint: str, kp: float, kv: float, force: float) -> None:
-    """Add a position actuator ``tau = kp (ctrl - q) - kv dq`` (clamped) on ``joint``."""
-    act = spec.add_actuator(name=f"servo_{joint}", target=joint)
-    act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-    act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
-    act.gainprm[0] = kp
-    act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
-    act.biasprm[0] = 0.0
-    act.biasprm[1] = -kp
-    act.biasprm[2] = -kv
-    act.forcelimited = 1
-    act.forcerange = [-force, force]
-
-
-def build_jaco_spec(with_bin: bool, timestep: float = 0.01) -> mujoco.MjSpec:
-    """Compose the Jaco scene: floor, lights, cameras, arm + hand with servos, cube, bin.
-
-    Args:
-        with_bin: Add the open bin of the Throw task (a mocap body ``bin``).
-        timestep: Physics timestep in seconds.
-
-    Returns:
-        The uncompiled spec (``spec.compile()`` gives the model), with a keyframe ``home``.
-    """
-    folder = jaco_asset_dir()
-    arm = mujoco.MjSpec.from_file(str(folder / "jaco_arm.xml"))
-    hand = mujoco.MjSpec.from_file(str(folder / "jaco_hand.xml"))
-    arm.site("wristsite").attach_body(hand.body("hand"), "hand/", "")
-
-    spec = mujoco.MjSpec()
-    spec.modelname = "jaco_throw" if with_bin else "jaco_pick"
-    spec.compiler.degree = False  # the attached assets give angles (joint ranges) in radians
-    spec.option.timestep = timestep
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    spec.visual.global_.offwidth = 1280
-    spec.visual.global_.offheight = 960
-
-    spec.add_texture(
-        name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, rgb1=[0.55, 0.55, 0.5],
-        rgb2=[0.45, 0.45, 0.42], width=256, height=256,
-    )
-    floor_mat = spec.add_material(name="floor", texrepeat=[8, 8], reflectance=0.0)
-    floor_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grid"
-    world = spec.worldbody
-    world.add_light(name="key", pos=[0.6, -1.0, 2.5], dir=[0.0, 0.35, -1.0], diffuse=[0.7] * 3)
-    world.add_light(name="fill", pos=[-0.5, 1.0, 2.0], dir=[0.3, -0.4, -1.0], diffuse=[0.3] * 3)
-    world.add_geom(
-        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[4.0, 4.0, 0.1], material="floor",
-        contype=1, conaffinity=1,
-    )
-    world.add_frame().attach_body(arm.body("b_base"), "", "")
-    for body in spec.bodies:
-        if body.name != "world":
-            body.gravcomp = 1.0  # all bodies so far are the robot's
-    for joint in spec.joints:
-        joint.actgravcomp = 1
-
-    cube = world.add_body(name="cube", pos=list(CUBE_START))
-    cube.add_freejoint(name="cube_free")
-    cube.add_geom(
-        name="cube", type=mujoco.mjtGeom.mjGEOM_BOX, size=[CUBE_HALF] * 3, mass=CUBE_MASS,
-        rgba=[0.85, 0.2, 0.15, 1.0], condim=4, friction=[1.0, 0.01, 0.001],
-        contype=1, conaffinity=1,
-    )
-    if with_bin:
-        _add_bin(world)
-
-    for joint, kp, kv, force in zip(ARM_JOINTS, _KP_ARM, _KV_ARM, _FORCE_ARM, strict=True):
-        _position_servo(spec, joint, kp, kv, force)
-    for joint, share in zip(FINGER_JOINTS, _FINGER_SHARE, strict=True):
-        _position_servo(spec, joint, share * _KP_FINGER, 0.0, share * _FORCE_FINGER)
-
-    cameras = {"side": ((0.6, -1.3, 0.7), (0.5, 0.0, 0.15)),
-               "front": ((1.4, 0.0, 0.5), (0.45, 0.0, 0.15)),
-               "wide": ((0.9, -2.4, 1.0), (0.9, 0.0, 0.25))}
-    for name, (pos, target) in cameras.items():
-        world.add_camera(name=name, pos=list(pos), quat=_look_at(pos, target), fovy=45.0)
-
-    key = spec.add_key(name="home")
-    key.qpos = [*HOME_Q, *(FINGER_OPEN,) * 3, *CUBE_START, 1.0, 0.0, 0.0, 0.0]
-    key.ctrl = [*HOME_Q, *(FINGER_OPEN,) * 3]
-    if with_bin:
-        key.mpos = list(BIN_START)
-        key.mquat = [1.0, 0.0, 0.0, 0.0]
-    return spec
-
-
-def _add_bin(world: mujoco.MjsBody) -> None:
-    """Add the open bin (base plate, back wall, two side walls) as a mocap body at BIN_START.
-
-    In the bin's frame ``+x`` points away from the robot: the wall at ``-x`` is left out.
-    """
-    body = world.add_body(name="bin", pos=list(BIN_START), mocap=True)
-    colour = [0.2, 0.4, 0.8, 1.0]
-    outer = BIN_HALF + BIN_WALL
-    wall_z = BIN_PLATE + BIN_WALL_HEIGHT / 2
-    boxes = {
-        "bin_plate": ([outer, outer, BIN_PLATE / 2], [0.0, 0.0, BIN_PLATE / 2]),
-        "bin_back": ([BIN_WALL / 2, outer, BIN_WALL_HEIGHT / 2],
-                     [BIN_HALF + BIN_WALL / 2, 0.0, wall_z]),
-        "bin_left": ([BIN_HALF, BIN_WALL / 2, BIN_WALL_HEIGHT / 2],
-                     [0.0, BIN_HALF + BIN_WALL / 2, wall_z]),
-        "bin_right": ([BIN_HALF, BIN_WALL / 2, BIN_WALL_HEIGHT / 2],
-                      [0.0, -(BIN_HALF + BIN_WALL / 2), wall_z]),
-    }
-    for name, (size, pos) in boxes.items():
-        body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos, rgba=colour,
-                      contype=1, conaffinity=1)
 
 
 class JacoEnv(gym.Env):
@@ -394,8 +195,8 @@ class JacoEnv(gym.Env):
         self.target_low = home - math.pi
         self.target_high = home + math.pi
         for i, joint in enumerate(ARM_JOINTS):
-            if joint in _ARM_JOINT_LIMITS:
-                self.target_low[i], self.target_high[i] = _ARM_JOINT_LIMITS[joint]
+            if joint in ARM_JOINT_LIMITS:
+                self.target_low[i], self.target_high[i] = ARM_JOINT_LIMITS[joint]
 
         self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), dtype=np.float32)
         obs_dim = 35 if self.with_bin else 32
@@ -676,137 +477,3 @@ class JacoThrowEnv(JacoEnv):
         reward = THROW_REWARD if in_bin else THROW_REWARD * (1.0 - min(1.0, dist / self._d0))
         at_rest = float(np.linalg.norm(self.cube_vel)) < THROW_REST_SPEED
         return reward, bool(in_bin and at_rest)
-
-
-# ---------------------------------------------------------------------------- scripted control
-def _grasp_yaw(env: JacoEnv) -> float:
-    """Pinch-site azimuth for a grasp of the cube's faces, the one nearest the current hand's.
-
-    The thumb (finger 1) closes against the middle of fingers 2 and 3 along a line turned by
-    :data:`GRASP_YAW_OFFSET` from the pinch site's ``x`` axis; that line is put square to a
-    pair of cube faces.
-    """
-    rot = env.data.site_xmat[env._pinch].reshape(3, 3)
-    hand_yaw = math.atan2(rot[1, 0], rot[0, 0])
-    w, _, _, z = env.data.xquat[env._cube_body]
-    base = 2.0 * math.atan2(z, w) + GRASP_YAW_OFFSET
-    return base + round((hand_yaw - base) / (math.pi / 2)) * math.pi / 2
-
-
-PICK_SCRIPT: dict[str, Any] = {"above": 8, "descend": 8, "close": 8, "lift_rate": 0.02,
-                               "lift_to": 0.30, "hover": 0.06, "grasp_dz": -0.005}
-"""Parameters of :func:`scripted_pick_action`: phase lengths in steps, the lift speed in m per
-step, the lift height and the hover height above the cube centre, m."""
-
-
-def _grasp_action(jaco: JacoEnv, k: int, p: dict[str, Any]) -> np.ndarray:
-    """Grasp phases shared by the scripted controllers, by step ``k``.
-
-    ``k < above``: pinch site ``hover`` above the cube's start centre, fingers open;
-    ``k < above + descend``: down to the cube centre height + ``grasp_dz``; afterwards: stay and
-    close the fingers.
-    """
-    above, descend = p["above"], p["descend"]
-    mem = jaco.script_memory
-    if "cube0" not in mem:
-        mem["cube0"] = jaco.cube_pos
-        mem["yaw"] = _grasp_yaw(jaco)
-    cube0 = mem["cube0"]
-    if k < above:
-        pos, finger = cube0 + [0.0, 0.0, p["hover"]], -1.0
-    else:
-        pos, finger = cube0 + [0.0, 0.0, p["grasp_dz"]], (-1.0 if k < above + descend else 1.0)
-    if k <= above + descend or "q_grasp" not in mem:
-        mem["q_grasp"] = jaco.solve_ik(pos, mem["yaw"], q_init=mem.get("q_grasp"))
-    return jaco.action_towards(mem["q_grasp"], finger)
-
-
-def scripted_pick_action(env: gym.Env, params: dict[str, Any] | None = None) -> np.ndarray:
-    """A scripted Pick controller: above the cube, open, descend, close, lift.
-
-    Phases by step ``k`` (lengths in :data:`PICK_SCRIPT`): pinch site 6 cm above the cube
-    centre with the fingers open, down to 5 mm below the cube centre (``grasp_dz``; the
-    knuckles then rest on the cube's top face), close, then lift along a vertical
-    line at 2 cm per step (0.4 m/s) up to 0.3 m. The hand azimuth squares the finger closing
-    line to the cube faces (:data:`GRASP_YAW_OFFSET`).
-
-    Args:
-        env: A :class:`JacoPickEnv` (or a wrapper of one) after ``reset``.
-        params: Overrides of :data:`PICK_SCRIPT` entries.
-
-    Returns:
-        ``(7,)`` float32 action.
-    """
-    jaco = env.unwrapped
-    p = {**PICK_SCRIPT, **(params or {})}
-    k = jaco.step_count
-    t_lift = p["above"] + p["descend"] + p["close"]
-    if k < t_lift:
-        return _grasp_action(jaco, k, p)
-    mem = jaco.script_memory
-    cube0 = mem["cube0"]
-    lift = min(p["lift_to"], cube0[2] + p["grasp_dz"] + p["lift_rate"] * (k - t_lift + 1))
-    mem["q_lift"] = jaco.solve_ik(
-        np.array([cube0[0], cube0[1], lift]), mem["yaw"], q_init=mem.get("q_lift", mem["q_grasp"])
-    )
-    return jaco.action_towards(mem["q_lift"], 1.0)
-
-
-THROW_SCRIPT: dict[str, Any] = {
-    "above": 5,
-    "descend": 5,
-    "close": 6,
-    "hover": 0.06,
-    "grasp_dz": -0.005,
-    "windup_steps": 4,
-    "windup": (0.0, -0.237, -0.037, 0.0, -0.386, 0.0),
-    "swing": (0.0, 0.995, -1.0, 0.0, 0.362, 0.0),
-    "release": 5,
-    "follow": 2,
-    "aim": -0.0152,
-}
-"""Parameters of :func:`scripted_throw_action`: grasp phase lengths in steps, hover height and
-grasp depth (as :data:`PICK_SCRIPT`), the wind-up length in steps, the wind-up offset of the
-six arm joints from the grasp pose (rad; ``joint_1`` is set by the aim instead), their swing
-rates (in units of ``max_delta`` per step), the swing step at which the fingers open, the
-swing steps after that, and the ``joint_1`` offset from the bin azimuth (rad). Found by a
-cross-entropy search (20 rounds of 30 candidates on 12 random seeds each)."""
-
-
-def scripted_throw_action(env: gym.Env, params: dict[str, Any] | None = None) -> np.ndarray:
-    """A scripted Throw controller: grasp, wind up, swing, release towards the bin.
-
-    Phases (lengths in :data:`THROW_SCRIPT`): the grasp of :func:`scripted_pick_action`
-    (hover, descend, close), then the wind-up pose (grasp pose + ``windup``, with ``joint_1``
-    turned towards the bin), a swing of all joints at constant target rates
-    ``max_delta * swing``, the fingers opening ``release`` steps into the swing, a stop
-    ``follow`` steps later, and a hold. Tuned for the default ``max_delta`` (0.2 rad) and
-    servo gains; the cube actually slips out of the fingertips one step before they open.
-
-    Args:
-        env: A :class:`JacoThrowEnv` (or a wrapper of one) after ``reset``.
-        params: Overrides of :data:`THROW_SCRIPT` entries.
-
-    Returns:
-        ``(7,)`` float32 action.
-    """
-    jaco = env.unwrapped
-    p = {**THROW_SCRIPT, **(params or {})}
-    k = jaco.step_count
-    t_windup = p["above"] + p["descend"] + p["close"]
-    if k < t_windup:
-        return _grasp_action(jaco, k, p)
-    mem = jaco.script_memory
-    if "q_windup" not in mem:
-        windup = mem["q_grasp"] + np.asarray(p["windup"], dtype=np.float64)
-        bin_pos = jaco.bin_pos
-        windup[0] = HOME_Q[0] + p["aim"] - math.atan2(bin_pos[1], bin_pos[0])
-        mem["q_windup"] = windup
-    t_swing = t_windup + p["windup_steps"]
-    t_release = t_swing + p["release"]
-    if k < t_swing:
-        return jaco.action_towards(mem["q_windup"], 1.0)
-    finger = 1.0 if k < t_release else -1.0
-    if k < t_release + p["follow"]:
-        return np.append(np.asarray(p["swing"], dtype=np.float64), finger).astype(np.float32)
-    return np.append(np.zeros(6), finger).astype(np.float32)

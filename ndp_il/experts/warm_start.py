@@ -66,7 +66,7 @@ def scripted_teacher(task: str) -> Teacher:
     """
     spec = task_spec(task)
     if spec.family == "jaco":
-        from ndp_il.envs.jaco import scripted_pick_action, scripted_throw_action
+        from ndp_il.envs.jaco_scripted import scripted_pick_action, scripted_throw_action
 
         script = scripted_throw_action if task == "throw" else scripted_pick_action
 
