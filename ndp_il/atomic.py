@@ -334,6 +334,49 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str
         shutil.rmtree(tmp_dir, ignore_errors=True)
 
 
+@contextlib.contextmanager
+def set_aside(path: str | os.PathLike, *, active: bool = True) -> Iterator[Path | None]:
+    """Move an existing output aside while its replacement is built in place at ``path``.
+
+    For outputs that must be built where they live (an expert's folder checkpoints and
+    resumes in place): the old output goes into an owned temporary folder beside ``path``;
+    if the block fails or is interrupted, the new, partial output is removed and the old one
+    put back; when it succeeds the old one is deleted. A process killed inside the block
+    leaves the old output in that temporary folder, which the next write of ``path`` puts
+    back if ``path`` is missing (:func:`remove_stale_temporaries`).
+
+    Args:
+        path: the existing output.
+        active: False: do nothing (``path`` is new or continued).
+
+    Yields:
+        The temporary folder holding the old output, or None when inactive.
+    """
+    if not active:
+        yield None
+        return
+    final = Path(path)
+    remove_stale_temporaries(final)
+    tmp_dir = _make_temporary(final)
+    os.replace(final, tmp_dir / OLD_NAME)
+    try:
+        yield tmp_dir
+    except BaseException:
+        if _exists(final):
+            _remove(final)
+        os.replace(tmp_dir / OLD_NAME, final)
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+        raise
+    shutil.rmtree(tmp_dir, ignore_errors=True)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+
+
 def replace_file(path: str | os.PathLike, write) -> Path:
     """Call ``write(tmp)`` on a temporary sibling of ``path``, then rename it onto ``path``.
 

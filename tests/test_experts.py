@@ -225,3 +225,29 @@ def test_shipped_pick_expert_succeeds() -> None:
     result = evaluate_expert(expert, "pick", episodes=3, seed=10_000)
     if expert.card["evaluation"]["success_rate"] >= 0.9:
         assert result["success_rate"] >= 2 / 3
+
+
+def test_a_failed_overwrite_puts_the_previous_expert_back(tiny_expert, tmp_path, monkeypatch):
+    import shutil
+
+    import ndp_il.experts.ppo as ppo
+
+    out, _ = tiny_expert
+    copy = tmp_path / "pick"
+    shutil.copytree(out, copy)
+    before = {p.relative_to(copy): p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ppo, "plot_training", interrupted)  # the last step of a run
+    with pytest.raises(KeyboardInterrupt):
+        train_expert("pick", copy, steps=128, seed=3, n_envs=1, n_steps=128, overwrite=True,
+                     warm_start="none", progress=False, eval_episodes=0)
+    after = {p.relative_to(copy): p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    assert after == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pick"]  # no temporary left
+    monkeypatch.undo()
+    card = train_expert("pick", copy, steps=128, seed=3, n_envs=1, n_steps=128, overwrite=True,
+                        warm_start="none", progress=False, eval_episodes=0)
+    assert card["steps"] == 128 and sorted(p.name for p in tmp_path.iterdir()) == ["pick"]

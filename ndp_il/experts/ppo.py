@@ -47,7 +47,6 @@ import json
 import os
 import pickle
 import shlex
-import shutil
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -58,7 +57,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ndp_il.atomic import FILE, atomic_output, replace_file
+from ndp_il.atomic import FILE, atomic_output, replace_file, set_aside
 from ndp_il.envs.registry import TASKS, make_env, task_spec
 from ndp_il.errors import NdpError
 
@@ -326,8 +325,9 @@ def train_expert(
         seed: Seeds torch/NumPy, the envs and the warm-start demos.
         n_envs: Parallel environments (``DummyVecEnv``).
         resume: Continue from the checkpoint in ``out_dir`` (the warm start is not redone).
-        overwrite: Replace a non-empty ``out_dir`` (removed only after the arguments are
-            checked); without it (or ``resume``) an existing one is an error.
+        overwrite: Replace a non-empty ``out_dir``: it is moved aside after the arguments are
+            checked, put back if the new run fails or is interrupted, and deleted once the
+            new expert is complete; without it (or ``resume``) an existing one is an error.
         warm_start: ``"scripted"`` (behaviour cloning from the scripted controller first) or
             ``"none"``.
         progress: Show a tqdm progress bar.
@@ -388,125 +388,128 @@ def train_expert(
             or not warm_noise >= 0 or (critic_warmup is not None and critic_warmup < 0):
         raise NdpError("need warm_episodes, warm_rounds, warm_epochs >= 1, warm_noise >= 0 and "
                        "critic_warmup >= 0")
-    if not resume and out.exists() and any(out.iterdir()):
-        if not overwrite:
-            raise NdpError(f"output {out} already exists (pass --resume to continue it or "
-                           f"--overwrite to replace it)")
-        shutil.rmtree(out)
-    torch.set_num_threads(1)
-    torch.manual_seed(seed)
-    np.random.seed(seed % 2**32)
-    if command is None:  # the CLI call that repeats this run
-        options: list[tuple[str, Any]] = [
-            ("task", task), ("steps", steps), ("seed", seed), ("n-envs", n_envs),
-            ("warm-start", warm_start)]
-        if warm_start == "scripted" and not resume:
-            options += [("warm-episodes", warm_episodes), ("warm-rounds", warm_rounds),
-                        ("warm-noise", warm_noise), ("warm-epochs", warm_epochs),
-                        ("warm-log-std", warm_log_std)]
-        options += [("critic-warmup", critic_warmup), ("learning-rate", learning_rate),
-                    ("target-kl", target_kl)]
-        if select_every:
-            options += [("select-every", select_every), ("select-episodes", select_episodes)]
-        options.append(("out", shlex.quote(str(out))))
-        command = "ndp-il expert train " + " ".join(
-            f"--{name} {value}" for name, value in options if value is not None)
-        command += " --resume" if resume else ""
-    venv = _make_venv(task, n_envs, seed)
-    t0 = time.time()
-    if resume:
-        if not all((out / f).is_file() for f in CHECKPOINT_FILES):
-            raise NdpError(f"cannot resume: no checkpoint (model.zip, vecnormalize.pkl) in {out}")
-        state = json.loads((out / "state.json").read_text()) if (out / "state.json").is_file() \
-            else {}
-        if state.get("task", task) != task:
-            raise NdpError(f"cannot resume: {out} holds a {state['task']!r} expert, not {task!r}")
-        try:
-            vecnorm = VecNormalize.load(str(out / "vecnormalize.pkl"), venv)
-            model = PPO.load(str(out / "model.zip"), env=vecnorm, device="cpu")
-        except Exception as exc:  # noqa: BLE001
-            raise NdpError(f"cannot resume from {out}: {exc}") from None
-        vecnorm.training = True
-        state.setdefault("wall_time_s", 0.0)
-        state.setdefault("warm_start", {"kind": warm_start})
-        state["seed"] = state.get("seed", seed)
-        state["commands"] = [*state.get("commands", []), command]
-    else:
-        vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=True,
-                               gamma=PPO_HYPERPARAMETERS["gamma"])
-        model = PPO("MlpPolicy", vecnorm, seed=seed, device="cpu", verbose=0,
-                    **ppo_kwargs(n_envs, n_steps, overrides))
-        state = {"task": task, "seed": seed, "n_envs": n_envs, "wall_time_s": 0.0,
-                 "hyperparameter_overrides": overrides,
-                 "selection": ({"every": int(select_every), "episodes": int(select_episodes),
-                                "seed": int(select_seed), "history": [], "best": None}
-                               if select_every > 0 else None),
-                 "warm_start": {"kind": warm_start}, "commands": [command]}
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "metrics.jsonl").write_text("")
-        if warm_start == "scripted":
-            from ndp_il.experts.warm_start import behaviour_clone
+    replacing = not resume and out.exists() and any(out.iterdir())
+    if replacing and not overwrite:
+        raise NdpError(f"output {out} already exists (pass --resume to continue it or "
+                       f"--overwrite to replace it)")
+    with set_aside(out, active=replacing):
+        torch.set_num_threads(1)
+        torch.manual_seed(seed)
+        np.random.seed(seed % 2**32)
+        if command is None:  # the CLI call that repeats this run
+            options: list[tuple[str, Any]] = [
+                ("task", task), ("steps", steps), ("seed", seed), ("n-envs", n_envs),
+                ("warm-start", warm_start)]
+            if warm_start == "scripted" and not resume:
+                options += [("warm-episodes", warm_episodes), ("warm-rounds", warm_rounds),
+                            ("warm-noise", warm_noise), ("warm-epochs", warm_epochs),
+                            ("warm-log-std", warm_log_std)]
+            options += [("critic-warmup", critic_warmup), ("learning-rate", learning_rate),
+                        ("target-kl", target_kl)]
+            if select_every:
+                options += [("select-every", select_every), ("select-episodes", select_episodes)]
+            options.append(("out", shlex.quote(str(out))))
+            command = "ndp-il expert train " + " ".join(
+                f"--{name} {value}" for name, value in options if value is not None)
+            command += " --resume" if resume else ""
+        venv = _make_venv(task, n_envs, seed)
+        t0 = time.time()
+        if resume:
+            if not all((out / f).is_file() for f in CHECKPOINT_FILES):
+                raise NdpError(f"cannot resume: no checkpoint (model.zip, vecnormalize.pkl) in "
+                               f"{out}")
+            state = json.loads((out / "state.json").read_text()) if (out / "state.json").is_file() \
+                else {}
+            if state.get("task", task) != task:
+                raise NdpError(f"cannot resume: {out} holds a {state['task']!r} expert, not "
+                               f"{task!r}")
+            try:
+                vecnorm = VecNormalize.load(str(out / "vecnormalize.pkl"), venv)
+                model = PPO.load(str(out / "model.zip"), env=vecnorm, device="cpu")
+            except Exception as exc:  # noqa: BLE001
+                raise NdpError(f"cannot resume from {out}: {exc}") from None
+            vecnorm.training = True
+            state.setdefault("wall_time_s", 0.0)
+            state.setdefault("warm_start", {"kind": warm_start})
+            state["seed"] = state.get("seed", seed)
+            state["commands"] = [*state.get("commands", []), command]
+        else:
+            vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=True,
+                                   gamma=PPO_HYPERPARAMETERS["gamma"])
+            model = PPO("MlpPolicy", vecnorm, seed=seed, device="cpu", verbose=0,
+                        **ppo_kwargs(n_envs, n_steps, overrides))
+            state = {"task": task, "seed": seed, "n_envs": n_envs, "wall_time_s": 0.0,
+                     "hyperparameter_overrides": overrides,
+                     "selection": ({"every": int(select_every), "episodes": int(select_episodes),
+                                    "seed": int(select_seed), "history": [], "best": None}
+                                   if select_every > 0 else None),
+                     "warm_start": {"kind": warm_start}, "commands": [command]}
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "metrics.jsonl").write_text("")
+            if warm_start == "scripted":
+                from ndp_il.experts.warm_start import behaviour_clone
 
-            log = print if progress else None
-            if warm_episodes is None:
-                warm_episodes = 40 if spec.family == "jaco" else 20
-            summary = behaviour_clone(model, vecnorm, task, episodes=warm_episodes,
-                                      rounds=warm_rounds, seed=seed + 100_000,
-                                      noise=warm_noise, epochs=warm_epochs,
-                                      log_std=warm_log_std, log=log)
-            summary["time_s"] = round(time.time() - t0, 1)
-            state["warm_start"] = {"kind": "scripted", **summary}
-        save_checkpoint(model, vecnorm, out,
-                        {**state, "wall_time_s": state["wall_time_s"] + time.time() - t0})
-    state["steps"] = int(steps)
-    if "critic_warmup" not in state:
-        scripted = state["warm_start"].get("kind") == "scripted"
-        state["critic_warmup"] = int(critic_warmup if critic_warmup is not None
-                                     else (10 * ROLLOUT_STEPS if scripted else 0))
-    phases = [(min(int(steps), state["critic_warmup"]), False), (int(steps), True)]
-    for until, actor_trains in phases:
-        remaining = until - int(model.num_timesteps)
-        if remaining <= 0:
-            continue
-        set_actor_trainable(model.policy, actor_trains)
-        callback = _make_callbacks(task, out, steps, int(model.num_timesteps), checkpoint_every,
-                                   progress, state, t0)
-        model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
-    set_actor_trainable(model.policy, True)
-    if state.get("selection"):  # the policy after the last update
-        select_policy(model, vecnorm, task, out, state, int(model.num_timesteps))
-    state["wall_time_s"] = round(state["wall_time_s"] + time.time() - t0, 1)
-    save_checkpoint(model, vecnorm, out, state)
-    venv.close()
-    card = {
-        "task": task,
-        "env_id": spec.env_id,
-        "algorithm": "PPO (stable-baselines3)",
-        "command": state["commands"][-1],
-        "commands": state["commands"],
-        "seed": state["seed"],
-        "steps": int(model.num_timesteps),
-        "n_envs": state.get("n_envs", n_envs),
-        "warm_start": state["warm_start"],
-        "critic_warmup_steps": state["critic_warmup"],
-        "selection": state.get("selection"),
-        "hyperparameters": {k: (list(v) if isinstance(v, tuple) else v) for k, v in
-                            {**PPO_HYPERPARAMETERS, "target_kl": None,
-                             **state.get("hyperparameter_overrides", {})}.items()},
-        "wall_time_s": state["wall_time_s"],
-        "success_definition": ("is_success at any step (success_once)"
-                               if spec.family == "metaworld" else "is_success at the last step"),
-    }
-    _write_json(out / "card.json", card)
-    if eval_episodes > 0:
-        result = evaluate_expert(load_expert(out, task=task), task, episodes=eval_episodes,
-                                 seed=eval_seed, progress=progress)
-        summary = {k: v for k, v in result.items() if k != "per_episode"}
-        card["evaluation"] = {**summary, "seed": eval_seed,
-                              "seeds": f"{eval_seed} + i, i < {eval_episodes}"}
+                log = print if progress else None
+                if warm_episodes is None:
+                    warm_episodes = 40 if spec.family == "jaco" else 20
+                summary = behaviour_clone(model, vecnorm, task, episodes=warm_episodes,
+                                          rounds=warm_rounds, seed=seed + 100_000,
+                                          noise=warm_noise, epochs=warm_epochs,
+                                          log_std=warm_log_std, log=log)
+                summary["time_s"] = round(time.time() - t0, 1)
+                state["warm_start"] = {"kind": "scripted", **summary}
+            save_checkpoint(model, vecnorm, out,
+                            {**state, "wall_time_s": state["wall_time_s"] + time.time() - t0})
+        state["steps"] = int(steps)
+        if "critic_warmup" not in state:
+            scripted = state["warm_start"].get("kind") == "scripted"
+            state["critic_warmup"] = int(critic_warmup if critic_warmup is not None
+                                         else (10 * ROLLOUT_STEPS if scripted else 0))
+        phases = [(min(int(steps), state["critic_warmup"]), False), (int(steps), True)]
+        for until, actor_trains in phases:
+            remaining = until - int(model.num_timesteps)
+            if remaining <= 0:
+                continue
+            set_actor_trainable(model.policy, actor_trains)
+            callback = _make_callbacks(task, out, steps, int(model.num_timesteps), checkpoint_every,
+                                       progress, state, t0)
+            model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
+        set_actor_trainable(model.policy, True)
+        if state.get("selection"):  # the policy after the last update
+            select_policy(model, vecnorm, task, out, state, int(model.num_timesteps))
+        state["wall_time_s"] = round(state["wall_time_s"] + time.time() - t0, 1)
+        save_checkpoint(model, vecnorm, out, state)
+        venv.close()
+        card = {
+            "task": task,
+            "env_id": spec.env_id,
+            "algorithm": "PPO (stable-baselines3)",
+            "command": state["commands"][-1],
+            "commands": state["commands"],
+            "seed": state["seed"],
+            "steps": int(model.num_timesteps),
+            "n_envs": state.get("n_envs", n_envs),
+            "warm_start": state["warm_start"],
+            "critic_warmup_steps": state["critic_warmup"],
+            "selection": state.get("selection"),
+            "hyperparameters": {k: (list(v) if isinstance(v, tuple) else v) for k, v in
+                                {**PPO_HYPERPARAMETERS, "target_kl": None,
+                                 **state.get("hyperparameter_overrides", {})}.items()},
+            "wall_time_s": state["wall_time_s"],
+            "success_definition": ("is_success at any step (success_once)"
+                                   if spec.success_at_any_step
+                                   else "is_success at the last step"),
+        }
         _write_json(out / "card.json", card)
-    plot_training(out)
-    return card
+        if eval_episodes > 0:
+            result = evaluate_expert(load_expert(out, task=task), task, episodes=eval_episodes,
+                                     seed=eval_seed, progress=progress)
+            summary = {k: v for k, v in result.items() if k != "per_episode"}
+            card["evaluation"] = {**summary, "seed": eval_seed,
+                                  "seeds": f"{eval_seed} + i, i < {eval_episodes}"}
+            _write_json(out / "card.json", card)
+        plot_training(out)
+        return card
 
 
 def plot_training(expert_dir: str | os.PathLike, out: str | os.PathLike | None = None, *,
