@@ -41,6 +41,7 @@ def tiny_checkpoints(tiny_digits, tmp_path_factory):
 def small_filesystem(tmp_path):
     """``make(size_kb, read_only=False)`` -> a folder on a real tmpfs of that size, or None
     where this machine cannot mount one (tests then inject the same OS error instead)."""
+    import os
     import subprocess
 
     mounted = []
@@ -49,8 +50,13 @@ def small_filesystem(tmp_path):
         folder = tmp_path / f"fs{len(mounted)}"
         folder.mkdir()
         options = f"size={size_kb}k" + (",ro" if read_only else "")
-        result = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)],
-                                capture_output=True)
+        if os.environ.get("NDP_IL_TEST_NO_MOUNT"):  # exercise the injected-error path
+            return None
+        try:
+            result = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs",
+                                     str(folder)], capture_output=True)
+        except OSError:  # no mount command
+            return None
         if result.returncode != 0:
             return None
         mounted.append(folder)

@@ -144,7 +144,9 @@ def test_a_failed_write_on_a_full_disk_keeps_the_old_output(tmp_path, small_file
     import errno
 
     folder = small_filesystem(200)
-    out = (folder or tmp_path) / "data.bin"
+    base = folder if folder is not None else tmp_path / "plain"
+    base.mkdir(exist_ok=True)
+    out = base / "data.bin"
     out.write_bytes(b"old")
     with pytest.raises(NdpError, match="No space left on device.*the existing one is kept"), \
             atomic_output(out, overwrite=True, kind="file") as tmp:

@@ -49,7 +49,7 @@ class SmallDisk:
         self.path = folder
         folder.mkdir()
         try:
-            self.mounted = subprocess.run(
+            self.mounted = not os.environ.get("NDP_IL_TEST_NO_MOUNT") and subprocess.run(
                 ["mount", "-t", "tmpfs", "-o", f"size={size_kb}k", "tmpfs", str(folder)],
                 capture_output=True).returncode == 0
         except OSError:  # no mount command
