@@ -2,8 +2,8 @@
 
 lerobot 0.4.4 computes an episode's stats of a vector feature with ``get_feature_stats(x,
 axis=0, ...)``: min, max, mean, std and quantiles q01..q99 from a 5,000-bin histogram per
-dimension, built and searched one dimension and one quantile at a time (~2 ms per feature,
-more than a 50-step robot episode takes to simulate). :func:`vector_stats` returns the same
+dimension, built and searched one dimension and one quantile at a time, which costs more than
+simulating a short robot episode. :func:`vector_stats` returns the same
 dict with the same float64 values: it calls the same numpy reductions for min/max/mean/std
 and the same ``np.linspace`` per dimension for the bin edges, counts the histogram with one
 ``searchsorted`` (integer counts, so exact whatever the method) and takes the cumulative sums

@@ -1,7 +1,7 @@
 """Bulk reads of LeRobot v3.0 datasets into numpy arrays, with feature validation.
 
 Per-frame access through ``LeRobotDataset.__getitem__`` (and ``delta_timestamps`` chunks) decodes
-every image column of every row it touches: ~10-70 ms for a 300-step trajectory. Training needs
+every image column of every row it touches, far too slow per trajectory. Training needs
 whole trajectories, so this module reads the parquet columns directly with pyarrow and slices
 them by the episode table's ``dataset_from_index``/``dataset_to_index``. The values are those
 ``LeRobotDataset`` returns (a test checks it).

@@ -1,10 +1,10 @@
 """A fast LeRobot v3.0 dataset writer: whole episodes in bulk, same files as lerobot writes.
 
-lerobot 0.4.4's ``add_frame`` + ``save_episode`` costs ~110-300 ms per episode on a 2-core
-machine (a PNG file per image frame, a row-by-row ``datasets.map`` in ``embed_images``, and an
-``info.json`` + ``stats.json`` rewrite per episode). :class:`LeRobotWriter` takes an episode as
-numpy arrays and writes what ``save_episode`` would have written, built from lerobot's own
-pieces:
+lerobot 0.4.4's ``add_frame`` + ``save_episode`` is slow per episode (a PNG file per image
+frame, a row-by-row ``datasets.map`` in ``embed_images``, and an ``info.json`` +
+``stats.json`` rewrite per episode; ``tools/bench_synth.py`` compares the two).
+:class:`LeRobotWriter` takes an episode as numpy arrays and writes what ``save_episode`` would
+have written, built from lerobot's own pieces:
 
 - the metadata object (:class:`lerobot.datasets.lerobot_dataset.LeRobotDatasetMetadata`): its
   ``create``, task table, buffered episode-metadata parquet writer and ``info`` layout;

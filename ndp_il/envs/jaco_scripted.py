@@ -21,9 +21,8 @@ from ndp_il.envs.jaco import JacoEnv
 from ndp_il.envs.jaco_scene import HOME_Q
 
 GRASP_YAW_OFFSET: float = -0.30
-"""Scripted grasps: pinch-site azimuth minus the cube face azimuth, rad. Found by trials: with
-the pinch site 5 mm below the cube centre, -0.28 .. -0.31 lifted 30 of 30 seeded cubes;
--0.12 lifted none."""
+"""Scripted grasps: pinch-site azimuth minus the cube face azimuth, rad, found by trials
+(``docs/measurements.md``)."""
 
 
 def _grasp_yaw(env: JacoEnv) -> float:

@@ -249,8 +249,8 @@ class SoccerDribblePolicy:
     """A closed-loop Soccer controller that dribbles the ball along the ball-to-goal line.
 
     Meta-World's ``SawyerSoccerV3Policy`` pushes along the table axes and, as the ball rolls
-    almost without friction, knocks it to and fro across its 5 cm alignment band: it scored
-    in 85 of 100 of our seeded episodes (seeds 10000-10099). This one works on the line from
+    almost without friction, knocks it to and fro across its 5 cm alignment band (its success
+    rate and this one's are in the README). This one works on the line from
     the ball to the goal instead. With ``b`` the ball position ``lead`` steps ahead (from
     the ball's velocity ``v``, the difference of the two stacked frames) and ``d`` the unit
     vector from ``b`` to the goal (all in the table plane):
@@ -263,9 +263,6 @@ class SoccerDribblePolicy:
     * its commanded motion is ``gain (target - hand)`` scaled as one vector (no per-axis
       clipping, which would bend the push direction) plus ``v`` fed forward, so that it keeps
       up with a rolling ball; the gripper stays closed.
-
-    Measured (100 seeded episodes each, success at any step within 500 steps): 0.98 on seeds
-    10000-10099 and 0.97 on seeds 2000-2099.
     """
 
     def __init__(self, **params: float) -> None:

@@ -9,10 +9,10 @@ forcing term *without* the ``(g - y0)`` factor (``scale_forcing=False``): dividi
 Each parameter group (``g``, ``w``) is min-max scaled to [-1, 1] with train-set bounds, kept
 as a buffer of the model (so they travel in the checkpoint); the loss is the MSE in that
 scaled space. The bounds are the raw extremes by default (``bound_quantile = 0``); a positive
-``bound_quantile`` uses quantiles instead and clips the scaled targets to [-1, 1]. On 2,000
-digits the fitted targets reproduce the demonstrations to 0.18 px^2 (``fit_ridge = 1e-2``;
-0.03 with 1e-6, but with weights ~30x larger and harder to regress). At evaluation the DMP
-layer integrates the unscaled prediction from the known start ``y0``.
+``bound_quantile`` uses quantiles instead and clips the scaled targets to [-1, 1]. The default
+``fit_ridge = 1e-2`` trades a little fit accuracy for much smaller weights that are easier to
+regress (``docs/measurements.md``). At evaluation the DMP layer integrates the unscaled
+prediction from the known start ``y0``.
 """
 
 from __future__ import annotations
