@@ -5,7 +5,8 @@ Torch-free, so that ``ndp-il --help`` stays fast; the DMP config is in
 
 Every field is checked when a config is built, from JSON (``from_dict``) or in code: its type
 (``bool`` is not an ``int``; an ``int`` is accepted for a ``float`` field; floats must be
-finite) and the range or choices declared with :func:`option`. A bad value is one
+finite; ``X | None`` fields also take None) and the range or choices declared with
+:func:`option`. A bad value is one
 :class:`~ndp_il.errors.NdpError` line that names the option, e.g. ``NDPConfig.n_basis must be
 an integer >= 1, got -3``.
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from collections.abc import Mapping, Sequence
 from typing import Any, TypeVar
@@ -47,6 +49,11 @@ def _type_name(kind: type) -> str:
 def _check_value(owner: str, name: str, kind: Any, value: Any, meta: Mapping[str, Any]) -> Any:
     """Return ``value`` converted to ``kind`` (int -> float) or raise NdpError."""
     label = f"{owner}.{name}"
+    if typing.get_origin(kind) in (types.UnionType, typing.Union):  # ``X | None``: optional
+        options = [k for k in typing.get_args(kind) if k is not type(None)]
+        if value is None and len(options) < len(typing.get_args(kind)):
+            return None
+        kind = options[0]
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     origin = typing.get_origin(kind)

@@ -24,6 +24,7 @@ from ndp_il.experts import (
     ppo_kwargs,
     train_expert,
 )
+from ndp_il.experts.config import PPOConfig
 
 SHIPPED = [t for t in TASKS if (SHIPPED_DIR / t / "card.json").is_file()]
 
@@ -67,12 +68,13 @@ def _actor_and_critic(out) -> tuple[dict, dict]:
 
 
 def test_critic_warmup_trains_the_critic_only(tmp_path) -> None:
-    common = {"seed": 3, "n_envs": 1, "n_steps": 128, "warm_start": "none", "progress": False,
-              "eval_episodes": 0}
-    train_expert("pick", tmp_path / "start", steps=0, **common)
-    card = train_expert("pick", tmp_path / "critic", steps=256, critic_warmup=256,
-                        learning_rate=1e-3, target_kl=0.05, **common)
-    train_expert("pick", tmp_path / "both", steps=256, critic_warmup=0, **common)
+    common = {"seed": 3, "n_envs": 1, "n_steps": 128, "warm_start": "none", "eval_episodes": 0}
+    train_expert("pick", tmp_path / "start", PPOConfig(steps=0, **common), progress=False)
+    card = train_expert("pick", tmp_path / "critic",
+                        PPOConfig(steps=256, critic_warmup=256, learning_rate=1e-3,
+                                  target_kl=0.05, **common), progress=False)
+    train_expert("pick", tmp_path / "both", PPOConfig(steps=256, critic_warmup=0, **common),
+                 progress=False)
     assert card["critic_warmup_steps"] == 256 and card["steps"] == 256
     assert card["hyperparameters"]["learning_rate"] == 1e-3
     assert card["hyperparameters"]["target_kl"] == 0.05
@@ -83,14 +85,15 @@ def test_critic_warmup_trains_the_critic_only(tmp_path) -> None:
     assert not all(torch.equal(critic0[k], critic1[k]) for k in critic0)  # trained
     assert not all(torch.equal(actor0[k], actor2[k]) for k in actor0)  # without warm-up
     with pytest.raises(NdpError, match="learning_rate"):
-        train_expert("pick", tmp_path / "bad", steps=0, learning_rate=-1.0, **common)
+        PPOConfig(steps=0, learning_rate=-1.0, **common)
 
 
 def test_selection_keeps_the_best_validated_policy_and_load_uses_it(tmp_path) -> None:
     out = tmp_path / "sel"
-    card = train_expert("pick", out, steps=256, seed=2, n_envs=1, n_steps=128,
-                        warm_start="none", critic_warmup=0, select_every=1, select_episodes=2,
-                        progress=False, eval_episodes=1)
+    card = train_expert("pick", out, PPOConfig(steps=256, seed=2, n_envs=1, n_steps=128,
+                                               warm_start="none", critic_warmup=0,
+                                               select_every=1, select_episodes=2,
+                                               eval_episodes=1), progress=False)
     sel = card["selection"]
     assert [t for t, _ in sel["history"]] == [0, 128, 256]
     best = max(reversed(sel["history"]), key=lambda row: row[1])  # the latest of the highest
@@ -102,16 +105,17 @@ def test_selection_keeps_the_best_validated_policy_and_load_uses_it(tmp_path) ->
     loaded = load_expert(out).policy.state_dict()
     assert all(torch.equal(kept[k], loaded[k]) for k in kept)
     with pytest.raises(NdpError, match="select_every"):
-        train_expert("pick", tmp_path / "bad", steps=0, select_every=-1, progress=False)
+        PPOConfig(steps=0, select_every=-1)
 
 
 @pytest.fixture(scope="module")
 def tiny_expert(tmp_path_factory) -> object:
     """A 256-step PPO run on pick (one env, 128-step rollouts), with a tiny warm start."""
     out = tmp_path_factory.mktemp("experts") / "pick"
-    card = train_expert("pick", out, steps=256, seed=1, n_envs=1, n_steps=128,
-                        warm_start="scripted", warm_episodes=1, warm_rounds=1,
-                        progress=False, eval_episodes=0, checkpoint_every=128)
+    card = train_expert("pick", out, PPOConfig(steps=256, seed=1, n_envs=1, n_steps=128,
+                                               warm_start="scripted", warm_episodes=1,
+                                               warm_rounds=1, eval_episodes=0,
+                                               checkpoint_every=128), progress=False)
     return out, card
 
 
@@ -124,14 +128,15 @@ def test_train_writes_checkpoint_and_resume_continues(tiny_expert) -> None:
     assert [r["timesteps"] for r in rows] == [128, 256]
     copy = out.parent / "resumed"
     shutil.copytree(out, copy)
-    card2 = train_expert("pick", copy, steps=512, seed=1, n_envs=1, n_steps=128, resume=True,
-                         progress=False, eval_episodes=0)
+    card2 = train_expert("pick", copy, PPOConfig(steps=512, seed=1, n_envs=1, n_steps=128,
+                                                 eval_episodes=0), resume=True, progress=False)
     assert card2["steps"] == 512
     rows = [json.loads(line) for line in (copy / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["timesteps"] == 512 and len(rows) == 4
     assert len(card2["commands"]) == 2
     with pytest.raises(NdpError, match="holds a 'pick' expert"):
-        train_expert("throw", copy, steps=1024, resume=True, progress=False, eval_episodes=0)
+        train_expert("throw", copy, PPOConfig(steps=1024, eval_episodes=0), resume=True,
+                     progress=False)
 
 
 def test_load_act_shapes_and_evaluate(tiny_expert) -> None:
@@ -170,9 +175,10 @@ def test_errors(tiny_expert, tmp_path) -> None:
     with pytest.raises(NdpError, match="corrupt expert"):
         load_expert(bad)
     with pytest.raises(NdpError, match="cannot resume"):
-        train_expert("pick", tmp_path / "none", steps=10, resume=True, progress=False)
+        train_expert("pick", tmp_path / "none", PPOConfig(steps=10), resume=True,
+                     progress=False)
     with pytest.raises(NdpError, match="unknown task"):
-        train_expert("juggle", tmp_path / "x", steps=10, progress=False)
+        train_expert("juggle", tmp_path / "x", PPOConfig(steps=10), progress=False)
 
 
 def test_cli(tiny_expert, capsys, tmp_path) -> None:
@@ -242,12 +248,14 @@ def test_a_failed_overwrite_puts_the_previous_expert_back(tiny_expert, tmp_path,
 
     monkeypatch.setattr(ppo, "plot_training", interrupted)  # the last step of a run
     with pytest.raises(KeyboardInterrupt):
-        train_expert("pick", copy, steps=128, seed=3, n_envs=1, n_steps=128, overwrite=True,
-                     warm_start="none", progress=False, eval_episodes=0)
+        train_expert("pick", copy, PPOConfig(steps=128, seed=3, n_envs=1, n_steps=128,
+                                             warm_start="none", eval_episodes=0),
+                     overwrite=True, progress=False)
     after = {p.relative_to(copy): p.read_bytes() for p in copy.rglob("*") if p.is_file()}
     assert after == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pick"]  # no temporary left
     monkeypatch.undo()
-    card = train_expert("pick", copy, steps=128, seed=3, n_envs=1, n_steps=128, overwrite=True,
-                        warm_start="none", progress=False, eval_episodes=0)
+    card = train_expert("pick", copy, PPOConfig(steps=128, seed=3, n_envs=1, n_steps=128,
+                                                warm_start="none", eval_episodes=0),
+                        overwrite=True, progress=False)
     assert card["steps"] == 128 and sorted(p.name for p in tmp_path.iterdir()) == ["pick"]

@@ -105,19 +105,16 @@ def run_expert(args: argparse.Namespace) -> int:
 
     task_spec(args.task)
     if args.expert_action == "train":
+        from ndp_il.experts.config import PPOConfig
         from ndp_il.experts.ppo import train_expert
 
         out = Path(args.out)
-        card = train_expert(args.task, out, steps=args.steps, seed=args.seed,
-                            n_envs=args.n_envs, resume=args.resume, overwrite=args.overwrite,
-                            warm_start=args.warm_start, progress=not args.no_progress,
-                            warm_episodes=args.warm_episodes, warm_rounds=args.warm_rounds,
-                            warm_noise=args.warm_noise, warm_epochs=args.warm_epochs,
-                            warm_log_std=args.warm_log_std, critic_warmup=args.critic_warmup,
-                            learning_rate=args.learning_rate, target_kl=args.target_kl,
-                            select_every=args.select_every,
-                            select_episodes=args.select_episodes,
-                            eval_episodes=args.eval_episodes)
+        names = ("steps", "seed", "n_envs", "warm_start", "warm_episodes", "warm_rounds",
+                 "warm_noise", "warm_epochs", "warm_log_std", "critic_warmup", "learning_rate",
+                 "target_kl", "select_every", "select_episodes", "eval_episodes")
+        config = PPOConfig.from_dict({name: getattr(args, name) for name in names})
+        card = train_expert(args.task, out, config, resume=args.resume,
+                            overwrite=args.overwrite, progress=not args.no_progress)
         ev = card.get("evaluation")
         tail = (f": success {ev['success_rate']:.3f}, mean return {ev['mean_return']:.2f} over "
                 f"{ev['episodes']} episodes" if ev else "")

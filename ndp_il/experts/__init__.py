@@ -5,6 +5,7 @@ See :mod:`ndp_il.experts.ppo` for training, loading and evaluation and
 :mod:`ndp_il.experts.warm_start` for the behaviour-cloning warm start.
 """
 
+from ndp_il.experts.config import PPOConfig
 from ndp_il.experts.ppo import (
     PPO_HYPERPARAMETERS,
     SHIPPED_DIR,
@@ -16,5 +17,5 @@ from ndp_il.experts.ppo import (
     train_expert,
 )
 
-__all__ = ["PPO_HYPERPARAMETERS", "SHIPPED_DIR", "Expert", "evaluate_expert", "load_expert",
-           "plot_training", "ppo_kwargs", "train_expert"]
+__all__ = ["PPO_HYPERPARAMETERS", "SHIPPED_DIR", "Expert", "PPOConfig", "evaluate_expert",
+           "load_expert", "plot_training", "ppo_kwargs", "train_expert"]

@@ -60,12 +60,11 @@ from torch import nn
 from ndp_il.atomic import FILE, atomic_output, replace_file, set_aside
 from ndp_il.envs.registry import TASKS, make_env, task_spec
 from ndp_il.errors import NdpError
+from ndp_il.experts.config import ROLLOUT_STEPS, PPOConfig
 
 SHIPPED_DIR = Path(__file__).parent / "shipped"
 """Where the shipped experts live: ``SHIPPED_DIR / <task>``."""
 
-ROLLOUT_STEPS = 2048
-"""Steps per PPO rollout summed over the parallel envs (the paper's batch)."""
 
 PPO_HYPERPARAMETERS: dict[str, Any] = {
     "learning_rate": 3e-4,
@@ -290,29 +289,11 @@ def _make_venv(task: str, n_envs: int, seed: int) -> Any:
 def train_expert(
     task: str,
     out_dir: str | os.PathLike,
+    config: PPOConfig | None = None,
     *,
-    steps: int,
-    seed: int = 0,
-    n_envs: int = 2,
     resume: bool = False,
     overwrite: bool = False,
-    warm_start: str = "scripted",
     progress: bool = True,
-    n_steps: int | None = None,
-    checkpoint_every: int = 20 * ROLLOUT_STEPS,
-    warm_episodes: int | None = None,
-    warm_rounds: int = 4,
-    warm_noise: float = 0.1,
-    warm_epochs: int = 30,
-    warm_log_std: float = -2.5,
-    critic_warmup: int | None = None,
-    learning_rate: float | None = None,
-    target_kl: float | None = None,
-    select_every: int = 0,
-    select_episodes: int = 50,
-    select_seed: int = 50_000,
-    eval_episodes: int = 100,
-    eval_seed: int = 10_000,
     command: str | None = None,
 ) -> dict[str, Any]:
     """Train (or continue training) a PPO expert for ``task`` into ``out_dir``.
@@ -320,40 +301,13 @@ def train_expert(
     Args:
         task: One of :data:`ndp_il.envs.registry.TASKS`.
         out_dir: Expert folder (created; see the module docstring for its files).
-        steps: PPO environment steps in total (after the warm start); a resumed run trains
-            the remaining ``steps - num_timesteps``.
-        seed: Seeds torch/NumPy, the envs and the warm-start demos.
-        n_envs: Parallel environments (``DummyVecEnv``).
+        config: The run's options (:class:`~ndp_il.experts.config.PPOConfig`, checked when
+            built; default: all defaults).
         resume: Continue from the checkpoint in ``out_dir`` (the warm start is not redone).
         overwrite: Replace a non-empty ``out_dir``: it is moved aside after the arguments are
             checked, put back if the new run fails or is interrupted, and deleted once the
             new expert is complete; without it (or ``resume``) an existing one is an error.
-        warm_start: ``"scripted"`` (behaviour cloning from the scripted controller first) or
-            ``"none"``.
         progress: Show a tqdm progress bar.
-        n_steps: Steps per env per rollout (default ``2048 // n_envs``).
-        checkpoint_every: Checkpoint period in environment steps.
-        warm_episodes: Scripted/DAgger episodes per warm-start round (default 40 for Jaco, 20
-            for Meta-World).
-        warm_rounds: Warm-start rounds (see :func:`ndp_il.experts.warm_start.behaviour_clone`).
-        warm_noise: Action noise std of the scripted demos of round 0.
-        warm_epochs: BC epochs per warm-start round.
-        warm_log_std: The actor's ``log_std`` after the warm start.
-        critic_warmup: The first PPO steps train the critic only (actor and ``log_std``
-            frozen), so that the first actor updates use a value baseline fitted to the
-            cloned policy rather than a random one (default: 10 rollouts after a scripted
-            warm start, 0 without one); counted in ``steps``.
-        learning_rate: Adam step size instead of the paper's 3e-4 (a new run only).
-        target_kl: SB3's KL early stop of each update (see :func:`ppo_kwargs`; a new run
-            only); None (the paper's PPO) is off.
-        select_every: Checkpoint selection: every this many rollouts of actor training (and
-            once before it) the deterministic policy is validated by :func:`select_policy`
-            and the best one kept in ``out_dir/best``, which :func:`load_expert` then loads
-            (a new run only; 0 = off: the expert is the last policy).
-        select_episodes: Validation episodes per selection.
-        select_seed: Seed of validation episode 0 (disjoint from ``eval_seed``'s range).
-        eval_episodes: Seeded evaluation episodes at the end (0: skip); written to the card.
-        eval_seed: Evaluation episode ``i`` uses seed ``eval_seed + i``.
         command: The command line recorded in the card (default: the equivalent CLI call).
 
     Returns:
@@ -367,52 +321,40 @@ def train_expert(
     from stable_baselines3.common.vec_env import VecNormalize
 
     spec = task_spec(task)
-    if warm_start not in ("scripted", "none"):
-        raise NdpError(f"warm_start must be 'scripted' or 'none', got {warm_start!r}")
-    if steps < 0 or n_envs < 1:
-        raise NdpError(f"need steps >= 0 and n_envs >= 1, got {steps} and {n_envs}")
+    config = config or PPOConfig()
     out = Path(out_dir)
     overrides: dict[str, Any] = {}
-    if learning_rate is not None:
-        if not learning_rate > 0:
-            raise NdpError(f"learning_rate must be > 0, got {learning_rate}")
-        overrides["learning_rate"] = float(learning_rate)
-    if target_kl is not None:
-        if not target_kl > 0:
-            raise NdpError(f"target_kl must be > 0, got {target_kl}")
-        overrides["target_kl"] = float(target_kl)
-    if select_every < 0 or select_episodes < 1:
-        raise NdpError(f"need select_every >= 0 and select_episodes >= 1, got {select_every}, "
-                       f"{select_episodes}")
-    if (warm_episodes is not None and warm_episodes < 1) or warm_rounds < 1 or warm_epochs < 1 \
-            or not warm_noise >= 0 or (critic_warmup is not None and critic_warmup < 0):
-        raise NdpError("need warm_episodes, warm_rounds, warm_epochs >= 1, warm_noise >= 0 and "
-                       "critic_warmup >= 0")
+    if config.learning_rate is not None:
+        overrides["learning_rate"] = config.learning_rate
+    if config.target_kl is not None:
+        overrides["target_kl"] = config.target_kl
     replacing = not resume and out.exists() and any(out.iterdir())
     if replacing and not overwrite:
         raise NdpError(f"output {out} already exists (pass --resume to continue it or "
                        f"--overwrite to replace it)")
     with set_aside(out, active=replacing):
         torch.set_num_threads(1)
-        torch.manual_seed(seed)
-        np.random.seed(seed % 2**32)
+        torch.manual_seed(config.seed)
+        np.random.seed(config.seed % 2**32)
         if command is None:  # the CLI call that repeats this run
+            c = config
             options: list[tuple[str, Any]] = [
-                ("task", task), ("steps", steps), ("seed", seed), ("n-envs", n_envs),
-                ("warm-start", warm_start)]
-            if warm_start == "scripted" and not resume:
-                options += [("warm-episodes", warm_episodes), ("warm-rounds", warm_rounds),
-                            ("warm-noise", warm_noise), ("warm-epochs", warm_epochs),
-                            ("warm-log-std", warm_log_std)]
-            options += [("critic-warmup", critic_warmup), ("learning-rate", learning_rate),
-                        ("target-kl", target_kl)]
-            if select_every:
-                options += [("select-every", select_every), ("select-episodes", select_episodes)]
+                ("task", task), ("steps", c.steps), ("seed", c.seed), ("n-envs", c.n_envs),
+                ("warm-start", c.warm_start)]
+            if c.warm_start == "scripted" and not resume:
+                options += [("warm-episodes", c.warm_episodes), ("warm-rounds", c.warm_rounds),
+                            ("warm-noise", c.warm_noise), ("warm-epochs", c.warm_epochs),
+                            ("warm-log-std", c.warm_log_std)]
+            options += [("critic-warmup", c.critic_warmup), ("learning-rate", c.learning_rate),
+                        ("target-kl", c.target_kl)]
+            if c.select_every:
+                options += [("select-every", c.select_every),
+                            ("select-episodes", c.select_episodes)]
             options.append(("out", shlex.quote(str(out))))
             command = "ndp-il expert train " + " ".join(
                 f"--{name} {value}" for name, value in options if value is not None)
             command += " --resume" if resume else ""
-        venv = _make_venv(task, n_envs, seed)
+        venv = _make_venv(task, config.n_envs, config.seed)
         t0 = time.time()
         if resume:
             if not all((out / f).is_file() for f in CHECKPOINT_FILES):
@@ -430,49 +372,50 @@ def train_expert(
                 raise NdpError(f"cannot resume from {out}: {exc}") from None
             vecnorm.training = True
             state.setdefault("wall_time_s", 0.0)
-            state.setdefault("warm_start", {"kind": warm_start})
-            state["seed"] = state.get("seed", seed)
+            state.setdefault("warm_start", {"kind": config.warm_start})
+            state["seed"] = state.get("seed", config.seed)
             state["commands"] = [*state.get("commands", []), command]
         else:
             vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=True,
                                    gamma=PPO_HYPERPARAMETERS["gamma"])
-            model = PPO("MlpPolicy", vecnorm, seed=seed, device="cpu", verbose=0,
-                        **ppo_kwargs(n_envs, n_steps, overrides))
-            state = {"task": task, "seed": seed, "n_envs": n_envs, "wall_time_s": 0.0,
-                     "hyperparameter_overrides": overrides,
-                     "selection": ({"every": int(select_every), "episodes": int(select_episodes),
-                                    "seed": int(select_seed), "history": [], "best": None}
-                                   if select_every > 0 else None),
-                     "warm_start": {"kind": warm_start}, "commands": [command]}
+            model = PPO("MlpPolicy", vecnorm, seed=config.seed, device="cpu", verbose=0,
+                        **ppo_kwargs(config.n_envs, config.n_steps, overrides))
+            selection = {"every": config.select_every, "episodes": config.select_episodes,
+                         "seed": config.select_seed, "history": [], "best": None}
+            state = {"task": task, "seed": config.seed, "n_envs": config.n_envs,
+                     "wall_time_s": 0.0, "hyperparameter_overrides": overrides,
+                     "selection": selection if config.select_every > 0 else None,
+                     "warm_start": {"kind": config.warm_start}, "commands": [command]}
             out.mkdir(parents=True, exist_ok=True)
             (out / "metrics.jsonl").write_text("")
-            if warm_start == "scripted":
+            if config.warm_start == "scripted":
                 from ndp_il.experts.warm_start import behaviour_clone
 
                 log = print if progress else None
+                warm_episodes = config.warm_episodes
                 if warm_episodes is None:
                     warm_episodes = 40 if spec.family == "jaco" else 20
                 summary = behaviour_clone(model, vecnorm, task, episodes=warm_episodes,
-                                          rounds=warm_rounds, seed=seed + 100_000,
-                                          noise=warm_noise, epochs=warm_epochs,
-                                          log_std=warm_log_std, log=log)
+                                          rounds=config.warm_rounds, seed=config.seed + 100_000,
+                                          noise=config.warm_noise, epochs=config.warm_epochs,
+                                          log_std=config.warm_log_std, log=log)
                 summary["time_s"] = round(time.time() - t0, 1)
                 state["warm_start"] = {"kind": "scripted", **summary}
             save_checkpoint(model, vecnorm, out,
                             {**state, "wall_time_s": state["wall_time_s"] + time.time() - t0})
-        state["steps"] = int(steps)
+        state["steps"] = int(config.steps)
         if "critic_warmup" not in state:
             scripted = state["warm_start"].get("kind") == "scripted"
-            state["critic_warmup"] = int(critic_warmup if critic_warmup is not None
+            state["critic_warmup"] = int(config.critic_warmup if config.critic_warmup is not None
                                          else (10 * ROLLOUT_STEPS if scripted else 0))
-        phases = [(min(int(steps), state["critic_warmup"]), False), (int(steps), True)]
+        phases = [(min(config.steps, state["critic_warmup"]), False), (config.steps, True)]
         for until, actor_trains in phases:
             remaining = until - int(model.num_timesteps)
             if remaining <= 0:
                 continue
             set_actor_trainable(model.policy, actor_trains)
-            callback = _make_callbacks(task, out, steps, int(model.num_timesteps), checkpoint_every,
-                                       progress, state, t0)
+            callback = _make_callbacks(task, out, config.steps, int(model.num_timesteps),
+                                       config.checkpoint_every, progress, state, t0)
             model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=False)
         set_actor_trainable(model.policy, True)
         if state.get("selection"):  # the policy after the last update
@@ -488,7 +431,7 @@ def train_expert(
             "commands": state["commands"],
             "seed": state["seed"],
             "steps": int(model.num_timesteps),
-            "n_envs": state.get("n_envs", n_envs),
+            "n_envs": state.get("n_envs", config.n_envs),
             "warm_start": state["warm_start"],
             "critic_warmup_steps": state["critic_warmup"],
             "selection": state.get("selection"),
@@ -501,12 +444,13 @@ def train_expert(
                                    else "is_success at the last step"),
         }
         _write_json(out / "card.json", card)
-        if eval_episodes > 0:
-            result = evaluate_expert(load_expert(out, task=task), task, episodes=eval_episodes,
-                                     seed=eval_seed, progress=progress)
+        if config.eval_episodes > 0:
+            result = evaluate_expert(load_expert(out, task=task), task,
+                                     episodes=config.eval_episodes, seed=config.eval_seed,
+                                     progress=progress)
             summary = {k: v for k, v in result.items() if k != "per_episode"}
-            card["evaluation"] = {**summary, "seed": eval_seed,
-                                  "seeds": f"{eval_seed} + i, i < {eval_episodes}"}
+            card["evaluation"] = {**summary, "seed": config.eval_seed,
+                                  "seeds": f"{config.eval_seed} + i, i < {config.eval_episodes}"}
             _write_json(out / "card.json", card)
         plot_training(out)
         return card
