@@ -25,6 +25,7 @@ import ctypes
 import errno
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -101,23 +102,25 @@ def _is_dataset_or_checkpoint(folder: Path) -> str | None:
     return None
 
 
-def _describe_os_error(err: OSError) -> str:
-    return err.strerror or type(err).__name__
+def describe_write_failure(err: BaseException, path: str | os.PathLike | None = None) -> str:
+    """A short cause for a failed write: the system's words for its errno, else its text.
 
-
-def describe_write_failure(err: BaseException, path: str | os.PathLike) -> str:
-    """A short cause for a failed write.
-
-    The OS error, or "No space left on device" when the file system of ``path`` is full
-    (torch and safetensors wrap ENOSPC in errors of their own).
+    The errno comes from an ``OSError``, or from the message of errors that only print it
+    (pyarrow's ``[errno 28] ...``). Without one, "No space left on device" when the file
+    system of ``path`` is full (torch and safetensors wrap ENOSPC in errors of their own).
     """
-    if isinstance(err, OSError) and err.errno is not None:
-        return _describe_os_error(err)
-    try:
-        if shutil.disk_usage(_existing_ancestor(Path(os.path.abspath(path)))).free < 1 << 20:
-            return NO_SPACE
-    except OSError:
-        pass
+    code = err.errno if isinstance(err, OSError) else None
+    if not isinstance(code, int):
+        found = re.search(r"\[errno (\d+)\]", str(err), flags=re.IGNORECASE)
+        code = int(found.group(1)) if found else None
+    if code:
+        return os.strerror(code)
+    if path is not None:
+        try:
+            if shutil.disk_usage(_existing_ancestor(Path(os.path.abspath(path)))).free < 1 << 20:
+                return NO_SPACE
+        except OSError:
+            pass
     text = str(err).strip().splitlines()
     return f"{type(err).__name__}: {text[0][:200]}" if text else type(err).__name__
 
@@ -210,11 +213,6 @@ def _size(count: float) -> str:
     return f"{count:.1f} TB"
 
 
-def check_writable(path: str | os.PathLike, overwrite: bool = False) -> Path:
-    """:func:`check_output` for a file or folder with no inputs (kept for library callers)."""
-    return check_output(path, overwrite=overwrite)
-
-
 def _pid_alive(pid: int) -> bool:
     if pid == os.getpid():
         return True
@@ -277,7 +275,7 @@ def _make_temporary(final: Path) -> Path:
         tmp_dir = Path(tempfile.mkdtemp(prefix=prefix, suffix=".tmp", dir=final.parent))
         (tmp_dir / OWNER_FILE).write_text(json.dumps({"name": final.name, "pid": os.getpid()}))
     except OSError as err:
-        raise NdpError(f"cannot write {final}: {_describe_os_error(err)}") from None
+        raise NdpError(f"cannot write {final}: {describe_write_failure(err)}") from None
     return tmp_dir
 
 
@@ -322,11 +320,15 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str
         else:
             os.replace(tmp, final)
     except Exception as err:
-        reason = describe_write_failure(err, final)
-        # an NdpError that names the output is already the message; one that names the
-        # temporary folder (a writer's own) or a raw OSError / ENOSPC is restated for final
-        stated = isinstance(err, NdpError) and str(tmp_dir) not in str(err)
-        if not stated and (isinstance(err, OSError) or reason == NO_SPACE):
+        # a write failure is restated for ``final`` (a writer's own message names the
+        # temporary path): errors that carry their cause (the dataset writer's, a nested
+        # output's), OS errors, and anything raised on a full disk; other errors pass as they are
+        reason = getattr(err, "reason", None)
+        if reason is None and not isinstance(err, NdpError):
+            reason = describe_write_failure(err, final)
+            if not isinstance(err, OSError) and reason != NO_SPACE:
+                reason = None
+        if reason is not None:
             kept = "the existing one is kept" if _exists(final) else "nothing was written"
             raise OutputWriteError(f"cannot write {final} ({reason}); {kept}", reason) from None
         raise
@@ -396,5 +398,6 @@ def replace_file(path: str | os.PathLike, write) -> Path:
 
 
 def replace_text(path: str | os.PathLike, text: str) -> Path:
-    """:func:`replace_file` for a text file."""
-    return replace_file(path, lambda tmp: tmp.write_text(text))
+    """:func:`replace_file` for a UTF-8 text file (its folder is created if missing)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return replace_file(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))

@@ -50,10 +50,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import check_writable, replace_text
+from ndp_il.atomic import FOLDER, check_output, describe_write_failure, replace_text
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
 from ndp_il.data.validate import validate_dataset
-from ndp_il.data.writer import DatasetWriteError, LeRobotWriter, error_reason
+from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import make_env, task_spec
 from ndp_il.envs.rollout import Episode, Policy, run_episode
@@ -404,7 +404,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         max_steps = max_steps or spec.max_steps
         if stop_after_success is None:
             stop_after_success = 10 if spec.family == "metaworld" else None
-        check_writable(out, overwrite)
+        check_output(out, overwrite=overwrite, kind=FOLDER)
         if video:
             env, camera = _make_camera_env(task, spec.family, seed, camera)
             env.reset(seed=seed)
@@ -428,7 +428,8 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         except (OSError, DatasetWriteError) as err:
             env.close()
             shutil.rmtree(out, ignore_errors=True)
-            reason = err.reason if isinstance(err, DatasetWriteError) else error_reason(err)
+            reason = (err.reason if isinstance(err, DatasetWriteError)
+                      else describe_write_failure(err))
             raise NdpError(_failure_message(reason, 0, out, True, None)) from None
 
     done = done_before = writer.meta.total_episodes
@@ -448,7 +449,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         try:
             replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
         except OSError as err:
-            raise _MetaWriteError(error_reason(err)) from err
+            raise _MetaWriteError(describe_write_failure(err)) from err
 
     previous_handler = signal.getsignal(signal.SIGTERM)
 

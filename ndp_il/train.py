@@ -241,7 +241,7 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
                 raise NdpError(f"--model-config {key}={json.dumps(value)} contradicts the run "
                                f"being resumed ({key}={json.dumps(old)})")
         model_config = saved["model_config"]
-        resume_config(saved, {k: v for k, v in config.to_dict().items()})
+        resume_config(saved, config.to_dict())  # refuses options that contradict the run
         saved_dataset = Path(saved.get("dataset", ""))
         if saved_dataset.resolve() != dataset.resolve():
             raise NdpError(f"--dataset {dataset} contradicts the run being resumed "

@@ -408,13 +408,11 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return print_stdout_closed()
-    except (NdpError, ValueError, FileNotFoundError, FileExistsError, NotADirectoryError,
-            PermissionError, OSError) as err:
+    except (NdpError, ValueError, OSError) as err:
         if os.environ.get("NDP_IL_DEBUG"):
             raise
-        if isinstance(err, OSError) and not isinstance(err, (FileNotFoundError, FileExistsError,
-                                                             NotADirectoryError,
-                                                             PermissionError)) \
+        # an OSError with an errno outside the environment's is a bug: keep its traceback
+        if isinstance(err, OSError) and err.errno is not None \
                 and err.errno not in ENVIRONMENT_ERRNOS:
             raise
         print(f"ndp-il {args.command}: error: {_one_line(err)}", file=sys.stderr)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -151,8 +152,6 @@ def options_of(parser: argparse.ArgumentParser) -> set[str]:
 
 def print_stdout_closed() -> int:
     """Report a closed stdout (``ndp-il ... | head -1``) in one line; return exit status 2."""
-    import os
-
     try:  # keep Python from failing again when it flushes stdout at exit
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

@@ -41,8 +41,6 @@ from __future__ import annotations
 import copy
 import io
 import json
-import os
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,7 +68,7 @@ from lerobot.datasets.utils import (
 )
 from PIL import Image
 
-from ndp_il.atomic import replace_file
+from ndp_il.atomic import describe_write_failure, replace_file, replace_text
 from ndp_il.data.fast_stats import vector_stats
 from ndp_il.data.reader import INFO_FILE, read_layout
 from ndp_il.errors import NdpError
@@ -79,21 +77,6 @@ DEFAULT_REPO_ID = "local/ndp-il"
 STATS_FILE = "meta/stats.json"
 TASKS_FILE = "meta/tasks.parquet"
 STAT_ORDER = ("min", "max", "mean", "std", "count")  # then the quantiles q01, q10, ...
-
-
-def error_reason(exc: BaseException) -> str:
-    """A short reason for a failed write: the system's words for its errno, else its text.
-
-    pyarrow's I/O errors carry the errno in their message only (``[errno 28] ...``).
-    """
-    code = getattr(exc, "errno", None)
-    if not isinstance(code, int):
-        found = re.search(r"\[errno (\d+)\]", str(exc), flags=re.IGNORECASE)
-        code = int(found.group(1)) if found else None
-    if code:
-        return os.strerror(code)
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
 def _episodes(n: int) -> str:
@@ -143,11 +126,6 @@ def ordered_stats(stats: Mapping[str, Mapping], features: Mapping[str, dict]) ->
 def _json_text(data: Mapping) -> str:
     """JSON as lerobot's ``write_json`` writes it."""
     return json.dumps(data, indent=4, ensure_ascii=False)
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    replace_file(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def _same_text(path: Path, text: str) -> bool:
@@ -311,7 +289,8 @@ class LeRobotWriter:
             self.rollback()
         except NdpError as err:
             problem = str(err)
-        return DatasetWriteError(error_reason(exc), self.flushed_episodes, self.root, problem)
+        return DatasetWriteError(describe_write_failure(exc), self.flushed_episodes, self.root,
+                                 problem)
 
     def rollback(self) -> int:
         """Return the dataset, on disk and in this writer, to its last successful flush.
@@ -343,7 +322,7 @@ class LeRobotWriter:
             except FileNotFoundError:
                 pass
             except OSError as err:
-                problems.append(f"cannot remove {path}: {error_reason(err)}")
+                problems.append(f"cannot remove {path}: {describe_write_failure(err)}")
         wanted = {INFO_FILE: _json_text(state.info)}
         if state.stats is not None:
             wanted[STATS_FILE] = _json_text(ordered_stats(serialize_dict(state.stats),
@@ -351,9 +330,9 @@ class LeRobotWriter:
         for name, text in wanted.items():
             if not _same_text(self.root / name, text):
                 try:
-                    _write_text_atomic(self.root / name, text)
+                    replace_text(self.root / name, text)
                 except OSError as err:
-                    problems.append(f"cannot restore {name}: {error_reason(err)}")
+                    problems.append(f"cannot restore {name}: {describe_write_failure(err)}")
         restore_tasks = meta.tasks is not None and (state.tasks is None
                                                      or len(meta.tasks) != len(state.tasks))
         unwanted = ([STATS_FILE] if state.stats is None else []) + \
@@ -362,12 +341,12 @@ class LeRobotWriter:
             try:
                 (self.root / name).unlink(missing_ok=True)
             except OSError as err:
-                problems.append(f"cannot remove {name}: {error_reason(err)}")
+                problems.append(f"cannot remove {name}: {describe_write_failure(err)}")
         if restore_tasks and state.tasks is not None:
             try:
                 replace_file(self.root / TASKS_FILE, state.tasks.to_parquet)
             except OSError as err:
-                problems.append(f"cannot restore {TASKS_FILE}: {error_reason(err)}")
+                problems.append(f"cannot restore {TASKS_FILE}: {describe_write_failure(err)}")
         meta.info = copy.deepcopy(state.info)
         meta.stats = copy.deepcopy(state.stats)
         meta.tasks = None if state.tasks is None else state.tasks.copy()
@@ -541,10 +520,10 @@ class LeRobotWriter:
             self._close_data_file()
             self._close_episodes_file()
             if self.meta.stats is not None and self._stats_dirty:
-                _write_text_atomic(self.root / STATS_FILE, _json_text(
+                replace_text(self.root / STATS_FILE, _json_text(
                     ordered_stats(serialize_dict(self.meta.stats), self.features)))
             if self.meta.info != self._flushed.info:  # info.json last: it commits the totals
-                _write_text_atomic(self.root / INFO_FILE, _json_text(self.meta.info))
+                replace_text(self.root / INFO_FILE, _json_text(self.meta.info))
         except Exception as exc:  # noqa: BLE001 - rolled back and reported as one error
             raise self._failed(exc) from exc
         self._stats_dirty = False

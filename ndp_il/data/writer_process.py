@@ -32,7 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from ndp_il.data.writer import DatasetWriteError, LeRobotWriter, error_reason
+from ndp_il.atomic import describe_write_failure
+from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
 from ndp_il.errors import NdpError
 
 
@@ -53,8 +54,8 @@ def _failure(writer: LeRobotWriter, exc: Exception) -> dict[str, Any]:
     try:
         writer.rollback()
     except Exception as err:  # noqa: BLE001 - reported with the failure
-        problem = error_reason(err)
-    return {"reason": error_reason(exc), "kept": writer.flushed_episodes,
+        problem = describe_write_failure(err)
+    return {"reason": describe_write_failure(exc), "kept": writer.flushed_episodes,
             "rollback_problem": problem}
 
 
@@ -213,8 +214,7 @@ class BackgroundWriter:
             self._conn.close()
         self._process.join(timeout=60)
         if died:
-            reason = f"the writer process ended with exit code {self._process.exitcode}"
-            raise DatasetWriteError(reason, None, self.root)
+            raise self._died()
         if error is not None:
             raise DatasetWriteError(root=self.root, **error)
 

@@ -94,8 +94,8 @@ def run_episode(env, policy: Policy, seed: int, *, success_at_any_step: bool,
 
 
 def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
-                    progress: bool = False, reset: Callable[[], Any] | None = None,
-                    desc: str | None = None) -> dict[str, Any]:
+                    progress: bool = False,
+                    reset: Callable[[], Any] | None = None) -> dict[str, Any]:
     """Success rate and mean return of ``policy`` over seeded episodes of ``task``.
 
     Args:
@@ -106,7 +106,6 @@ def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
         progress: Show a progress bar.
         reset: Called before every episode (a policy's ``reset()``, which clears an action
             queue).
-        desc: Progress-bar label.
 
     Returns:
         ``{"success_rate", "mean_return", "episodes", "per_episode": [{"seed", "success",
@@ -121,7 +120,7 @@ def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
     if progress:
         from tqdm.auto import tqdm
 
-        indices = tqdm(indices, desc=desc or f"eval {task}", unit="ep")
+        indices = tqdm(indices, desc=f"eval {task}", unit="ep")
     try:
         for i in indices:
             if reset is not None:

@@ -113,7 +113,6 @@ def collect_labelled(
 
     def labelled_policy(obs: np.ndarray) -> np.ndarray:
         label = teacher(env, obs)
-        obs_list.append(obs.copy())
         act_list.append(label)
         act = label if actor is None else actor(obs)
         if noise > 0:
@@ -124,6 +123,7 @@ def collect_labelled(
         for i in range(episodes):
             episode = run_episode(env, labelled_policy, seed + i,
                                   success_at_any_step=spec.success_at_any_step)
+            obs_list.extend(episode.states)  # the observation of every labelled step
             succ += episode.success
     finally:
         env.close()
