@@ -1,13 +1,15 @@
-"""Digit datasets as training tensors: image resizing, position normalisation, batches.
+"""The digit data module: digit datasets as training tensors, and the px^2 evaluator hook.
 
 Notation: ``y (E, T + 1, 2)`` pen trajectories in px, normalised per coordinate as
-``(y - mean) / std`` with train-split statistics (:class:`PositionNormalizer`); ``y0 = y[:, 0]``;
-images are resized 40x40 -> 28x28 (area interpolation) and scaled to [0, 1].
+``(y - mean) / std`` with train-split statistics (the normaliser's ``"position"`` feature);
+``y0 = y[:, 0]``; images are resized 40x40 -> ``image_side`` (28, the reference CNN's input;
+area interpolation) and scaled to [0, 1]. The reported error is the paper's metric in px^2 (per
+sample, the squared error averaged over the ``T + 1`` points and 2 coordinates, then averaged
+over samples).
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,53 +17,24 @@ import cv2
 import numpy as np
 import torch
 
-from ndp_il.data.digit_dataset import DigitArrays
+from ndp_il.data.digit_dataset import DigitArrays, load_digit_dataset
 from ndp_il.errors import NdpError
-from ndp_il.models.backbones import IMAGE_SIDE
+from ndp_il.normalizer import Normalizer
 
-NORMALIZATION_FILE = "normalization.json"
-
-
-@dataclass(frozen=True)
-class PositionNormalizer:
-    """Per-coordinate affine map between px and the normalised coordinates models work in."""
-
-    mean: tuple[float, float]
-    std: tuple[float, float]
-
-    @classmethod
-    def fit(cls, trajectories: np.ndarray) -> PositionNormalizer:
-        """Mean and std of every point of ``(E, T + 1, 2)`` px trajectories."""
-        flat = trajectories.reshape(-1, 2).astype(np.float64)
-        std = flat.std(0)
-        return cls(tuple(flat.mean(0).tolist()), tuple(np.maximum(std, 1e-6).tolist()))
-
-    def normalize(self, y: torch.Tensor) -> torch.Tensor:  # noqa: D102
-        return (y - y.new_tensor(self.mean)) / y.new_tensor(self.std)
-
-    def denormalize(self, y: torch.Tensor) -> torch.Tensor:  # noqa: D102
-        return y * y.new_tensor(self.std) + y.new_tensor(self.mean)
-
-    def save(self, folder: Path) -> None:
-        """Write ``normalization.json`` into ``folder``."""
-        (folder / NORMALIZATION_FILE).write_text(json.dumps(
-            {"position_mean_px": list(self.mean), "position_std_px": list(self.std)}, indent=2))
-
-    @classmethod
-    def load(cls, folder: Path) -> PositionNormalizer:
-        """Read ``normalization.json`` from ``folder``."""
-        try:
-            data = json.loads((folder / NORMALIZATION_FILE).read_text())
-            return cls(tuple(data["position_mean_px"]), tuple(data["position_std_px"]))
-        except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
-            raise NdpError(f"{folder}: unreadable {NORMALIZATION_FILE} ({err})") from None
+POSITION = "position"
+NETWORK_IMAGE_SIDE = 28  # the input side of the reference image CNN (REFERENCE.md section 2)
 
 
-def network_images(images: np.ndarray) -> torch.Tensor:
-    """``(E, 40, 40)`` uint8 -> ``(E, 1, 28, 28)`` float32 in [0, 1]."""
-    resized = np.zeros((len(images), IMAGE_SIDE, IMAGE_SIDE), dtype=np.uint8)
+def fit_position_normalizer(trajectories: np.ndarray) -> Normalizer:
+    """Mean and std of every point of ``(E, T + 1, 2)`` px trajectories."""
+    return Normalizer.fit(**{POSITION: trajectories})
+
+
+def network_images(images: np.ndarray, side: int = NETWORK_IMAGE_SIDE) -> torch.Tensor:
+    """``(E, 40, 40)`` uint8 -> ``(E, 1, side, side)`` float32 in [0, 1]."""
+    resized = np.zeros((len(images), side, side), dtype=np.uint8)
     for i, image in enumerate(images):
-        resized[i] = cv2.resize(image, (IMAGE_SIDE, IMAGE_SIDE), interpolation=cv2.INTER_AREA)
+        resized[i] = cv2.resize(image, (side, side), interpolation=cv2.INTER_AREA)
     return torch.from_numpy(resized.astype(np.float32) / 255.0)[:, None]
 
 
@@ -92,8 +65,87 @@ class DigitTensors:
         return DigitTensors(**moved)
 
 
-def to_tensors(arrays: DigitArrays, normalizer: PositionNormalizer) -> DigitTensors:
+def to_tensors(arrays: DigitArrays, normalizer: Normalizer) -> DigitTensors:
     """Turn a loaded split into model tensors (on the CPU)."""
-    trajectory = normalizer.normalize(torch.from_numpy(arrays.trajectory.astype(np.float32)))
+    trajectory = normalizer.normalize(POSITION,
+                                      torch.from_numpy(arrays.trajectory.astype(np.float32)))
     return DigitTensors(network_images(arrays.image), trajectory, trajectory[:, 0].clone(),
                         torch.from_numpy(arrays.label.astype(np.int64)))
+
+
+@torch.no_grad()
+def predict_px(model, data: DigitTensors, normalizer: Normalizer,
+               batch_size: int = 500) -> torch.Tensor:
+    """Predicted trajectories in px, ``(E, T + 1, 2)``, on the CPU."""
+    was_training = model.training
+    model.eval()
+    out = []
+    for start in range(0, len(data), batch_size):
+        index = torch.arange(start, min(start + batch_size, len(data)), device=data.image.device)
+        observation = {"image": data.image[index], "y0": data.y0[index]}
+        out.append(normalizer.denormalize(POSITION, model.select_action(observation)).cpu())
+    model.train(was_training)
+    return torch.cat(out) if out else torch.zeros(0)
+
+
+def per_sample_px2(predicted_px: torch.Tensor, target_px: torch.Tensor) -> torch.Tensor:
+    """The paper's per-sample metric: squared error averaged over points and coordinates."""
+    return ((predicted_px.double() - target_px.double()) ** 2).mean(dim=(1, 2))
+
+
+class DigitDataModule:
+    """The train / test splits of a digit dataset, the normaliser and the px^2 evaluator.
+
+    Args:
+        dataset: a digit dataset (``synth-digits``).
+        normalizer: the run's normaliser (a resumed run); None fits it on the train split.
+        eval_train_samples: training digits scored by the evaluator (the first ones).
+    """
+
+    kind = "digits"
+
+    def __init__(self, dataset: str | Path, normalizer: Normalizer | None = None, *,
+                 eval_train_samples: int = 2000):
+        splits = load_digit_dataset(dataset)
+        if "train" not in splits or len(splits["train"]) == 0:
+            raise NdpError(f"{dataset} has no training episodes")
+        self.normalizer = normalizer or fit_position_normalizer(splits["train"].trajectory)
+        self.train = to_tensors(splits["train"], self.normalizer)
+        self.test = (to_tensors(splits["test"], self.normalizer)
+                     if len(splits.get("test", [])) else None)
+        self.eval_train_samples = eval_train_samples
+
+    def model_context(self) -> dict:
+        """Digit models need nothing from the data to be built."""
+        return {}
+
+    def describe(self) -> dict:
+        """What the checkpoint records about the data (nothing beyond the dataset path)."""
+        return {}
+
+    def training_data(self, model) -> DigitTensors:
+        """The data hook and the target hook (CNN-DMP fits its DMP targets here)."""
+        model.prepare_targets(self.train, [self.test] if self.test is not None else [])
+        return self.train
+
+    def to(self, device) -> None:
+        """Move the splits to ``device``."""
+        self.train = self.train.to(device)
+        self.test = self.test.to(device) if self.test is not None else None
+
+    def evaluate(self, model) -> dict[str, float]:
+        """The evaluator hook: test px^2 and px^2 on the first training digits."""
+        record = {}
+        if self.test is not None:
+            test_px = self.normalizer.denormalize(POSITION, self.test.trajectory).cpu()
+            record["test_px2"] = float(per_sample_px2(
+                predict_px(model, self.test, self.normalizer), test_px).mean())
+        count = min(self.eval_train_samples, len(self.train))
+        if count:
+            index = torch.arange(count, device=self.train.image.device)
+            subset = DigitTensors(self.train.image[index], self.train.trajectory[index],
+                                  self.train.y0[index], self.train.label[index])
+            train_px = self.normalizer.denormalize(POSITION, subset.trajectory).cpu()
+            record["train_px2"] = float(per_sample_px2(
+                predict_px(model, subset, self.normalizer), train_px).mean())
+        return record

@@ -18,10 +18,10 @@ import numpy as np
 import torch
 
 from ndp_il.atomic import FILE, atomic_output
+from ndp_il.checkpoint import load_model
 from ndp_il.data.digit_dataset import DigitArrays, load_digit_dataset
-from ndp_il.digit_data import to_tensors
+from ndp_il.digit_data import per_sample_px2, predict_px, to_tensors
 from ndp_il.envs.tracer import PenTracer, traced_error_px2
-from ndp_il.train import load_model, per_sample_px2, predict_px
 
 MODEL_ORDER = ("ndp", "cnn", "cnn-dmp")
 PAPER_TABLE2 = {"cnn": (10.42, 10.59), "cnn-dmp": (9.44, 8.46), "ndp": (0.70, 0.74)}

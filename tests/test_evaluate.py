@@ -12,7 +12,8 @@ from ndp_il.evaluate import (
     figure_traced_digits,
     per_class_table,
 )
-from ndp_il.train import load_model, per_sample_px2
+from ndp_il.checkpoint import load_model
+from ndp_il.digit_data import per_sample_px2
 
 
 def test_metric_is_mean_squared_error_over_points_and_coordinates():

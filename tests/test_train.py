@@ -5,7 +5,8 @@ import torch
 from safetensors.torch import load_file
 
 from ndp_il.errors import NdpError
-from ndp_il.train import TrainConfig, load_model, train
+from ndp_il.checkpoint import load_model
+from ndp_il.train import TrainConfig, train
 
 
 def test_checkpoint_folder_has_every_artefact(tiny_checkpoints):
@@ -20,7 +21,7 @@ def test_checkpoint_folder_has_every_artefact(tiny_checkpoints):
         assert all("test_px2" in m and "train_px2" in m for m in metrics)
         model, normalizer, _ = load_model(folder)
         assert type(model).model_name == name
-        assert normalizer.std[0] > 0
+        assert normalizer.stats["position"][1][0] > 0
     cnn_dmp_weights = load_file(str(tiny_checkpoints["cnn-dmp"] / "model.safetensors"))
     assert "bounds" in cnn_dmp_weights  # the parameter scaling travels with the weights
 

@@ -308,18 +308,20 @@ def substep_indices(m: int, k: int) -> list[int]:
 
 def step_rollout(w, g, y, dy, *, m: int, k: int, alpha_z=25.0, alpha_x: float = 1.0,
                  tau: float = 1.0, kernel: str = "gaussian", method: str = "auto",
-                 beta_z=None) -> DMPTrajectory:
+                 beta_z=None, scale_forcing: bool = True) -> DMPTrajectory:
     """One control segment of Algorithm 1: from the robot's ``(y, dy)`` integrate ``m`` steps.
 
     The DMP restarts at the robot's current state (``y0 = y``, ``dy0 = dy``, ``x = 1``), is
     integrated for ``m`` Euler steps of ``dt = tau / m``, and ``k <= m`` states are returned,
     equally sub-sampled (the last one is state ``m``; the current state 0 is not repeated).
-    A policy applies them as its next ``k`` actions, then replans.
+    A policy applies them as its next ``k`` actions, then replans. ``scale_forcing`` as in
+    :func:`rollout`.
 
     Returns:
         :class:`DMPTrajectory` of shape ``(B, k, D)`` each.
     """
     index = substep_indices(m, k)
     traj = rollout_states(w, g, y, dy, n_steps=m, alpha_z=alpha_z, beta_z=beta_z,
-                          alpha_x=alpha_x, tau=tau, kernel=kernel, method=method)
+                          alpha_x=alpha_x, tau=tau, kernel=kernel, method=method,
+                          scale_forcing=scale_forcing)
     return DMPTrajectory(*(part[:, index] for part in traj))

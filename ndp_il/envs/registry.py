@@ -1,7 +1,10 @@
 """The five robot tasks by name: specs, a factory and gymnasium registration.
 
 Notation (as in the NDP paper): ``s`` observation, ``a`` action, ``y`` the robot state a DMP
-acts on (Jaco: the joint targets ``q*``; Meta-World: the hand position).
+acts on (Jaco: the joint targets ``q*`` and the finger command; Meta-World: the hand's mocap
+target and the gripper command). :class:`DMPState` defines ``y`` once per task, as a slice of
+``s`` plus how a path of ``y`` targets becomes actions (the task's inverse controller); the
+policies, data modules and docs use it and nothing else.
 
 =======  ====================  =====  =====  =====  ======  ===============================
 name     gymnasium id          obs    act    steps  Hz      module
@@ -43,6 +46,73 @@ TASKS: tuple[str, ...] = ("throw", "pick", "push", "soccer", "faucet")
 
 
 @dataclass(frozen=True)
+class DMPState:
+    """What ``y`` is in a task, and the inverse controller from ``y`` targets to actions.
+
+    Both task families move a position target by bounded steps: ``a[:n_delta]`` changes
+    ``n_delta`` coordinates of a target by ``step * a`` (Jaco: the servo targets ``q*`` by
+    ``max_delta`` rad; Meta-World: the mocap target by 0.01 m), and ``a[n_delta]`` is an
+    absolute command (Jaco: the finger closure; Meta-World: the gripper effort). Policies work
+    in *action units* ``u``: ``u = y / step`` for the stepped coordinates, the command itself
+    for the absolute one, so the inverse controller is exact and task-independent:
+    ``a_j[:n_delta] = u_j - u_{j-1}`` and ``a_j[n_delta] = u_j[n_delta]``.
+
+    Attributes:
+        y_start: ``s[y_start : y_start + n_delta]`` is the stepped part of ``y``. Jaco: ``q*``
+            itself. Meta-World: the hand position (the mocap target runs a little ahead of it;
+            the DMP is started from the hand, and because a path's actions are its
+            differences, the offset does not change them).
+        n_delta: Stepped coordinates (``a[:n_delta]``).
+        step: One action unit of a stepped coordinate (rad or m).
+        command_in_s: Index of ``s`` holding the current absolute command (Jaco: ``s[24]``),
+            or None when ``s`` does not show it (Meta-World): then it is the previous action's
+            ``a[n_delta]`` (0 before the first action).
+    """
+
+    y_start: int
+    n_delta: int
+    step: float
+    command_in_s: int | None
+
+    @property
+    def dim(self) -> int:
+        """Length of ``y`` (= the action length)."""
+        return self.n_delta + 1
+
+    def start(self, s, previous_action):
+        """``(u, du)`` in action units from ``s (B, obs)`` and ``a_{t-1} (B, act)`` (torch).
+
+        ``du`` is the velocity in action units per control step: the previous action's steps
+        (the target moved by exactly that much), 0 for the absolute command.
+        """
+        import torch
+
+        stepped = s[:, self.y_start:self.y_start + self.n_delta] / self.step
+        if self.command_in_s is None:
+            command = previous_action[:, self.n_delta:self.n_delta + 1]
+        else:
+            command = s[:, self.command_in_s:self.command_in_s + 1]
+        du = torch.cat([previous_action[:, :self.n_delta], torch.zeros_like(command)], dim=1)
+        return torch.cat([stepped, command], dim=1), du
+
+    def actions(self, u0, path):
+        """The inverse controller: actions ``(B, k, act)`` that follow ``path (B, k, dim)``
+        from ``u0 (B, dim)`` (torch; differentiable; not clipped)."""
+        import torch
+
+        previous = torch.cat([u0[:, None, :self.n_delta], path[:, :-1, :self.n_delta]], dim=1)
+        return torch.cat([path[..., :self.n_delta] - previous, path[..., self.n_delta:]], dim=-1)
+
+    def path(self, u0, actions):
+        """The commanded path ``(B, n, dim)`` of ``actions (B, n, act)`` from ``u0`` (torch):
+        the inverse of :meth:`actions` (unclipped)."""
+        import torch
+
+        stepped = u0[:, None, :self.n_delta] + torch.cumsum(actions[..., :self.n_delta], dim=1)
+        return torch.cat([stepped, actions[..., self.n_delta:]], dim=-1)
+
+
+@dataclass(frozen=True)
 class TaskSpec:
     """What a trainer or a dataset writer needs to know about a task.
 
@@ -55,6 +125,7 @@ class TaskSpec:
         description: Task text for LeRobot datasets (``task`` column).
         obs_dim: Length of the float32 observation ``s``.
         act_dim: Length of the action ``a`` (in ``[-1, 1]``).
+        y: The DMP state of the task and its inverse controller (:class:`DMPState`).
 
     An episode's success (:meth:`episode_success`) is the one predicate that expert
     evaluation, collection, the DAgger warm start and policy evaluation all use: Jaco tasks
@@ -70,6 +141,7 @@ class TaskSpec:
     description: str
     obs_dim: int
     act_dim: int
+    y: DMPState
 
     @property
     def success_at_any_step(self) -> bool:
@@ -88,17 +160,19 @@ def judge_success(step_successes: Sequence[bool], at_any_step: bool) -> bool:
     return bool(any(step_successes)) if at_any_step else bool(step_successes[-1])
 
 
+_HAND = DMPState(0, 3, 0.01, None)  # Meta-World: hand xyz, mocap steps of 1 cm per unit
+
 TASK_SPECS: dict[str, TaskSpec] = {
     "throw": TaskSpec("throw", "ndp_il/Throw-v0", "jaco", 50, 20.0,
-                      "throw the cube into the bin", 35, 7),
+                      "throw the cube into the bin", 35, 7, DMPState(18, 6, 0.2, 24)),
     "pick": TaskSpec("pick", "ndp_il/Pick-v0", "jaco", 50, 20.0,
-                     "pick up the cube and hold it up", 32, 7),
+                     "pick up the cube and hold it up", 32, 7, DMPState(18, 6, 0.1, 24)),
     "push": TaskSpec("push", "ndp_il/Push-v0", "metaworld", 500, 80.0,
-                     "push the puck to the goal", 39, 4),
+                     "push the puck to the goal", 39, 4, _HAND),
     "soccer": TaskSpec("soccer", "ndp_il/Soccer-v0", "metaworld", 500, 80.0,
-                       "push the ball into the goal", 39, 4),
+                       "push the ball into the goal", 39, 4, _HAND),
     "faucet": TaskSpec("faucet", "ndp_il/Faucet-v0", "metaworld", 500, 80.0,
-                       "turn the faucet handle to open it", 39, 4),
+                       "turn the faucet handle to open it", 39, 4, _HAND),
 }
 """One :class:`TaskSpec` per task name."""
 

@@ -1,9 +1,17 @@
-"""Models, built by name from the registry: ``build_model("ndp" | "cnn" | "cnn-dmp", config)``.
+"""Models, built by name and data kind from the registry: ``build_model(name, config, kind)``.
 
-Each model is a small config dataclass (unknown keys refused) plus an ``nn.Module``.
+Digits (image -> pen trajectory): ``ndp``, ``cnn``, ``cnn-dmp``. Robots (``s -> a``): ``mlp``,
+``ndp``, ``cnn-dmp``. Each model is a small config dataclass (unknown keys refused, every value
+checked) plus a :class:`~ndp_il.models.policy.Policy` (``loss``, ``reset``, ``select_action``).
 """
 
-from ndp_il.models import cnn, cnn_dmp, ndp  # noqa: F401  (register the models)
-from ndp_il.models.registry import MODEL_REGISTRY, build_model, model_class, register_model
+from ndp_il.models import cnn, cnn_dmp, cnn_dmp_policy, mlp, ndp, ndp_policy  # noqa: F401
+from ndp_il.models.registry import (
+    MODEL_REGISTRY,
+    build_model,
+    model_class,
+    models_for,
+    register_model,
+)
 
-__all__ = ["MODEL_REGISTRY", "build_model", "model_class", "register_model"]
+__all__ = ["MODEL_REGISTRY", "build_model", "model_class", "models_for", "register_model"]

@@ -22,7 +22,7 @@ class CNNConfig(StrictConfig):
     n_steps: int = option(300, low=1, high=MAX_STEPS)
 
 
-@register_model("cnn")
+@register_model("cnn", "digits")
 class CNNTrajectoryModel(DigitTrajectoryModel):
     """Image -> trajectory regression."""
 

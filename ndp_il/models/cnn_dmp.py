@@ -35,12 +35,11 @@ class CNNDMPConfig(DMPConfig):
     bound_quantile: float = option(0.0, low=0.0, high=0.49)
 
 
-@register_model("cnn-dmp")
+@register_model("cnn-dmp", "digits")
 class CNNDMPModel(DigitTrajectoryModel):
     """Image -> scaled (g, w) regression; DMP rollout from y0 at evaluation."""
 
     config_class = CNNDMPConfig
-    needs_dmp_targets = True
 
     def __init__(self, config: CNNDMPConfig = CNNDMPConfig()):
         super().__init__(config, 2 + 2 * config.n_basis)
@@ -49,6 +48,14 @@ class CNNDMPModel(DigitTrajectoryModel):
                             scale_forcing=False)
         # [g_low, g_high, w_low, w_high]; set from the training targets before training
         self.register_buffer("bounds", torch.tensor([-1.0, 1.0, -1.0, 1.0]))
+
+    def prepare_targets(self, train, others) -> None:
+        """Fit DMP parameters to every demonstration and set the scaling bounds from train's."""
+        train_raw = self.fit_targets(train.trajectory)
+        self.set_bounds(train_raw)
+        train.dmp_target = self.scale(train_raw)
+        for split in others:
+            split.dmp_target = self.scale(self.fit_targets(split.trajectory))
 
     def fit_targets(self, trajectories: torch.Tensor) -> torch.Tensor:
         """Unscaled ``(E, 2 + 2N)`` parameters ``(g, w)`` fitted to normalised demonstrations."""

@@ -5,7 +5,9 @@ Notation: images ``(B, 1, 28, 28)`` in [0, 1]; trajectories ``y (B, T + 1, 2)`` 
 statistics, stored in the checkpoint); ``y0 = y[:, 0]`` is known at train and test time.
 
 A batch is a dict with ``image``, ``trajectory`` and ``y0`` (and ``dmp_target`` for CNN-DMP).
-Every model has ``forward(image, y0) -> y`` and ``loss(batch) -> (loss, logs)``.
+Every model has ``forward(image, y0) -> y`` and the :class:`~ndp_il.models.policy.Policy`
+contract: ``loss(batch) -> (loss, logs)``, ``reset()`` (nothing to forget: one image, one
+trajectory) and ``select_action({"image", "y0"}) -> y``, the whole trajectory (k = T).
 """
 
 from __future__ import annotations
@@ -14,14 +16,11 @@ import torch
 from torch import nn
 
 from ndp_il.models.backbones import ImageEncoder
+from ndp_il.models.policy import Policy
 
 
-class DigitTrajectoryModel(nn.Module):
+class DigitTrajectoryModel(Policy):
     """Image encoder plus a linear head of ``head_size`` outputs; subclasses decode the head."""
-
-    config_class: type
-    model_name: str
-    needs_dmp_targets = False
 
     def __init__(self, config, head_size: int):
         super().__init__()
@@ -42,3 +41,8 @@ class DigitTrajectoryModel(nn.Module):
         prediction = self(batch["image"], batch["y0"])
         loss = torch.mean((prediction - batch["trajectory"]) ** 2)
         return loss, {"trajectory_mse": float(loss.detach())}
+
+    @torch.no_grad()
+    def select_action(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The whole predicted trajectory ``(B, T + 1, 2)`` (normalised) of one DMP."""
+        return self(observation["image"], observation["y0"])

@@ -29,7 +29,7 @@ class NDPConfig(DMPConfig):
     w_scale: float = option(1000.0, low=0.0, low_open=True)
 
 
-@register_model("ndp")
+@register_model("ndp", "digits")
 class NDPImageModel(DigitTrajectoryModel):
     """Image -> (g, w) -> DMP rollout from y0."""
 

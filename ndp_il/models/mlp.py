@@ -1,0 +1,47 @@
+"""The paper's NN baseline for robots: an MLP from the observation ``s_t`` to the action ``a_t``.
+
+Trained by behaviour cloning with the mean squared error on ``a_t``; it replans every step
+(k = 1). Its trunk has the same shape as NDP's (``layers`` x ``hidden`` ReLU), which is what
+"roughly the same capacity" means here; only the output layer differs (``act_dim`` outputs
+against NDP's ``dim * (N + 1)``); ``ndp-il train`` prints both parameter counts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ndp_il.config import StrictConfig, option
+from ndp_il.models.registry import register_model
+from ndp_il.models.robot_base import RobotPolicy, masked_mse
+
+
+@dataclass(frozen=True)
+class MLPConfig(StrictConfig):
+    """Options of the ``mlp`` robot policy."""
+
+    hidden: int = option(256, low=1, high=4096)
+    layers: int = option(2, low=1, high=16)
+
+
+@register_model("mlp", "robot")
+class MLPPolicy(RobotPolicy):
+    """``s -> a`` every step."""
+
+    config_class = MLPConfig
+
+    def __init__(self, config: MLPConfig, task: str, normalizer=None):
+        super().__init__(config, task, normalizer)
+        self.net = self.trunk(self.spec.act_dim)
+
+    @property
+    def chunk(self) -> int:  # noqa: D102
+        return 1
+
+    def predict_chunk(self, state, previous_action):  # noqa: D102
+        return self.net(self.normalize(state))[:, None]
+
+    def loss(self, batch):
+        """MSE of ``a_t``."""
+        prediction = self.predict_chunk(batch["state"], batch["previous_action"])
+        loss = masked_mse(prediction, batch["actions"][:, :1], batch["mask"][:, :1])
+        return loss, {"action_mse": float(loss.detach())}

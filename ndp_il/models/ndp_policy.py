@@ -1,0 +1,104 @@
+"""NDP for robots: ``s -> (g, w)`` of a DMP over the task's ``y``, replanned every ``k`` steps.
+
+Notation as in :mod:`ndp_il.dmp` and :class:`ndp_il.envs.registry.DMPState`: ``u`` is ``y`` in
+action units, ``du`` its velocity per control step. At a replan the DMP restarts from the
+robot's ``(u, du)`` (Algorithm 1: ``y0 = u``, ``dy0 = du k / tau``, ``x = 1``),
+:func:`ndp_il.dmp.step_rollout` integrates ``m`` Euler steps over ``tau`` (= ``k`` control steps)
+and sub-samples ``k`` targets ``u_1 .. u_k``; the task's inverse controller
+(:meth:`DMPState.actions`) turns them into the next ``k`` actions.
+
+Decisions:
+
+- Trained end to end on the demonstrated next ``k`` *actions* (masked MSE), not on ``y``
+  targets: the actions are what the expert did and what is scored, the controller is exact in
+  action units, and Meta-World's hand lags its mocap target, so demonstrated hand positions are
+  not the commanded ones.
+- ``g = u0 + k * head_g`` and ``w = w_scale * k * head_w``: the goal is relative to the start
+  (a segment moves at most ``k`` units), and the forcing term is not multiplied by
+  ``(g - y0)`` (``scale_forcing=False``), which would vanish on segments whose start and goal
+  nearly coincide (a hold, a grasp).
+- ``k = None`` takes the task's default (:data:`DEFAULT_K`, chosen on validation seeds);
+  ``m = None`` takes ``7 k`` (the paper's RL setting: k = 5 with 35 integration steps).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ndp_il.config import MAX_BASIS, MAX_STEPS, StrictConfig, option
+from ndp_il.dmp import step_rollout
+from ndp_il.dmp.basis import KERNELS
+from ndp_il.models.registry import register_model
+from ndp_il.models.robot_base import RobotPolicy, masked_mse
+
+DEFAULT_K = {"throw": 5, "pick": 5, "push": 5, "soccer": 5, "faucet": 5}
+"""The default replanning interval per task (see docs/measurements.md for the validation)."""
+
+
+@dataclass(frozen=True)
+class NDPPolicyConfig(StrictConfig):
+    """Options of the ``ndp`` robot policy."""
+
+    hidden: int = option(256, low=1, high=4096)
+    layers: int = option(2, low=1, high=16)
+    k: int | None = option(None, low=1, high=MAX_STEPS)
+    m: int | None = option(None, low=1, high=MAX_STEPS)
+    n_basis: int = option(5, low=1, high=MAX_BASIS)
+    alpha_z: float = option(25.0, low=0.0, low_open=True)
+    alpha_x: float = option(1.0, low=0.0, low_open=True)
+    tau: float = option(1.0, low=0.0, low_open=True)
+    kernel: str = option("gaussian", choices=KERNELS)
+    w_scale: float = option(50.0, low=0.0, low_open=True)
+
+
+@register_model("ndp", "robot")
+class NDPPolicy(RobotPolicy):
+    """``s -> (g, w)`` -> ``k`` DMP targets -> ``k`` actions."""
+
+    config_class = NDPPolicyConfig
+
+    def __init__(self, config: NDPPolicyConfig, task: str, normalizer=None):
+        super().__init__(config, task, normalizer)
+        self.k = config.k or DEFAULT_K[task]
+        self.m = config.m or min(7 * self.k, MAX_STEPS)
+        if self.m < self.k:
+            from ndp_il.errors import NdpError
+
+            raise NdpError(f"NDPPolicyConfig.m must be >= k (one target per integration step "
+                           f"at most), got m={self.m}, k={self.k}")
+        dim = self.spec.y.dim
+        self.net = self.trunk(dim * (1 + config.n_basis))
+
+    @property
+    def chunk(self) -> int:  # noqa: D102
+        return self.k
+
+    def dmp_parameters(self, state: torch.Tensor, u0: torch.Tensor):
+        """``g (B, dim)`` and ``w (B, dim, N)`` in action units."""
+        c, dim = self.config, self.spec.y.dim
+        out = self.net(self.normalize(state))
+        g = u0 + self.k * out[:, :dim]
+        w = (c.w_scale * self.k) * out[:, dim:].view(len(state), dim, c.n_basis)
+        return g, w
+
+    def targets(self, state: torch.Tensor, previous_action: torch.Tensor):
+        """``(u0, u_1..u_k)``: the DMP's start and its ``k`` sub-sampled targets ``(B, k, dim)``."""
+        c = self.config
+        u0, du = self.spec.y.start(state, previous_action)
+        g, w = self.dmp_parameters(state, u0)
+        traj = step_rollout(w, g, u0, du * (self.k / c.tau), m=self.m, k=self.k,
+                            alpha_z=c.alpha_z, alpha_x=c.alpha_x, tau=c.tau, kernel=c.kernel,
+                            scale_forcing=False)
+        return u0, traj.y
+
+    def predict_chunk(self, state, previous_action):  # noqa: D102
+        u0, path = self.targets(state, previous_action)
+        return self.spec.y.actions(u0, path)
+
+    def loss(self, batch):
+        """Masked MSE of the next ``k`` actions."""
+        prediction = self.predict_chunk(batch["state"], batch["previous_action"])
+        loss = masked_mse(prediction, batch["actions"], batch["mask"])
+        return loss, {"action_mse": float(loss.detach())}

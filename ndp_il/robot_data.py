@@ -1,0 +1,186 @@
+"""The robot data module: collected demonstrations as training batches for robot policies.
+
+Notation: frame ``t`` of an episode holds ``s_t`` and the expert's ``a_t``; ``a_{t-1}`` is the
+previous action (zeros at ``t = 0``, as a policy's memory after ``reset()``). Two sample units:
+
+- :class:`StepChunks`: one sample per frame, ``s_t``, ``a_{t-1}`` and the next ``k`` actions
+  ``a_t .. a_{t+k-1}`` with a mask that is 0 past the episode's end (padded by repeating the
+  last action, masked out of the loss): NDP (replanning every ``k``) and the MLP (``k = 1``).
+- :class:`EpisodePaths`: one sample per episode, ``s_0`` and the commanded path of ``y`` in
+  action units, ``u_0 .. u_T`` (:meth:`ndp_il.envs.registry.DMPState.path` of the actions),
+  held at its last point when the episode is shorter than ``T``: CNN-DMP (one DMP per episode).
+
+:class:`RobotDataModule` splits the episodes into train and validation (by position, the last
+``validation_fraction`` of them), fits the observation normaliser on the training frames and
+scores a model by its validation loss. The data order does not depend on the model.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ndp_il.data.robot_dataset import RobotDemos, load_robot_dataset
+from ndp_il.envs.registry import TaskSpec, task_spec
+from ndp_il.errors import NdpError
+from ndp_il.normalizer import Normalizer
+
+
+def previous_actions(actions: np.ndarray) -> np.ndarray:
+    """``a_{t-1}`` for every frame of one episode (zeros at ``t = 0``)."""
+    shifted = np.zeros_like(actions)
+    shifted[1:] = actions[:-1]
+    return shifted
+
+
+class StepChunks:
+    """Per-frame samples with the next ``k`` actions (see the module docstring)."""
+
+    def __init__(self, demos: RobotDemos, k: int):
+        self.k = k
+        self.state = torch.from_numpy(np.concatenate(demos.states))
+        self.previous_action = torch.from_numpy(
+            np.concatenate([previous_actions(a) for a in demos.actions]))
+        self.action = torch.from_numpy(np.concatenate(demos.actions))
+        index, mask, start = [], [], 0
+        offsets = np.arange(k)
+        for actions in demos.actions:
+            n = len(actions)
+            ahead = np.arange(n)[:, None] + offsets[None, :]
+            mask.append(ahead < n)
+            index.append(start + np.minimum(ahead, n - 1))
+            start += n
+        self.chunk_index = torch.from_numpy(np.concatenate(index))
+        self.mask = torch.from_numpy(np.concatenate(mask).astype(np.float32))
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+    def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``state (B, obs)``, ``previous_action (B, act)``, ``actions (B, k, act)``,
+        ``mask (B, k)``."""
+        return {"state": self.state[index], "previous_action": self.previous_action[index],
+                "actions": self.action[self.chunk_index[index]], "mask": self.mask[index]}
+
+    def to(self, device) -> StepChunks:
+        """Move every tensor to ``device`` (in place); returns self."""
+        for name in ("state", "previous_action", "action", "chunk_index", "mask"):
+            setattr(self, name, getattr(self, name).to(device))
+        return self
+
+
+class EpisodePaths:
+    """Per-episode samples: ``s_0`` and the commanded path ``u_0 .. u_T`` (action units)."""
+
+    def __init__(self, demos: RobotDemos, spec: TaskSpec, n_steps: int):
+        self.n_steps = n_steps
+        first = np.stack([s[0] for s in demos.states])
+        self.state = torch.from_numpy(first)
+        zeros = torch.zeros(len(demos), spec.act_dim)
+        u0, _ = spec.y.start(self.state, zeros)
+        paths = []
+        for i, actions in enumerate(demos.actions):
+            acts = torch.from_numpy(np.array(actions[:n_steps]))
+            path = spec.y.path(u0[i:i + 1], acts[None])[0]
+            path = torch.cat([u0[i:i + 1], path])
+            if len(path) < n_steps + 1:
+                path = torch.cat([path, path[-1:].expand(n_steps + 1 - len(path), -1)])
+            paths.append(path)
+        self.path = torch.stack(paths)
+        self.dmp_target: torch.Tensor | None = None
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+    def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``state (B, obs)`` = ``s_0``, ``path (B, T + 1, dim)``, ``dmp_target`` if set."""
+        batch = {"state": self.state[index], "path": self.path[index]}
+        if self.dmp_target is not None:
+            batch["dmp_target"] = self.dmp_target[index]
+        return batch
+
+    def to(self, device) -> EpisodePaths:
+        """Move every tensor to ``device`` (in place); returns self."""
+        self.state, self.path = self.state.to(device), self.path.to(device)
+        if self.dmp_target is not None:
+            self.dmp_target = self.dmp_target.to(device)
+        return self
+
+
+def samples(demos: RobotDemos, model) -> StepChunks | EpisodePaths:
+    """The sample unit ``model`` trains on (``model.sample_unit``: steps or episodes)."""
+    if model.sample_unit == "steps":
+        return StepChunks(demos, model.chunk)
+    return EpisodePaths(demos, task_spec(demos.task), model.chunk)
+
+
+class RobotDataModule:
+    """Train / validation episodes of a collected dataset, the normaliser, the evaluator hook.
+
+    Args:
+        dataset: a dataset written by ``ndp-il collect``.
+        normalizer: the run's normaliser (a resumed run); None fits it on the train frames.
+        validation_fraction: share of the episodes held out for the validation loss (at least
+            one episode when there are two or more).
+        max_episodes: use the first this many episodes (None: all).
+    """
+
+    kind = "robot"
+
+    def __init__(self, dataset: str | Path, normalizer: Normalizer | None = None, *,
+                 validation_fraction: float = 0.1, max_episodes: int | None = None):
+        self.demos = load_robot_dataset(dataset, max_episodes=max_episodes)
+        self.spec = task_spec(self.demos.task)
+        n = len(self.demos)
+        n_val = 0 if n < 2 else max(1, math.floor(validation_fraction * n))
+        self.train_demos = self.demos.subset(range(n - n_val))
+        self.val_demos = self.demos.subset(range(n - n_val, n))
+        self.normalizer = normalizer or Normalizer.fit(
+            observation=np.concatenate(self.train_demos.states))
+        self.train: StepChunks | EpisodePaths | None = None
+        self.val: StepChunks | EpisodePaths | None = None
+
+    def model_context(self) -> dict:
+        """What building a policy needs from the data: the task and the normaliser."""
+        return {"task": self.demos.task, "normalizer": self.normalizer}
+
+    def describe(self) -> dict:
+        """What the checkpoint records about the data."""
+        return {"task": self.demos.task, "demo_seeds": self.demos.demo_seeds,
+                "train_episodes": len(self.train_demos), "val_episodes": len(self.val_demos),
+                "camera": self.demos.camera}
+
+    def training_data(self, model) -> StepChunks | EpisodePaths:
+        """The data hook and the target hook: the model's samples, with its targets."""
+        self.train = samples(self.train_demos, model)
+        self.val = samples(self.val_demos, model) if len(self.val_demos) else None
+        model.prepare_targets(self.train, [self.val] if self.val is not None else [])
+        return self.train
+
+    def to(self, device) -> None:
+        """Move the samples to ``device``."""
+        for part in (self.train, self.val):
+            if part is not None:
+                part.to(device)
+
+    @torch.no_grad()
+    def evaluate(self, model) -> dict[str, float]:
+        """The evaluator hook: the model's loss on the validation episodes."""
+        if self.val is None:
+            return {}
+        was_training = model.training
+        model.eval()
+        losses, weights = [], []
+        for start in range(0, len(self.val), 4096):
+            index = torch.arange(start, min(start + 4096, len(self.val)),
+                                 device=self.val.state.device)
+            loss, _ = model.loss(self.val.batch(index))
+            losses.append(float(loss))
+            weights.append(len(index))
+        model.train(was_training)
+        if not all(math.isfinite(v) for v in losses):
+            raise NdpError("validation loss is not finite")
+        return {"val_loss": float(np.average(losses, weights=weights))}
