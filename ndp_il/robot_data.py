@@ -60,8 +60,7 @@ class StepChunks:
         return len(self.state)
 
     def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``state (B, obs)``, ``previous_action (B, act)``, ``actions (B, k, act)``,
-        ``mask (B, k)``."""
+        """The rows ``index``: ``state``, ``previous_action``, ``actions (B, k)``, ``mask``."""
         return {"state": self.state[index], "previous_action": self.previous_action[index],
                 "actions": self.action[self.chunk_index[index]], "mask": self.mask[index]}
 

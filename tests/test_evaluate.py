@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 import torch
 
+from ndp_il.checkpoint import load_model
 from ndp_il.data.digit_dataset import load_digit_dataset
+from ndp_il.digit_data import per_sample_px2
 from ndp_il.errors import NdpError
 from ndp_il.evaluate import (
     comparison_table,
@@ -12,8 +14,6 @@ from ndp_il.evaluate import (
     figure_traced_digits,
     per_class_table,
 )
-from ndp_il.checkpoint import load_model
-from ndp_il.digit_data import per_sample_px2
 
 
 def test_metric_is_mean_squared_error_over_points_and_coordinates():

@@ -4,8 +4,8 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from ndp_il.errors import NdpError
 from ndp_il.checkpoint import load_model
+from ndp_il.errors import NdpError
 from ndp_il.train import TrainConfig, train
 
 

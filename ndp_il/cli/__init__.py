@@ -132,8 +132,8 @@ def _json_option(text: str | None, name: str) -> dict | None:
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``ndp-il train``."""
-    from ndp_il.models import model_class
     from ndp_il.checkpoint import read_checkpoint_config
+    from ndp_il.models import model_class
     from ndp_il.train import train
     from ndp_il.train_config import TrainConfig, resume_config
 

@@ -97,7 +97,8 @@ class DMPState:
 
     def actions(self, u0, path):
         """The inverse controller: actions ``(B, k, act)`` that follow ``path (B, k, dim)``
-        from ``u0 (B, dim)`` (torch; differentiable; not clipped)."""
+        from ``u0 (B, dim)`` (torch; differentiable; not clipped).
+        """
         import torch
 
         previous = torch.cat([u0[:, None, :self.n_delta], path[:, :-1, :self.n_delta]], dim=1)
@@ -105,7 +106,8 @@ class DMPState:
 
     def path(self, u0, actions):
         """The commanded path ``(B, n, dim)`` of ``actions (B, n, act)`` from ``u0`` (torch):
-        the inverse of :meth:`actions` (unclipped)."""
+        the inverse of :meth:`actions` (unclipped).
+        """
         import torch
 
         stepped = u0[:, None, :self.n_delta] + torch.cumsum(actions[..., :self.n_delta], dim=1)

@@ -79,8 +79,10 @@ class RobotPolicy(Policy):
         return action
 
     def env_policy(self):
-        """A numpy ``s -> a`` callable for :func:`ndp_il.envs.rollout.run_episode` (call
-        :meth:`reset` before each episode)."""
+        """A numpy ``s -> a`` callable for :func:`ndp_il.envs.rollout.run_episode`.
+
+        Call :meth:`reset` before each episode.
+        """
         device = self.obs_mean.device
 
         def act(obs: np.ndarray) -> np.ndarray:
