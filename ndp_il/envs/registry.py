@@ -96,8 +96,9 @@ class DMPState:
         return torch.cat([stepped, command], dim=1), du
 
     def actions(self, u0, path):
-        """The inverse controller: actions ``(B, k, act)`` that follow ``path (B, k, dim)``
-        from ``u0 (B, dim)`` (torch; differentiable; not clipped).
+        """The inverse controller: actions ``(B, k, act)`` following ``path (B, k, dim)``.
+
+        The path starts after ``u0 (B, dim)``; torch, differentiable, not clipped.
         """
         import torch
 
@@ -105,8 +106,9 @@ class DMPState:
         return torch.cat([path[..., :self.n_delta] - previous, path[..., self.n_delta:]], dim=-1)
 
     def path(self, u0, actions):
-        """The commanded path ``(B, n, dim)`` of ``actions (B, n, act)`` from ``u0`` (torch):
-        the inverse of :meth:`actions` (unclipped).
+        """The commanded path ``(B, n, dim)`` of ``actions (B, n, act)`` from ``u0``.
+
+        The inverse of :meth:`actions` (torch, unclipped).
         """
         import torch
 
