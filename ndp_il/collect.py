@@ -55,7 +55,7 @@ from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_fram
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
-from ndp_il.envs.registry import make_env, task_spec
+from ndp_il.envs.registry import make_camera_env, make_env, task_spec
 from ndp_il.envs.rollout import Episode, Policy, run_episode
 from ndp_il.errors import NdpError
 
@@ -245,37 +245,6 @@ def _settle(given: dict[str, object], meta: dict) -> dict[str, object]:
     return settled
 
 
-def _cameras(env, family: str) -> tuple[list[str], str]:
-    """The camera names of ``env``'s MuJoCo model and the one it renders with."""
-    base = env.unwrapped
-    names = [base.model.camera(i).name for i in range(base.model.ncam)]
-    current = base.camera if family == "jaco" else base.camera_name
-    return names, current
-
-
-def _make_camera_env(task: str, family: str, seed: int, camera: str | None, *,
-                     legacy: bool = False):
-    """The env of ``task`` rendering from ``camera`` (None: its default) and that camera.
-
-    Args:
-        task: the task.
-        family: its family.
-        seed: seed of the env.
-        camera: the camera; an unknown name is refused (one line naming the choices).
-        legacy: an unknown name is the stream name of a collection made before cameras were
-            recorded (``main``), which rendered from the default camera: use that one.
-    """
-    env = make_env(task, seed=seed, render_mode="rgb_array")
-    names, current = _cameras(env, family)
-    if camera is None or camera == current or (legacy and camera not in names):
-        return env, current
-    env.close()
-    if camera not in names:
-        raise NdpError(f"unknown camera {camera!r}; choose one of {', '.join(names)}")
-    kwargs = {"camera": camera} if family == "jaco" else {"camera_name": camera}
-    return make_env(task, seed=seed, render_mode="rgb_array", **kwargs), camera
-
-
 def _check_options(spec, seed: int | None, max_steps: int | None,
                    stop_after_success: int | None) -> None:
     if seed is not None and seed < 0:
@@ -393,8 +362,8 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         writer = LeRobotWriter.open(out)
         _reconcile_meta(out, meta, writer.meta.total_episodes)
         if video:
-            env, camera = _make_camera_env(task, spec.family, seed, recorded_camera,
-                                           legacy="camera" not in meta)
+            env, camera = make_camera_env(task, seed, recorded_camera,
+                                          legacy="camera" not in meta)
         else:
             env, camera = make_env(task, seed=seed), None
         meta.setdefault("camera", camera)
@@ -406,7 +375,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             stop_after_success = 10 if spec.family == "metaworld" else None
         check_output(out, overwrite=overwrite, kind=FOLDER)
         if video:
-            env, camera = _make_camera_env(task, spec.family, seed, camera)
+            env, camera = make_camera_env(task, seed, camera)
             env.reset(seed=seed)
             image_shape = env.render().shape
         else:

@@ -30,7 +30,7 @@ from ndp_il.errors import NdpError
 
 EXIT_USER_ERROR = 2
 # names the parser offers without importing torch (tests check them against the registries)
-MODEL_NAMES = ("ndp", "cnn", "cnn-dmp")
+MODEL_NAMES = ("ndp", "cnn", "cnn-dmp", "mlp")
 KERNEL_NAMES = ("gaussian", "linear", "multiquadric", "inverse_quadric", "inverse_multiquadric")
 # dmp-demo draws every path: beyond these the picture is unreadable and the memory large
 DEMO_MAX_DMPS, DEMO_MAX_STEPS, DEMO_MAX_BASIS = 100, 20_000, 1_000
@@ -93,13 +93,17 @@ def add_train(subparsers) -> argparse.ArgumentParser:
 
     d = TrainConfig()
     p = subparsers.add_parser("train", help="train a model by behaviour cloning",
-                              description="Train ndp | cnn | cnn-dmp on a digit dataset. With "
+                              description="Train by behaviour cloning: ndp | cnn | cnn-dmp on "
+                                          "a digit dataset, mlp | ndp | cnn-dmp on a robot "
+                                          "dataset from collect (the dataset's kind picks the "
+                                          "model class). With "
                                           "--resume, options not given are the run's own; "
                                           "given ones must match it (except --epochs and "
                                           "--device).")
     p.add_argument("--model", required=True, help=f"one of {', '.join(MODEL_NAMES)}")
     p.add_argument("--dataset", default=None,
-                   help="digit dataset folder (default datasets/digits, or the resumed run's)")
+                   help="digit or robot dataset folder (default datasets/digits, or the "
+                        "resumed run's)")
     add_output(p, OutputSpec(FOLDER, inputs=("dataset",), resume="resume",
                              default="checkpoints/{model}"), "checkpoint folder")
     p.add_argument("--epochs", type=int_in(1, 1_000_000), default=None,
@@ -151,36 +155,101 @@ def run_train(args: argparse.Namespace) -> int:
                     _json_option(args.model_config, "--model-config"),
                     resume=args.resume, overwrite=args.overwrite)
     last = metrics[-1] if metrics else {}
+    held_out = (f"test {last['test_px2']:.3f} px^2" if "test_px2" in last else
+                f"validation loss {last['val_loss']:.4g}" if "val_loss" in last else
+                "no held-out data")
     print(f"{args.model}: epoch {last.get('epoch')}, train loss {last.get('train_loss'):.4g}, "
-          f"test {last.get('test_px2', float('nan')):.3f} px^2; checkpoint {args.out}")
+          f"{held_out}; checkpoint {args.out}")
     return 0
 
 
 def add_eval(subparsers) -> argparse.ArgumentParser:
     """Declare ``ndp-il eval``."""
-    p = subparsers.add_parser("eval", help="evaluate a checkpoint (metric + MuJoCo tracing)",
-                              description="The paper's px^2 metric overall and per class on "
-                                          "train and test, and MuJoCo pen-robot tracing.")
+    p = subparsers.add_parser("eval", help="evaluate a checkpoint (digits: px^2 + tracing; "
+                                           "robots: rollout success)",
+                              description="Digit checkpoints: the paper's px^2 metric overall "
+                                          "and per class on train and test, and MuJoCo "
+                                          "pen-robot tracing. Robot checkpoints: rollouts in "
+                                          "MuJoCo on seeds disjoint from the demonstrations; "
+                                          "success rate with a 95% Wilson interval, mean "
+                                          "return, per-episode JSON, optional MP4s.")
     p.add_argument("--checkpoint", required=True, help="checkpoint folder")
-    p.add_argument("--dataset", default=None, help="digit dataset (default: the training one)")
+    p.add_argument("--dataset", default=None, help="digits: dataset (default: the training one)")
     add_output(p, OutputSpec(FILE, inputs=("checkpoint", "dataset")),
                "write the report as JSON here")
-    p.add_argument("--no-trace", action="store_true", help="skip the MuJoCo rollouts")
+    p.add_argument("--no-trace", action="store_true", help="digits: skip the MuJoCo rollouts")
     p.add_argument("--trace-limit", type=int_in(0), default=500,
-                   help="test digits traced (0 = all)")
+                   help="digits: test digits traced (0 = all)")
+    p.add_argument("--task", default=None, help="robots: the task (must be the checkpoint's)")
+    p.add_argument("--episodes", type=int_in(1, 100_000), default=100,
+                   help="robots: evaluation episodes (default 100)")
+    p.add_argument("--workers", type=int_in(1, 256), default=None,
+                   help="robots: parallel processes (default: the number of cores)")
+    p.add_argument("--video", default=None,
+                   help="robots: folder to write MP4s of the first --video-episodes episodes")
+    p.add_argument("--video-episodes", type=int_in(1, 1000), default=3)
     p.add_argument("--device", default="cpu")
-    add_seed(p)
+    add_seed(p, default=None, help_text="robots: seed of the first episode (default 1000000, "
+                                        "disjoint from the demonstrations')")
     return p
 
 
 def run_eval(args: argparse.Namespace) -> int:
     """Run ``ndp-il eval``."""
-    from ndp_il.evaluate import evaluate_checkpoint, write_json
+    from ndp_il.checkpoint import read_checkpoint_config
+    from ndp_il.evaluate import write_json
     from ndp_il.train import resolve_device
 
+    kind = read_checkpoint_config(args.checkpoint)["kind"]
+    device = resolve_device(args.device)
+    if kind == "robot":
+        report = _eval_robot(args, str(device))
+    else:
+        report = _eval_digits(args, device)
+    if args.out:
+        write_json(args.out, report, overwrite=args.overwrite,
+                   inputs=[args.checkpoint, args.dataset])
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _eval_robot(args: argparse.Namespace, device: str) -> dict:
+    from pathlib import Path
+
+    from ndp_il.atomic import atomic_output, check_output
+    from ndp_il.evaluate_robot import DEFAULT_EVAL_SEED, evaluate_robot_checkpoint
+
+    options = {"task": args.task, "episodes": args.episodes, "workers": args.workers,
+               "device": device,
+               "seed": DEFAULT_EVAL_SEED if args.seed is None else args.seed}
+    if args.video is None:
+        report = evaluate_robot_checkpoint(args.checkpoint, **options)
+    else:
+        video = Path(args.video)
+        check_output(video, overwrite=args.overwrite, kind=FOLDER, inputs=[args.checkpoint])
+        with atomic_output(video, overwrite=args.overwrite, kind=FOLDER,
+                           inputs=[args.checkpoint]) as tmp:
+            tmp.mkdir()
+            report = evaluate_robot_checkpoint(args.checkpoint, video_dir=tmp,
+                                               video_episodes=args.video_episodes, **options)
+        report["video_dir"] = str(video)
+    low, high = report["success_ci95"]
+    print(f"{report['model']} on {report['task']}: success {report['success_rate']:.3f} "
+          f"(95% CI {low:.3f}-{high:.3f}) over {report['episodes']} episodes (seeds "
+          f"{report['seed']}..{report['seed'] + report['episodes'] - 1}), mean return "
+          f"{report['mean_return']:.3f}; {report['episodes_per_minute']:.0f} episodes/min "
+          f"with {report['workers']} workers")
+    if args.video is not None:
+        print(f"wrote {len(report['videos'])} MP4s to {args.video}")
+    return report
+
+
+def _eval_digits(args: argparse.Namespace, device) -> dict:
+    from ndp_il.evaluate import evaluate_checkpoint
+
     report = evaluate_checkpoint(args.checkpoint, args.dataset, trace=not args.no_trace,
-                                 trace_limit=args.trace_limit or None,
-                                 device=resolve_device(args.device), progress=True)
+                                 trace_limit=args.trace_limit or None, device=device,
+                                 progress=True)
     for split in ("train", "test"):
         if split in report:
             classes = report[split]["per_class_px2"].items()
@@ -191,11 +260,7 @@ def run_eval(args: argparse.Namespace) -> int:
         m = report["test_mujoco"]
         print(f"MuJoCo tracing of {m['traced']} test predictions: traced vs demonstration "
               f"{m['traced_vs_demo_px2']:.3f} px^2, lag {m['lag_ms']:.1f} ms")
-    if args.out:
-        write_json(args.out, report, overwrite=args.overwrite,
-                   inputs=[args.checkpoint, args.dataset])
-        print(f"wrote {args.out}")
-    return 0
+    return report
 
 
 def add_compare(subparsers) -> argparse.ArgumentParser:

@@ -233,6 +233,36 @@ def make_env(
     return env
 
 
+def camera_names(env, family: str) -> tuple[list[str], str]:
+    """The camera names of ``env``'s MuJoCo model and the one it renders with."""
+    base = env.unwrapped
+    names = [base.model.camera(i).name for i in range(base.model.ncam)]
+    current = base.camera if family == "jaco" else base.camera_name
+    return names, current
+
+
+def make_camera_env(task: str, seed: int, camera: str | None, *, legacy: bool = False):
+    """The env of ``task`` rendering from ``camera`` (None: its default) and that camera.
+
+    Args:
+        task: the task.
+        seed: seed of the env.
+        camera: the camera; an unknown name is refused (one line naming the choices).
+        legacy: an unknown name is the stream name of a collection made before cameras were
+            recorded (``main``), which rendered from the default camera: use that one.
+    """
+    family = task_spec(task).family
+    env = make_env(task, seed=seed, render_mode="rgb_array")
+    names, current = camera_names(env, family)
+    if camera is None or camera == current or (legacy and camera not in names):
+        return env, current
+    env.close()
+    if camera not in names:
+        raise NdpError(f"unknown camera {camera!r}; choose one of {', '.join(names)}")
+    kwargs = {"camera": camera} if family == "jaco" else {"camera_name": camera}
+    return make_env(task, seed=seed, render_mode="rgb_array", **kwargs), camera
+
+
 def _entry_point(task: str, **kwargs: Any) -> gym.Env:
     """Gymnasium entry point: :func:`make_env` with the task fixed by the registration."""
     return make_env(task, **kwargs)
