@@ -135,7 +135,8 @@ def read_metrics(folder: Path) -> list[dict]:
 def model_context(config: dict, normalizer: Normalizer) -> dict:
     """What :func:`ndp_il.models.build_model` needs besides the config (robots: the task)."""
     if config["kind"] == "robot":
-        return {"task": config["task"], "normalizer": normalizer}
+        return {"task": config["task"], "normalizer": normalizer,
+                "camera": config.get("camera")}
     return {}
 
 

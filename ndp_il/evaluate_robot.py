@@ -51,33 +51,38 @@ class _Runner:
         import torch
 
         from ndp_il.checkpoint import load_model
-        from ndp_il.envs.registry import make_env, task_spec
+        from ndp_il.envs.registry import make_camera_env, make_env, task_spec
 
         torch.set_num_threads(1)
         self.policy, _, _ = load_model(checkpoint, device)
         self.spec = task_spec(task)
         self.task = task
-        self.env = make_env(task)
-        self.act = self.policy.env_policy()
+        if self.policy.uses_images:  # render the camera the policy was trained on
+            camera = str(self.policy.camera).removeprefix("observation.images.")
+            self.env, _ = make_camera_env(task, None, camera)
+        else:
+            self.env = make_env(task)
+        self.act = self.policy.env_policy(self.env)
 
     def episode(self, seed: int, video: str | None = None) -> dict[str, Any]:
         from ndp_il.envs.rollout import run_episode
 
-        env = self.env
-        if video is not None:
+        env, act = self.env, self.act
+        separate = video is not None and not self.policy.uses_images
+        if separate:
             from ndp_il.envs.registry import make_camera_env
 
             env, _ = make_camera_env(self.task, seed, None)
         self.policy.reset()
         try:
-            ep = run_episode(env, self.act, seed, success_at_any_step=self.spec.success_at_any_step,
+            ep = run_episode(env, act, seed, success_at_any_step=self.spec.success_at_any_step,
                              render=video is not None)
             if video is not None:
                 from ndp_il.video import write_mp4
 
                 write_mp4(video, ep.images, self.spec.control_hz)
         finally:
-            if video is not None:
+            if separate:
                 env.close()
         return {"seed": seed, "success": bool(ep.success), "return": ep.total_reward,
                 "steps": len(ep)}

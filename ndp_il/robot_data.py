@@ -39,9 +39,12 @@ def previous_actions(actions: np.ndarray) -> np.ndarray:
 class StepChunks:
     """Per-frame samples with the next ``k`` actions (see the module docstring)."""
 
-    def __init__(self, demos: RobotDemos, k: int):
+    def __init__(self, demos: RobotDemos, k: int, images: bool = False):
         self.k = k
         self.state = torch.from_numpy(np.concatenate(demos.states))
+        # camera frames stay uint8 (B, 3, 64, 64) until a batch is drawn
+        self.image = (torch.from_numpy(np.concatenate(demos.images)).permute(0, 3, 1, 2)
+                      .contiguous() if images else None)
         self.previous_action = torch.from_numpy(
             np.concatenate([previous_actions(a) for a in demos.actions]))
         self.action = torch.from_numpy(np.concatenate(demos.actions))
@@ -61,13 +64,17 @@ class StepChunks:
 
     def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
         """The rows ``index``: ``state``, ``previous_action``, ``actions (B, k)``, ``mask``."""
-        return {"state": self.state[index], "previous_action": self.previous_action[index],
-                "actions": self.action[self.chunk_index[index]], "mask": self.mask[index]}
+        batch = {"state": self.state[index], "previous_action": self.previous_action[index],
+                 "actions": self.action[self.chunk_index[index]], "mask": self.mask[index]}
+        if self.image is not None:
+            batch["image"] = self.image[index].float() / 255.0
+        return batch
 
     def to(self, device) -> StepChunks:
         """Move every tensor to ``device`` (in place); returns self."""
-        for name in ("state", "previous_action", "action", "chunk_index", "mask"):
-            setattr(self, name, getattr(self, name).to(device))
+        for name in ("state", "previous_action", "action", "chunk_index", "mask", "image"):
+            if getattr(self, name) is not None:
+                setattr(self, name, getattr(self, name).to(device))
         return self
 
 
@@ -112,7 +119,7 @@ class EpisodePaths:
 def samples(demos: RobotDemos, model) -> StepChunks | EpisodePaths:
     """The sample unit ``model`` trains on (``model.sample_unit``: steps or episodes)."""
     if model.sample_unit == "steps":
-        return StepChunks(demos, model.chunk)
+        return StepChunks(demos, model.chunk, images=model.uses_images)
     return EpisodePaths(demos, task_spec(demos.task), model.chunk)
 
 
@@ -131,20 +138,26 @@ class RobotDataModule:
 
     def __init__(self, dataset: str | Path, normalizer: Normalizer | None = None, *,
                  validation_fraction: float = 0.1, max_episodes: int | None = None):
-        self.demos = load_robot_dataset(dataset, max_episodes=max_episodes)
-        self.spec = task_spec(self.demos.task)
-        n = len(self.demos)
-        n_val = 0 if n < 2 else max(1, math.floor(validation_fraction * n))
-        self.train_demos = self.demos.subset(range(n - n_val))
-        self.val_demos = self.demos.subset(range(n - n_val, n))
+        self.dataset, self.max_episodes = Path(dataset), max_episodes
+        self.validation_fraction = validation_fraction
+        self._split(load_robot_dataset(dataset, max_episodes=max_episodes))
         self.normalizer = normalizer or Normalizer.fit(
             observation=np.concatenate(self.train_demos.states))
         self.train: StepChunks | EpisodePaths | None = None
         self.val: StepChunks | EpisodePaths | None = None
 
+    def _split(self, demos: RobotDemos) -> None:
+        self.demos = demos
+        self.spec = task_spec(demos.task)
+        n = len(demos)
+        n_val = 0 if n < 2 else max(1, math.floor(self.validation_fraction * n))
+        self.train_demos = demos.subset(range(n - n_val))
+        self.val_demos = demos.subset(range(n - n_val, n))
+
     def model_context(self) -> dict:
-        """What building a policy needs from the data: the task and the normaliser."""
-        return {"task": self.demos.task, "normalizer": self.normalizer}
+        """What building a policy needs from the data: task, normaliser, camera stream."""
+        return {"task": self.demos.task, "normalizer": self.normalizer,
+                "camera": self.demos.camera}
 
     def describe(self) -> dict:
         """What the checkpoint records about the data."""
@@ -154,6 +167,9 @@ class RobotDataModule:
 
     def training_data(self, model) -> StepChunks | EpisodePaths:
         """The data hook and the target hook: the model's samples, with its targets."""
+        if getattr(model, "uses_images", False) and self.demos.images is None:
+            self._split(load_robot_dataset(self.dataset, max_episodes=self.max_episodes,
+                                           image_side=model.image_side))
         self.train = samples(self.train_demos, model)
         self.val = samples(self.val_demos, model) if len(self.val_demos) else None
         model.prepare_targets(self.train, [self.val] if self.val is not None else [])

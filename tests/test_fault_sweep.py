@@ -161,8 +161,16 @@ CASES = [
     ("unknown-model", "train --model transformer --dataset {ws}/digits --out {ws}/new",
      "unknown model 'transformer'"),
     ("unknown-task", "collect --task juggle --out {ws}/new", "unknown task 'juggle'"),
-    ("robot-dataset-for-digits", "train --model ndp --dataset {ws}/robot --out {ws}/new",
-     "not a digit-writing dataset"),
+    ("digit-model-on-robot-dataset", "train --model cnn --dataset {ws}/robot --out {ws}/new",
+     "model 'cnn' with image inputs needs a dataset with a camera stream"),
+    ("robot-model-on-digits", "train --model mlp --dataset {ws}/digits --out {ws}/new",
+     "model 'mlp' cannot use a digits dataset"),
+    ("train-robot-truncated", "train --model mlp --dataset {ws}/robot_truncated "
+     "--out {ws}/new", "robot_truncated"),
+    ("train-robot-no-info", "train --model ndp --dataset {ws}/robot_no_info --out {ws}/new",
+     "no meta/info.json"),
+    ("robot-policy-k-zero", "train --model ndp --dataset {ws}/robot --out {ws}/new "
+     "--model-config {{\"k\":0}}", "NDPPolicyConfig.k must be an integer >= 1"),
 ]
 
 

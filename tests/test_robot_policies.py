@@ -109,12 +109,12 @@ def test_ndp_chunk_is_the_dmp_through_the_inverse_controller(pick_checkpoints):
     gen = torch.Generator().manual_seed(0)
     state = policy.obs_mean + policy.obs_std * torch.randn(3, 32, generator=gen)
     previous = torch.rand(3, 7, generator=gen) * 2 - 1
-    chunk = policy.predict_chunk(state, previous)
+    chunk = policy.predict_chunk({"state": state, "previous_action": previous})
     assert chunk.shape == (3, 5, 7)
     # by hand: y in action units, the Euler reference loop, then the controller
     u0 = torch.cat([state[:, 18:24] / 0.1, state[:, 24:25]], 1)
     du = torch.cat([previous[:, :6], torch.zeros(3, 1)], 1)
-    g, w = policy.dmp_parameters(state, u0)
+    g, w = policy.dmp_parameters({"state": state}, u0)
     path = step_rollout(w.double(), g.double(), u0.double(), (du * 5).double(), m=35, k=5,
                         method="reference", scale_forcing=False).y
     steps = torch.diff(torch.cat([u0.double()[:, None, :6], path[..., :6]], 1), dim=1)
@@ -123,13 +123,14 @@ def test_ndp_chunk_is_the_dmp_through_the_inverse_controller(pick_checkpoints):
     # after reset (previous action 0) the queue plays the chunk, clipped, for k steps
     policy.reset()
     first = [policy.select_action({"observation.state": state[:1]}) for _ in range(5)]
-    plan = policy.predict_chunk(state[:1], torch.zeros(1, 7))[0].clamp(-1, 1)
+    plan = policy.predict_chunk({"state": state[:1],
+                                 "previous_action": torch.zeros(1, 7)})[0].clamp(-1, 1)
     torch.testing.assert_close(torch.cat(first), plan)
     assert policy._queue == []
     # then replans from the last action it took
     sixth = policy.select_action({"observation.state": state[:1]})
-    torch.testing.assert_close(sixth[0], policy.predict_chunk(state[:1], first[-1])[0, 0]
-                               .clamp(-1, 1))
+    replan = policy.predict_chunk({"state": state[:1], "previous_action": first[-1]})
+    torch.testing.assert_close(sixth[0], replan[0, 0].clamp(-1, 1))
 
 
 def test_dmp_state_matches_the_jaco_env():
@@ -158,7 +159,7 @@ def test_policy_capacity_is_roughly_the_same(pick_checkpoints):
 
 
 @pytest.mark.parametrize("model,dataset,fragment", [
-    ("cnn", "robot", "model 'cnn' cannot use a robot dataset"),
+    ("cnn", "robot", "model 'cnn' with image inputs needs a dataset with a camera stream"),
     ("mlp", "digits", "model 'mlp' cannot use a digits dataset"),
 ])
 def test_a_model_on_the_wrong_kind_of_dataset_is_one_line(capsys, tmp_path, pick_demos,
@@ -260,3 +261,46 @@ def test_a_robot_checkpoint_rebuilds_without_the_dataset(pick_checkpoints, tmp_p
         cfg.update(kind="digits", model="ndp")
         (bad / "config.json").write_text(json.dumps(cfg))
         evaluate_robot_checkpoint(bad, episodes=1)
+
+
+@pytest.fixture(scope="session")
+def pick_video_demos(tmp_path_factory):
+    """Two short expert Pick episodes with the camera stream (rendering costs ~0.3 s a frame
+    on a CPU, so 8 steps each)."""
+    from ndp_il.collect import collect
+    from ndp_il.experts import load_expert
+
+    root = tmp_path_factory.mktemp("robot_video") / "pick_video"
+    collect("pick", root, 2, load_expert("pick").act, seed=0, video=True, max_steps=8,
+            progress=False)
+    return root
+
+
+@pytest.mark.parametrize("name", ["cnn", "ndp"])
+def test_image_policies_train_on_camera_frames(pick_video_demos, tmp_path, name):
+    from ndp_il.envs.registry import make_camera_env
+    from ndp_il.envs.rollout import run_episode
+
+    out = tmp_path / name
+    metrics = train(name, pick_video_demos, out, TrainConfig(epochs=10, batch_size=8, lr=1e-3),
+                    {"k": 4} if name == "ndp" else None, progress=False)
+    assert metrics[-1]["train_loss"] < metrics[0]["train_loss"]
+    policy, _, config = load_model(out)
+    assert policy.uses_images and config["camera"] == "observation.images.side"
+    assert policy.state_index.tolist() == list(policy.spec.robot_index)  # no cube position
+    env, _ = make_camera_env("pick", 0, "side")
+    runs = []
+    for _ in range(2):
+        policy.reset()
+        episode = run_episode(env, policy.env_policy(env), 0, success_at_any_step=False,
+                              max_steps=8)
+        runs.append(np.stack(episode.actions))
+    env.close()
+    assert np.array_equal(runs[0], runs[1])
+
+
+def test_a_digit_checkpoint_on_a_robot_dataset_is_one_line(capsys, tiny_checkpoints,
+                                                           pick_demos):
+    code, lines = one_line_error(capsys, ["eval", "--checkpoint", str(tiny_checkpoints["ndp"]),
+                                          "--dataset", str(pick_demos), "--no-trace"])
+    assert code == 2 and len(lines) == 1 and "is not a digit-writing dataset" in lines[0]

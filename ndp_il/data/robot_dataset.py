@@ -53,6 +53,8 @@ class RobotDemos:
         seeds: per episode its reset seed (-1 when the dataset does not record it).
         demo_seeds: ``[low, high)`` of every reset seed the collection used, or None.
         camera: the camera stream's feature key, or None (state only).
+        images: per episode ``(n_e, side, side, 3)`` uint8 frames of the camera, resized, when
+            they were asked for (else None).
     """
 
     task: str
@@ -61,6 +63,7 @@ class RobotDemos:
     seeds: np.ndarray
     demo_seeds: tuple[int, int] | None
     camera: str | None = None
+    images: list[np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.states)
@@ -68,9 +71,10 @@ class RobotDemos:
     def subset(self, index) -> RobotDemos:
         """The episodes at positions ``index``."""
         index = list(index)
+        images = None if self.images is None else [self.images[i] for i in index]
         return RobotDemos(self.task, [self.states[i] for i in index],
                           [self.actions[i] for i in index], self.seeds[index], self.demo_seeds,
-                          self.camera)
+                          self.camera, images)
 
     @property
     def frames(self) -> int:
@@ -91,8 +95,21 @@ def _task_of(root: Path, meta: dict) -> str:
                    f"task and no known task text)")
 
 
-def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None) -> RobotDemos:
+def resize_frames(frames: np.ndarray, side: int) -> np.ndarray:
+    """``(n, H, W, 3)`` uint8 -> ``(n, side, side, 3)`` (area interpolation)."""
+    import cv2
+
+    out = np.empty((len(frames), side, side, 3), dtype=np.uint8)
+    for i, frame in enumerate(frames):
+        out[i] = cv2.resize(frame, (side, side), interpolation=cv2.INTER_AREA)
+    return out
+
+
+def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
+                       image_side: int | None = None) -> RobotDemos:
     """Read every episode of a collected robot dataset (the first ``max_episodes``).
+
+    With ``image_side`` the camera frames are decoded too, resized to that square.
 
     Raises:
         NdpError: when ``root`` is not a readable robot dataset of a known task, its shapes do
@@ -129,5 +146,19 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None) -> 
     elif has_seed:
         demo_seeds = (int(seeds.min()), int(seeds.max()) + 1)
     camera = next((k for k in layout.features if k.startswith("observation.images.")), None)
+    images = None
+    if image_side is not None:
+        if camera is None:
+            raise NdpError(f"{root} has no camera stream (observation.images.*); collect it "
+                           f"with --video")
+        from ndp_il.data.episodes import decode_images, iter_episodes
+
+        images = []
+        shape = layout.features[camera]["shape"]
+        for episode in iter_episodes(layout, [camera]):  # one episode's PNGs at a time
+            if len(images) == len(bounds):
+                break
+            images.append(resize_frames(decode_images(episode.table[camera], shape),
+                                        image_side))
     return RobotDemos(task, [states[a:b] for a, b in bounds], [actions[a:b] for a, b in bounds],
-                      seeds, demo_seeds, camera)
+                      seeds, demo_seeds, camera, images)

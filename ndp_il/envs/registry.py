@@ -130,6 +130,8 @@ class TaskSpec:
         obs_dim: Length of the float32 observation ``s``.
         act_dim: Length of the action ``a`` (in ``[-1, 1]``).
         y: The DMP state of the task and its inverse controller (:class:`DMPState`).
+        environment_index: The entries of ``s`` that describe objects and goals rather than
+            the robot (an image policy gets the robot's entries only and must see the rest).
 
     An episode's success (:meth:`episode_success`) is the one predicate that expert
     evaluation, collection, the DAgger warm start and policy evaluation all use: Jaco tasks
@@ -146,6 +148,13 @@ class TaskSpec:
     obs_dim: int
     act_dim: int
     y: DMPState
+    environment_index: tuple[int, ...] = ()
+
+    @property
+    def robot_index(self) -> tuple[int, ...]:
+        """The entries of ``s`` about the robot itself (proprioception and the episode time)."""
+        hidden = set(self.environment_index)
+        return tuple(i for i in range(self.obs_dim) if i not in hidden)
 
     @property
     def success_at_any_step(self) -> bool:
@@ -165,18 +174,23 @@ def judge_success(step_successes: Sequence[bool], at_any_step: bool) -> bool:
 
 
 _HAND = DMPState(0, 3, 0.01, None)  # Meta-World: hand xyz, mocap steps of 1 cm per unit
+# Meta-World s: hand 0:3, gripper 3, objects 4:18, the previous frame's 18:36 (hand 18:21,
+# gripper 21, objects 22:36), goal 36:39
+_OBJECTS = (*range(4, 18), *range(22, 36), *range(36, 39))
 
 TASK_SPECS: dict[str, TaskSpec] = {
     "throw": TaskSpec("throw", "ndp_il/Throw-v0", "jaco", 50, 20.0,
-                      "throw the cube into the bin", 35, 7, DMPState(18, 6, 0.2, 24)),
+                      "throw the cube into the bin", 35, 7, DMPState(18, 6, 0.2, 24),
+                      (28, 29, 30, 32, 33, 34)),
     "pick": TaskSpec("pick", "ndp_il/Pick-v0", "jaco", 50, 20.0,
-                     "pick up the cube and hold it up", 32, 7, DMPState(18, 6, 0.1, 24)),
+                     "pick up the cube and hold it up", 32, 7, DMPState(18, 6, 0.1, 24),
+                     (28, 29, 30)),
     "push": TaskSpec("push", "ndp_il/Push-v0", "metaworld", 500, 80.0,
-                     "push the puck to the goal", 39, 4, _HAND),
+                     "push the puck to the goal", 39, 4, _HAND, _OBJECTS),
     "soccer": TaskSpec("soccer", "ndp_il/Soccer-v0", "metaworld", 500, 80.0,
-                       "push the ball into the goal", 39, 4, _HAND),
+                       "push the ball into the goal", 39, 4, _HAND, _OBJECTS),
     "faucet": TaskSpec("faucet", "ndp_il/Faucet-v0", "metaworld", 500, 80.0,
-                       "turn the faucet handle to open it", 39, 4, _HAND),
+                       "turn the faucet handle to open it", 39, 4, _HAND, _OBJECTS),
 }
 """One :class:`TaskSpec` per task name."""
 

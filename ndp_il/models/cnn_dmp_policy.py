@@ -44,8 +44,8 @@ class CNNDMPPolicy(RobotPolicy):
     config_class = CNNDMPPolicyConfig
     sample_unit = "episodes"
 
-    def __init__(self, config: CNNDMPPolicyConfig, task: str, normalizer=None):
-        super().__init__(config, task, normalizer)
+    def __init__(self, config: CNNDMPPolicyConfig, task: str, normalizer=None, camera=None):
+        super().__init__(config, task, normalizer, camera)
         dim = self.spec.y.dim
         self.size = dim * (1 + config.n_basis)
         self.net = self.trunk(self.size)
@@ -85,11 +85,11 @@ class CNNDMPPolicy(RobotPolicy):
         """[-1, 1] per output -> unscaled."""
         return (scaled + 1) / 2 * self._span() + self.low
 
-    def predict_chunk(self, state, previous_action):  # noqa: D102
+    def predict_chunk(self, inputs):  # noqa: D102
         c, dim = self.config, self.spec.y.dim
-        u0, _ = self.spec.y.start(state, previous_action)
-        params = self.unscale(self.net(self.normalize(state)))
-        g, w = params[:, :dim], params[:, dim:].view(len(state), dim, c.n_basis)
+        u0, _ = self.spec.y.start(inputs["state"], inputs["previous_action"])
+        params = self.unscale(self.net(self.features(inputs)))
+        g, w = params[:, :dim], params[:, dim:].view(len(u0), dim, c.n_basis)
         zeros = torch.zeros_like(u0)
         relative = rollout(w, g, zeros, zeros, n_steps=self.chunk, alpha_z=c.alpha_z,
                            alpha_x=c.alpha_x, tau=c.tau, kernel=c.kernel, scale_forcing=False)
@@ -97,5 +97,5 @@ class CNNDMPPolicy(RobotPolicy):
 
     def loss(self, batch):
         """MSE in the scaled parameter space against ``batch["dmp_target"]``."""
-        loss = torch.mean((self.net(self.normalize(batch["state"])) - batch["dmp_target"]) ** 2)
+        loss = torch.mean((self.net(self.features(batch)) - batch["dmp_target"]) ** 2)
         return loss, {"parameter_mse": float(loss.detach())}

@@ -1,5 +1,7 @@
 """The paper's NN baseline for robots: an MLP from the observation ``s_t`` to the action ``a_t``.
 
+``cnn`` is the same policy on camera frames (:class:`CNNPolicy`, the per-step image baseline).
+
 Trained by behaviour cloning with the mean squared error on ``a_t``; it replans every step
 (k = 1). Its trunk has the same shape as NDP's (``layers`` x ``hidden`` ReLU), which is what
 "roughly the same capacity" means here; only the output layer differs (``act_dim`` outputs
@@ -12,7 +14,7 @@ from dataclasses import dataclass
 
 from ndp_il.config import StrictConfig, option
 from ndp_il.models.registry import register_model
-from ndp_il.models.robot_base import RobotPolicy, masked_mse
+from ndp_il.models.robot_base import INPUTS, RobotPolicy, masked_mse
 
 
 @dataclass(frozen=True)
@@ -21,6 +23,7 @@ class MLPConfig(StrictConfig):
 
     hidden: int = option(256, low=1, high=4096)
     layers: int = option(2, low=1, high=16)
+    inputs: str = option("state", choices=INPUTS)
 
 
 @register_model("mlp", "robot")
@@ -29,19 +32,35 @@ class MLPPolicy(RobotPolicy):
 
     config_class = MLPConfig
 
-    def __init__(self, config: MLPConfig, task: str, normalizer=None):
-        super().__init__(config, task, normalizer)
+    def __init__(self, config: MLPConfig, task: str, normalizer=None, camera=None):
+        super().__init__(config, task, normalizer, camera)
         self.net = self.trunk(self.spec.act_dim)
 
     @property
     def chunk(self) -> int:  # noqa: D102
         return 1
 
-    def predict_chunk(self, state, previous_action):  # noqa: D102
-        return self.net(self.normalize(state))[:, None]
+    def predict_chunk(self, inputs):  # noqa: D102
+        return self.net(self.features(inputs))[:, None]
 
     def loss(self, batch):
         """MSE of ``a_t``."""
-        prediction = self.predict_chunk(batch["state"], batch["previous_action"])
+        prediction = self.predict_chunk(batch)
         loss = masked_mse(prediction, batch["actions"][:, :1], batch["mask"][:, :1])
         return loss, {"action_mse": float(loss.detach())}
+
+
+@dataclass(frozen=True)
+class CNNPolicyConfig(StrictConfig):
+    """Options of the ``cnn`` robot policy (camera frames, always)."""
+
+    hidden: int = option(256, low=1, high=4096)
+    layers: int = option(2, low=1, high=16)
+
+
+@register_model("cnn", "robot")
+class CNNPolicy(MLPPolicy):
+    """The image baseline: camera frame + robot state -> ``a`` every step (k = 1)."""
+
+    config_class = CNNPolicyConfig
+    requires_images = True

@@ -23,6 +23,7 @@ Decisions:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -30,8 +31,9 @@ import torch
 from ndp_il.config import MAX_BASIS, MAX_STEPS, StrictConfig, option
 from ndp_il.dmp import step_rollout
 from ndp_il.dmp.basis import KERNELS
+from ndp_il.errors import NdpError
 from ndp_il.models.registry import register_model
-from ndp_il.models.robot_base import RobotPolicy, masked_mse
+from ndp_il.models.robot_base import INPUTS, RobotPolicy, masked_mse
 
 DEFAULT_K = {"throw": 5, "pick": 5, "push": 5, "soccer": 5, "faucet": 5}
 """The default replanning interval per task (see docs/measurements.md for the validation)."""
@@ -51,6 +53,7 @@ class NDPPolicyConfig(StrictConfig):
     tau: float = option(1.0, low=0.0, low_open=True)
     kernel: str = option("gaussian", choices=KERNELS)
     w_scale: float = option(50.0, low=0.0, low_open=True)
+    inputs: str = option("auto", choices=INPUTS)
 
 
 @register_model("ndp", "robot")
@@ -59,15 +62,15 @@ class NDPPolicy(RobotPolicy):
 
     config_class = NDPPolicyConfig
 
-    def __init__(self, config: NDPPolicyConfig, task: str, normalizer=None):
-        super().__init__(config, task, normalizer)
-        self.k = config.k or DEFAULT_K[task]
-        self.m = config.m or min(7 * self.k, MAX_STEPS)
-        if self.m < self.k:
-            from ndp_il.errors import NdpError
-
+    def __init__(self, config: NDPPolicyConfig, task: str, normalizer=None, camera=None):
+        k = config.k or DEFAULT_K[task]
+        m = config.m or min(7 * k, MAX_STEPS)
+        if m < k:
             raise NdpError(f"NDPPolicyConfig.m must be >= k (one target per integration step "
-                           f"at most), got m={self.m}, k={self.k}")
+                           f"at most), got m={m}, k={k}")
+        # the checkpoint records the k and m in effect, not "the default"
+        super().__init__(dataclasses.replace(config, k=k, m=m), task, normalizer, camera)
+        self.k, self.m = k, m
         dim = self.spec.y.dim
         self.net = self.trunk(dim * (1 + config.n_basis))
 
@@ -75,30 +78,30 @@ class NDPPolicy(RobotPolicy):
     def chunk(self) -> int:  # noqa: D102
         return self.k
 
-    def dmp_parameters(self, state: torch.Tensor, u0: torch.Tensor):
+    def dmp_parameters(self, inputs: dict[str, torch.Tensor], u0: torch.Tensor):
         """``g (B, dim)`` and ``w (B, dim, N)`` in action units."""
         c, dim = self.config, self.spec.y.dim
-        out = self.net(self.normalize(state))
+        out = self.net(self.features(inputs))
         g = u0 + self.k * out[:, :dim]
-        w = (c.w_scale * self.k) * out[:, dim:].view(len(state), dim, c.n_basis)
+        w = (c.w_scale * self.k) * out[:, dim:].view(len(u0), dim, c.n_basis)
         return g, w
 
-    def targets(self, state: torch.Tensor, previous_action: torch.Tensor):
+    def targets(self, inputs: dict[str, torch.Tensor]):
         """``(u0, u_1..u_k)``: the DMP's start and its ``k`` sub-sampled targets ``(B, k, dim)``."""
         c = self.config
-        u0, du = self.spec.y.start(state, previous_action)
-        g, w = self.dmp_parameters(state, u0)
+        u0, du = self.spec.y.start(inputs["state"], inputs["previous_action"])
+        g, w = self.dmp_parameters(inputs, u0)
         traj = step_rollout(w, g, u0, du * (self.k / c.tau), m=self.m, k=self.k,
                             alpha_z=c.alpha_z, alpha_x=c.alpha_x, tau=c.tau, kernel=c.kernel,
                             scale_forcing=False)
         return u0, traj.y
 
-    def predict_chunk(self, state, previous_action):  # noqa: D102
-        u0, path = self.targets(state, previous_action)
+    def predict_chunk(self, inputs):  # noqa: D102
+        u0, path = self.targets(inputs)
         return self.spec.y.actions(u0, path)
 
     def loss(self, batch):
         """Masked MSE of the next ``k`` actions."""
-        prediction = self.predict_chunk(batch["state"], batch["previous_action"])
+        prediction = self.predict_chunk(batch)
         loss = masked_mse(prediction, batch["actions"], batch["mask"])
         return loss, {"action_mse": float(loss.detach())}
