@@ -265,8 +265,8 @@ def test_a_robot_checkpoint_rebuilds_without_the_dataset(pick_checkpoints, tmp_p
 
 @pytest.fixture(scope="session")
 def pick_video_demos(tmp_path_factory):
-    """Two short expert Pick episodes with the camera stream (rendering costs ~0.3 s a frame
-    on a CPU, so 8 steps each)."""
+    """Two short expert Pick episodes with the camera stream (8 steps each: software rendering
+    is slow on a CPU; docs/measurements.md)."""
     from ndp_il.collect import collect
     from ndp_il.experts import load_expert
 
