@@ -185,7 +185,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", required=True)
     parser.add_argument("--demos", default="datasets/demos", help="folder of <task> datasets")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
-    parser.add_argument("--models", nargs="+", default=list(MODELS), choices=MODELS)
+    parser.add_argument("--models", nargs="+", default=list(MODELS), choices=(*MODELS, "cnn"))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--k", nargs="+", default=["1", "5", "10", "25", "T"])
     parser.add_argument("--epochs", type=int, default=71)

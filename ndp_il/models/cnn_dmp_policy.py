@@ -3,7 +3,9 @@
 Notation as in :mod:`ndp_il.models.ndp_policy`. Each demonstration's commanded path
 ``u_0 .. u_T`` (action units, relative to ``u_0``; ``T`` = the task's episode length) is
 least-squares fitted by a DMP in trajectory space (:func:`ndp_il.dmp.fit`, ``dy0 = 0`` as the
-robot starts at rest, unscaled forcing term, ridge ``fit_ridge``); the network regresses those
+robot starts at rest, unscaled forcing term, ridge ``fit_ridge``: small enough that the fitted
+DMPs replayed open-loop still do the task where they can, large enough to keep the weights
+bounded; docs/measurements.md); the network regresses those
 ``(g, w)`` from the first observation, each output min-max scaled to [-1, 1] with the
 training targets' bounds (a buffer, so they travel in the checkpoint). At run time the policy
 plans once after ``reset()`` and plays the ``T`` actions of the inverse controller open-loop
@@ -34,7 +36,7 @@ class CNNDMPPolicyConfig(StrictConfig):
     alpha_x: float = option(1.0, low=0.0, low_open=True)
     tau: float = option(1.0, low=0.0, low_open=True)
     kernel: str = option("gaussian", choices=KERNELS)
-    fit_ridge: float = option(1e-4, low=0.0)
+    fit_ridge: float = option(1e-8, low=0.0)
 
 
 @register_model("cnn-dmp", "robot")
