@@ -158,8 +158,9 @@ def run_train(args: argparse.Namespace) -> int:
     held_out = (f"test {last['test_px2']:.3f} px^2" if "test_px2" in last else
                 f"validation loss {last['val_loss']:.4g}" if "val_loss" in last else
                 "no held-out data")
+    parameters = read_checkpoint_config(args.out).get("parameters")
     print(f"{args.model}: epoch {last.get('epoch')}, train loss {last.get('train_loss'):.4g}, "
-          f"{held_out}; checkpoint {args.out}")
+          f"{held_out}; {parameters} parameters; checkpoint {args.out}")
     return 0
 
 

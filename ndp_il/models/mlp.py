@@ -5,7 +5,8 @@
 Trained by behaviour cloning with the mean squared error on ``a_t``; it replans every step
 (k = 1). Its trunk has the same shape as NDP's (``layers`` x ``hidden`` ReLU), which is what
 "roughly the same capacity" means here; only the output layer differs (``act_dim`` outputs
-against NDP's ``dim * (N + 1)``); ``ndp-il train`` prints both parameter counts.
+against NDP's ``dim * (N + 1)``); ``ndp-il train`` prints the parameter count and the
+checkpoint's ``config.json`` records it.
 """
 
 from __future__ import annotations
