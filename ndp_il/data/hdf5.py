@@ -3,8 +3,9 @@
 Notation: an *episode* (robomimic: a *demo*) is one trajectory of ``n`` *frames*; a
 *feature* is one per-frame value (``observation.state`` = the observation ``s_t``, which for a
 digit is the pen position ``y_t``; ``action`` = ``a_t``; images ``(H, W, C)`` uint8). Both
-directions stream: one episode is in memory at a time (the parquet row groups holding it on export, one demo's arrays on import), so peak memory does not grow
-with the number of episodes.
+directions stream: one episode is in memory at a time (the parquet row groups holding it on
+export, one demo's arrays on import), so peak memory does not grow with the number of
+episodes.
 
 File layout written by :func:`export_hdf5` (robomimic's, plus what an exact round trip needs)::
 
