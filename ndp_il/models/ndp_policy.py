@@ -35,7 +35,7 @@ from ndp_il.errors import NdpError
 from ndp_il.models.registry import register_model
 from ndp_il.models.robot_base import INPUTS, RobotPolicy, masked_mse
 
-DEFAULT_K = {"throw": 5, "pick": 10, "push": 5, "soccer": 5, "faucet": 5}
+DEFAULT_K = {"throw": 5, "pick": 10, "push": 1, "soccer": 1, "faucet": 5}
 """The default replanning interval per task (see docs/measurements.md for the validation)."""
 
 
