@@ -6,12 +6,14 @@ checkpoint's demonstration seeds are refused). Success is the task spec's predic
 :func:`ndp_il.envs.rollout.run_episode`, exactly as the experts are scored. The 95 % interval
 is Wilson's score interval, which stays inside [0, 1] and is sensible at 0 or n successes.
 
-Parallelism: ``workers`` processes (forked where the platform can, as torch's DataLoader does,
-so a caller's script needs no ``__main__`` guard; one torch thread each) each build the policy
-and an env once and run whole episodes; results are put back in episode order. Every episode
-depends only on its seed (the policy is ``reset()`` and the env ``reset(seed)``), and
-evaluation always runs torch with one thread, so any worker count gives the same per-episode
-results.
+Parallelism: ``workers`` processes (one torch thread each) each build the policy and an env
+once and run whole episodes. They are forked where the platform can, as torch's DataLoader
+does, so a caller's script needs no ``__main__`` guard; but spawned when they render (camera
+policies, ``--video``), because an EGL context of the caller does not survive a fork (the
+child's renderer hangs), so a script that renders in parallel needs the guard. Results are put
+back in episode order. Every episode depends only on its seed (the policy is ``reset()`` and
+the env ``reset(seed)``), and evaluation always runs torch with one thread, so any worker count
+gives the same per-episode results.
 """
 
 from __future__ import annotations
@@ -174,7 +176,9 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
             finally:
                 torch.set_num_threads(threads)
         else:
-            method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+            renders = video_dir is not None or config.get("camera") is not None
+            method = "fork" if "fork" in multiprocessing.get_all_start_methods() and \
+                not renders else "spawn"
             context = multiprocessing.get_context(method)
             with context.Pool(workers, initializer=_init_worker,
                               initargs=(str(checkpoint), trained_on, device)) as pool:

@@ -304,3 +304,24 @@ def test_a_digit_checkpoint_on_a_robot_dataset_is_one_line(capsys, tiny_checkpoi
     code, lines = one_line_error(capsys, ["eval", "--checkpoint", str(tiny_checkpoints["ndp"]),
                                           "--dataset", str(pick_demos), "--no-trace"])
     assert code == 2 and len(lines) == 1 and "is not a digit-writing dataset" in lines[0]
+
+
+@pytest.mark.parametrize("name", ["cnn", "ndp"])
+def test_image_policies_resume_exactly_and_evaluate_alike_on_any_worker_count(
+        pick_video_demos, tmp_path, name):
+    from ndp_il.evaluate_robot import evaluate_robot_checkpoint
+
+    config = TrainConfig(epochs=4, batch_size=8, lr=1e-3)
+    model_config = {"k": 4} if name == "ndp" else None
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    train(name, pick_video_demos, straight, config, model_config, progress=False)
+    train(name, pick_video_demos, resumed, TrainConfig(**{**config.to_dict(), "epochs": 2}),
+          model_config, progress=False)
+    train(name, pick_video_demos, resumed, config, None, resume=True, progress=False)
+    a, _, _ = load_model(straight)
+    b, _, _ = load_model(resumed)
+    for key, value in a.state_dict().items():
+        assert torch.equal(value, b.state_dict()[key]), key
+    reports = [evaluate_robot_checkpoint(straight, episodes=2, seed=1000, workers=w,
+                                         progress=False) for w in (1, 2)]
+    assert reports[0]["per_episode"] == reports[1]["per_episode"]

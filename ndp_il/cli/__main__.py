@@ -4,4 +4,5 @@ import sys
 
 from ndp_il.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # spawned evaluation workers import this module too
+    sys.exit(main())
