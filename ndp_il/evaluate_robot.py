@@ -166,14 +166,14 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
             import torch
 
             threads = torch.get_num_threads()
+            runner = _Runner(str(checkpoint), trained_on, device)
             try:
-                runner = _Runner(str(checkpoint), trained_on, device)
                 for job in jobs:
                     results.append(runner.episode(*job))
                     if bar is not None:
                         bar.update(1)
-                runner.env.close()
             finally:
+                runner.env.close()
                 torch.set_num_threads(threads)
         else:
             renders = video_dir is not None or config.get("camera") is not None

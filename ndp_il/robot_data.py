@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ndp_il.data.robot_dataset import RobotDemos, load_robot_dataset
+from ndp_il.data.robot_dataset import RobotDemos, load_camera_frames, load_robot_dataset
 from ndp_il.envs.registry import TaskSpec, task_spec
 from ndp_il.errors import NdpError
 from ndp_il.normalizer import Normalizer
@@ -168,8 +168,9 @@ class RobotDataModule:
     def training_data(self, model) -> StepChunks | EpisodePaths:
         """The data hook and the target hook: the model's samples, with its targets."""
         if getattr(model, "uses_images", False) and self.demos.images is None:
-            self._split(load_robot_dataset(self.dataset, max_episodes=self.max_episodes,
-                                           image_side=model.image_side))
+            self.demos.images = load_camera_frames(self.dataset, model.image_side,
+                                                   max_episodes=self.max_episodes)
+            self._split(self.demos)
         self.train = samples(self.train_demos, model)
         self.val = samples(self.val_demos, model) if len(self.val_demos) else None
         model.prepare_targets(self.train, [self.val] if self.val is not None else [])

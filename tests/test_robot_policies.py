@@ -252,14 +252,14 @@ def test_a_robot_checkpoint_rebuilds_without_the_dataset(pick_checkpoints, tmp_p
     policy, normalizer, config = load_model(copy)
     assert config["kind"] == "robot"
     assert torch.allclose(policy.obs_mean, torch.tensor(normalizer.stats["observation"][0]))
-    with pytest.raises(NdpError, match="not a robot policy"):
-        from ndp_il.evaluate_robot import evaluate_robot_checkpoint
+    from ndp_il.evaluate_robot import evaluate_robot_checkpoint
 
-        bad = tmp_path / "digit_like"
-        shutil.copytree(copy, bad)
-        cfg = json.loads((bad / "config.json").read_text())
-        cfg.update(kind="digits", model="ndp")
-        (bad / "config.json").write_text(json.dumps(cfg))
+    bad = tmp_path / "digit_like"
+    shutil.copytree(copy, bad)
+    cfg = json.loads((bad / "config.json").read_text())
+    cfg.update(kind="digits", model="ndp")
+    (bad / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(NdpError, match="not a robot policy"):
         evaluate_robot_checkpoint(bad, episodes=1)
 
 

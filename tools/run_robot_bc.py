@@ -101,12 +101,18 @@ def expert_rate(task: str) -> float | None:
         "card.json"
     if not card.is_file():
         return None
-    data = json.loads(card.read_text())
-    for key in ("success_rate", "eval_success_rate"):
-        if key in data:
-            return float(data[key])
-    evaluation = data.get("evaluation") or {}
+    evaluation = json.loads(card.read_text()).get("evaluation") or {}
     return float(evaluation["success_rate"]) if "success_rate" in evaluation else None
+
+
+def chosen_k(results: list[dict]) -> dict[str, int]:
+    """Per task the k with the highest validation success (ties: the smaller k)."""
+    chosen = {}
+    for task in dict.fromkeys(r["task"] for r in results):
+        rates = {r["k"]: r["success_rate"] for r in results if r["task"] == task}
+        best = max(rates.values())
+        chosen[task] = min(k for k, v in rates.items() if v == best)
+    return chosen
 
 
 def summarise(results: list[dict], args: argparse.Namespace) -> str:
@@ -118,16 +124,11 @@ def summarise(results: list[dict], args: argparse.Namespace) -> str:
         ks = sorted({r["k"] for r in results})
         lines.append("| task | " + " | ".join(f"k={k}" for k in ks) + " | chosen |")
         lines.append("|---|" + "---:|" * (len(ks) + 1))
-        chosen = {}
-        for task in args.tasks:
+        chosen = chosen_k(results)
+        for task, k in chosen.items():
             rates = {r["k"]: r["success_rate"] for r in results if r["task"] == task}
-            if not rates:
-                continue
-            best = max(rates.values())
-            chosen[task] = min(k for k, v in rates.items() if v == best)
             cells = [f"{rates[k]:.2f}" if k in rates else "-" for k in ks]
-            lines.append(f"| {task} | " + " | ".join(cells) + f" | {chosen[task]} |")
-        (Path(args.out) / "chosen_k.json").write_text(json.dumps(chosen, indent=2))
+            lines.append(f"| {task} | " + " | ".join(cells) + f" | {k} |")
         return "\n".join(lines)
     lines.append("| task | expert | " + " | ".join(args.models) +
                  " | paper NN | paper NDP |")
@@ -215,6 +216,8 @@ def main(argv: list[str] | None = None) -> None:
                   f"({time.perf_counter() - began:.0f} s)", flush=True)
     out = Path(args.out)
     (out / "results.json").write_text(json.dumps(results, indent=2))
+    if args.study == "choose-k":
+        (out / "chosen_k.json").write_text(json.dumps(chosen_k(results), indent=2))
     table = summarise(results, args)
     (out / "summary.md").write_text(table + "\n")
     plot(results, args, out / "summary.png")

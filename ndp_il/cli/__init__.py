@@ -217,7 +217,7 @@ def run_eval(args: argparse.Namespace) -> int:
 def _eval_robot(args: argparse.Namespace, device: str) -> dict:
     from pathlib import Path
 
-    from ndp_il.atomic import atomic_output, check_output
+    from ndp_il.atomic import atomic_output
     from ndp_il.evaluate_robot import DEFAULT_EVAL_SEED, evaluate_robot_checkpoint
 
     options = {"task": args.task, "episodes": args.episodes, "workers": args.workers,
@@ -227,7 +227,6 @@ def _eval_robot(args: argparse.Namespace, device: str) -> dict:
         report = evaluate_robot_checkpoint(args.checkpoint, **options)
     else:
         video = Path(args.video)
-        check_output(video, overwrite=args.overwrite, kind=FOLDER, inputs=[args.checkpoint])
         with atomic_output(video, overwrite=args.overwrite, kind=FOLDER,
                            inputs=[args.checkpoint]) as tmp:
             tmp.mkdir()

@@ -76,10 +76,6 @@ class RobotDemos:
                           [self.actions[i] for i in index], self.seeds[index], self.demo_seeds,
                           self.camera, images)
 
-    @property
-    def frames(self) -> int:
-        """Total number of frames."""
-        return int(sum(len(s) for s in self.states))
 
 
 def _task_of(root: Path, meta: dict) -> str:
@@ -103,6 +99,30 @@ def resize_frames(frames: np.ndarray, side: int) -> np.ndarray:
     for i, frame in enumerate(frames):
         out[i] = cv2.resize(frame, (side, side), interpolation=cv2.INTER_AREA)
     return out
+
+
+def load_camera_frames(root: str | Path, side: int, *,
+                       max_episodes: int | None = None) -> list[np.ndarray]:
+    """Per episode ``(n_e, side, side, 3)`` uint8 frames of the dataset's camera stream.
+
+    Decodes one episode's PNG frames at a time, so memory holds the resized frames only.
+    """
+    from ndp_il.data.episodes import decode_images, iter_episodes
+
+    layout = read_layout(root)
+    camera = next((k for k in layout.features if k.startswith("observation.images.")), None)
+    if camera is None:
+        raise NdpError(f"{root} has no camera stream (observation.images.*); collect it "
+                       f"with --video")
+    shape = layout.features[camera]["shape"]
+    count = layout.num_episodes if max_episodes is None else min(max_episodes,
+                                                                 layout.num_episodes)
+    frames = []
+    for episode in iter_episodes(layout, [camera]):
+        if len(frames) == count:
+            break
+        frames.append(resize_frames(decode_images(episode.table[camera], shape), side))
+    return frames
 
 
 def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
@@ -148,17 +168,6 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
     camera = next((k for k in layout.features if k.startswith("observation.images.")), None)
     images = None
     if image_side is not None:
-        if camera is None:
-            raise NdpError(f"{root} has no camera stream (observation.images.*); collect it "
-                           f"with --video")
-        from ndp_il.data.episodes import decode_images, iter_episodes
-
-        images = []
-        shape = layout.features[camera]["shape"]
-        for episode in iter_episodes(layout, [camera]):  # one episode's PNGs at a time
-            if len(images) == len(bounds):
-                break
-            images.append(resize_frames(decode_images(episode.table[camera], shape),
-                                        image_side))
+        images = load_camera_frames(root, image_side, max_episodes=max_episodes)
     return RobotDemos(task, [states[a:b] for a, b in bounds], [actions[a:b] for a, b in bounds],
                       seeds, demo_seeds, camera, images)
