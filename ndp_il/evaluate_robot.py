@@ -49,7 +49,8 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
 class _Runner:
     """One process's policy and env (built once), running episodes by seed."""
 
-    def __init__(self, checkpoint: str, task: str, device: str):
+    def __init__(self, checkpoint: str, task: str, device: str, noise_scale: float = 1.0,
+                 stop_at_success: bool = False):
         import torch
 
         from ndp_il.checkpoint import load_model
@@ -59,11 +60,14 @@ class _Runner:
         self.policy, _, _ = load_model(checkpoint, device)
         self.spec = task_spec(task)
         self.task = task
+        self.noise_scale = noise_scale
+        # only where success at any step is the rule: stopping cannot change the outcome
+        self.stop_after = 0 if stop_at_success and self.spec.success_at_any_step else None
         if self.policy.uses_images:  # render the camera the policy was trained on
             camera = str(self.policy.camera).removeprefix("observation.images.")
-            self.env, _ = make_camera_env(task, None, camera)
+            self.env, _ = make_camera_env(task, None, camera, noise_scale=noise_scale)
         else:
-            self.env = make_env(task)
+            self.env = make_env(task, noise_scale=noise_scale)
         self.act = self.policy.env_policy(self.env)
 
     def episode(self, seed: int, video: str | None = None) -> dict[str, Any]:
@@ -74,11 +78,11 @@ class _Runner:
         if separate:
             from ndp_il.envs.registry import make_camera_env
 
-            env, _ = make_camera_env(self.task, seed, None)
+            env, _ = make_camera_env(self.task, seed, None, noise_scale=self.noise_scale)
         self.policy.reset()
         try:
             ep = run_episode(env, act, seed, success_at_any_step=self.spec.success_at_any_step,
-                             render=video is not None)
+                             render=video is not None, stop_after_success=self.stop_after)
             if video is not None:
                 from ndp_il.video import write_mp4
 
@@ -93,14 +97,21 @@ class _Runner:
 _RUNNER: _Runner | None = None
 
 
-def _init_worker(checkpoint: str, task: str, device: str) -> None:
+def _init_worker(checkpoint: str, task: str, device: str, noise_scale: float,
+                 stop_at_success: bool) -> None:
     global _RUNNER
-    _RUNNER = _Runner(checkpoint, task, device)
+    _RUNNER = _Runner(checkpoint, task, device, noise_scale, stop_at_success)
 
 
 def _run_one(job: tuple[int, str | None]) -> dict[str, Any]:
     assert _RUNNER is not None
     return _RUNNER.episode(*job)
+
+
+def _stops_at_success(task: str) -> bool:
+    from ndp_il.envs.registry import task_spec
+
+    return task_spec(task).success_at_any_step
 
 
 def check_seeds(seed: int, episodes: int, demo_seeds) -> None:
@@ -118,7 +129,8 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
                               episodes: int = 100, seed: int = DEFAULT_EVAL_SEED,
                               workers: int | None = None, video_dir: Path | None = None,
                               video_episodes: int = 3, device: str = "cpu",
-                              progress: bool = True) -> dict[str, Any]:
+                              progress: bool = True, noise_scale: float = 1.0,
+                              stop_at_success: bool = False) -> dict[str, Any]:
     """Roll a robot checkpoint out on ``episodes`` seeded episodes of its task.
 
     Args:
@@ -132,6 +144,13 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
         video_episodes: episodes recorded when ``video_dir`` is given.
         device: torch device of the policy.
         progress: show a progress bar.
+        noise_scale: scale of the start-position noise (1: the task as trained; 2: the
+            robustness study's harder start distribution).
+        stop_at_success: end an episode at its first success where success at any step is
+            the task's rule (Meta-World, whose own evaluation does the same): the success
+            rate is unchanged and evaluation several times faster, but returns then cover
+            the steps up to the success only (the report says so). Ignored on the Jaco
+            tasks, which score the last step.
 
     Returns:
         The report: success rate, its 95 % Wilson interval, mean return, per-episode results,
@@ -166,7 +185,7 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
             import torch
 
             threads = torch.get_num_threads()
-            runner = _Runner(str(checkpoint), trained_on, device)
+            runner = _Runner(str(checkpoint), trained_on, device, noise_scale, stop_at_success)
             try:
                 for job in jobs:
                     results.append(runner.episode(*job))
@@ -181,7 +200,8 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
                 not renders else "spawn"
             context = multiprocessing.get_context(method)
             with context.Pool(workers, initializer=_init_worker,
-                              initargs=(str(checkpoint), trained_on, device)) as pool:
+                              initargs=(str(checkpoint), trained_on, device,
+                                        noise_scale, stop_at_success)) as pool:
                 for result in pool.imap(_run_one, jobs, chunksize=1):
                     results.append(result)
                     if bar is not None:
@@ -197,6 +217,8 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
         "checkpoint": str(checkpoint), "epoch": config.get("epoch"),
         "train_seed": config.get("train_config", {}).get("seed"),
         "episodes": episodes, "seed": seed, "demo_seeds": config.get("demo_seeds"),
+        "noise_scale": float(noise_scale),
+        "stopped_at_success": bool(stop_at_success and _stops_at_success(trained_on)),
         "success_rate": successes / episodes, "success_ci95": [low, high],
         "mean_return": float(np.mean([r["return"] for r in results])),
         "workers": workers, "wall_s": wall, "episodes_per_minute": 60.0 * episodes / wall,

@@ -189,6 +189,12 @@ def add_eval(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--video", default=None,
                    help="robots: folder to write MP4s of the first --video-episodes episodes")
     p.add_argument("--video-episodes", type=int_in(1, 1000), default=3)
+    p.add_argument("--noise-scale", type=float_in(0.0, 100.0), default=1.0,
+                   help="robots: scale of the start-position noise (cube, bin, object and "
+                        "goal ranges; 2: the robustness study's harder starts)")
+    p.add_argument("--stop-at-success", action="store_true",
+                   help="robots: end Meta-World episodes at their first success (the "
+                        "success rate is unchanged; returns then stop there)")
     p.add_argument("--device", default="cpu")
     add_seed(p, default=None, help_text="robots: seed of the first episode (default 1000000, "
                                         "disjoint from the demonstrations')")
@@ -221,7 +227,8 @@ def _eval_robot(args: argparse.Namespace, device: str) -> dict:
     from ndp_il.evaluate_robot import DEFAULT_EVAL_SEED, evaluate_robot_checkpoint
 
     options = {"task": args.task, "episodes": args.episodes, "workers": args.workers,
-               "device": device,
+               "device": device, "noise_scale": args.noise_scale,
+               "stop_at_success": args.stop_at_success,
                "seed": DEFAULT_EVAL_SEED if args.seed is None else args.seed}
     if args.video is None:
         report = evaluate_robot_checkpoint(args.checkpoint, **options)
@@ -234,9 +241,11 @@ def _eval_robot(args: argparse.Namespace, device: str) -> dict:
                                                video_episodes=args.video_episodes, **options)
         report["video_dir"] = str(video)
     low, high = report["success_ci95"]
+    noise = f", noise scale {args.noise_scale:g}" if args.noise_scale != 1.0 else ""
     print(f"{report['model']} on {report['task']}: success {report['success_rate']:.3f} "
           f"(95% CI {low:.3f}-{high:.3f}) over {report['episodes']} episodes (seeds "
-          f"{report['seed']}..{report['seed'] + report['episodes'] - 1}), mean return "
+          f"{report['seed']}..{report['seed'] + report['episodes'] - 1}"
+          f"{noise}), mean return "
           f"{report['mean_return']:.3f}; {report['episodes_per_minute']:.0f} episodes/min "
           f"with {report['workers']} workers")
     if args.video is not None:
@@ -416,6 +425,20 @@ def run_expert(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def add_report(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il report``."""
+    from ndp_il.cli.report import add_report as add
+
+    return add(subparsers)
+
+
+def run_report(args: argparse.Namespace) -> int:
+    """Run ``ndp-il report``."""
+    from ndp_il.cli.report import run_report as run
+
+    return run(args)
+
+
 COMMANDS: dict[str, tuple[Callable, Callable]] = {
     "demo": (add_demo, run_demo),
     "expert": (add_expert, run_expert),
@@ -425,6 +448,7 @@ COMMANDS: dict[str, tuple[Callable, Callable]] = {
     "train": (add_train, run_train),
     "eval": (add_eval, run_eval),
     "compare": (add_compare, run_compare),
+    "report": (add_report, run_report),
     "dmp-demo": (add_dmp_demo, run_dmp_demo),
 }
 

@@ -79,6 +79,10 @@ def add_expert(subparsers) -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int_in(1), default=100)
     add_seed(e, default=10_000, help_text="seed of episode 0 (default 10000)")
     e.add_argument("--progress", action="store_true", help="show a progress bar")
+    e.add_argument("--noise-scale", type=float_in(0.0, 100.0), default=1.0,
+                   help="scale of the start-position noise (2: the robustness study's harder "
+                        "start distribution)")
+    add_output(e, OutputSpec(FILE), "write the result (with its 95%% Wilson interval) as JSON")
     pl = actions.add_parser("plot", help="PNG of an expert's training curves",
                             description="Training and validation success and the return of "
                                         "an expert folder (metrics.jsonl, card.json).")
@@ -127,14 +131,24 @@ def run_expert(args: argparse.Namespace) -> int:
         path = plot_training(expert.path, args.out, overwrite=args.overwrite)
         print(f"wrote {path}")
         return 0
+    from ndp_il.evaluate import write_json
+    from ndp_il.evaluate_robot import wilson_interval
     from ndp_il.experts.ppo import evaluate_expert, load_expert
 
     if args.episodes < 1:
         raise NdpError(f"--episodes must be at least 1, got {args.episodes}")
     expert = load_expert(args.expert if args.expert else args.task, task=args.task)
     result = evaluate_expert(expert, args.task, episodes=args.episodes, seed=args.seed,
-                             progress=args.progress)
+                             progress=args.progress, noise_scale=args.noise_scale)
+    successes = sum(e["success"] for e in result["per_episode"])
+    result = {"model": "expert", "task": args.task, "expert": str(expert.path),
+              "seed": args.seed, "success_ci95": list(wilson_interval(successes, args.episodes)),
+              **result}
+    noise = f", noise scale {args.noise_scale:g}" if args.noise_scale != 1.0 else ""
     print(f"{args.task}: success rate {result['success_rate']:.3f}, mean return "
           f"{result['mean_return']:.3f} over {result['episodes']} episodes "
-          f"(seeds {args.seed}..{args.seed + args.episodes - 1}; expert {expert.path})")
+          f"(seeds {args.seed}..{args.seed + args.episodes - 1}{noise}; expert {expert.path})")
+    if args.out:
+        write_json(args.out, result, overwrite=args.overwrite)
+        print(f"wrote {args.out}")
     return 0

@@ -133,6 +133,8 @@ class JacoEnv(gym.Env):
         timestep: Physics timestep, s.
         substeps: Physics steps per control step (control period ``timestep * substeps``).
         cube_noise: Half-width of the uniform cube position noise in ``x`` and ``y``, m.
+        noise_scale: Multiplies every start-position noise (cube, and the bin in Throw): 2
+            gives the robustness study's harder start distribution; 1 is the task itself.
         width: Rendered frame width, px.
         height: Rendered frame height, px.
         camera: Name of the rendering camera (``side``, ``front``, ``wide``).
@@ -152,6 +154,7 @@ class JacoEnv(gym.Env):
         timestep: float = 0.01,
         substeps: int = 5,
         cube_noise: float = 0.03,
+        noise_scale: float = 1.0,
         width: int = 320,
         height: int = 240,
         camera: str | None = None,
@@ -160,11 +163,14 @@ class JacoEnv(gym.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if max_steps < 1 or substeps < 1 or timestep <= 0:
             raise ValueError("max_steps and substeps must be >= 1 and timestep > 0")
+        if not noise_scale >= 0:
+            raise ValueError(f"noise_scale must be >= 0, got {noise_scale}")
         self.render_mode = render_mode
         self.max_steps = int(max_steps)
         self.max_delta = float(self.default_max_delta if max_delta is None else max_delta)
         self.substeps = int(substeps)
         self.cube_noise = float(cube_noise)
+        self.noise_scale = float(noise_scale)
         self.width, self.height = int(width), int(height)
         self.camera = camera or self.default_camera
         self._init_seed = seed
@@ -255,7 +261,8 @@ class JacoEnv(gym.Env):
         self._seeded = True
         mujoco.mj_resetDataKeyframe(self.model, self.data, self._key)
         rng = self.np_random
-        cube_xy = np.asarray(CUBE_START[:2]) + rng.uniform(-1, 1, 2) * self.cube_noise
+        half_width = self.cube_noise * self.noise_scale
+        cube_xy = np.asarray(CUBE_START[:2]) + rng.uniform(-1, 1, 2) * half_width
         self.data.qpos[self._cube_qadr:self._cube_qadr + 2] = cube_xy
         self._randomise_extra(rng)
         self.arm_target = np.asarray(HOME_Q, dtype=np.float64).copy()
@@ -455,7 +462,7 @@ class JacoThrowEnv(JacoEnv):
                     and rel[2] < BIN_PLATE + BIN_WALL_HEIGHT)
 
     def _randomise_extra(self, rng: np.random.Generator) -> None:
-        noise = rng.uniform(-1, 1, 2) * np.asarray(self.bin_noise)
+        noise = rng.uniform(-1, 1, 2) * np.asarray(self.bin_noise) * self.noise_scale
         pos = np.asarray(BIN_START) + np.array([noise[0], noise[1], 0.0])
         yaw = math.atan2(pos[1], pos[0])
         self.data.mocap_pos[self._bin_mocap] = pos

@@ -104,13 +104,20 @@ class MetaWorldTask(gym.Wrapper):
         env: The env returned by ``gym.make("Meta-World/MT1", env_name=...)``.
         max_steps: Truncate after this many steps.
         upright: Turn rendered frames by 180 degrees where the camera is mounted upside down.
+        noise_scale: Widens (or narrows) the task's object and goal start ranges about their
+            centres by this factor: 2 gives the robustness study's harder start distribution
+            (twice the position noise); 1 leaves Meta-World's ranges as they are.
     """
 
-    def __init__(self, env: gym.Env, max_steps: int = 500, upright: bool = True) -> None:
+    def __init__(self, env: gym.Env, max_steps: int = 500, upright: bool = True,
+                 noise_scale: float = 1.0) -> None:
         super().__init__(env)
         self.upright = upright
         if max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        if not noise_scale >= 0:
+            raise ValueError(f"noise_scale must be >= 0, got {noise_scale}")
+        self.noise_scale = float(noise_scale)
         self.max_steps = int(max_steps)
         base = env.unwrapped
         base.max_path_length = max(self.max_steps, 1)
@@ -120,6 +127,12 @@ class MetaWorldTask(gym.Wrapper):
             selector.toggle_sample_tasks_on_reset(False)
         base._freeze_rand_vec = False
         base.seeded_rand_vec = True
+        if self.noise_scale != 1.0:
+            space = base._random_reset_space
+            centre, half = (space.high + space.low) / 2, (space.high - space.low) / 2
+            base._random_reset_space = gym.spaces.Box(centre - self.noise_scale * half,
+                                                      centre + self.noise_scale * half,
+                                                      dtype=np.float64)
         inner = base.sawyer_observation_space  # recomputed for the task's observability
         self.observation_space = gym.spaces.Box(
             inner.low.astype(np.float32), inner.high.astype(np.float32), dtype=np.float32
@@ -197,6 +210,7 @@ def make_metaworld_env(
     height: int = 480,
     terminate_on_success: bool = False,
     upright: bool = True,
+    noise_scale: float = 1.0,
 ) -> MetaWorldTask:
     """Make one of the Meta-World tasks (see the module docstring for spaces and goals).
 
@@ -211,6 +225,7 @@ def make_metaworld_env(
         height: Frame height, px.
         terminate_on_success: End an episode (terminated) at its first success.
         upright: Turn frames of upside-down cameras by 180 degrees.
+        noise_scale: Scale of the object / goal start ranges (see :class:`MetaWorldTask`).
 
     Returns:
         The wrapped environment.
@@ -235,7 +250,7 @@ def make_metaworld_env(
         )
     finally:  # ``num_goals`` sets a module global in metaworld: put it back
         metaworld._N_GOALS = n_goals
-    return MetaWorldTask(env, max_steps=max_steps, upright=upright)
+    return MetaWorldTask(env, max_steps=max_steps, upright=upright, noise_scale=noise_scale)
 
 
 SOCCER_SCRIPT: dict[str, float] = {"back": 0.05, "tol": 0.01, "enter": 0.03, "through": 0.06,

@@ -214,7 +214,8 @@ def task_spec(task: str) -> TaskSpec:
 
 
 def make_env(
-    task: str, seed: int | None = None, render_mode: str | None = None, **kwargs: Any
+    task: str, seed: int | None = None, render_mode: str | None = None,
+    noise_scale: float = 1.0, **kwargs: Any
 ) -> gym.Env:
     """Build the env of ``task``.
 
@@ -222,6 +223,8 @@ def make_env(
         task: One of :data:`TASKS`.
         seed: Seeds the first ``reset()`` and the action space (None: unseeded).
         render_mode: None or ``"rgb_array"``.
+        noise_scale: Scale of the start-position noise (cube, bin, object and goal ranges):
+            1 is the task; 2 the robustness study's harder start distribution.
         **kwargs: Passed to :class:`ndp_il.envs.jaco.JacoPickEnv` /
             :class:`~ndp_il.envs.jaco.JacoThrowEnv` or
             :func:`ndp_il.envs.metaworld_tasks.make_metaworld_env` (e.g. ``max_steps``).
@@ -233,6 +236,9 @@ def make_env(
         NdpError: For an unknown task name.
     """
     spec = task_spec(task)
+    kwargs["noise_scale"] = float(noise_scale)
+    if not 0 <= kwargs["noise_scale"] < float("inf"):
+        raise NdpError(f"noise scale must be a finite number >= 0, got {noise_scale!r}")
     if spec.family == "jaco":
         from ndp_il.envs.jaco import JacoPickEnv, JacoThrowEnv
 
@@ -255,7 +261,8 @@ def camera_names(env, family: str) -> tuple[list[str], str]:
     return names, current
 
 
-def make_camera_env(task: str, seed: int, camera: str | None, *, legacy: bool = False):
+def make_camera_env(task: str, seed: int, camera: str | None, *, legacy: bool = False,
+                    noise_scale: float = 1.0):
     """The env of ``task`` rendering from ``camera`` (None: its default) and that camera.
 
     Args:
@@ -264,9 +271,10 @@ def make_camera_env(task: str, seed: int, camera: str | None, *, legacy: bool = 
         camera: the camera; an unknown name is refused (one line naming the choices).
         legacy: an unknown name is the stream name of a collection made before cameras were
             recorded (``main``), which rendered from the default camera: use that one.
+        noise_scale: as :func:`make_env`.
     """
     family = task_spec(task).family
-    env = make_env(task, seed=seed, render_mode="rgb_array")
+    env = make_env(task, seed=seed, render_mode="rgb_array", noise_scale=noise_scale)
     names, current = camera_names(env, family)
     if camera is None or camera == current or (legacy and camera not in names):
         return env, current
@@ -274,7 +282,8 @@ def make_camera_env(task: str, seed: int, camera: str | None, *, legacy: bool = 
     if camera not in names:
         raise NdpError(f"unknown camera {camera!r}; choose one of {', '.join(names)}")
     kwargs = {"camera": camera} if family == "jaco" else {"camera_name": camera}
-    return make_env(task, seed=seed, render_mode="rgb_array", **kwargs), camera
+    return make_env(task, seed=seed, render_mode="rgb_array", noise_scale=noise_scale,
+                    **kwargs), camera
 
 
 def _entry_point(task: str, **kwargs: Any) -> gym.Env:

@@ -95,7 +95,8 @@ def run_episode(env, policy: Policy, seed: int, *, success_at_any_step: bool,
 
 def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
                     progress: bool = False,
-                    reset: Callable[[], Any] | None = None) -> dict[str, Any]:
+                    reset: Callable[[], Any] | None = None,
+                    noise_scale: float = 1.0) -> dict[str, Any]:
     """Success rate and mean return of ``policy`` over seeded episodes of ``task``.
 
     Args:
@@ -106,6 +107,7 @@ def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
         progress: Show a progress bar.
         reset: Called before every episode (a policy's ``reset()``, which clears an action
             queue).
+        noise_scale: Scale of the start-position noise (see :func:`make_env`).
 
     Returns:
         ``{"success_rate", "mean_return", "episodes", "per_episode": [{"seed", "success",
@@ -114,7 +116,7 @@ def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
     spec = task_spec(task)
     if episodes < 1:
         raise NdpError(f"episodes must be >= 1, got {episodes}")
-    env = make_env(task, seed=seed)
+    env = make_env(task, seed=seed, noise_scale=noise_scale)
     per_episode = []
     indices: Any = range(episodes)
     if progress:
@@ -133,4 +135,5 @@ def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
         env.close()
     return {"success_rate": float(np.mean([e["success"] for e in per_episode])),
             "mean_return": float(np.mean([e["return"] for e in per_episode])),
-            "episodes": episodes, "per_episode": per_episode}
+            "episodes": episodes, "noise_scale": float(noise_scale),
+            "per_episode": per_episode}

@@ -646,7 +646,8 @@ def load_expert(task_or_dir: str | os.PathLike, task: str | None = None) -> Expe
 
 
 def evaluate_expert(
-    expert: Expert, task: str, episodes: int = 100, seed: int = 0, progress: bool = False
+    expert: Expert, task: str, episodes: int = 100, seed: int = 0, progress: bool = False,
+    noise_scale: float = 1.0,
 ) -> dict[str, Any]:
     """Success rate and mean return of ``expert`` over seeded episodes.
 
@@ -659,6 +660,7 @@ def evaluate_expert(
         episodes: Number of episodes.
         seed: Seed of episode 0.
         progress: Show a tqdm bar.
+        noise_scale: Scale of the start-position noise (2: the robustness study's).
 
     Returns:
         ``{"success_rate", "mean_return", "episodes", "per_episode"}`` from
@@ -672,5 +674,6 @@ def evaluate_expert(
     task_spec(task)
     if expert.task != task:
         raise NdpError(f"expert is for task {expert.task!r}, not {task!r}")
-    result = evaluate_policy(task, expert.act, episodes, seed, progress=progress)
+    result = evaluate_policy(task, expert.act, episodes, seed, progress=progress,
+                             noise_scale=noise_scale)
     return result

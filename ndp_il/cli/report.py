@@ -1,0 +1,91 @@
+"""``ndp-il report``: the robot imitation study (the paper's Table 1), run and reported.
+
+Collects the demonstrations that are missing, trains and evaluates every task x model x
+training seed that has no report yet, evaluates the expert on the same seeds, records a few
+MP4s, and writes ``table1.md``, ``table1.png`` and ``results.json`` into ``--out``
+(:mod:`ndp_il.study`). Resumable: run it again after a stop and it continues; ``--no-run``
+only rewrites the report from what is finished. Registered in :mod:`ndp_il.cli` as
+``COMMANDS["report"]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ndp_il.cli.args import add_seed, float_in, int_in
+from ndp_il.errors import NdpError
+
+TASK_NAMES = ("throw", "pick", "push", "soccer", "faucet")
+ROBOT_MODELS = ("mlp", "ndp", "cnn-dmp", "cnn")
+
+
+def add_report(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il report``."""
+    p = subparsers.add_parser(
+        "report", help="run (or resume) the robot Table 1 grid and write its report",
+        description="For each task: collect demonstrations with the shipped expert (when "
+                    "missing), train every model with every training seed, evaluate each "
+                    "checkpoint and the expert on the same seeded episodes, record MP4s; "
+                    "write table1.md, table1.png and results.json. Finished steps are never "
+                    "redone.")
+    p.add_argument("--out", required=True, help="folder of the grid (created; resumed)")
+    p.add_argument("--tasks", nargs="+", default=list(TASK_NAMES), choices=TASK_NAMES)
+    p.add_argument("--models", nargs="+", default=["mlp", "ndp", "cnn-dmp"],
+                   choices=ROBOT_MODELS)
+    p.add_argument("--train-seeds", type=int_in(0, 2**31 - 1), nargs="+", default=[0, 1, 2])
+    p.add_argument("--demos", default="datasets/demos",
+                   help="folder of <task> datasets (collected there when missing)")
+    p.add_argument("--demo-episodes", type=int_in(1, 100_000), default=100,
+                   help="demonstrations collected per task (default 100)")
+    add_seed(p, help_text="seed of the first collected demonstration (default 0)")
+    p.add_argument("--episodes", type=int_in(1, 100_000), default=100,
+                   help="evaluation episodes per checkpoint (default 100)")
+    p.add_argument("--eval-seed", type=int_in(0, 2**31 - 1), default=1_000_000,
+                   help="seed of the first evaluation episode (default 1000000)")
+    p.add_argument("--epochs", type=int_in(1, 100_000), default=71)
+    p.add_argument("--batch-size", type=int_in(1, 1_000_000), default=100)
+    p.add_argument("--jobs", type=int_in(1, 256), default=2,
+                   help="steps (processes) at a time (default 2)")
+    p.add_argument("--videos", type=int_in(0, 100), default=2,
+                   help="MP4s per task and model (default 2; 0: none)")
+    p.add_argument("--noise-scale", type=float_in(0.0, 100.0), default=1.0,
+                   help="evaluate on a start distribution with this much position noise "
+                        "(2: the robustness study; reports table1_noise2.*)")
+    p.add_argument("--stop-at-success", action="store_true",
+                   help="end Meta-World evaluation episodes at their first success (the same "
+                        "success rates, several times faster; returns then stop there)")
+    p.add_argument("--no-run", action="store_true",
+                   help="only write the report from the finished runs")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def run_report(args: argparse.Namespace) -> int:
+    """Run ``ndp-il report``."""
+    from ndp_il.study import Grid, StudySettings, plan_runs, write_report
+
+    settings = StudySettings(out=Path(args.out), demos=Path(args.demos),
+                             demo_episodes=args.demo_episodes, demo_seed=args.seed,
+                             episodes=args.episodes, eval_seed=args.eval_seed,
+                             epochs=args.epochs, batch_size=args.batch_size, jobs=args.jobs,
+                             videos=args.videos, noise_scale=args.noise_scale,
+                             stop_at_success=args.stop_at_success)
+    if args.seed <= args.eval_seed < args.seed + 2 * args.demo_episodes or \
+            args.eval_seed <= args.seed < args.eval_seed + args.episodes:
+        raise NdpError(f"--eval-seed {args.eval_seed} is too close to the demonstration "
+                       f"seeds from --seed {args.seed}: evaluation must use unseen starts")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise NdpError(f"--out {out} exists and is not a folder")
+    runs = plan_runs(args.tasks, args.models, args.train_seeds)
+    if not args.no_run:
+        out.mkdir(parents=True, exist_ok=True)
+        Grid(settings).run(runs, progress=not args.no_progress)
+    results = write_report(settings, runs, args.models)
+    stem = "table1" if args.noise_scale == 1.0 else f"table1_noise{args.noise_scale:g}"
+    print((out / f"{stem}.md").read_text(), end="")
+    missing = results["missing"]
+    print(f"wrote {out / (stem + '.md')}, {out / (stem + '.png')} and the results JSON"
+          + (f"; {len(missing)} runs not finished yet" if missing else ""))
+    return 0

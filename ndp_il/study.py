@@ -1,0 +1,454 @@
+"""The robot imitation study (the paper's Table 1): collect, train, evaluate, report; resumable.
+
+Notation: ``s`` observation, ``a`` action; a *run* is one model trained with one training
+seed on one task's demonstrations; its success rate is over ``episodes`` evaluation episodes,
+episode ``i`` resetting with seed ``eval_seed + i`` (the same seeds for every run and for the
+expert, and disjoint from the demonstrations' seeds, which evaluation checks).
+
+Steps, each skipped when its output exists, so a grid that stops anywhere (a killed session)
+continues where it stopped and a finished run is never redone:
+
+1. demonstrations ``<demos>/<task>``: ``ndp-il collect --task T --episodes 100 --seed 0
+   --only-success``. Failed expert episodes are dropped: behaviour cloning copies what it is
+   shown, and a failed throw or push is not a behaviour to copy; the dataset's card keeps the
+   attempts and the expert's success rate on them;
+2. the shipped expert on the evaluation seeds (``expert.eval.json``, and with
+   ``noise_scale`` ``expert.noise<s>.eval.json``);
+3. per run: ``ndp-il train`` (resumed when a checkpoint stopped early), then ``ndp-il eval``
+   (``<run>.eval.json``);
+4. MP4s of the first ``videos`` evaluation episodes of each model's first seed
+   (``videos/<task>/<model>/``).
+
+Every step is a ``python -m ndp_il.cli`` subprocess with one torch thread and one evaluation
+worker, ``jobs`` of them at a time (a thread pool waits on them), so tasks run in parallel
+processes and a crash of one run leaves the others going; each step's output is written to a
+temporary path and renamed, so a killed step leaves nothing half-written.
+
+Folder layout of ``out``::
+
+    <task>/<model>-seed<s>/            checkpoint (config.json, model.safetensors, ...)
+    <task>/<model>-seed<s>.eval.json   its evaluation report (.noise2.eval.json: robustness)
+    <task>/<model>-seed<s>.log         the subprocesses' output
+    <task>/expert.eval.json            the expert on the same seeds
+    videos/<task>/<model>/episode_<seed>.mp4
+    table1.md  table1.png  results.json
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ndp_il.errors import NdpError
+
+TASKS = ("throw", "pick", "push", "soccer", "faucet")
+MODELS = ("mlp", "ndp", "cnn-dmp")
+MODEL_LABELS = {"mlp": "NN (mlp)", "ndp": "NDP", "cnn-dmp": "CNN-DMP", "cnn": "CNN",
+                "expert": "expert"}
+PAPER = {"throw": ((0.528, 0.262), (0.642, 0.246)), "pick": ((0.672, 0.074), (0.408, 0.058)),
+         "push": ((0.002, 0.004), (0.208, 0.049)), "soccer": ((0.885, 0.016), (0.890, 0.010)),
+         "faucet": ((0.532, 0.231), (0.790, 0.059))}
+"""The paper's Table 1: per task ``((NN mean, std), (NDP mean, std))`` over its seeds."""
+COST_ORDER = ("push", "soccer", "faucet", "throw", "pick")
+"""Tasks from the slowest to evaluate (500-step Meta-World episodes) to the fastest: the grid
+starts the long runs first, so that the two job slots finish together."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run of the grid: ``model`` with ``seed`` on ``task``'s demonstrations."""
+
+    task: str
+    model: str
+    seed: int
+    name: str
+    model_config: dict = field(default_factory=dict, hash=False, compare=False)
+
+
+@dataclass
+class StudySettings:
+    """Everything a grid needs (the CLI's and the tools' options).
+
+    Args:
+        out: folder of the grid (layout in the module docstring).
+        demos: folder of ``<task>`` datasets (collected there when missing).
+        demo_episodes: demonstrations collected per task.
+        demo_seed: seed of the first collected episode.
+        episodes: evaluation episodes per run.
+        eval_seed: seed of the first evaluation episode.
+        epochs: training epochs per run.
+        batch_size: training batch size.
+        jobs: steps running at a time (one process each).
+        videos: MP4s per task and model (0: none).
+        noise_scale: start-position noise of the evaluation (1: the task; 2: robustness).
+        stop_at_success: end Meta-World evaluation episodes at their first success (the
+            same success rates, several times faster; returns then stop there).
+    """
+
+    out: Path
+    demos: Path = Path("datasets/demos")
+    demo_episodes: int = 100
+    demo_seed: int = 0
+    episodes: int = 100
+    eval_seed: int = 1_000_000
+    epochs: int = 71
+    batch_size: int = 100
+    jobs: int = 2
+    videos: int = 2
+    noise_scale: float = 1.0
+    stop_at_success: bool = False
+
+    @property
+    def suffix(self) -> str:
+        """``.eval.json``, or ``.noise<s>.eval.json`` for another start distribution."""
+        return ".eval.json" if self.noise_scale == 1.0 else f".noise{self.noise_scale:g}.eval.json"
+
+
+def plan_runs(tasks, models, seeds, k_values: dict[str, list[int]] | None = None) -> list[Run]:
+    """The runs of a grid, slowest tasks first.
+
+    Args:
+        tasks: task names.
+        models: model names (``ndp``, ``mlp``, ``cnn-dmp``, ``cnn``).
+        seeds: training seeds.
+        k_values: per task NDP replanning horizons to sweep instead of the models (runs
+            ``ndp-k<k>-seed<s>``).
+    """
+    order = sorted(tasks, key=lambda t: COST_ORDER.index(t) if t in COST_ORDER else 0)
+    runs = []
+    for task in order:
+        for seed in seeds:
+            if k_values is not None:
+                runs += [Run(task, "ndp", seed, f"ndp-k{k}-seed{seed}", {"k": int(k)})
+                         for k in k_values[task]]
+            else:
+                runs += [Run(task, model, seed, f"{model}-seed{seed}") for model in models]
+    return runs
+
+
+def _cli(args: list[str], log: Path) -> None:
+    """Run ``ndp-il ARGS`` with one torch thread, appending its output to ``log``."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "a") as handle:
+        handle.write(f"$ ndp-il {' '.join(args)}\n")
+        handle.flush()
+        result = subprocess.run([sys.executable, "-m", "ndp_il.cli", *args], env=env,
+                                stdout=handle, stderr=subprocess.STDOUT)
+    if result.returncode != 0:
+        raise NdpError(f"ndp-il {args[0]} failed (exit {result.returncode}); see {log}")
+
+
+class Grid:
+    """Runs the steps of a study (module docstring), each at most once per output."""
+
+    def __init__(self, settings: StudySettings) -> None:
+        self.s = settings
+        self._locks: dict[str, threading.Lock] = {}
+        self._guard = threading.Lock()
+
+    def _lock(self, key: str) -> threading.Lock:
+        with self._guard:
+            return self._locks.setdefault(key, threading.Lock())
+
+    def dataset(self, task: str) -> Path:
+        """The task's demonstrations, collected first when missing (once per task)."""
+        path = Path(self.s.demos) / task
+        with self._lock(f"collect:{task}"):
+            if not (path / "meta" / "info.json").is_file():
+                _cli(["collect", "--task", task, "--episodes", str(self.s.demo_episodes),
+                      "--seed", str(self.s.demo_seed), "--only-success", "--out", str(path)],
+                     Path(self.s.out) / task / "collect.log")
+        return path
+
+    def expert(self, task: str) -> dict:
+        """The shipped expert's report on the evaluation seeds."""
+        report = Path(self.s.out) / task / f"expert{self.s.suffix}"
+        if not report.is_file():
+            _cli(["expert", "eval", "--task", task, "--episodes", str(self.s.episodes),
+                  "--seed", str(self.s.eval_seed), "--noise-scale", f"{self.s.noise_scale:g}",
+                  "--out", str(report)], report.with_suffix("").with_suffix(".log"))
+        return json.loads(report.read_text())
+
+    def train(self, run: Run) -> Path:
+        """Train (or finish training) one run; return its checkpoint folder."""
+        folder = Path(self.s.out) / run.task / run.name
+        config = folder / "config.json"
+        done = int(json.loads(config.read_text()).get("epoch", 0)) if config.is_file() else 0
+        if done >= self.s.epochs:
+            return folder
+        dataset = self.dataset(run.task)
+        command = ["train", "--model", run.model, "--dataset", str(dataset), "--out",
+                   str(folder), "--seed", str(run.seed), "--epochs", str(self.s.epochs)]
+        if done == 0:
+            command += ["--overwrite", "--batch-size", str(self.s.batch_size)]
+            if run.model_config:
+                command += ["--model-config", json.dumps(run.model_config)]
+        else:
+            command.append("--resume")
+        _cli(command, folder.with_suffix(".log"))
+        return folder
+
+    def evaluate(self, run: Run) -> dict:
+        """Train if needed, then evaluate one run on the evaluation seeds; its report."""
+        folder = Path(self.s.out) / run.task / run.name
+        report = folder.parent / f"{run.name}{self.s.suffix}"
+        with self._lock(f"run:{run.task}/{run.name}"):
+            if not report.is_file():
+                self.train(run)
+                _cli(["eval", "--checkpoint", str(folder), "--episodes", str(self.s.episodes),
+                  "--seed", str(self.s.eval_seed), "--workers", "1", "--noise-scale",
+                      f"{self.s.noise_scale:g}", "--out", str(report)],
+                     folder.with_suffix(".log"))
+        return json.loads(report.read_text())
+
+    def video(self, run: Run) -> Path | None:
+        """MP4s of the first ``videos`` evaluation episodes of ``run`` (None: none asked)."""
+        if self.s.videos < 1:
+            return None
+        folder = Path(self.s.out) / "videos" / run.task / run.model
+        if not folder.is_dir():
+            _cli(["eval", "--checkpoint", str(Path(self.s.out) / run.task / run.name),
+                  "--episodes", str(self.s.videos), "--seed", str(self.s.eval_seed),
+                  "--workers", "1", "--noise-scale", f"{self.s.noise_scale:g}",
+                  "--video", str(folder), "--video-episodes", str(self.s.videos)],
+                 folder.parent / f"{run.model}.video.log")
+        return folder
+
+    def run(self, runs: list[Run], experts: bool = True, videos: bool = True,
+            progress: bool = True) -> tuple[list[dict], list[dict]]:
+        """Every step of ``runs``, ``jobs`` at a time; (run rows, expert reports).
+
+        A failing step is reported on one line and the others go on; the call then raises
+        :class:`NdpError` naming how many failed (their logs say why).
+        """
+        tasks = list(dict.fromkeys(r.task for r in runs))
+        first_seed = {(r.task, r.model): r for r in reversed(runs)}
+        steps: list[tuple[str, Any]] = [("run", r) for r in runs]
+        if experts:
+            steps += [("expert", t) for t in tasks]
+        if videos and self.s.noise_scale == 1.0:
+            steps += [("video", r) for r in first_seed.values()]
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(steps), desc=f"study {Path(self.s.out).name}", unit="step")
+        rows, expert_reports, failures = [], [], []
+        began = time.perf_counter()
+        with ThreadPoolExecutor(max(1, self.s.jobs)) as pool:
+            futures = {pool.submit(self._step, kind, item): (kind, item) for kind, item in steps}
+            for future in as_completed(futures):
+                kind, item = futures[future]
+                try:
+                    result = future.result()
+                except (NdpError, OSError) as err:
+                    failures.append(f"{kind} {item}: {err}")
+                    print(f"failed: {kind} {item}: {err}", file=sys.stderr, flush=True)
+                else:
+                    if kind == "run":
+                        rows.append(row_of(item, result))
+                    elif kind == "expert":
+                        expert_reports.append(result)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(elapsed=f"{time.perf_counter() - began:.0f}s")
+        if bar is not None:
+            bar.close()
+        if failures:
+            raise NdpError(f"{len(failures)} of {len(steps)} study steps failed (first: "
+                           f"{failures[0]})")
+        return rows, expert_reports
+
+    def _step(self, kind: str, item: Any) -> Any:
+        if kind == "run":
+            return self.evaluate(item)
+        if kind == "expert":
+            return self.expert(item)
+        self.evaluate(item)  # the video of a run comes after its evaluation
+        return self.video(item)
+
+
+def row_of(run: Run, report: dict) -> dict:
+    """One line of ``results.json``: the run and its evaluation figures."""
+    return {"task": run.task, "model": run.model, "seed": run.seed, "name": run.name,
+            **({"k": run.model_config["k"]} if "k" in run.model_config else {}),
+            "success_rate": report["success_rate"], "success_ci95": report["success_ci95"],
+            "mean_return": report["mean_return"], "episodes": report["episodes"],
+            "eval_seed": report["seed"], "noise_scale": report.get("noise_scale", 1.0)}
+
+
+def summarise(rows: list[dict], key: str = "model") -> dict[str, dict[str, dict]]:
+    """Per task and ``key`` value: mean, std (over seeds, population) and n of success."""
+    import numpy as np
+
+    table: dict[str, dict[str, dict]] = {}
+    for row in rows:
+        table.setdefault(row["task"], {}).setdefault(str(row[key]), {"rates": []})
+        table[row["task"]][str(row[key])]["rates"].append(row["success_rate"])
+    for groups in table.values():
+        for cell in groups.values():
+            rates = np.asarray(cell["rates"], dtype=float)
+            cell.update(mean=float(rates.mean()), std=float(rates.std()), n=int(rates.size))
+    return table
+
+
+def targets(summary: dict, experts: dict[str, float]) -> dict[str, Any]:
+    """The issue's three targets on the seed means (NDP vs the paper's NDP, NN, the expert).
+
+    A target is ``None`` (not decided) until all five tasks have their figures.
+    """
+    tasks = [t for t in TASKS if t in summary]
+    complete = all("ndp" in summary[t] and "mlp" in summary[t] and t in experts for t in tasks)
+    ndp = {t: summary[t]["ndp"]["mean"] for t in tasks if "ndp" in summary[t]}
+    beats_paper = {t: ndp[t] >= PAPER[t][1][0] for t in ndp}
+    beats_nn = {t: ndp[t] >= summary[t]["mlp"]["mean"] for t in ndp if "mlp" in summary[t]}
+    near_expert = {t: experts[t] - ndp[t] <= 0.1 for t in ndp if t in experts}
+    complete = complete and len(tasks) == len(TASKS)
+    met = {"NDP >= the paper's NDP on every task": all(beats_paper.values()),
+           "NDP >= NN on >= 4 of 5": sum(beats_nn.values()) >= 4,
+           "NDP within 0.1 of the expert on >= 3 of 5": sum(near_expert.values()) >= 3}
+    return {"ndp_ge_paper_ndp": beats_paper, "ndp_ge_nn": beats_nn,
+            "ndp_within_0.1_of_expert": near_expert,
+            "met": {k: (v if complete else None) for k, v in met.items()}}
+
+
+def _cell(cell: dict | None) -> str:
+    if cell is None:
+        return "-"
+    return f"{cell['mean']:.3f} +- {cell['std']:.3f} (n={cell['n']})"
+
+
+def table1_markdown(rows: list[dict], experts: dict[str, float], settings: StudySettings,
+                    models: list[str]) -> str:
+    """``table1.md``: mean +- std over seeds per task and model, the expert, the paper."""
+    summary = summarise(rows)
+    tasks = [t for t in TASKS if t in summary]
+    seeds = sorted({r["seed"] for r in rows})
+    lines = [f"# Table 1: behaviour cloning success rate "
+             f"(noise scale {settings.noise_scale:g})" if settings.noise_scale != 1.0 else
+             "# Table 1: behaviour cloning success rate", "",
+             f"{settings.demo_episodes} expert demonstrations per task (failed episodes "
+             f"dropped), training seeds {', '.join(map(str, seeds))}, each checkpoint on the "
+             f"same {settings.episodes} evaluation episodes (seeds {settings.eval_seed}.."
+             f"{settings.eval_seed + settings.episodes - 1}). Mean +- std over seeds "
+             "(population std); the expert is the shipped PPO policy on the same seeds.", "",
+             "| task | expert | " + " | ".join(MODEL_LABELS.get(m, m) for m in models) +
+             " | paper NN | paper NDP |",
+             "|---|---:|" + "---:|" * (len(models) + 2)]
+    for task in tasks:
+        expert = f"{experts[task]:.2f}" if task in experts else "-"
+        (nn, nn_sd), (ndp, ndp_sd) = PAPER[task]
+        lines.append(f"| {task} | {expert} | " +
+                     " | ".join(_cell(summary[task].get(m)) for m in models) +
+                     f" | {nn:.3f} +- {nn_sd:.3f} | {ndp:.3f} +- {ndp_sd:.3f} |")
+    if "ndp" in models and "mlp" in models and settings.noise_scale == 1.0:
+        checked = targets(summary, experts)
+        lines += ["", "Targets (seed means):"]
+        lines += [f"- {name}: {'not decided yet' if ok is None else 'met' if ok else 'missed'}"
+                  for name, ok in checked["met"].items()]
+        misses = [t for t, ok in checked["ndp_ge_paper_ndp"].items() if not ok]
+        if misses:
+            lines.append(f"- below the paper's NDP: {', '.join(misses)}")
+    return "\n".join(lines) + "\n"
+
+
+def plot_bars(summary: dict, groups: list[str], path: Path, title: str,
+              experts: dict[str, float] | None = None, paper: bool = False,
+              labels: dict[str, str] | None = None) -> None:
+    """Grouped bars (mean, with std over seeds as error bars) per task; expert / paper marks."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    tasks = [t for t in TASKS if t in summary]
+    fig = Figure(figsize=(2.2 + 1.8 * len(tasks), 3.8))
+    ax = fig.subplots()
+    width = 0.8 / max(1, len(groups))
+    x = np.arange(len(tasks))
+    for j, group in enumerate(groups):
+        cells = [summary[t].get(group) for t in tasks]
+        means = [c["mean"] if c else 0.0 for c in cells]
+        stds = [c["std"] if c else 0.0 for c in cells]
+        ax.bar(x + (j - (len(groups) - 1) / 2) * width, means, width, yerr=stds, capsize=3,
+               label=(labels or MODEL_LABELS).get(group, group))
+    if experts:
+        ax.scatter([i for i, t in enumerate(tasks) if t in experts],
+                   [experts[t] for t in tasks if t in experts], marker="_", s=900, c="k",
+                   label="expert", zorder=3)
+    if paper:
+        for index, (offset, marker, name) in enumerate(((-0.12, "o", "paper NN"),
+                                                        (0.12, "D", "paper NDP"))):
+            ax.scatter(x + offset, [PAPER[t][index][0] for t in tasks], marker=marker,
+                       facecolors="none", edgecolors="k", label=name, zorder=4)
+    ax.set_xticks(x, tasks)
+    ax.set(ylabel="success rate", ylim=(0, 1.1), title=title)
+    ax.legend(fontsize=7, ncol=8, loc="upper center", bbox_to_anchor=(0.5, -0.1))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def collect_rows(settings: StudySettings, runs: list[Run]) -> tuple[list[dict], list[Run]]:
+    """The finished runs' rows (reports on disk) and the runs still missing."""
+    rows, missing = [], []
+    for run in runs:
+        report = Path(settings.out) / run.task / f"{run.name}{settings.suffix}"
+        if report.is_file():
+            rows.append(row_of(run, json.loads(report.read_text())))
+        else:
+            missing.append(run)
+    return rows, missing
+
+
+def expert_rates(settings: StudySettings, tasks) -> dict[str, float]:
+    """The expert's success rate per task, from the reports on disk."""
+    rates = {}
+    for task in tasks:
+        report = Path(settings.out) / task / f"expert{settings.suffix}"
+        if report.is_file():
+            rates[task] = float(json.loads(report.read_text())["success_rate"])
+    return rates
+
+
+def write_report(settings: StudySettings, runs: list[Run], models: list[str]) -> dict:
+    """``table1.md``, ``table1.png`` and ``results.json`` from the reports on disk."""
+    rows, missing = collect_rows(settings, runs)
+    if not rows:
+        raise NdpError(f"no finished runs in {settings.out}: run the grid first "
+                       f"({len(missing)} runs missing)")
+    tasks = list(dict.fromkeys(r.task for r in runs))
+    experts = expert_rates(settings, tasks)
+    summary = summarise(rows)
+    stem = "table1" if settings.noise_scale == 1.0 else f"table1_noise{settings.noise_scale:g}"
+    out = Path(settings.out)
+    write_text(out / f"{stem}.md", table1_markdown(rows, experts, settings, models))
+    plot_bars(summary, models, out / f"{stem}.png", experts=experts,
+              paper=settings.noise_scale == 1.0,
+              title=f"behaviour cloning from {settings.demo_episodes} demonstrations "
+                    f"(mean +- std over seeds)")
+    results = {"settings": {k: str(v) if isinstance(v, Path) else v
+                            for k, v in vars(settings).items()},
+               "runs": rows, "experts": experts, "summary": summary,
+               "paper": {t: {"nn": PAPER[t][0], "ndp": PAPER[t][1]} for t in tasks},
+               "missing": [f"{r.task}/{r.name}" for r in missing]}
+    if "ndp" in models and "mlp" in models:
+        results["targets"] = targets(summary, experts)
+    write_text(out / f"{stem.replace('table1', 'results')}.json", json.dumps(results, indent=2))
+    return results
