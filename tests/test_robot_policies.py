@@ -92,6 +92,34 @@ def test_select_action_after_reset_is_deterministic(pick_demos, pick_checkpoints
 
 
 @pytest.mark.parametrize("name", POLICIES)
+def test_the_jaco_finger_command_is_sent_open_or_closed(pick_demos, pick_checkpoints, name):
+    from ndp_il.data.robot_dataset import load_robot_dataset
+    from ndp_il.envs.registry import task_spec
+
+    policy, _, _ = load_model(pick_checkpoints[name])
+    states = torch.tensor(load_robot_dataset(pick_demos).states[0])
+
+    def commands():
+        policy.reset()
+        return torch.stack([policy.select_action({"observation.state": s[None]})[0, 6]
+                            for s in states])
+
+    assert policy.binary_command  # gripper "auto" on a Jaco task
+    assert set(commands().tolist()) <= {-1.0, 1.0}
+    policy.binary_command = False  # what gripper="continuous" sends: the regressed command
+    raw = commands()
+    assert ((raw.abs() < 1.0) & (raw.abs() > 0)).any()
+    assert not task_spec("push").binary_command  # Meta-World's gripper effort stays continuous
+
+
+def test_gripper_continuous_is_kept_in_the_checkpoint(pick_demos, tmp_path):
+    train("mlp", pick_demos, tmp_path / "ck", TrainConfig(epochs=1, batch_size=50),
+          {"gripper": "continuous"}, progress=False)
+    policy, _, _ = load_model(tmp_path / "ck")
+    assert policy.config.gripper == "continuous" and not policy.binary_command
+
+
+@pytest.mark.parametrize("name", POLICIES)
 def test_evaluation_is_the_same_for_one_and_two_workers(pick_checkpoints, name):
     from ndp_il.evaluate_robot import evaluate_robot_checkpoint
 
@@ -187,6 +215,7 @@ BAD_CONFIGS = [
     ("ndp", {"tau": True}, "NDPPolicyConfig.tau must be a number"),
     ("cnn-dmp", {"fit_ridge": -1}, "CNNDMPPolicyConfig.fit_ridge must be a number >= 0"),
     ("cnn-dmp", {"n_basis": 0}, "CNNDMPPolicyConfig.n_basis must be an integer >= 1"),
+    ("mlp", {"gripper": "sometimes"}, "MLPConfig.gripper must be one of"),
 ]
 
 

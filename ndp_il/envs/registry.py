@@ -132,6 +132,10 @@ class TaskSpec:
         y: The DMP state of the task and its inverse controller (:class:`DMPState`).
         environment_index: The entries of ``s`` that describe objects and goals rather than
             the robot (an image policy gets the robot's entries only and must see the rest).
+        binary_command: Whether the absolute command (the action entry after the stepped
+            ones) is an open / close switch: the Jaco finger command, which the experts and
+            the scripted teachers drive to -1 or +1 (the share in the demonstrations is in
+            docs/measurements.md). Meta-World's gripper effort is left continuous.
 
     An episode's success (:meth:`episode_success`) is the one predicate that expert
     evaluation, collection, the DAgger warm start and policy evaluation all use: Jaco tasks
@@ -149,6 +153,10 @@ class TaskSpec:
     act_dim: int
     y: DMPState
     environment_index: tuple[int, ...] = ()
+
+    @property
+    def binary_command(self) -> bool:  # noqa: D102 - documented in the class docstring
+        return self.family == "jaco"
 
     @property
     def robot_index(self) -> tuple[int, ...]:

@@ -22,7 +22,7 @@ from ndp_il.config import MAX_BASIS, StrictConfig, option
 from ndp_il.dmp import fit, rollout
 from ndp_il.dmp.basis import KERNELS
 from ndp_il.models.registry import register_model
-from ndp_il.models.robot_base import RobotPolicy
+from ndp_il.models.robot_base import GRIPPER_MODES, RobotPolicy
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,7 @@ class CNNDMPPolicyConfig(StrictConfig):
     tau: float = option(1.0, low=0.0, low_open=True)
     kernel: str = option("gaussian", choices=KERNELS)
     fit_ridge: float = option(1e-8, low=0.0)
+    gripper: str = option("auto", choices=GRIPPER_MODES)
 
 
 @register_model("cnn-dmp", "robot")

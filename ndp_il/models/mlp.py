@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from ndp_il.config import StrictConfig, option
 from ndp_il.models.registry import register_model
-from ndp_il.models.robot_base import INPUTS, RobotPolicy, masked_mse
+from ndp_il.models.robot_base import GRIPPER_MODES, INPUTS, RobotPolicy, masked_mse
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,7 @@ class MLPConfig(StrictConfig):
     hidden: int = option(256, low=1, high=4096)
     layers: int = option(2, low=1, high=16)
     inputs: str = option("state", choices=INPUTS)
+    gripper: str = option("auto", choices=GRIPPER_MODES)
 
 
 @register_model("mlp", "robot")
@@ -57,6 +58,7 @@ class CNNPolicyConfig(StrictConfig):
 
     hidden: int = option(256, low=1, high=4096)
     layers: int = option(2, low=1, high=16)
+    gripper: str = option("auto", choices=GRIPPER_MODES)
 
 
 @register_model("cnn", "robot")

@@ -33,9 +33,9 @@ from ndp_il.dmp import step_rollout
 from ndp_il.dmp.basis import KERNELS
 from ndp_il.errors import NdpError
 from ndp_il.models.registry import register_model
-from ndp_il.models.robot_base import INPUTS, RobotPolicy, masked_mse
+from ndp_il.models.robot_base import GRIPPER_MODES, INPUTS, RobotPolicy, masked_mse
 
-DEFAULT_K = {"throw": 5, "pick": 10, "push": 1, "soccer": 1, "faucet": 5}
+DEFAULT_K = {"throw": 5, "pick": 5, "push": 1, "soccer": 1, "faucet": 5}
 """The default replanning interval per task (see docs/measurements.md for the validation)."""
 
 
@@ -54,6 +54,7 @@ class NDPPolicyConfig(StrictConfig):
     kernel: str = option("gaussian", choices=KERNELS)
     w_scale: float = option(50.0, low=0.0, low_open=True)
     inputs: str = option("auto", choices=INPUTS)
+    gripper: str = option("auto", choices=GRIPPER_MODES)
 
 
 @register_model("ndp", "robot")

@@ -14,6 +14,15 @@ only the robot's own entries of ``s`` (``TaskSpec.robot_index``: objects and goa
 from the image). ``auto`` takes ``image`` when the training dataset has a camera stream. A
 batch / observation is a dict: ``state (B, obs)``, ``previous_action (B, act)`` and, for image
 policies, ``image (B, 3, 64, 64)`` in [0, 1].
+
+Gripper (``gripper`` option). ``binary`` sends the sign of the predicted absolute command
+(the action entry after the stepped ones: the Jaco finger command) as -1 / +1; ``continuous``
+sends it as predicted; ``auto`` is binary where the task's command is an open / close switch
+(:attr:`~ndp_il.envs.registry.TaskSpec.binary_command`: Jaco). Why: the demonstrated finger
+command is (almost) always -1 or +1, the regressed one is not, and a half-closed hand lets
+the cube slip during a throw's swing; the command is also part of ``s`` (Jaco ``s[24]``), so a
+continuous command feeds the policy states it never saw. Only acting is affected; the loss is
+the MSE on the demonstrated actions either way.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from ndp_il.models.policy import Policy
 from ndp_il.normalizer import Normalizer
 
 INPUTS = ("auto", "state", "image")
+GRIPPER_MODES = ("auto", "binary", "continuous")
 
 
 def frame_tensor(frame: np.ndarray) -> torch.Tensor:
@@ -72,6 +82,9 @@ class RobotPolicy(Policy):
                              persistent=False)
         self.encoder = CameraEncoder() if self.uses_images else None
         self.n_inputs = len(index) + (CameraEncoder.out_features if self.uses_images else 0)
+        gripper = getattr(config, "gripper", "auto")
+        self.binary_command = gripper == "binary" or (gripper == "auto"
+                                                      and self.spec.binary_command)
         self._queue: list[torch.Tensor] = []
         self._previous: torch.Tensor | None = None
 
@@ -100,6 +113,15 @@ class RobotPolicy(Policy):
         """Unclipped actions ``(B, k, act)`` for a batch of inputs (see the module docstring)."""
         raise NotImplementedError
 
+    def act_chunk(self, chunk: torch.Tensor) -> torch.Tensor:
+        """The actions sent for a predicted chunk: clipped, the command binary if so set."""
+        chunk = chunk.clamp(-1.0, 1.0)
+        if self.binary_command:
+            command = self.spec.y.n_delta
+            chunk = chunk.clone()
+            chunk[..., command] = torch.where(chunk[..., command] > 0, 1.0, -1.0)
+        return chunk
+
     def reset(self) -> None:
         """Empty the action queue and forget the previous action."""
         self._queue = []
@@ -119,7 +141,7 @@ class RobotPolicy(Policy):
             inputs = {"state": state, "previous_action": previous}
             if self.uses_images:
                 inputs["image"] = observation["observation.image"]
-            self._queue = list(self.predict_chunk(inputs).clamp(-1.0, 1.0).unbind(1))
+            self._queue = list(self.act_chunk(self.predict_chunk(inputs)).unbind(1))
         action = self._queue.pop(0)
         self._previous = action
         return action
