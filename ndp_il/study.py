@@ -384,8 +384,10 @@ def plot_bars(summary: dict, groups: list[str], path: Path, title: str,
                    [experts[t] for t in tasks if t in experts], marker="_", s=900, c="k",
                    label="expert", zorder=3)
     if paper:
-        for index, (offset, marker, name) in enumerate(((-0.12, "o", "paper NN"),
-                                                        (0.12, "D", "paper NDP"))):
+        for index, (model, marker, name) in enumerate((("mlp", "o", "paper NN"),
+                                                       ("ndp", "D", "paper NDP"))):
+            j = groups.index(model) if model in groups else index
+            offset = (j - (len(groups) - 1) / 2) * width  # on our bar of the same model
             ax.scatter(x + offset, [PAPER[t][index][0] for t in tasks], marker=marker,
                        facecolors="none", edgecolors="k", label=name, zorder=4)
     ax.set_xticks(x, tasks)
