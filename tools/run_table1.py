@@ -7,7 +7,8 @@ when its output exists, so a study that stops anywhere continues where it stoppe
   demonstrations, 100 evaluation episodes from seed 1000000, the expert on the same seeds);
 - ``data-efficiency``: NN (mlp) vs NDP trained on the first 10 / 30 / 100 demonstrations
   (the 100 are the table1 runs; the smaller sets are collected with the same seeds, so they
-  are nested), 3 training seeds, the same evaluation episodes;
+  are nested), 3 training seeds, on the first ``--efficiency-episodes`` (50) of the table1
+  evaluation episodes, the 100-demonstration runs scored on the same ones;
 - ``k-sweep``: NDP with replanning horizon k in {1, 5, 10, 25, T} (T = the episode length)
   on *validation* seeds (30 episodes from 500000, disjoint from demonstrations and
   evaluation); the k with the highest validation success (ties: the smaller k) is the task's
@@ -77,13 +78,22 @@ def data_efficiency(args: argparse.Namespace) -> str:
     runs = plan_runs(args.tasks, models, args.seeds)
     rows = []
     for count in DEMO_COUNTS:
-        if count == 100:
+        if count == 100:  # the table1 runs, scored on the same first episodes as the others
             settings = StudySettings(out=Path(args.table1), demos=Path(args.demos),
                                      jobs=args.jobs, epochs=args.epochs)
-        else:
-            settings = StudySettings(out=Path(args.out) / f"n{count}",
-                                     demos=Path(f"{args.demos}_n{count}"), demo_episodes=count,
-                                     jobs=args.jobs, epochs=args.epochs, stop_at_success=True)
+            Grid(settings).run(runs, experts=False, videos=False)
+            for run in runs:
+                report = json.loads((Path(args.table1) / run.task /
+                                     f"{run.name}.eval.json").read_text())
+                first = report["per_episode"][:args.efficiency_episodes]
+                rows.append({"task": run.task, "model": run.model, "seed": run.seed,
+                             "demos": count, "episodes": len(first),
+                             "success_rate": float(np.mean([e["success"] for e in first]))})
+            continue
+        settings = StudySettings(out=Path(args.out) / f"n{count}",
+                                 demos=Path(f"{args.demos}_n{count}"), demo_episodes=count,
+                                 jobs=args.jobs, epochs=args.epochs, stop_at_success=True,
+                                 episodes=args.efficiency_episodes, videos=0)
         Grid(settings).run(runs, experts=False, videos=False)
         rows += [{**row, "demos": count} for row in collect_rows(settings, runs)[0]]
     lines = ["| task | " + " | ".join(f"{MODEL_LABELS[m]} n={n}" for m in models
@@ -199,6 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--epochs", type=int, default=71)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--efficiency-episodes", type=int, default=50,
+                        help="evaluation episodes of the data-efficiency runs (the first of "
+                             "the table1 seeds, so the 100-demonstration point is the table1 "
+                             "runs scored on the same episodes)")
     args = parser.parse_args(argv)
     began = time.perf_counter()
     for name in STUDIES if args.study == "all" else [args.study]:
