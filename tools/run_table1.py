@@ -75,7 +75,7 @@ def data_efficiency(args: argparse.Namespace) -> str:
     from matplotlib.figure import Figure
 
     models = ["mlp", "ndp"]
-    runs = plan_runs(args.tasks, models, args.seeds)
+    runs = plan_runs(args.tasks, models, args.seeds, slow_first=False)  # whole tasks early
     rows = []
     for count in DEMO_COUNTS:
         if count == 100:  # the table1 runs, scored on the same first episodes as the others
