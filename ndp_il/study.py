@@ -112,9 +112,8 @@ class StudySettings:
         return ".eval.json" if self.noise_scale == 1.0 else f".noise{self.noise_scale:g}.eval.json"
 
 
-def plan_runs(tasks, models, seeds, k_values: dict[str, list[int]] | None = None,
-              slow_first: bool = True) -> list[Run]:
-    """The runs of a grid, slowest tasks first (or fastest first: whole tasks finish early).
+def plan_runs(tasks, models, seeds, k_values: dict[str, list[int]] | None = None) -> list[Run]:
+    """The runs of a grid, slowest tasks first.
 
     Args:
         tasks: task names.
@@ -122,10 +121,8 @@ def plan_runs(tasks, models, seeds, k_values: dict[str, list[int]] | None = None
         seeds: training seeds.
         k_values: per task NDP replanning horizons to sweep instead of the models (runs
             ``ndp-k<k>-seed<s>``).
-        slow_first: order the tasks by :data:`COST_ORDER` (False: the reverse).
     """
-    order = sorted(tasks, key=lambda t: COST_ORDER.index(t) if t in COST_ORDER else 0,
-                   reverse=not slow_first)
+    order = sorted(tasks, key=lambda t: COST_ORDER.index(t) if t in COST_ORDER else 0)
     runs = []
     for task in order:
         for seed in seeds:

@@ -41,6 +41,7 @@ import time
 from pathlib import Path
 
 from ndp_il.study import (
+    COST_ORDER,
     MODEL_LABELS,
     TASKS,
     Grid,
@@ -69,33 +70,43 @@ def table1(args: argparse.Namespace) -> str:
     return (Path(args.table1) / "table1.md").read_text()
 
 
+def efficiency_rows(args: argparse.Namespace, runs: list, count: int) -> list[dict]:
+    """Train / evaluate ``runs`` on the first ``count`` demonstrations; their rows."""
+    import numpy as np
+
+    if count == 100:  # the table1 runs, scored on the same first episodes as the others
+        settings = StudySettings(out=Path(args.table1), demos=Path(args.demos),
+                                 jobs=args.jobs, epochs=args.epochs)
+        Grid(settings).run(runs, experts=False, videos=False, progress=False)
+        rows = []
+        for run in runs:
+            report = json.loads((Path(args.table1) / run.task /
+                                 f"{run.name}.eval.json").read_text())
+            first = report["per_episode"][:args.efficiency_episodes]
+            rows.append({"task": run.task, "model": run.model, "seed": run.seed,
+                         "demos": count, "episodes": len(first),
+                         "success_rate": float(np.mean([e["success"] for e in first]))})
+        return rows
+    settings = StudySettings(out=Path(args.out) / f"n{count}",
+                             demos=Path(f"{args.demos}_n{count}"), demo_episodes=count,
+                             jobs=args.jobs, epochs=args.epochs, stop_at_success=True,
+                             episodes=args.efficiency_episodes, videos=0)
+    Grid(settings).run(runs, experts=False, videos=False)
+    return [{**row, "demos": count} for row in collect_rows(settings, runs)[0]]
+
+
 def data_efficiency(args: argparse.Namespace) -> str:
     """NN vs NDP at 10 / 30 / 100 demonstrations: table and PNG."""
     import numpy as np
     from matplotlib.figure import Figure
 
     models = ["mlp", "ndp"]
-    runs = plan_runs(args.tasks, models, args.seeds, slow_first=False)  # whole tasks early
     rows = []
-    for count in DEMO_COUNTS:
-        if count == 100:  # the table1 runs, scored on the same first episodes as the others
-            settings = StudySettings(out=Path(args.table1), demos=Path(args.demos),
-                                     jobs=args.jobs, epochs=args.epochs)
-            Grid(settings).run(runs, experts=False, videos=False)
-            for run in runs:
-                report = json.loads((Path(args.table1) / run.task /
-                                     f"{run.name}.eval.json").read_text())
-                first = report["per_episode"][:args.efficiency_episodes]
-                rows.append({"task": run.task, "model": run.model, "seed": run.seed,
-                             "demos": count, "episodes": len(first),
-                             "success_rate": float(np.mean([e["success"] for e in first]))})
-            continue
-        settings = StudySettings(out=Path(args.out) / f"n{count}",
-                                 demos=Path(f"{args.demos}_n{count}"), demo_episodes=count,
-                                 jobs=args.jobs, epochs=args.epochs, stop_at_success=True,
-                                 episodes=args.efficiency_episodes, videos=0)
-        Grid(settings).run(runs, experts=False, videos=False)
-        rows += [{**row, "demos": count} for row in collect_rows(settings, runs)[0]]
+    # task by task, the fast ones first: a stopped study has whole tasks done
+    for task in sorted(args.tasks, key=lambda t: -COST_ORDER.index(t)):
+        runs = plan_runs([task], models, args.seeds)
+        for count in DEMO_COUNTS:
+            rows += efficiency_rows(args, runs, count)
     lines = ["| task | " + " | ".join(f"{MODEL_LABELS[m]} n={n}" for m in models
                                       for n in DEMO_COUNTS) + " |",
              "|---|" + "---:|" * (len(models) * len(DEMO_COUNTS))]
