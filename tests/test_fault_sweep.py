@@ -260,6 +260,7 @@ OUTPUT_COMMANDS = {
     "dataset import": "{ws}/digits.hdf5",
     "expert train": "--task pick --steps 10",
     "expert plot": "--task pick",
+    "expert eval": "--task pick --episodes 1",
 }
 
 

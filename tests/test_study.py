@@ -120,7 +120,7 @@ def _mtimes(folder: Path) -> dict[str, float]:
 
 def test_report_collects_trains_evaluates_and_resumes_without_redoing(capsys, tmp_path):
     grid, demos = tmp_path / "grid", tmp_path / "demos"
-    argv = ["report", "--out", str(grid), "--demos", str(demos), "--tasks", "pick",
+    argv = ["report", "--grid", str(grid), "--demos", str(demos), "--tasks", "pick",
             "--models", "mlp", "--train-seeds", "0", "1", "--demo-episodes", "3",
             "--epochs", "1", "--episodes", "2", "--videos", "1", "--no-progress"]
     assert main(argv) == 0
@@ -152,12 +152,12 @@ def test_report_collects_trains_evaluates_and_resumes_without_redoing(capsys, tm
 
 
 def test_report_refusals_are_one_line(capsys, tmp_path):
-    code, lines = one_line_error(capsys, ["report", "--out", str(tmp_path / "g"), "--no-run",
+    code, lines = one_line_error(capsys, ["report", "--grid", str(tmp_path / "g"), "--no-run",
                                           "--tasks", "pick"])
     assert code == 2 and len(lines) == 1 and "no finished runs" in lines[0]
-    code, lines = one_line_error(capsys, ["report", "--out", str(tmp_path / "g"),
+    code, lines = one_line_error(capsys, ["report", "--grid", str(tmp_path / "g"),
                                           "--eval-seed", "5"])
     assert code == 2 and len(lines) == 1 and "demonstration seeds" in lines[0]
-    code, lines = one_line_error(capsys, ["report", "--out", str(tmp_path / "g"),
+    code, lines = one_line_error(capsys, ["report", "--grid", str(tmp_path / "g"),
                                           "--tasks", "juggle"])
     assert code == 2 and len(lines) == 1 and "juggle" in lines[0]

@@ -2,7 +2,7 @@
 
 Collects the demonstrations that are missing, trains and evaluates every task x model x
 training seed that has no report yet, evaluates the expert on the same seeds, records a few
-MP4s, and writes ``table1.md``, ``table1.png`` and ``results.json`` into ``--out``
+MP4s, and writes ``table1.md``, ``table1.png`` and ``results.json`` into ``--grid``
 (:mod:`ndp_il.study`). Resumable: run it again after a stop and it continues; ``--no-run``
 only rewrites the report from what is finished. Registered in :mod:`ndp_il.cli` as
 ``COMMANDS["report"]``.
@@ -29,7 +29,9 @@ def add_report(subparsers) -> argparse.ArgumentParser:
                     "checkpoint and the expert on the same seeded episodes, record MP4s; "
                     "write table1.md, table1.png and results.json. Finished steps are never "
                     "redone.")
-    p.add_argument("--out", required=True, help="folder of the grid (created; resumed)")
+    p.add_argument("--grid", required=True,
+                   help="folder of the study: created, or continued where it stopped (a "
+                        "working folder, so not an --out that must not exist)")
     p.add_argument("--tasks", nargs="+", default=list(TASK_NAMES), choices=TASK_NAMES)
     p.add_argument("--models", nargs="+", default=["mlp", "ndp", "cnn-dmp"],
                    choices=ROBOT_MODELS)
@@ -65,7 +67,7 @@ def run_report(args: argparse.Namespace) -> int:
     """Run ``ndp-il report``."""
     from ndp_il.study import Grid, StudySettings, plan_runs, write_report
 
-    settings = StudySettings(out=Path(args.out), demos=Path(args.demos),
+    settings = StudySettings(out=Path(args.grid), demos=Path(args.demos),
                              demo_episodes=args.demo_episodes, demo_seed=args.seed,
                              episodes=args.episodes, eval_seed=args.eval_seed,
                              epochs=args.epochs, batch_size=args.batch_size, jobs=args.jobs,
@@ -75,9 +77,9 @@ def run_report(args: argparse.Namespace) -> int:
             args.eval_seed <= args.seed < args.eval_seed + args.episodes:
         raise NdpError(f"--eval-seed {args.eval_seed} is too close to the demonstration "
                        f"seeds from --seed {args.seed}: evaluation must use unseen starts")
-    out = Path(args.out)
+    out = Path(args.grid)
     if out.exists() and not out.is_dir():
-        raise NdpError(f"--out {out} exists and is not a folder")
+        raise NdpError(f"--grid {out} exists and is not a folder")
     runs = plan_runs(args.tasks, args.models, args.train_seeds)
     if not args.no_run:
         out.mkdir(parents=True, exist_ok=True)
