@@ -7,8 +7,9 @@ when its output exists, so a study that stops anywhere continues where it stoppe
   demonstrations, 100 evaluation episodes from seed 1000000, the expert on the same seeds);
 - ``data-efficiency``: NN (mlp) vs NDP trained on the first 10 / 30 / 100 demonstrations
   (the 100 are the table1 runs; the smaller sets are collected with the same seeds, so they
-  are nested), 3 training seeds, on the first ``--efficiency-episodes`` (50) of the table1
-  evaluation episodes, the 100-demonstration runs scored on the same ones;
+  are nested), 3 training seeds, the same number of gradient steps at every size (epochs
+  scaled by 100 / n), on the first ``--efficiency-episodes`` (50) of the table1 evaluation
+  episodes, the 100-demonstration runs scored on the same ones;
 - ``k-sweep``: NDP with replanning horizon k in {1, 5, 10, 25, T} (T = the episode length)
   on *validation* seeds (30 episodes from 500000, disjoint from demonstrations and
   evaluation); the k with the highest validation success (ties: the smaller k) is the task's
@@ -87,9 +88,13 @@ def efficiency_rows(args: argparse.Namespace, runs: list, count: int) -> list[di
                          "demos": count, "episodes": len(first),
                          "success_rate": float(np.mean([e["success"] for e in first]))})
         return rows
+    # the same number of gradient steps as the 100-demonstration runs: with the epochs
+    # fixed, 10 demonstrations would get a tenth of the updates and under-training would
+    # pass for data inefficiency
+    epochs = round(args.epochs * 100 / count)
     settings = StudySettings(out=Path(args.out) / f"n{count}",
                              demos=Path(f"{args.demos}_n{count}"), demo_episodes=count,
-                             jobs=args.jobs, epochs=args.epochs, stop_at_success=True,
+                             jobs=args.jobs, epochs=epochs, stop_at_success=True,
                              episodes=args.efficiency_episodes, videos=0)
     Grid(settings).run(runs, experts=False, videos=False)
     return [{**row, "demos": count} for row in collect_rows(settings, runs)[0]]
