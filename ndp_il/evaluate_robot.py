@@ -61,8 +61,7 @@ class _Runner:
         self.spec = task_spec(task)
         self.task = task
         self.noise_scale = noise_scale
-        # only where success at any step is the rule: stopping cannot change the outcome
-        self.stop_after = 0 if stop_at_success and self.spec.success_at_any_step else None
+        self.stop_after = 0 if stop_at_success else None
         if self.policy.uses_images:  # render the camera the policy was trained on
             camera = str(self.policy.camera).removeprefix("observation.images.")
             self.env, _ = make_camera_env(task, None, camera, noise_scale=noise_scale)
@@ -106,12 +105,6 @@ def _init_worker(checkpoint: str, task: str, device: str, noise_scale: float,
 def _run_one(job: tuple[int, str | None]) -> dict[str, Any]:
     assert _RUNNER is not None
     return _RUNNER.episode(*job)
-
-
-def _stops_at_success(task: str) -> bool:
-    from ndp_il.envs.registry import task_spec
-
-    return task_spec(task).success_at_any_step
 
 
 def check_seeds(seed: int, episodes: int, demo_seeds) -> None:
@@ -168,6 +161,10 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
     if episodes < 1:
         raise NdpError(f"--episodes must be >= 1, got {episodes}")
     check_seeds(seed, episodes, config.get("demo_seeds"))
+    from ndp_il.envs.registry import task_spec
+
+    # only where success at any step is the rule: stopping there cannot change the outcome
+    stop_at_success = bool(stop_at_success and task_spec(trained_on).success_at_any_step)
     workers = min(episodes, workers or os.cpu_count() or 1)
     seeds = [seed + i for i in range(episodes)]
     recorded = set(seeds[:video_episodes]) if video_dir is not None else set()
@@ -218,7 +215,7 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
         "train_seed": config.get("train_config", {}).get("seed"),
         "episodes": episodes, "seed": seed, "demo_seeds": config.get("demo_seeds"),
         "noise_scale": float(noise_scale),
-        "stopped_at_success": bool(stop_at_success and _stops_at_success(trained_on)),
+        "stopped_at_success": stop_at_success,
         "success_rate": successes / episodes, "success_ci95": [low, high],
         "mean_return": float(np.mean([r["return"] for r in results])),
         "workers": workers, "wall_s": wall, "episodes_per_minute": 60.0 * episodes / wall,

@@ -47,9 +47,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ndp_il.envs.registry import TASKS
 from ndp_il.errors import NdpError
 
-TASKS = ("throw", "pick", "push", "soccer", "faucet")
 MODELS = ("mlp", "ndp", "cnn-dmp")
 MODEL_LABELS = {"mlp": "NN (mlp)", "ndp": "NDP", "cnn-dmp": "CNN-DMP", "cnn": "CNN",
                 "expert": "expert"}

@@ -90,6 +90,12 @@ def test_parser_names_match_the_registries_and_stay_torch_free():
     from ndp_il.models import MODEL_REGISTRY
 
     assert set(MODEL_NAMES) == set(MODEL_REGISTRY)
+    from ndp_il.cli.report import ROBOT_MODELS, TASK_NAMES
+    from ndp_il.envs.registry import TASKS
+    from ndp_il.models.registry import models_for
+
+    assert TASK_NAMES == TASKS
+    assert set(ROBOT_MODELS) == set(models_for("robot"))
     assert tuple(KERNEL_NAMES) == tuple(KERNELS)
     check = ("import sys; from ndp_il.cli import build_parser; build_parser(); "
              "print(sorted(m for m in ('torch', 'lerobot') if m in sys.modules))")

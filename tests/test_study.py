@@ -50,8 +50,17 @@ def test_noise_scale_two_doubles_every_start_range(task):
 
 
 def test_noise_scale_one_is_the_task_itself():
-    default, scaled = make_env("throw"), make_env("throw", noise_scale=1.0)
-    np.testing.assert_array_equal(default.reset(seed=3)[0], scaled.reset(seed=3)[0])
+    from gymnasium.utils import seeding
+
+    from ndp_il.envs.jaco import BIN_START, CUBE_START
+
+    env = make_env("throw", noise_scale=1.0)
+    env.reset(seed=3)
+    rng, _ = seeding.np_random(3)  # the task's own draws: cube +-3 cm, bin +-5 / +-10 cm
+    cube = np.asarray(CUBE_START[:2]) + rng.uniform(-1, 1, 2) * 0.03
+    bin_xy = np.asarray(BIN_START[:2]) + rng.uniform(-1, 1, 2) * np.array([0.05, 0.10])
+    np.testing.assert_allclose(env.unwrapped.cube_pos[:2], cube, atol=1e-9)
+    np.testing.assert_allclose(env.unwrapped.bin_pos[:2], bin_xy, atol=1e-12)
 
 
 def test_a_negative_noise_scale_is_refused(capsys):

@@ -41,6 +41,7 @@ import sys
 import time
 from pathlib import Path
 
+from ndp_il.envs.registry import task_spec
 from ndp_il.study import (
     COST_ORDER,
     MODEL_LABELS,
@@ -56,7 +57,6 @@ from ndp_il.study import (
     write_text,
 )
 
-EPISODE_LENGTH = {"throw": 50, "pick": 50, "push": 500, "soccer": 500, "faucet": 500}
 DEMO_COUNTS = (10, 30, 100)
 K_VALUES = ("1", "5", "10", "25", "T")
 
@@ -148,12 +148,12 @@ def k_sweep(args: argparse.Namespace) -> str:
     """NDP's replanning horizon on validation seeds: table, PNG and the chosen k per task."""
     settings = StudySettings(out=Path(args.k_out), demos=Path(args.demos), jobs=args.jobs,
                              epochs=args.epochs, episodes=30, eval_seed=500_000, videos=0)
-    ks = {t: [EPISODE_LENGTH[t] if k == "T" else int(k) for k in K_VALUES] for t in args.tasks}
+    ks = {t: [task_spec(t).max_steps if k == "T" else int(k) for k in K_VALUES] for t in args.tasks}
     runs = plan_runs(args.tasks, ["ndp"], [0], k_values=ks)
     Grid(settings).run(runs, experts=False, videos=False)
     rows, _ = collect_rows(settings, runs)
     for row in rows:
-        row["k_label"] = "T" if row["k"] == EPISODE_LENGTH[row["task"]] else str(row["k"])
+        row["k_label"] = "T" if row["k"] == task_spec(row["task"]).max_steps else str(row["k"])
     summary = summarise(rows, key="k_label")
     chosen = {}
     lines = ["| task | " + " | ".join(f"k={k}" for k in K_VALUES) + " | chosen k |",
@@ -162,7 +162,7 @@ def k_sweep(args: argparse.Namespace) -> str:
         rates = {k: summary[task][k]["mean"] for k in K_VALUES}
         best = max(rates.values())
         label = next(k for k in K_VALUES if rates[k] == best)  # ties: the smaller k
-        chosen[task] = EPISODE_LENGTH[task] if label == "T" else int(label)
+        chosen[task] = task_spec(task).max_steps if label == "T" else int(label)
         lines.append(f"| {task} | " + " | ".join(f"{rates[k]:.2f}" for k in K_VALUES) +
                      f" | {chosen[task]} |")
     out = Path(args.k_out)
@@ -185,8 +185,8 @@ def robustness(args: argparse.Namespace) -> str:
                          epochs=args.epochs, noise_scale=2.0, stop_at_success=True)
     Grid(hard).run(runs, videos=False)
     write_report(hard, runs, models)
-    rows = {scale: summarise(collect_rows(s, runs)[0])
-            for scale, s in ((1, base), (2, hard))}
+    summaries = {scale: summarise(collect_rows(s, runs)[0])
+                 for scale, s in ((1, base), (2, hard))}
     experts = {scale: expert_rates(s, args.tasks) for scale, s in ((1, base), (2, hard))}
     lines = ["| task | expert 1x | expert 2x | " + " | ".join(
         f"{MODEL_LABELS[m]} {s}x" for m in models for s in (1, 2)) + " |",
@@ -196,7 +196,7 @@ def robustness(args: argparse.Namespace) -> str:
         cells = [f"{experts[s].get(task, float('nan')):.2f}" for s in (1, 2)]
         for model in models:
             for scale in (1, 2):
-                cell = rows[scale][task][model]
+                cell = summaries[scale][task][model]
                 cells.append(f"{cell['mean']:.2f} +- {cell['std']:.2f}")
                 combined.setdefault(task, {})[f"{model} {scale}x"] = cell
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
