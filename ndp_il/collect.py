@@ -4,10 +4,14 @@ Notation: observation ``s`` (float32, the task's ``obs_dim``), action ``a`` (``a
 reward ``r``, success flag; an episode ``i`` is reset with seed ``seed + i`` (``i`` counts
 attempts, failed ones included, so a resumed collection reproduces an uninterrupted one).
 
-Per frame: ``observation.state`` = ``s_t``, ``action`` = ``a_t``, ``next.reward`` = ``r_t``,
-``next.success`` = success after the step, ``next.done`` = last frame of the episode,
-``episode_seed``; with ``video`` also ``observation.images.<camera>`` (an (H, W, 3) uint8 image
-stream, stored as lossless PNG frames). The task string is the task's description.
+Per frame, LeRobot's convention: ``observation.state`` = the robot's own entries of ``s_t``
+(``TaskSpec.robot_index``), ``observation.environment_state`` = its object and goal entries
+(``TaskSpec.environment_index``), both with ``names``; ``action`` = ``a_t``, ``next.reward`` =
+``r_t``, ``next.success`` = success after the step, ``next.done`` = last frame of the episode,
+``episode_seed``, ``sim_state`` = the MuJoCo state ``[qpos, qvel]`` at ``s_t``
+(:mod:`ndp_il.envs.sim_state`; robomimic's ``states`` on export); with ``video`` also
+``observation.images.<camera>`` (an (H, W, 3) uint8 image stream, stored as lossless PNG
+frames). The task string is the task's description.
 
 Interrupt safety: the dataset is flushed (parquet files closed, ``info.json``/``stats.json``
 written) after every ``flush_every`` episodes and whenever the collection stops: Ctrl-C
@@ -55,43 +59,71 @@ from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_fram
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
-from ndp_il.envs.registry import make_camera_env, make_env, task_spec
+from ndp_il.envs.registry import TaskSpec, make_camera_env, make_env, task_spec
 from ndp_il.envs.rollout import Episode, Policy, run_episode
+from ndp_il.envs.sim_state import sim_state_names
 from ndp_il.errors import NdpError
 
 PROJECT_META = "meta/ndp_il.json"
 
 
-def robot_features(obs_dim: int, act_dim: int, camera: str | None = None,
+def robot_features(spec: TaskSpec, sim_names: list[str] | None = None,
+                   camera: str | None = None,
                    image_shape: tuple[int, int, int] | None = None) -> dict[str, dict]:
-    """LeRobot features of a collected robot dataset."""
+    """LeRobot features of a collected robot dataset of task ``spec``.
+
+    ``s`` is split as LeRobot's policies expect it: ``observation.state`` holds the robot's
+    own entries (``spec.robot_index``: proprioception, targets, the episode time) and
+    ``observation.environment_state`` the objects and goals (``spec.environment_index``), each
+    with a name per entry. ``sim_names`` (the MuJoCo state's entry names) adds ``sim_state``.
+    """
+    names = spec.observation_names
     features = {
-        "observation.state": {"dtype": "float32", "shape": (obs_dim,), "names": None},
-        "action": {"dtype": "float32", "shape": (act_dim,), "names": None},
+        "observation.state": {"dtype": "float32", "shape": (len(spec.robot_index),),
+                              "names": [names[i] for i in spec.robot_index]},
+        "observation.environment_state": {
+            "dtype": "float32", "shape": (len(spec.environment_index),),
+            "names": [names[i] for i in spec.environment_index]},
+        "action": {"dtype": "float32", "shape": (spec.act_dim,),
+                   "names": list(spec.action_names)},
         "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
         "next.success": {"dtype": "bool", "shape": (1,), "names": None},
         "next.done": {"dtype": "bool", "shape": (1,), "names": None},
         "episode_seed": {"dtype": "int64", "shape": (1,), "names": None},
     }
+    if sim_names is not None:
+        features["sim_state"] = {"dtype": "float64", "shape": (len(sim_names),),
+                                 "names": list(sim_names)}
     if camera is not None:
         features[f"observation.images.{camera}"] = {
             "dtype": "image", "shape": tuple(image_shape), "names": ["height", "width", "channels"]}
     return features
 
 
-def episode_frames(episode: Episode, camera: str | None) -> dict[str, np.ndarray]:
-    """The arrays of one episode for :meth:`LeRobotWriter.add_episode`."""
+def episode_frames(episode: Episode, spec: TaskSpec, features: dict[str, dict],
+                   camera: str | None) -> dict[str, np.ndarray]:
+    """The arrays of one episode for :meth:`LeRobotWriter.add_episode`.
+
+    ``features`` are the dataset's: a dataset collected before ``s`` was split (one
+    ``observation.state`` of ``obs_dim`` entries, no ``sim_state``) is continued in its layout.
+    """
     n = len(episode.actions)
     done = np.zeros((n, 1), dtype=bool)
     done[-1] = True
-    frames = {
-        "observation.state": np.asarray(episode.states, dtype=np.float32),
+    states = np.asarray(episode.states, dtype=np.float32)
+    frames = {"observation.state": states}
+    if "observation.environment_state" in features:
+        frames["observation.state"] = states[:, list(spec.robot_index)]
+        frames["observation.environment_state"] = states[:, list(spec.environment_index)]
+    frames.update({
         "action": np.asarray(episode.actions, dtype=np.float32),
         "next.reward": np.asarray(episode.rewards, dtype=np.float32)[:, None],
         "next.success": np.asarray(episode.successes, dtype=bool)[:, None],
         "next.done": done,
         "episode_seed": np.full((n, 1), episode.seed, dtype=np.int64),
-    }
+    })
+    if "sim_state" in features:
+        frames["sim_state"] = np.asarray(episode.sim_states, dtype=np.float64)
     if camera is not None:
         frames[f"observation.images.{camera}"] = np.asarray(episode.images, dtype=np.uint8)
     return frames
@@ -381,6 +413,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         else:
             env, image_shape = make_env(task, seed=seed), None
         image_name = camera
+        features = robot_features(spec, sim_state_names(env), camera, image_shape)
         meta = {"kind": "robot", "task": task, "description": spec.description, "seed": seed,
                 "policy": policy_name, "only_success": only_success, "max_steps": max_steps,
                 "stop_after_success": stop_after_success, "camera": camera, "next_attempt": 0,
@@ -388,9 +421,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         try:
             if out.exists():
                 shutil.rmtree(out)
-            writer = LeRobotWriter.create(out, fps=int(spec.control_hz),
-                                          features=robot_features(spec.obs_dim, spec.act_dim,
-                                                                  camera, image_shape),
+            writer = LeRobotWriter.create(out, fps=int(spec.control_hz), features=features,
                                           robot_type=spec.family, repo_id=f"local/{out.name}")
             writer.flush()
             replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
@@ -437,6 +468,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
                                f"episodes collected (success rate too low for --only-success)")
             episode = run_episode(env, policy, seed + attempt, max_steps=max_steps,
                                       stop_after_success=stop_after_success, render=video,
+                                      record_sim_state="sim_state" in features,
                                       success_at_any_step=spec.success_at_any_step)
             attempt += 1
             attempts_now += 1
@@ -444,7 +476,8 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             meta["attempts_succeeded"] = int(meta.get("attempts_succeeded", 0)) + episode.success
             if only_success and not episode.success:
                 continue
-            sink.add_episode(episode_frames(episode, image_name), spec.description)
+            sink.add_episode(episode_frames(episode, spec, features, image_name),
+                             spec.description)
             meta["episode_seeds"].append(episode.seed)
             frames += len(episode.actions)
             done += 1

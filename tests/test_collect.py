@@ -57,7 +57,8 @@ def test_collect_writes_a_lerobot_dataset_of_the_rollouts(tmp_path, bind_env):
     ds = load(tmp_path / "pick")
     assert ds.num_episodes == 2 and ds.num_frames == 100
     item = ds[49]
-    assert item["observation.state"].shape == (32,) and item["action"].shape == (7,)
+    assert item["observation.state"].shape == (29,) and item["action"].shape == (7,)
+    assert item["observation.environment_state"].shape == (3,)  # the cube
     assert bool(item["next.done"]) and not bool(ds[48]["next.done"])
     assert int(item["episode_seed"]) == 7 and int(ds[50]["episode_seed"]) == 8
     assert item["task"] == "pick up the cube and hold it up"

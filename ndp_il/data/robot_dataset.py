@@ -1,11 +1,14 @@
 """Collected robot datasets read in bulk for behaviour cloning, and which kind a dataset is.
 
 Notation: episode ``e`` has ``n_e`` frames ``(s_t, a_t)``, ``t = 0 .. n_e - 1`` (``s`` the
-observation, ``a`` the action the expert took in ``s_t``). The task comes from
-``meta/ndp_il.json`` (written by ``ndp-il collect``), or else from the episodes' task text
-matched against the task specs (a dataset imported from HDF5, say). The demonstration seeds
-are every reset seed the collection tried (kept or not), so that evaluation can refuse
-overlapping seeds.
+observation, ``a`` the action the expert took in ``s_t``). ``s`` is stored split as LeRobot's
+policies expect (``observation.state`` = the robot's entries ``s[robot_index]``,
+``observation.environment_state`` = the objects and goals ``s[environment_index]``) or, in
+datasets collected before that, whole in ``observation.state``; both read back as ``s``.
+The task comes from ``meta/ndp_il.json`` (written by ``ndp-il collect``), or else from the
+episodes' task text matched against the task specs (a dataset imported from HDF5, say). The
+demonstration seeds are every reset seed the collection tried (kept or not), so that
+evaluation can refuse overlapping seeds.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from ndp_il.errors import NdpError
 
 DIGIT_KEYS = ("observation.image", "label")
 ROBOT_KEYS = ("observation.state", "action")
+ENVIRONMENT_KEY = "observation.environment_state"
 
 
 def dataset_kind(root: str | Path) -> str:
@@ -142,17 +146,26 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
     meta = read_project_meta(root) or {}
     task = _task_of(root, meta)
     spec = TASK_SPECS[task]
-    check_features(layout, {"observation.state": ("float32", (spec.obs_dim,)),
-                            "action": ("float32", (spec.act_dim,))},
-                   f"a {task} dataset")
-    names = ["observation.state", "action"]
+    split = ENVIRONMENT_KEY in layout.features
+    expected = {"observation.state": ("float32", (len(spec.robot_index) if split
+                                                  else spec.obs_dim,)),
+                "action": ("float32", (spec.act_dim,))}
+    if split:
+        expected[ENVIRONMENT_KEY] = ("float32", (len(spec.environment_index),))
+    check_features(layout, expected, f"a {task} dataset")
+    names = list(expected)
     has_seed = "episode_seed" in layout.features
     columns = read_columns(layout, names + (["episode_seed"] if has_seed else []))
-    states = vector_frames(columns["observation.state"], "float32")
-    actions = vector_frames(columns["action"], "float32")
-    for name, values in (("observation.state", states), ("action", actions)):
-        if not np.isfinite(values).all():
+    values = {name: vector_frames(columns[name], "float32") for name in names}
+    for name, frames in values.items():
+        if not np.isfinite(frames).all():
             raise NdpError(f"{root}: {name} contains NaN or inf")
+    actions = values["action"]
+    states = values["observation.state"]
+    if split:  # s = the robot's entries and the environment's, back in the env's order
+        states = np.empty((len(actions), spec.obs_dim), dtype=np.float32)
+        states[:, list(spec.robot_index)] = values["observation.state"]
+        states[:, list(spec.environment_index)] = values[ENVIRONMENT_KEY]
     bounds = layout.episode_bounds()
     if max_episodes is not None:
         bounds = bounds[:max_episodes]

@@ -159,6 +159,23 @@ class TaskSpec:
         return self.family == "jaco"
 
     @property
+    def action_names(self) -> tuple[str, ...]:
+        """A name for every entry of ``a``: the stepped targets, then the absolute command."""
+        if self.family == "jaco":
+            return (*_numbered("arm_target_step", 6), "finger_command")
+        return (*(f"hand_target_step_{axis}" for axis in "xyz"), "gripper_effort")
+
+    @property
+    def observation_names(self) -> tuple[str, ...]:
+        """A name for every entry of ``s`` (LeRobot's feature ``names``), in order."""
+        names = _JACO_NAMES if self.family == "jaco" else _METAWORLD_NAMES
+        if self.name == "throw":
+            names = (*names, "bin_minus_cube_x", "bin_minus_cube_y", "bin_minus_cube_z")
+        if len(names) != self.obs_dim:  # a spec and its env disagree: a bug, said at import
+            raise AssertionError(f"{self.name}: {len(names)} names for {self.obs_dim} entries")
+        return names
+
+    @property
     def robot_index(self) -> tuple[int, ...]:
         """The entries of ``s`` about the robot itself (proprioception and the episode time)."""
         hidden = set(self.environment_index)
@@ -180,6 +197,25 @@ def judge_success(step_successes: Sequence[bool], at_any_step: bool) -> bool:
         return False
     return bool(any(step_successes)) if at_any_step else bool(step_successes[-1])
 
+
+def _xyz(prefix: str) -> tuple[str, ...]:
+    return tuple(f"{prefix}_{axis}" for axis in "xyz")
+
+
+def _numbered(prefix: str, count: int) -> tuple[str, ...]:
+    return tuple(f"{prefix}{i}" for i in range(count))
+
+
+# Jaco s (:meth:`ndp_il.envs.jaco.JacoEnv._obs`): joint angles and velocities of the 6 arm
+# joints and 3 fingers, the servo targets q*, the finger command, the pinch point, the cube,
+# the episode time t / T (Throw adds the bin minus the cube)
+_JACO_NAMES = (*_numbered("arm_q", 6), *_numbered("finger_q", 3), *_numbered("arm_qd", 6),
+               *_numbered("finger_qd", 3), *_numbered("arm_target", 6), "finger_command",
+               *_xyz("pinch"), *_xyz("cube"), "time_fraction")
+_METAWORLD_FRAME = (*_xyz("hand"), "gripper_distance", *_xyz("obj0"), *_numbered("obj0_quat", 4),
+                    *_xyz("obj1"), *_numbered("obj1_quat", 4))
+_METAWORLD_NAMES = (*_METAWORLD_FRAME, *(f"prev_{name}" for name in _METAWORLD_FRAME),
+                    *_xyz("goal"))
 
 _HAND = DMPState(0, 3, 0.01, None)  # Meta-World: hand xyz, mocap steps of 1 cm per unit
 # Meta-World s: hand 0:3, gripper 3, objects 4:18, the previous frame's 18:36 (hand 18:21,

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ndp_il.envs.registry import judge_success, make_env, task_spec
+from ndp_il.envs.sim_state import sim_state
 from ndp_il.errors import NdpError
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -24,7 +25,11 @@ Policy = Callable[[np.ndarray], np.ndarray]
 
 @dataclass
 class Episode:
-    """The frames of one rolled-out episode: ``s_t``, ``a_t``, ``r_t`` and ``is_success``."""
+    """The frames of one rolled-out episode: ``s_t``, ``a_t``, ``r_t`` and ``is_success``.
+
+    ``images`` and ``sim_states`` (the MuJoCo state ``[qpos, qvel]`` at ``s_t``) are filled only
+    when :func:`run_episode` is asked to record them.
+    """
 
     seed: int
     success_at_any_step: bool = False
@@ -33,6 +38,7 @@ class Episode:
     rewards: list[float] = field(default_factory=list)
     successes: list[bool] = field(default_factory=list)
     images: list[np.ndarray] = field(default_factory=list)
+    sim_states: list[np.ndarray] = field(default_factory=list)
 
     @property
     def success(self) -> bool:
@@ -50,7 +56,7 @@ class Episode:
 
 def run_episode(env, policy: Policy, seed: int, *, success_at_any_step: bool,
                 max_steps: int | None = None, stop_after_success: int | None = None,
-                render: bool = False) -> Episode:
+                render: bool = False, record_sim_state: bool = False) -> Episode:
     """Run one episode of ``policy`` in ``env`` from ``reset(seed=seed)``.
 
     Args:
@@ -62,6 +68,7 @@ def run_episode(env, policy: Policy, seed: int, *, success_at_any_step: bool,
         stop_after_success: End the episode this many steps after the first success (None:
             run to the end).
         render: Also record ``env.render()`` frames (before each step).
+        record_sim_state: Also record the simulator state ``[qpos, qvel]`` (before each step).
 
     Raises:
         NdpError: If the policy returns a non-finite action.
@@ -78,6 +85,8 @@ def run_episode(env, policy: Policy, seed: int, *, success_at_any_step: bool,
         if not np.isfinite(action).all():
             raise NdpError(f"the policy returned a non-finite action at step {step}")
         episode.states.append(np.array(obs, copy=True))
+        if record_sim_state:
+            episode.sim_states.append(sim_state(env))
         episode.actions.append(action)
         obs, reward, terminated, truncated, info = env.step(action)
         episode.rewards.append(float(reward))
