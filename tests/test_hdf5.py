@@ -112,8 +112,15 @@ def test_digits_file_has_the_robomimic_layout(digits, tmp_path):
         state = demo["obs/state"][()]
         assert state.dtype == np.float32 and state.shape == (301, 2)
         assert demo["obs/state"].compression == "gzip"
-        np.testing.assert_array_equal(demo["states"][()], state)
-        np.testing.assert_array_equal(demo["actions"][1:299], state[2:300])
+        assert "states" not in demo  # no simulator state, and no copy of the observation
+        np.testing.assert_array_equal(demo["next_obs/state"][()], state[[*range(1, 301), 300]])
+        assert demo["next_obs/image"].shape == (301, 40, 40, 3)
+        np.testing.assert_array_equal(demo["extra/action"][1:299], state[2:300])  # raw pixels
+        offset, scale = data.attrs["action_offset"], data.attrs["action_scale"]
+        np.testing.assert_allclose(offset + scale * demo["actions"][()], demo["extra/action"],
+                                   rtol=0, atol=1e-5)
+        assert json.loads(data.attrs["lerobot_feature_paths"])["action"] == "extra/action"
+        assert env_args["type"] == 2 and env_args["env_kwargs"] == {}
         assert demo["rewards"].dtype == np.float32 and not demo["rewards"][()].any()
         assert demo["dones"][()].tolist() == [0] * 300 + [1]
         assert demo["extra/label"][()].reshape(-1).tolist() == [3] * 301
@@ -129,7 +136,10 @@ def test_robot_round_trip_keeps_every_value(robot, tmp_path):
         assert demo["rewards"].shape == (20,) and demo["rewards"].dtype == np.float32
         assert demo["dones"].dtype == np.uint8 and demo["dones"][()].tolist() == [0] * 19 + [1]
         assert demo["extra/next.success"].dtype == np.uint8
-        assert demo["states"].shape == (20, 7) and demo["obs/state"].shape == (20, 7)
+        assert "states" not in demo and demo["obs/state"].shape == (20, 7)
+        assert demo["next_obs/state"].shape == (20, 7)
+        assert json.loads(f["data"].attrs["env_args"])["env_name"] == "sawyer"
+        assert f["data"].attrs["action_scale"].tolist() == [1.0] * 4
         assert json.loads(demo.attrs["tasks"]) == ["push the puck", "reach the goal"]
         assert demo["task_index"][()].tolist() == [0] * 10 + [1] * 10
         assert [len(f[f"data/demo_{i}/actions"]) for i in range(6)] == list(ROBOT_LENGTHS)

@@ -5,7 +5,7 @@ Actions (nested subcommands), each taking ``--seed`` like every ndp-il command (
     ndp-il dataset info PATH [--json]
     ndp-il dataset validate PATH                  exit 0 "OK: ...", or the problems and exit 1
     ndp-il dataset plot PATH --out FILE.png [--episodes 0,3,5 | 0:8] [--overwrite]
-    ndp-il dataset export PATH --format hdf5 --out FILE.hdf5 [--overwrite]
+    ndp-il dataset export PATH --format hdf5 --out FILE.hdf5 [--valid-fraction F] [--overwrite]
     ndp-il dataset import FILE.hdf5 --out PATH [--overwrite] [--fps N] [--task T]
 
 A dataset is a folder of episodes (trajectories ``y`` of frames, one value per feature); the
@@ -19,7 +19,7 @@ import argparse
 import json
 
 from ndp_il.atomic import FILE, FOLDER, OutputSpec
-from ndp_il.cli.args import add_output, add_seed, int_in
+from ndp_il.cli.args import add_output, add_seed, float_in, int_in
 from ndp_il.errors import NdpError
 
 FORMATS = ("hdf5",)
@@ -64,6 +64,9 @@ def add_dataset(subparsers) -> argparse.ArgumentParser:
     a.add_argument("path", help="dataset folder")
     a.add_argument("--format", default="hdf5", help="output format: hdf5 (default)")
     add_output(a, OutputSpec(FILE, inputs=("path",)), "file to write", required=True)
+    a.add_argument("--valid-fraction", type=float_in(0.0, 1.0, low_open=True), default=None,
+                   help="hdf5: mask/valid = the last ceil(F x episodes) demos, mask/train = "
+                        "the others (default: the dataset's splits)")
     _add_seed(a)
 
     a = actions.add_parser("import", help="read a robomimic HDF5 file into a LeRobot dataset",
@@ -117,7 +120,8 @@ def _run_export(args: argparse.Namespace) -> int:
         raise NdpError(f"unknown --format {args.format!r}; supported: {', '.join(FORMATS)}")
     from ndp_il.data.hdf5 import export_hdf5
 
-    out = export_hdf5(args.path, args.out, overwrite=args.overwrite, progress=True)
+    out = export_hdf5(args.path, args.out, overwrite=args.overwrite, progress=True,
+                      valid_fraction=args.valid_fraction)
     print(f"wrote {out}")
     return 0
 

@@ -2,32 +2,59 @@
 
 Notation: an *episode* (robomimic: a *demo*) is one trajectory of ``n`` *frames*; a
 *feature* is one per-frame value (``observation.state`` = the observation ``s_t``, which for a
-digit is the pen position ``y_t``; ``action`` = ``a_t``; images ``(H, W, C)`` uint8). Both
-directions stream: one episode is in memory at a time (the parquet row groups holding it on
-export, one demo's arrays on import), so peak memory does not grow with the number of
-episodes.
+digit is the pen position ``y_t``; ``action`` = ``a_t``; ``sim_state`` = the MuJoCo state
+``[qpos, qvel]`` of the frame, in collected robot datasets that record it; images
+``(H, W, C)`` uint8). Both directions stream: one episode is in memory at a time (the parquet
+row groups holding it on export, one demo's arrays on import), so peak memory does not grow
+with the number of episodes.
 
 File layout written by :func:`export_hdf5` (robomimic's, plus what an exact round trip needs)::
 
-    data                        attrs total (frames), env_args (JSON), lerobot_feature_paths
+    data                        attrs total (frames), env_args (JSON), lerobot_feature_paths,
+                                action_offset, action_scale (float64 (k,): a = offset +
+                                scale * actions)
       demo_<i>                  attrs num_samples, task, episode_index [, tasks]
         obs/<key>               feature observation.<key>: (n, *shape); images (n, H, W, C)
                                 uint8, one frame per chunk, gzip
-        actions                 action (n, k) if present, else zeros (n, 0)
+        next_obs/<key>          obs/<key> one frame later: s_{t+1}; the last frame's is its
+                                own s_{n-1} (the state after the last action is not recorded)
+        actions                 action (n, k), normalised to [-1, 1] where it leaves that
+                                range (see below); zeros (n, 0) if there is no action
         rewards                 next.reward (n,) if present, else zeros float32
         dones                   next.done (n,) uint8 if present, else 0 .. 0, 1 uint8
-        states                  observation.state (n, k) if present, else zeros (n, 0)
-        extra/<name>            every other per-frame feature (label, next.success, ...)
+        states                  sim_state (n, nq + nv) float64, only if the dataset has it
+        extra/<name>            every other per-frame feature (label, next.success, ...);
+                                extra/action holds the raw action when actions is normalised
         task_index              only if the task changes within the episode: (n,) indices
                                 into the demo's ``tasks`` attribute (JSON list)
-    mask/<split>                demo names (bytes) of every info.json split; mask/valid =
-                                the "test" split unless a "valid" split exists
+    mask/<split>                demo names (bytes) of every non-empty info.json split;
+                                mask/valid = the "test" split unless a "valid" split exists;
+                                with ``valid_fraction`` F: mask/valid = the last ceil(F n)
+                                demos, mask/train = the others
 
-``env_args`` is robomimic's ``{"env_name", "env_kwargs"}`` plus a ``"lerobot"`` entry with fps,
-robot_type, the ``info.json`` features, chunk settings, the task table, the tasks per episode,
-the splits and ``meta/ndp_il.json``; ``lerobot_feature_paths`` maps each feature name to its
-path in a demo, and every such dataset carries its feature name in the attribute
+``env_args`` is what robomimic reads, ``{"env_name", "type", "env_kwargs"}``, plus a
+``"lerobot"`` entry with fps, robot_type, the ``info.json`` features, chunk settings, the task
+table, the tasks per episode, the splits and ``meta/ndp_il.json``. ``type`` is robomimic's
+``EnvType.GYM_TYPE`` (2). For a robot dataset whose task is known, ``env_name`` is its
+gymnasium id (``ndp_il/Pick-v0``, ...) and ``env_kwargs`` the collection's settings
+(``max_steps``; a camera stream adds ``render_mode`` and the camera), so that after
+:func:`ndp_il.envs.registry.register_envs` ``gymnasium.make(env_name, **env_kwargs)`` builds
+the env (robomimic's own ``EnvGym`` wraps the old ``gym`` package, not gymnasium, so its
+rollouts cannot build it). Other datasets, the digits included, keep their ``robot_type``
+(``pen_tracer``) or ``lerobot`` as ``env_name`` with empty ``env_kwargs``: no env makes them,
+and robomimic's rollouts must stay off. ``lerobot_feature_paths`` maps each feature name to
+its path in a demo, and every such dataset carries its feature name in the attribute
 ``lerobot_feature``. Booleans are stored as uint8 and restored from the feature dtype.
+
+``states`` holds only simulator states: a dataset without ``sim_state`` (older collections,
+the digits) gets no ``states`` rather than a copy of the observation; robomimic reads it only
+when asked to (``train.dataset_keys``, dataset playback). ``actions``: robomimic expects
+actions in ``[-1, 1]`` (its ``get_dataset_info.py`` refuses others, and its policies squash
+their outputs into that range), while a digit's action is the next pen position in pixels.
+Every action dimension whose dataset range ``[lo, hi]`` (``meta/stats.json``, checked against
+every frame) leaves ``[-1, 1]`` is mapped affinely onto ``[-1, 1]`` (offset ``(lo + hi) / 2``,
+scale ``(hi - lo) / 2``, or 1 for a constant); the others are kept as they are (offset 0,
+scale 1). The raw float32 values then go to ``extra/action``, so the import stays exact.
 
 :func:`import_hdf5` restores such a file exactly (every value, features, tasks, splits, fps,
 robot type, hence identical ``stats.json``). Any other robomimic file is mapped: ``obs/<k>`` ->
@@ -43,6 +70,7 @@ in ``meta/ndp_il.json``).
 from __future__ import annotations
 
 import json
+import math
 import re
 import shutil
 import warnings
@@ -58,12 +86,13 @@ from ndp_il.atomic import FILE, FOLDER, NO_SPACE, atomic_output
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     PROJECT_META,
+    STATS_FILE,
     feature_frames,
     iter_episodes,
     read_project_meta,
     read_tasks,
 )
-from ndp_il.data.reader import parse_range, read_layout
+from ndp_il.data.reader import DatasetLayout, parse_range, read_layout
 from ndp_il.errors import NdpError
 
 FORMAT = "ndp_il.hdf5.v1"
@@ -73,6 +102,10 @@ LIBVER = ("v108", "latest")  # HDF5 >= 1.8 objects: attributes may exceed 64 KiB
 GZIP_LEVEL = 4
 VECTOR_CHUNK_BYTES = 64 * 1024
 IMAGE_NAMES = ["height", "width", "channels"]
+SIM_STATE = "sim_state"  # the per-frame MuJoCo [qpos, qvel] of collected robot datasets
+RAW_ACTIONS = "extra/action"  # where the raw action goes when ``actions`` is normalised
+GYM_ENV_TYPE = 2  # robomimic.envs.env_base.EnvType.GYM_TYPE
+ACTION_BOUND_TOLERANCE = 1e-6  # rounding allowed when checking normalised actions
 _DEMO = re.compile(r"demo_(\d+)")
 
 
@@ -96,6 +129,8 @@ def feature_paths(features: Mapping[str, dict]) -> dict[str, str]:
             paths[name] = "rewards"
         elif name == "next.done":
             paths[name] = "dones"
+        elif name == SIM_STATE:
+            paths[name] = "states"
         else:
             paths[name] = "extra/" + _hdf5_name(name)
     return paths
@@ -128,8 +163,14 @@ def _write_dataset(group: h5py.Group, path: str, values: np.ndarray, image: bool
     return dataset
 
 
-def _split_masks(splits: Mapping[str, str], num_episodes: int) -> dict[str, range]:
-    """Episode ranges per mask name: every split, and ``valid`` = ``test`` if not given."""
+def _split_masks(splits: Mapping[str, str], num_episodes: int,
+                 valid_fraction: float | None = None) -> dict[str, range]:
+    """The non-empty episode ranges per mask name (robomimic refuses an empty mask).
+
+    Every split; ``valid`` = ``test`` if not given; ``train`` = every episode when there are
+    no splits. With ``valid_fraction`` F, ``valid`` is the last ``ceil(F * n)`` episodes and
+    ``train`` the others (the other splits are kept).
+    """
     ranges = {}
     for name, text in splits.items():
         span = parse_range(str(text))
@@ -138,13 +179,98 @@ def _split_masks(splits: Mapping[str, str], num_episodes: int) -> dict[str, rang
         ranges[_hdf5_name(str(name))] = span
     if "valid" not in ranges and "test" in ranges:
         ranges["valid"] = ranges["test"]
-    ranges.setdefault("train", range(0, num_episodes) if not splits else range(0))
-    ranges.setdefault("valid", range(0))
-    return ranges
+    if not splits:
+        ranges["train"] = range(0, num_episodes)
+    if valid_fraction is not None:
+        if not 0 < valid_fraction < 1:
+            raise NdpError(f"--valid-fraction must be between 0 and 1 (exclusive), got "
+                           f"{valid_fraction}")
+        held_out = math.ceil(valid_fraction * num_episodes)
+        if held_out >= num_episodes:
+            raise NdpError(f"--valid-fraction {valid_fraction} holds out {held_out} of the "
+                           f"{num_episodes} episodes and leaves none for training")
+        ranges["train"] = range(0, num_episodes - held_out)
+        ranges["valid"] = range(num_episodes - held_out, num_episodes)
+    return {name: span for name, span in ranges.items() if len(span)}
 
 
 def _demo_names(span: range) -> np.ndarray:
-    return np.array([f"demo_{i}".encode() for i in span], dtype="S" if len(span) else "S1")
+    return np.array([f"demo_{i}".encode() for i in span], dtype="S")
+
+
+def _stats_bounds(root: Path, name: str, width: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(min, max)`` of feature ``name`` in ``meta/stats.json``, or None if not there."""
+    try:
+        entry = json.loads((root / STATS_FILE).read_text()).get(name) or {}
+        low = np.asarray(entry["min"], np.float64).reshape(-1)
+        high = np.asarray(entry["max"], np.float64).reshape(-1)
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return None
+    if low.shape != (width,) or high.shape != (width,) \
+            or not (np.isfinite(low).all() and np.isfinite(high).all()):
+        return None
+    return low, high
+
+
+def action_normalisation(layout: DatasetLayout) -> tuple[np.ndarray, np.ndarray]:
+    """``(offset, scale)`` (float64 ``(k,)``) with ``a = offset + scale * actions`` in [-1, 1].
+
+    A dimension whose dataset range ``[lo, hi]`` lies in ``[-1, 1]`` keeps offset 0, scale 1;
+    any other gets ``(lo + hi) / 2`` and ``(hi - lo) / 2`` (1 if constant). The range comes
+    from ``meta/stats.json`` or, without it, from one pass over the action column.
+    """
+    width = int(layout.features["action"]["shape"][0])
+    bounds = _stats_bounds(layout.root, "action", width)
+    if bounds is None:
+        low, high = np.full(width, np.inf), np.full(width, -np.inf)
+        for episode in iter_episodes(layout, ["action"]):
+            values = feature_frames(episode.table["action"], layout.features["action"])
+            low = np.minimum(low, values.min(axis=0))
+            high = np.maximum(high, values.max(axis=0))
+    else:
+        low, high = bounds
+    inside = (low >= -1) & (high <= 1)
+    offset = np.where(inside, 0.0, (low + high) / 2)
+    half = (high - low) / 2
+    scale = np.where(inside, 1.0, np.where(half > 0, half, 1.0))
+    return offset, scale
+
+
+def _normalised_actions(raw: np.ndarray, offset: np.ndarray, scale: np.ndarray,
+                        where: str) -> np.ndarray:
+    """``(raw - offset) / scale`` as float32, refused when it leaves [-1, 1] (stale stats)."""
+    values = (raw.astype(np.float64) - offset) / scale
+    if values.size and np.abs(values).max() > 1 + ACTION_BOUND_TOLERANCE:
+        raise NdpError(f"{where}: actions leave the range of {STATS_FILE} (stale statistics); "
+                       f"run 'ndp-il dataset validate'")
+    return np.clip(values, -1.0, 1.0).astype(np.float32)
+
+
+def _next_frames(values: np.ndarray) -> np.ndarray:
+    """``values`` one frame later; the last frame repeats (its successor is not recorded)."""
+    return np.concatenate([values[1:], values[-1:]])
+
+
+def _robomimic_env(info: Mapping, project: Mapping | None, tasks: list[str]) -> dict:
+    """The ``env_name``, ``type`` and ``env_kwargs`` robomimic reads (see the module doc)."""
+    from ndp_il.envs.registry import TASK_SPECS
+
+    project = project or {}
+    spec = TASK_SPECS.get(project.get("task")) if project.get("kind") == "robot" else None
+    if spec is None:
+        spec = next((s for s in TASK_SPECS.values() if s.description in tasks and
+                     info.get("robot_type") == s.family), None)
+    if spec is None:
+        return {"env_name": info.get("robot_type") or "lerobot", "type": GYM_ENV_TYPE,
+                "env_kwargs": {}}
+    kwargs: dict = {}
+    if isinstance(project.get("max_steps"), int):
+        kwargs["max_steps"] = project["max_steps"]
+    if any(k.startswith("observation.images.") for k in info.get("features", {})):
+        kwargs["render_mode"] = "rgb_array"
+        if isinstance(project.get("camera"), str):
+            kwargs["camera" if spec.family == "jaco" else "camera_name"] = project["camera"]
+    return {"env_name": spec.env_id, "type": GYM_ENV_TYPE, "env_kwargs": kwargs}
 
 
 # -------------------------------------------------------------------------------- export
@@ -162,7 +288,7 @@ def ensure_free_space(probe: Path, out: Path, needed: int) -> None:
 
 
 def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool = False,
-                progress: bool = False) -> Path:
+                progress: bool = False, valid_fraction: float | None = None) -> Path:
     """Write a LeRobot dataset to an HDF5 file in robomimic's layout (see the module doc).
 
     Episodes are read and written one at a time; the file appears only once complete.
@@ -172,13 +298,16 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
         out_file: the HDF5 file to write; refused if it exists unless ``overwrite``.
         overwrite: replace an existing ``out_file``.
         progress: show a progress bar.
+        valid_fraction: F in (0, 1): write ``mask/valid`` = the last ``ceil(F * n)`` demos and
+            ``mask/train`` = the others (default: masks from the dataset's splits).
 
     Returns:
         The HDF5 path.
 
     Raises:
         NdpError: when the dataset is missing or broken, or has video/string/multi-dimensional
-            features.
+            features, when ``valid_fraction`` leaves no demo for training, or when the actions
+            leave the range recorded in ``meta/stats.json``.
     """
     layout = read_layout(dataset_root)
     features = layout.features
@@ -195,9 +324,15 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
     paths = feature_paths(user)
     info = layout.info
     splits = dict(info.get("splits") or {})
-    masks = _split_masks(splits, layout.num_episodes)
+    masks = _split_masks(splits, layout.num_episodes, valid_fraction)
     tasks = read_tasks(layout.root)
     project = read_project_meta(layout.root)
+    scaling = action_normalisation(layout) if "action" in user else None
+    normalised = scaling is not None and not (np.all(scaling[0] == 0)
+                                              and np.all(scaling[1] == 1))
+    if normalised:
+        paths["action"] = RAW_ACTIONS
+    obs_paths = [path for path in paths.values() if path.startswith("obs/")]
     out = Path(out_file)
     total = 0
     episode_tasks = []
@@ -211,15 +346,24 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
             data = h5.create_group("data")
             largest = 0
             for episode in iter_episodes(layout, [*user, "task_index"]):
-                demo = data.create_group(f"demo_{episode.episode_index}")
+                name = f"demo_{episode.episode_index}"
+                demo = data.create_group(name)
                 n = episode.length
                 frames = {key: feature_frames(episode.table[key], ft) for key, ft in user.items()}
-                largest = max(largest, sum(v.nbytes for v in frames.values()))
+                largest = max(largest, sum(v.nbytes for v in frames.values()) + sum(
+                    frames[k].nbytes for k, path in paths.items() if path in obs_paths))
                 ensure_free_space(tmp, out, SPACE_RESERVE + 2 * largest)
                 for key, values in frames.items():
                     path = paths[key]
-                    _write_dataset(demo, path, _store_array(values, user[key], path),
-                                   image=user[key]["dtype"] == "image", lerobot=key)
+                    stored = _store_array(values, user[key], path)
+                    image = user[key]["dtype"] == "image"
+                    _write_dataset(demo, path, stored, image=image, lerobot=key)
+                    if path in obs_paths:
+                        _write_dataset(demo, "next_" + path, _next_frames(stored), image=image)
+                if normalised:
+                    _write_dataset(demo, "actions", _normalised_actions(
+                        frames["action"], *scaling, f"{layout.root}: episode "
+                                                    f"{episode.episode_index}"))
                 if "actions" not in demo:  # robomimic readers expect the key
                     _write_dataset(demo, "actions", np.zeros((n, 0), np.float32))
                 if "rewards" not in demo:
@@ -228,9 +372,6 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
                     dones = np.zeros(n, np.uint8)
                     dones[-1] = 1
                     _write_dataset(demo, "dones", dones)
-                states = frames.get("observation.state")
-                _write_dataset(demo, "states", _store_array(states, None, "states")
-                               if states is not None else np.zeros((n, 0), np.float32))
                 per_frame = episode.table["task_index"].to_numpy() \
                     if "task_index" in episode.table.column_names else None
                 demo.attrs["num_samples"] = n
@@ -246,8 +387,7 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
                 total += n
                 bar.update(1)
             env_args = {
-                "env_name": info.get("robot_type") or "lerobot",
-                "env_kwargs": {},
+                **_robomimic_env(info, project, tasks),
                 "lerobot": {
                     "format": FORMAT,
                     "fps": info.get("fps"),
@@ -267,6 +407,8 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
             data.attrs["total"] = total
             data.attrs["env_args"] = json.dumps(env_args)
             data.attrs["lerobot_feature_paths"] = json.dumps(paths)
+            if scaling is not None:
+                data.attrs["action_offset"], data.attrs["action_scale"] = scaling
             mask = h5.create_group("mask")
             for name, span in masks.items():
                 mask.create_dataset(name, data=_demo_names(span))
