@@ -164,21 +164,30 @@ def test_next_obs_is_the_next_frame_and_the_last_repeats(pick_hdf5):
                                       first[min(t + 1, PICK_STEPS - 1)])
 
 
-def test_image_streams_get_next_obs_too(tmp_path):
+def test_image_streams_get_next_obs_and_a_constant_one_is_a_link(tmp_path):
     root = tmp_path / "cam"
     frames = np.arange(3 * 4 * 5 * 3, dtype=np.uint8).reshape(3, 4, 5, 3)
+    still = np.repeat(frames[:1], 4, axis=0)
     with LeRobotWriter.create(root, fps=10, features={
             "observation.images.side": {"dtype": "image", "shape": (4, 5, 3),
                                         "names": ["height", "width", "channels"]},
             "action": {"dtype": "float32", "shape": (1,), "names": None}},
             repo_id="local/cam") as writer:
-        writer.add_episode({"observation.images.side": frames,
-                            "action": np.zeros((3, 1), np.float32)}, "look")
-    with h5py.File(export_hdf5(root, tmp_path / "cam.hdf5")) as f:
-        nxt = f["data/demo_0/next_obs/images.side"]
+        for images in (frames, still):
+            writer.add_episode({"observation.images.side": images,
+                                "action": np.zeros((len(images), 1), np.float32)}, "look")
+    path = export_hdf5(root, tmp_path / "cam.hdf5")
+    with h5py.File(path) as f:
+        moving, linked = f["data/demo_0"], f["data/demo_1"]
+        nxt = moving["next_obs/images.side"]
         assert nxt.dtype == np.uint8 and nxt.chunks == (1, 4, 5, 3)
         np.testing.assert_array_equal(nxt[()], frames[[1, 2, 2]])
-        assert "lerobot_feature" not in nxt.attrs
+        assert "lerobot_feature" not in nxt.attrs and nxt.id != moving["obs/images.side"].id
+        assert linked["next_obs/images.side"].id == linked["obs/images.side"].id  # no copy
+        np.testing.assert_array_equal(linked["next_obs/images.side"][()], still)
+    back = import_hdf5(path, tmp_path / "back")
+    assert pq.read_table(back / "data/chunk-000/file-000.parquet").equals(
+        pq.read_table(root / "data/chunk-000/file-000.parquet"))
 
 
 # --------------------------------------------------------------------- 6. env_args, states

@@ -17,7 +17,9 @@ File layout written by :func:`export_hdf5` (robomimic's, plus what an exact roun
         obs/<key>               feature observation.<key>: (n, *shape); images (n, H, W, C)
                                 uint8, one frame per chunk, gzip
         next_obs/<key>          obs/<key> one frame later: s_{t+1}; the last frame's is its
-                                own s_{n-1} (the state after the last action is not recorded)
+                                own s_{n-1} (the state after the last action is not recorded);
+                                a hard link to obs/<key> when that is constant in the demo
+                                (a digit's image), else a copy
         actions                 action (n, k), normalised to [-1, 1] where it leaves that
                                 range (see below); zeros (n, 0) if there is no action
         rewards                 next.reward (n,) if present, else zeros float32
@@ -358,7 +360,9 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
                     stored = _store_array(values, user[key], path)
                     image = user[key]["dtype"] == "image"
                     _write_dataset(demo, path, stored, image=image, lerobot=key)
-                    if path in obs_paths:
+                    if path in obs_paths and np.array_equal(stored[1:], stored[:-1]):
+                        demo["next_" + path] = demo[path]  # constant (a digit's image): a link
+                    elif path in obs_paths:
                         _write_dataset(demo, "next_" + path, _next_frames(stored), image=image)
                 if normalised:
                     _write_dataset(demo, "actions", _normalised_actions(
