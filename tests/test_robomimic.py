@@ -10,21 +10,19 @@ import h5py
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import robomimic.envs.env_base as EB
+import robomimic.utils.env_utils as EnvUtils
+import robomimic.utils.file_utils as FileUtils
+import robomimic.utils.obs_utils as ObsUtils
 import torch
+from robomimic.config import config_factory
+from robomimic.utils.dataset import SequenceDataset
 
 from ndp_il.cli import main
 from ndp_il.data.digit_dataset import write_digit_dataset
 from ndp_il.data.hdf5 import export_hdf5, import_hdf5
 from ndp_il.data.writer import LeRobotWriter
 from ndp_il.errors import NdpError
-
-pytest.importorskip("robomimic")
-import robomimic.envs.env_base as EB  # noqa: E402
-import robomimic.utils.env_utils as EnvUtils  # noqa: E402
-import robomimic.utils.file_utils as FileUtils  # noqa: E402
-import robomimic.utils.obs_utils as ObsUtils  # noqa: E402
-from robomimic.config import config_factory  # noqa: E402
-from robomimic.utils.dataset import SequenceDataset  # noqa: E402
 
 # lerobot's quantile histogram of bool features (next.done) warns that it casts them to uint8
 pytestmark = pytest.mark.filterwarnings("ignore:Converting input from bool:RuntimeWarning")
