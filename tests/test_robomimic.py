@@ -356,12 +356,16 @@ def test_only_dimensions_out_of_bounds_are_normalised(tmp_path, stats):
                                       [[0.5, -1, 0], [-0.25, 1, 0], [0, 0, 0]])
 
 
-def test_stale_action_statistics_are_refused(digits, tmp_path):
+@pytest.mark.parametrize("claim", ["narrower", "inside"])
+def test_stale_action_statistics_are_refused(digits, tmp_path, claim):
     import shutil
 
     root = shutil.copytree(digits, tmp_path / "stale")
     stats = json.loads((root / "meta/stats.json").read_text())
-    stats["action"]["max"] = [v - 1 for v in stats["action"]["max"]]
+    if claim == "narrower":  # normalised with too small a scale
+        stats["action"]["max"] = [v - 1 for v in stats["action"]["max"]]
+    else:  # claims the pixels are in [-1, 1]: they would be written as they are
+        stats["action"]["min"], stats["action"]["max"] = [-1, -1], [1, 1]
     (root / "meta/stats.json").write_text(json.dumps(stats))
     with pytest.raises(NdpError, match="stale statistics") as err:
         export_hdf5(root, tmp_path / "x.hdf5")

@@ -348,8 +348,7 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
             data = h5.create_group("data")
             largest = 0
             for episode in iter_episodes(layout, [*user, "task_index"]):
-                name = f"demo_{episode.episode_index}"
-                demo = data.create_group(name)
+                demo = data.create_group(f"demo_{episode.episode_index}")
                 n = episode.length
                 frames = {key: feature_frames(episode.table[key], ft) for key, ft in user.items()}
                 largest = max(largest, sum(v.nbytes for v in frames.values()) + sum(
@@ -364,10 +363,12 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
                         demo["next_" + path] = demo[path]  # constant (a digit's image): a link
                     elif path in obs_paths:
                         _write_dataset(demo, "next_" + path, _next_frames(stored), image=image)
-                if normalised:
-                    _write_dataset(demo, "actions", _normalised_actions(
-                        frames["action"], *scaling, f"{layout.root}: episode "
-                                                    f"{episode.episode_index}"))
+                if scaling is not None:  # checked even where kept as they are
+                    actions = _normalised_actions(frames["action"], *scaling,
+                                                  f"{layout.root}: episode "
+                                                  f"{episode.episode_index}")
+                    if normalised:
+                        _write_dataset(demo, "actions", actions)
                 if "actions" not in demo:  # robomimic readers expect the key
                     _write_dataset(demo, "actions", np.zeros((n, 0), np.float32))
                 if "rewards" not in demo:
