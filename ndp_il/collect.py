@@ -113,8 +113,10 @@ def episode_frames(episode: Episode, spec: TaskSpec, features: dict[str, dict],
     states = np.asarray(episode.states, dtype=np.float32)
     frames = {"observation.state": states}
     if "observation.environment_state" in features:
-        frames["observation.state"] = states[:, list(spec.robot_index)]
-        frames["observation.environment_state"] = states[:, list(spec.environment_index)]
+        # C-contiguous copies: numpy's sums (hence the stats) depend on the memory layout
+        frames["observation.state"] = np.ascontiguousarray(states[:, list(spec.robot_index)])
+        frames["observation.environment_state"] = np.ascontiguousarray(
+            states[:, list(spec.environment_index)])
     frames.update({
         "action": np.asarray(episode.actions, dtype=np.float32),
         "next.reward": np.asarray(episode.rewards, dtype=np.float32)[:, None],

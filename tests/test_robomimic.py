@@ -22,6 +22,7 @@ from ndp_il.cli import main
 from ndp_il.data.digit_dataset import write_digit_dataset
 from ndp_il.data.hdf5 import export_hdf5, import_hdf5
 from ndp_il.data.writer import LeRobotWriter
+from ndp_il.envs.registry import TASK_SPECS
 from ndp_il.errors import NdpError
 
 # lerobot's quantile histogram of bool features (next.done) warns that it casts them to uint8
@@ -32,7 +33,7 @@ SIM_NAMES = [f"qpos{i}" for i in range(4)] + [f"qvel{i}" for i in range(3)]
 
 @pytest.fixture(scope="module")
 def pick(tmp_path_factory):
-    """3 episodes of the shipped Pick expert, collected by the CLI (no sim_state here)."""
+    """3 episodes of the shipped Pick expert, collected by the CLI (with sim_state)."""
     root = tmp_path_factory.mktemp("robomimic") / "pick"
     assert main(["collect", "--task", "pick", "--episodes", "3", "--seed", "0",
                  "--out", str(root)]) == 0
@@ -99,7 +100,7 @@ def robomimic_config(algo, data, out, validate=False):
         config.experiment.logging.log_tb = False
         config.experiment.logging.terminal_output_to_txt = False
         config.experiment.save.every_n_epochs = 2
-        config.observation.modalities.obs.low_dim = ["state"]
+        config.observation.modalities.obs.low_dim = ["state", "environment_state"]
         config.observation.modalities.obs.rgb = []
         if validate:
             config.experiment.validate = True
@@ -140,7 +141,8 @@ def test_robomimic_trains_on_an_exported_collection(pick_hdf5, tmp_path, algo,
     assert ckpt["env_metadata"]["env_name"] == "ndp_il/Pick-v0"
     policy.start_episode()
     with h5py.File(pick_hdf5) as f:
-        action = policy(ob={"state": f["data/demo_0/obs/state"][0]})
+        action = policy(ob={key: f[f"data/demo_0/obs/{key}"][0]
+                            for key in ("state", "environment_state")})
     assert action.shape == (7,) and np.all(np.abs(action) <= 1)
 
 
@@ -148,7 +150,7 @@ def test_next_obs_is_the_next_frame_and_the_last_repeats(pick_hdf5):
     with h5py.File(pick_hdf5) as f:
         for i in range(3):
             obs, nxt = f[f"data/demo_{i}/obs/state"][()], f[f"data/demo_{i}/next_obs/state"][()]
-            assert nxt.dtype == obs.dtype and nxt.shape == obs.shape == (PICK_STEPS, 32)
+            assert nxt.dtype == obs.dtype and nxt.shape == obs.shape == (PICK_STEPS, 29)
             np.testing.assert_array_equal(nxt[:-1], obs[1:])
             np.testing.assert_array_equal(nxt[-1], obs[-1])
             assert f[f"data/demo_{i}/dones"][-1] == 1
@@ -204,10 +206,13 @@ def test_env_args_have_robomimic_fields_and_build_our_env(pick, pick_hdf5):
     env = gymnasium.make(env_meta["env_name"], **env_meta["env_kwargs"])
     with h5py.File(pick_hdf5) as f:
         seed = int(f["data/demo_1/extra/episode_seed"][0, 0])
-        first = f["data/demo_1/obs/state"][0]
+        robot, objects = (f[f"data/demo_1/obs/{key}"][0] for key in ("state",
+                                                                       "environment_state"))
     obs, _ = env.reset(seed=seed)  # the collection reset episode 1 with this seed
     env.close()
-    np.testing.assert_array_equal(obs, first)
+    spec = TASK_SPECS["pick"]
+    np.testing.assert_array_equal(obs[list(spec.robot_index)], robot)
+    np.testing.assert_array_equal(obs[list(spec.environment_index)], objects)
 
 
 def test_camera_collections_name_the_camera_in_env_kwargs(tmp_path):
@@ -255,9 +260,19 @@ def test_states_are_the_simulator_state_and_round_trip(sim_state_dataset, tmp_pa
     assert pq.read_table(back / "data/chunk-000/file-000.parquet").equals(raw)
 
 
-def test_without_sim_state_there_are_no_states(pick_hdf5):
+def test_a_collection_exports_its_mujoco_state_as_states(pick, pick_hdf5):
+    raw = pq.read_table(pick / "data/chunk-000/file-000.parquet")
+    sim = np.stack(raw["sim_state"].to_numpy(zero_copy_only=False))
     with h5py.File(pick_hdf5) as f:
-        assert all("states" not in f[f"data/demo_{i}"] for i in range(3))
+        states = np.concatenate([f[f"data/demo_{i}/states"][()] for i in range(3)])
+    assert states.shape == (3 * PICK_STEPS, 31)  # Jaco: nq 16 + nv 15
+    np.testing.assert_array_equal(states, sim)
+
+
+def test_without_sim_state_there_are_no_states(digits, tmp_path):
+    path = export_hdf5(digits, tmp_path / "digits.hdf5")
+    with h5py.File(path) as f:
+        assert all("states" not in f[f"data/{demo}"] for demo in f["data"])
 
 
 # ------------------------------------------------------------------------- 7. masks, splits
