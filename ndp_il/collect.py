@@ -7,7 +7,9 @@ attempts, failed ones included, so a resumed collection reproduces an uninterrup
 Per frame: ``observation.state`` = ``s_t``, ``action`` = ``a_t``, ``next.reward`` = ``r_t``,
 ``next.success`` = success after the step, ``next.done`` = last frame of the episode,
 ``episode_seed``; with ``video`` also ``observation.images.<camera>`` (an (H, W, 3) uint8 image
-stream, stored as lossless PNG frames). The task string is the task's description.
+stream), stored as ``image_format``: ``"video"`` (the default) a LeRobot ``video`` feature
+(AV1 MP4 files, lossy, what LeRobot's trainers read fastest), ``"png"`` an ``image`` feature
+(lossless PNG frames in the parquet files). The task string is the task's description.
 
 Interrupt safety: the dataset is flushed (parquet files closed, ``info.json``/``stats.json``
 written) after every ``flush_every`` episodes and whenever the collection stops: Ctrl-C
@@ -31,7 +33,7 @@ new collection that kept none is removed. ``resume`` refuses a dataset that does
 episodes, and options that contradict the recorded ones.
 
 ``meta/ndp_il.json`` records the task, the options (seed, only_success, max_steps,
-stop_after_success, camera), the next attempt index, the successful attempts and every
+stop_after_success, camera, image_format), the next attempt index, the successful attempts and every
 episode's seed.
 """
 
@@ -53,18 +55,29 @@ from tqdm.auto import tqdm
 from ndp_il.atomic import FOLDER, check_output, describe_write_failure, replace_text
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
 from ndp_il.data.validate import validate_dataset
-from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
+from ndp_il.data.writer import VIDEO_PARTS_PREFIX, DatasetWriteError, LeRobotWriter
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import make_camera_env, make_env, task_spec
 from ndp_il.envs.rollout import Episode, Policy, run_episode
 from ndp_il.errors import NdpError
 
 PROJECT_META = "meta/ndp_il.json"
+IMAGE_FORMATS = {"video": "video", "png": "image"}  # --image-format -> the feature's dtype
+CAMERA_PREFIX = "observation.images."
 
 
 def robot_features(obs_dim: int, act_dim: int, camera: str | None = None,
-                   image_shape: tuple[int, int, int] | None = None) -> dict[str, dict]:
-    """LeRobot features of a collected robot dataset."""
+                   image_shape: tuple[int, int, int] | None = None,
+                   image_format: str = "video") -> dict[str, dict]:
+    """LeRobot features of a collected robot dataset.
+
+    Args:
+        obs_dim: observation size.
+        act_dim: action size.
+        camera: the camera of the image stream (None: no stream).
+        image_shape: the stream's ``(H, W, 3)``.
+        image_format: ``"video"`` (a ``video`` feature) or ``"png"`` (an ``image`` feature).
+    """
     features = {
         "observation.state": {"dtype": "float32", "shape": (obs_dim,), "names": None},
         "action": {"dtype": "float32", "shape": (act_dim,), "names": None},
@@ -74,9 +87,26 @@ def robot_features(obs_dim: int, act_dim: int, camera: str | None = None,
         "episode_seed": {"dtype": "int64", "shape": (1,), "names": None},
     }
     if camera is not None:
-        features[f"observation.images.{camera}"] = {
-            "dtype": "image", "shape": tuple(image_shape), "names": ["height", "width", "channels"]}
+        features[f"{CAMERA_PREFIX}{camera}"] = {
+            "dtype": IMAGE_FORMATS[image_format], "shape": tuple(image_shape),
+            "names": ["height", "width", "channels"]}
     return features
+
+
+def _recorded_image_format(features: dict, camera_key: str | None) -> str | None:
+    """The ``--image-format`` a dataset's camera stream was collected with (None: no stream)."""
+    if camera_key is None:
+        return None
+    dtype = features[camera_key].get("dtype")
+    return next((name for name, d in IMAGE_FORMATS.items() if d == dtype), str(dtype))
+
+
+def _check_image_format(image_format: str | None, video: bool) -> None:
+    if image_format is not None and image_format not in IMAGE_FORMATS:
+        raise NdpError(f"--image-format must be one of {', '.join(IMAGE_FORMATS)}, got "
+                       f"{image_format!r}")
+    if image_format is not None and not video:
+        raise NdpError(f"--image-format {image_format} needs --video")
 
 
 def episode_frames(episode: Episode, camera: str | None) -> dict[str, np.ndarray]:
@@ -158,12 +188,13 @@ def _read_meta(root: Path) -> dict:
 
 
 def _drop_unfinished_files(root: Path) -> list[Path]:
-    """Remove the parquet files an interrupted write left after the dataset's last flush.
+    """Remove the files an interrupted write left after the dataset's last flush.
 
-    ``info.json`` is written last at a flush: data and episode-metadata files beyond the
-    episodes it counts (a process killed while writing in-process, or mid-flush) are
-    removed, so that the dataset is the one of that flush. Nothing is removed when the
-    files before that point do not add up (:func:`validate_dataset` then names the problem).
+    ``info.json`` is written last at a flush: data, episode-metadata and video files beyond
+    the episodes it counts (a process killed while writing in-process, or mid-flush) are
+    removed, so that the dataset is the one of that flush, and so are the writer's folders of
+    episode videos waiting to be joined. Nothing is removed when the files before that point
+    do not add up (:func:`validate_dataset` then names the problem).
 
     Returns:
         The removed files.
@@ -171,8 +202,13 @@ def _drop_unfinished_files(root: Path) -> list[Path]:
     try:
         info = json.loads((root / INFO_FILE).read_text())
         total, data_path = int(info["total_episodes"]), str(info["data_path"])
-    except (OSError, ValueError, KeyError, TypeError):
+        video_keys = [k for k, ft in info["features"].items() if ft["dtype"] == "video"]
+        video_path = str(info["video_path"]) if video_keys else ""
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return []
+    parts = sorted(root.glob(f"{VIDEO_PARTS_PREFIX}*"))
+    for folder in parts:
+        shutil.rmtree(folder, ignore_errors=True)
     episode_files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     rows, kept = 0, []
     for path in episode_files:
@@ -181,26 +217,39 @@ def _drop_unfinished_files(root: Path) -> list[Path]:
         try:
             rows += pq.read_metadata(path).num_rows
         except (pa.ArrowException, OSError):
-            return []
+            return parts
         kept.append(path)
     if rows != total:
-        return []
+        return parts
     referenced = set()
+    videos: dict[str, set[Path]] = {key: set() for key in video_keys}
     for path in kept:
         try:
-            table = pq.read_table(path, columns=["data/chunk_index", "data/file_index"])
-        except (pa.ArrowException, OSError, KeyError):
-            return []
-        referenced |= {root / data_path.format(chunk_index=int(c), file_index=int(f))
-                       for c, f in zip(table["data/chunk_index"].to_pylist(),
-                                       table["data/file_index"].to_pylist(), strict=True)}
+            table = pq.read_table(path, columns=["data/chunk_index", "data/file_index", *(
+                f"videos/{key}/{name}" for key in video_keys
+                for name in ("chunk_index", "file_index"))])
+            referenced |= {root / data_path.format(chunk_index=int(c), file_index=int(f))
+                           for c, f in zip(table["data/chunk_index"].to_pylist(),
+                                           table["data/file_index"].to_pylist(), strict=True)}
+            for key in video_keys:
+                videos[key] |= {root / video_path.format(video_key=key, chunk_index=int(c),
+                                                         file_index=int(f))
+                                for c, f in zip(table[f"videos/{key}/chunk_index"].to_pylist(),
+                                                table[f"videos/{key}/file_index"].to_pylist(),
+                                                strict=True)}
+        except (pa.ArrowException, OSError, KeyError, ValueError):
+            return parts
     last = max(referenced, default=None)
     data_files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
     leftovers = episode_files[len(kept):] + [
         p for p in data_files if p not in referenced and (last is None or p > last)]
+    for key, used in videos.items():  # video files after the last one the episodes use
+        last_video = max(used, default=None)
+        leftovers += [p for p in sorted((root / "videos" / key).glob("chunk-*/file-*.mp4"))
+                      if p not in used and (last_video is None or p > last_video)]
     for path in leftovers:
         path.unlink()
-    return leftovers
+    return parts + leftovers
 
 
 def _check_resumable(out: Path) -> None:
@@ -273,17 +322,19 @@ def _failure_message(reason: str, kept: int, out: Path, removed: bool,
 
 def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = None, *,
             seed: int | None = None, video: bool = False, camera: str | None = None,
-            only_success: bool | None = None, max_steps: int | None = None,
+            image_format: str | None = None, only_success: bool | None = None,
+            max_steps: int | None = None,
             stop_after_success: int | None = None, flush_every: int = 10,
             max_attempts: int | None = None, resume: bool = False, overwrite: bool = False,
             progress: bool = True, policy_name: str = "",
             background_writer: bool = True) -> dict:
     """Roll out ``policy`` in ``task`` and write the episodes to a LeRobot dataset at ``out``.
 
-    ``seed``, ``only_success``, ``max_steps``, ``stop_after_success`` and ``camera`` default
-    to None, "not given": a new collection then uses the defaults below, a resumed one the
-    values recorded in ``meta/ndp_il.json``; a given value that differs from the recorded one
-    is refused (the resumed dataset would mix two collections).
+    ``seed``, ``only_success``, ``max_steps``, ``stop_after_success``, ``camera`` and
+    ``image_format`` default to None, "not given": a new collection then uses the defaults
+    below, a resumed one the values recorded in ``meta/ndp_il.json`` (the image format: the
+    camera feature's dtype); a given value that differs from the recorded one is refused (the
+    resumed dataset would mix two collections).
 
     Args:
         task: a task name of :mod:`ndp_il.envs.registry`.
@@ -294,6 +345,9 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         video: record a camera stream.
         camera: camera name for ``video``, one of the env's cameras (default: the env's
             default camera: ``corner`` for Meta-World, ``side`` for Pick, ``wide`` for Throw).
+        image_format: how ``video`` stores the frames: ``"video"`` (default; MP4 files, a
+            LeRobot ``video`` feature) or ``"png"`` (PNG frames in the parquet files, an
+            ``image`` feature).
         only_success: keep successful episodes only (default False).
         max_steps: cap on steps per episode, 1 to the task's length (the default).
         stop_after_success: end an episode this many steps after its first success; None or
@@ -332,6 +386,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
     _check_options(spec, seed, max_steps, stop_after_success)
     if camera is not None and not video:
         raise NdpError(f"--camera {camera} needs --video")
+    _check_image_format(image_format, video)
     out = Path(out)
     if stop_after_success == -1:
         stop_after_success = None
@@ -348,14 +403,18 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         _drop_unfinished_files(out)
         _check_resumable(out)
         features = read_layout(out).features
-        camera_key = next((k for k in features if k.startswith("observation.images.")), None)
+        camera_key = next((k for k in features if k.startswith(CAMERA_PREFIX)), None)
         if bool(camera_key) != video:
             raise NdpError(f"{out} was collected {'with' if camera_key else 'without'} video")
-        image_name = camera_key.removeprefix("observation.images.") if camera_key else None
+        image_name = camera_key.removeprefix(CAMERA_PREFIX) if camera_key else None
         recorded_camera = meta.get("camera", image_name)
         if camera is not None and camera != recorded_camera:
             raise NdpError(f"--camera {camera} contradicts the collection being resumed "
                            f"(camera {recorded_camera})")
+        recorded_format = _recorded_image_format(features, camera_key)
+        if image_format is not None and image_format != recorded_format:
+            raise NdpError(f"--image-format {image_format} contradicts the collection being "
+                           f"resumed (image_format {recorded_format})")
         seed, only_success = int(settled["seed"]), bool(settled["only_success"])
         max_steps = int(settled["max_steps"] or spec.max_steps)
         stop_after_success = settled["stop_after_success"]
@@ -367,6 +426,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         else:
             env, camera = make_env(task, seed=seed), None
         meta.setdefault("camera", camera)
+        meta.setdefault("image_format", recorded_format)
     else:
         seed = 0 if seed is None else seed
         only_success = bool(only_success)
@@ -378,19 +438,22 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             env, camera = make_camera_env(task, seed, camera)
             env.reset(seed=seed)
             image_shape = env.render().shape
+            image_format = image_format or "video"
         else:
             env, image_shape = make_env(task, seed=seed), None
         image_name = camera
         meta = {"kind": "robot", "task": task, "description": spec.description, "seed": seed,
                 "policy": policy_name, "only_success": only_success, "max_steps": max_steps,
-                "stop_after_success": stop_after_success, "camera": camera, "next_attempt": 0,
+                "stop_after_success": stop_after_success, "camera": camera,
+                "image_format": image_format, "next_attempt": 0,
                 "episode_seeds": [], "attempts_succeeded": 0}
         try:
             if out.exists():
                 shutil.rmtree(out)
             writer = LeRobotWriter.create(out, fps=int(spec.control_hz),
                                           features=robot_features(spec.obs_dim, spec.act_dim,
-                                                                  camera, image_shape),
+                                                                  camera, image_shape,
+                                                                  image_format or "video"),
                                           robot_type=spec.family, repo_id=f"local/{out.name}")
             writer.flush()
             replace_text(out / PROJECT_META, json.dumps(meta, indent=2))

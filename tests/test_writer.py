@@ -6,11 +6,12 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
+from lerobot.datasets.compute_stats import get_feature_stats, sample_indices
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from ndp_il.data.backend import video_backend
 from ndp_il.data.validate import validate_dataset
-from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
+from ndp_il.data.writer import DatasetWriteError, LeRobotWriter, image_stats
 from ndp_il.errors import NdpError
 
 FEATURES = {
@@ -45,6 +46,24 @@ def load(root):
     return LeRobotDataset("local/ndp-il", root=root, video_backend=video_backend())
 
 
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+
+
+def numpy_stats(frames):
+    """Per-channel statistics of (k, H, W, C) uint8 frames in [0, 1], straight from numpy."""
+    x = frames.astype(np.float64) / 255.0
+    axes = (0, 1, 2)
+    stats = {"min": x.min(axes), "max": x.max(axes), "mean": x.mean(axes), "std": x.std(axes)}
+    stats.update({k: np.quantile(x, q, axis=axes) for k, q in QUANTILES.items()})
+    return stats
+
+
+def assert_stats_close(got, expected, keys=None, atol=1e-12):
+    for key in keys or expected:
+        np.testing.assert_allclose(np.asarray(got[key], np.float64).reshape(-1), expected[key],
+                                   rtol=0, atol=atol, err_msg=key)
+
+
 def assert_same_items(a, b):
     assert len(a) == len(b)
     for i in range(len(a)):
@@ -75,15 +94,71 @@ def test_writer_matches_the_stock_lerobot_writer(tmp_path):
         (tmp_path / "fast/meta/info.json").read_bytes()
     stock_stats = json.loads((tmp_path / "stock/meta/stats.json").read_text())
     fast_stats = json.loads((tmp_path / "fast/meta/stats.json").read_text())
-    assert stock_stats == fast_stats  # bit-identical numbers (lerobot's key order varies)
+    # bit-identical numbers (lerobot's key order varies) except the image's, which lerobot
+    # 0.4.4 gets wrong (uint8 overflow) and ours are numpy's
+    image = fast_stats.pop("observation.image")
+    assert stock_stats.pop("observation.image").keys() == image.keys()
+    assert stock_stats == fast_stats
+    everything = np.concatenate([e["observation.image"] for e in episodes])  # all sampled
+    assert_stats_close(image, numpy_stats(everything), ["min", "max", "mean", "std"])
+    assert image["count"] == [len(everything)]
+    per_episode = [numpy_stats(e["observation.image"]) for e in episodes]
+    lengths = np.array([len(e["action"]) for e in episodes])
+    for key in QUANTILES:  # lerobot's aggregate: the count-weighted mean of the episodes'
+        assert_stats_close(image, {key: sum(n * s[key] for n, s in zip(lengths, per_episode,
+                                                                      strict=True))
+                                   / lengths.sum()}, atol=1e-9)
     for name in ("meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet",
                  "data/chunk-000/file-000.parquet"):
         a, b = pq.read_table(tmp_path / "stock" / name), pq.read_table(tmp_path / "fast" / name)
         assert a.schema.equals(b.schema), name
         for column in a.column_names:
-            if column != "observation.image":  # PNG bytes may differ, pixels may not
-                assert a[column].equals(b[column]), (name, column)
+            if column == "observation.image":  # PNG bytes may differ, pixels may not
+                continue
+            stat = column.rsplit("/", 1)[-1]
+            if column.startswith("stats/observation.image/") and stat != "count":
+                for row, expected in zip(b[column].to_pylist(), per_episode, strict=True):
+                    assert_stats_close({stat: row}, expected, [stat])  # numpy's, per episode
+                continue
+            assert a[column].equals(b[column]), (name, column)
     assert_same_items(load(tmp_path / "stock"), load(tmp_path / "fast"))
+
+
+def test_image_stats_are_numpys_for_changing_static_long_and_large_episodes():
+    rng = np.random.default_rng(5)
+    changing = rng.integers(0, 256, (20, 12, 10, 3), dtype=np.uint8)
+    static = np.repeat(rng.integers(0, 256, (1, 12, 10, 3), dtype=np.uint8), 40, axis=0)
+    dark = np.zeros((6, 8, 8, 3), np.uint8)
+    dark[:, :2] = rng.integers(0, 256, (6, 2, 8, 3), dtype=np.uint8)  # 75% black pixels
+    for frames in (changing, static, dark):
+        stats = image_stats(frames)
+        assert_stats_close(stats, numpy_stats(frames))
+        assert stats["count"].tolist() == [len(frames)]
+        assert all(v.shape == (3, 1, 1) for k, v in stats.items() if k != "count")
+    long = rng.integers(0, 256, (250, 6, 5, 3), dtype=np.uint8)  # lerobot samples 100 frames
+    sampled = long[sample_indices(len(long))]
+    assert len(sampled) == 100
+    assert_stats_close(image_stats(long), numpy_stats(sampled))
+    large = rng.integers(0, 256, (3, 300, 320, 3), dtype=np.uint8)  # lerobot's step 2
+    assert_stats_close(image_stats(large), numpy_stats(large[:, ::2, ::2]))
+    static_long = np.repeat(long[:1], 150, axis=0)  # the static fast path on sampled frames
+    assert_stats_close(image_stats(static_long), numpy_stats(static_long[:100]))
+    assert image_stats(static_long)["count"].tolist() == [100]
+
+
+def test_lerobots_own_image_stats_are_wrong_which_is_why_ours_differ():
+    """lerobot 0.4.4 squares uint8 pixels in uint8: the std of uniform noise comes out ~0.
+
+    And a quantile in its lowest histogram bin is that bin's edge, below 0.
+    """
+    frames = np.random.default_rng(0).integers(0, 256, (10, 16, 16, 3), dtype=np.uint8)
+    frames[:, :8] = 0  # half the pixels black
+    theirs = get_feature_stats(frames.transpose(0, 3, 1, 2), axis=(0, 2, 3), keepdims=True)
+    truth = numpy_stats(frames)
+    assert (theirs["std"].reshape(-1) / 255 < truth["std"] / 10).all()
+    assert (theirs["q10"].reshape(-1) < 0).all()
+    assert_stats_close(image_stats(frames), truth)
+    assert (truth["q10"] == 0).all()
 
 
 def test_flush_leaves_a_loadable_dataset_and_writing_continues(tmp_path):

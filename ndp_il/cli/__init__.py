@@ -372,6 +372,10 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--expert", default=None, help="expert folder (default: the shipped one)")
     p.add_argument("--video", action="store_true", help="add a camera stream")
     p.add_argument("--camera", default=None, help="camera name for --video")
+    p.add_argument("--image-format", choices=("video", "png"), default=None,
+                   help="how --video stores the frames: video (default: AV1 MP4 files, a "
+                        "LeRobot video feature) or png (lossless PNG frames in the parquet "
+                        "files); a resumed collection keeps its own")
     p.add_argument("--only-success", action="store_true", default=None,
                    help="keep successful episodes only")
     p.add_argument("--max-steps", type=int_in(1), default=None,
@@ -400,7 +404,8 @@ def run_collect(args: argparse.Namespace) -> int:
         raise NdpError(f"expert {args.expert} is for task {expert.task!r}, not {args.task!r}")
     summary = collect(args.task, args.out, args.episodes, expert.act,
                       seed=args.seed, video=args.video, camera=args.camera,
-                      only_success=args.only_success, max_steps=args.max_steps,
+                      image_format=args.image_format, only_success=args.only_success,
+                      max_steps=args.max_steps,
                       stop_after_success=args.stop_after_success, resume=args.resume,
                       overwrite=args.overwrite, policy_name=str(args.expert or "shipped"))
     new = (f"; this run: {summary['new_episodes']} episodes from {summary['new_attempts']} "

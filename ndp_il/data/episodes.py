@@ -9,7 +9,8 @@ global range ``[dataset_from_index, dataset_to_index)`` of the episode table.
 :func:`iter_episodes` reads the data parquet files episode by episode (whole row groups, one
 per episode as :class:`ndp_il.data.writer.LeRobotWriter` writes them), so memory stays bounded
 by the largest episode whatever the dataset size; :func:`feature_frames` turns a column into
-an ``(n, *shape)`` numpy array.
+an ``(n, *shape)`` numpy array, and :func:`episode_feature` gives any feature of an episode
+as one, ``video`` features (no parquet column) decoded from their MP4 file.
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ from ndp_il.data.reader import (
     DatasetLayout,
     decode_image,
     vector_frames,
+    video_location,
 )
+from ndp_il.data.video import decode_frames
 from ndp_il.errors import NdpError
 
 TASKS_FILE = "meta/tasks.parquet"
@@ -145,6 +148,8 @@ def iter_episodes(layout: DatasetLayout, columns: Sequence[str],
 
     Only the row groups holding an episode are read (one per episode in datasets written by
     :class:`~ndp_il.data.writer.LeRobotWriter` or lerobot), so memory stays bounded.
+    ``video`` features among ``columns`` are skipped (they are not in the parquet files; see
+    :func:`episode_feature`).
 
     Args:
         layout: the dataset, from :func:`ndp_il.data.reader.read_layout`.
@@ -158,7 +163,8 @@ def iter_episodes(layout: DatasetLayout, columns: Sequence[str],
         NdpError: when a data file is unreadable, lacks a column, or its ``index`` column does
             not match the episode table.
     """
-    names = list(dict.fromkeys(["index", *columns]))
+    videos = set(layout.video_keys)
+    names = list(dict.fromkeys(["index", *(c for c in columns if c not in videos)]))
     table = layout.episodes
     starts = table["dataset_from_index"].to_numpy()
     stops = table["dataset_to_index"].to_numpy()
@@ -239,3 +245,24 @@ def feature_frames(column: pa.ChunkedArray, feature: Mapping) -> np.ndarray:
         raise NdpError(f"features of dtype {dtype} and shape {shape} are not supported here")
     values = vector_frames(column, dtype)
     return values.reshape(len(values), *shape)
+
+
+def episode_feature(layout: DatasetLayout, episode: Episode, key: str,
+                    count: int | None = None) -> np.ndarray:
+    """Feature ``key`` of ``episode`` as ``(n, *shape)`` numpy frames (the first ``count``).
+
+    Images and videos come as ``(n, H, W, C)`` uint8: image cells are PNG-decoded, video
+    frames decoded from the episode's MP4 file with PyAV; other features as in
+    :func:`feature_frames` (``episode.table`` must hold their column).
+
+    Raises:
+        NdpError: for an unreadable video, a missing frame or an unsupported feature.
+    """
+    feature = layout.features[key]
+    count = episode.length if count is None else min(count, episode.length)
+    if feature["dtype"] == "video":
+        path, start = video_location(layout, episode.position, key)
+        return decode_frames(path, start, count, int(layout.info["fps"]), feature["shape"])
+    column = episode.table[key]
+    return feature_frames(column if count == episode.length else column.slice(0, count),
+                          feature)

@@ -11,8 +11,8 @@ File layout written by :func:`export_hdf5` (robomimic's, plus what an exact roun
 
     data                        attrs total (frames), env_args (JSON), lerobot_feature_paths
       demo_<i>                  attrs num_samples, task, episode_index [, tasks]
-        obs/<key>               feature observation.<key>: (n, *shape); images (n, H, W, C)
-                                uint8, one frame per chunk, gzip
+        obs/<key>               feature observation.<key>: (n, *shape); images and videos
+                                (n, H, W, C) uint8, one frame per chunk, gzip
         actions                 action (n, k) if present, else zeros (n, 0)
         rewards                 next.reward (n,) if present, else zeros float32
         dones                   next.done (n,) uint8 if present, else 0 .. 0, 1 uint8
@@ -29,9 +29,15 @@ the splits and ``meta/ndp_il.json``; ``lerobot_feature_paths`` maps each feature
 path in a demo, and every such dataset carries its feature name in the attribute
 ``lerobot_feature``. Booleans are stored as uint8 and restored from the feature dtype.
 
+Video features are decoded (PyAV) into ``obs/<key>`` frames like images; the file keeps
+their ``dtype: video`` in ``env_args``.
+
 :func:`import_hdf5` restores such a file exactly (every value, features, tasks, splits, fps,
-robot type, hence identical ``stats.json``). Any other robomimic file is mapped: ``obs/<k>`` ->
-``observation.<k>`` (``(n, H, W, 3)`` uint8 -> image feature, anything else a float32 vector;
+robot type, hence identical ``stats.json``), except video features: they stay ``video``
+features (what LeRobot's trainers read fastest), re-encoded from the decoded frames, so their
+pixels and statistics are within the codec's loss of the original, not identical. Any other
+robomimic file is mapped: ``obs/<k>`` -> ``observation.<k>`` (``(n, H, W, 3)`` uint8 -> image
+feature, lossless PNG frames as robomimic's arrays are, anything else a float32 vector;
 1-D per-frame values get shape ``(1,)``, higher-dimensional ones are flattened), ``actions`` ->
 ``action`` (float32), ``rewards`` -> ``next.reward`` (float32 ``(1,)``), ``dones`` ->
 ``next.done`` (bool ``(1,)``), ``states`` (the simulator state) -> ``states`` (float32); the
@@ -58,7 +64,7 @@ from ndp_il.atomic import FILE, FOLDER, NO_SPACE, atomic_output
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     PROJECT_META,
-    feature_frames,
+    episode_feature,
     iter_episodes,
     read_project_meta,
     read_tasks,
@@ -168,7 +174,7 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
     Episodes are read and written one at a time; the file appears only once complete.
 
     Args:
-        dataset_root: the LeRobot v3.0 dataset (image features, no video).
+        dataset_root: the LeRobot v3.0 dataset (image and video features are decoded).
         out_file: the HDF5 file to write; refused if it exists unless ``overwrite``.
         overwrite: replace an existing ``out_file``.
         progress: show a progress bar.
@@ -177,17 +183,17 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
         The HDF5 path.
 
     Raises:
-        NdpError: when the dataset is missing or broken, or has video/string/multi-dimensional
-            features.
+        NdpError: when the dataset is missing or broken (a video that does not decode), or
+            has string or multi-dimensional vector features.
     """
     layout = read_layout(dataset_root)
     features = layout.features
     user = {k: ft for k, ft in features.items() if k not in DEFAULT_KEYS}
-    unsupported = [k for k, ft in user.items() if ft["dtype"] in ("video", "string")
-                   or (ft["dtype"] != "image" and len(ft["shape"]) != 1)]
+    unsupported = [k for k, ft in user.items() if ft["dtype"] == "string"
+                   or (ft["dtype"] not in ("image", "video") and len(ft["shape"]) != 1)]
     if unsupported:
         raise NdpError(f"{layout.root}: cannot export features {unsupported} to HDF5 "
-                       f"(video, string and multi-dimensional vectors are not supported)")
+                       f"(string and multi-dimensional vectors are not supported)")
     indices = layout.episodes["episode_index"].to_numpy()
     if not np.array_equal(indices, np.arange(layout.num_episodes)):
         raise NdpError(f"{layout.root}: episode_index is not 0..{layout.num_episodes - 1}; "
@@ -213,13 +219,14 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
             for episode in iter_episodes(layout, [*user, "task_index"]):
                 demo = data.create_group(f"demo_{episode.episode_index}")
                 n = episode.length
-                frames = {key: feature_frames(episode.table[key], ft) for key, ft in user.items()}
+                frames = {key: episode_feature(layout, episode, key) for key in user}
                 largest = max(largest, sum(v.nbytes for v in frames.values()))
                 ensure_free_space(tmp, out, SPACE_RESERVE + 2 * largest)
                 for key, values in frames.items():
                     path = paths[key]
                     _write_dataset(demo, path, _store_array(values, user[key], path),
-                                   image=user[key]["dtype"] == "image", lerobot=key)
+                                   image=user[key]["dtype"] in ("image", "video"),
+                                   lerobot=key)
                 if "actions" not in demo:  # robomimic readers expect the key
                     _write_dataset(demo, "actions", np.zeros((n, 0), np.float32))
                 if "rewards" not in demo:
@@ -424,7 +431,7 @@ def _read_demo(demo: h5py.Group, plan: _Plan, path: Path,
     for name, values in raw.items():
         ft = plan.features[name]
         shape = tuple(ft["shape"])
-        if ft["dtype"] == "image":
+        if ft["dtype"] in ("image", "video"):
             if values.dtype != np.uint8 or tuple(values.shape[1:]) != shape:
                 raise NdpError(f"{where}: {plan.sources[name]} is {values.dtype} "
                                f"{tuple(values.shape[1:])} per frame, expected uint8 {shape}")

@@ -1,6 +1,7 @@
 """``ndp-il dataset info``: a dataset summarised.
 
-Episodes, frames, fps, features, tasks, splits and compact statistics (``meta/stats.json``).
+Episodes, frames, fps, features (with the codec of ``video`` features), tasks, splits, data and
+video files, and compact statistics (``meta/stats.json``).
 
 Notation (episodes, frames, features) as in :mod:`ndp_il.data.episodes`.
 """
@@ -39,9 +40,10 @@ def dataset_info(root: str | Path) -> dict:
 
     Returns:
         ``root, codebase_version, episodes, frames, episode_length (min/max/mean), fps,
-        robot_type, features ({name: {dtype, shape, names}}), tasks ({count, first}), splits,
-        stats ({feature: {mean, std, min, max}} as flat lists), data_files, size_bytes`` and
-        ``project`` (the content of ``meta/ndp_il.json`` or None).
+        robot_type, features ({name: {dtype, shape, names}}, video features also ``video``:
+        lerobot's ``info`` of the stream, codec, pix_fmt, ...), tasks ({count, first}), splits,
+        stats ({feature: {mean, std, min, max}} as flat lists), data_files, video_files,
+        size_bytes`` and ``project`` (the content of ``meta/ndp_il.json`` or None).
 
     Raises:
         NdpError: when ``root`` is not a readable LeRobot v3.0 dataset.
@@ -60,6 +62,16 @@ def dataset_info(root: str | Path) -> dict:
         stats = {name: _compact_stats(value) for name, value in raw.items()
                  if isinstance(value, dict)}
     size = sum(p.stat().st_size for p in layout.root.rglob("*") if p.is_file())
+    video_files = sum(len({(c, f) for c, f in zip(
+        layout.episodes[f"videos/{key}/chunk_index"].to_pylist(),
+        layout.episodes[f"videos/{key}/file_index"].to_pylist(), strict=True)})
+        for key in layout.video_keys)
+    features = {}
+    for name, ft in layout.features.items():
+        features[name] = {"dtype": ft.get("dtype"), "shape": list(ft.get("shape", [])),
+                          "names": ft.get("names")}
+        if ft.get("dtype") == "video":
+            features[name]["video"] = dict(ft.get("info") or {})
     return {
         "root": str(layout.root),
         "codebase_version": info.get("codebase_version"),
@@ -69,13 +81,12 @@ def dataset_info(root: str | Path) -> dict:
                             "mean": float(lengths.mean())} if len(lengths) else None),
         "fps": info.get("fps"),
         "robot_type": info.get("robot_type"),
-        "features": {name: {"dtype": ft.get("dtype"), "shape": list(ft.get("shape", [])),
-                            "names": ft.get("names")}
-                     for name, ft in layout.features.items()},
+        "features": features,
         "tasks": {"count": len(tasks), "first": tasks[:5]},
         "splits": dict(info.get("splits") or {}),
         "stats": stats,
         "data_files": len(layout.data_files),
+        "video_files": video_files,
         "size_bytes": size,
         "project": read_project_meta(layout.root),
     }
@@ -92,9 +103,11 @@ def render_info(summary: Mapping) -> str:
     length_text = (f"{lengths['min']}..{lengths['max']} frames per episode, mean "
                    f"{lengths['mean']:.1f}" if lengths else "no episodes")
     size_mb = summary["size_bytes"] / 1e6
+    videos = summary.get("video_files") or 0
+    video_text = f" and {videos} video file(s)" if videos else ""
     lines = [
         f"{summary['root']}: LeRobot {summary['codebase_version']} dataset, "
-        f"{size_mb:.1f} MB in {summary['data_files']} data file(s)",
+        f"{size_mb:.1f} MB in {summary['data_files']} data file(s){video_text}",
         f"  {summary['episodes']} episodes, {summary['frames']} frames ({length_text}), "
         f"fps {summary['fps']}, robot_type {summary['robot_type']}",
     ]
@@ -119,6 +132,10 @@ def render_info(summary: Mapping) -> str:
         names_text = f"  names {names}" if names else ""
         if isinstance(names, list) and len(names) > 8:
             names_text = f"  names [{', '.join(map(str, names[:8]))}, ...]"
+        video = ft.get("video")
+        if video:
+            names_text = (f"  {video.get('video.codec', '?')} {video.get('video.pix_fmt', '?')}"
+                          f" {video.get('video.fps', '?')} fps{names_text}")
         lines.append(f"    {name:<{width}}  {ft['dtype']:<8} {tuple(ft['shape'])!s:<14}"
                      f"{names_text}".rstrip())
         stats = summary["stats"].get(name)

@@ -18,7 +18,7 @@ from ndp_il.atomic import FILE, atomic_output
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     FLOAT_DTYPES,
-    decode_images,
+    episode_feature,
     feature_frames,
     iter_episodes,
 )
@@ -53,8 +53,8 @@ def parse_episodes(text: str | None, num_episodes: int, default: int) -> list[in
 
 
 def _is_digit_like(features: Mapping[str, dict]) -> str | None:
-    """The image feature to draw as a grid, if the dataset has one."""
-    images = [k for k, ft in features.items() if ft.get("dtype") == "image"]
+    """The image (or video) feature to draw as a grid, if the dataset has one."""
+    images = [k for k, ft in features.items() if ft.get("dtype") in ("image", "video")]
     if not images:
         return None
     return "observation.image" if "observation.image" in images else images[0]
@@ -74,7 +74,7 @@ def _plot_images(figure, layout: DatasetLayout, key: str, episodes: list[int]) -
     for ax in axes.flat:
         ax.set_axis_off()
     for ax, episode in zip(axes.flat, iter_episodes(layout, columns, episodes), strict=False):
-        image = decode_images(episode.table[key].slice(0, 1), features[key]["shape"])[0]
+        image = episode_feature(layout, episode, key, count=1)[0]
         ax.imshow(image[..., 0] if image.shape[-1] == 1 else image,
                   cmap="gray" if image.shape[-1] == 1 else None, interpolation="nearest")
         title = f"ep {episode.episode_index}"
@@ -135,10 +135,11 @@ def plot_dataset(root: str | Path, out_png: str | Path, episodes: str | Sequence
                  overwrite: bool = False) -> Path:
     """Plot a few episodes of a dataset into a PNG (written atomically).
 
-    Datasets with an image feature (digits): a grid of first frames, with the pen path
-    ``observation.state`` (``x`` = column, ``y`` = row in px) drawn on top when it is 2-D and
-    the ``label`` in the titles. Otherwise (robot datasets): one subplot per vector feature
-    (state and action first), one line per dimension (colour) and episode (line style).
+    Datasets with an image or video feature (digits, camera streams): a grid of first frames,
+    with the pen path ``observation.state`` (``x`` = column, ``y`` = row in px) drawn on top
+    when it is 2-D and the ``label`` in the titles. Otherwise (robot datasets without a
+    camera): one subplot per vector feature (state and action first), one line per dimension
+    (colour) and episode (line style).
 
     Args:
         root: the dataset.

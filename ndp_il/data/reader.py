@@ -4,7 +4,9 @@ Per-frame access through ``LeRobotDataset.__getitem__`` (and ``delta_timestamps`
 every image column of every row it touches, far too slow per trajectory. Training needs
 whole trajectories, so this module reads the parquet columns directly with pyarrow and slices
 them by the episode table's ``dataset_from_index``/``dataset_to_index``. The values are those
-``LeRobotDataset`` returns (a test checks it).
+``LeRobotDataset`` returns (a test checks it). ``video`` features have no parquet column:
+their frames are in MP4 files that the episode table points to (:func:`video_location`,
+decoded by :mod:`ndp_il.data.video`).
 
 Notation: an episode is one trajectory ``y`` of ``T + 1`` frames (``y0`` = frame 0).
 """
@@ -22,6 +24,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
+from ndp_il.data.video import VIDEO_COLUMNS, decode_frames
 from ndp_il.errors import NdpError
 
 INFO_FILE = "meta/info.json"
@@ -33,7 +36,7 @@ class DatasetLayout:
 
     root: Path
     info: dict
-    episodes: pa.Table  # one row per episode, without the stats columns
+    episodes: pa.Table  # one row per episode, without the stats columns (with the videos')
     data_files: tuple[Path, ...]
 
     @property
@@ -45,6 +48,11 @@ class DatasetLayout:
     def num_episodes(self) -> int:
         """Number of episodes in the episode table."""
         return self.episodes.num_rows
+
+    @property
+    def video_keys(self) -> list[str]:
+        """The features stored as video (``dtype: video``)."""
+        return [k for k, ft in self.features.items() if ft.get("dtype") == "video"]
 
     def episode_bounds(self) -> np.ndarray:
         """``(E, 2)`` global frame ranges ``[from, to)`` of every episode, in episode order."""
@@ -83,6 +91,12 @@ def read_layout(root: str | Path) -> DatasetLayout:
         raise NdpError(f"{root} has no episode metadata (meta/episodes/*/*.parquet)")
     wanted = ["episode_index", "length", "dataset_from_index", "dataset_to_index",
               "data/chunk_index", "data/file_index", "tasks"]
+    videos = [k for k, ft in info["features"].items()
+              if isinstance(ft, dict) and ft.get("dtype") == "video"]
+    if videos and not isinstance(info.get("video_path"), str):
+        raise NdpError(f"{info_path} has video features {videos} but no video_path")
+    for key in videos:
+        wanted += [f"videos/{key}/{name}" for name in VIDEO_COLUMNS]
     tables = []
     for path in episode_files:
         try:
@@ -165,8 +179,27 @@ def decode_image(cell: Mapping) -> np.ndarray:
     return image[..., None] if image.ndim == 2 else image
 
 
+def video_location(layout: DatasetLayout, position: int, key: str) -> tuple[Path, float]:
+    """Where episode ``position`` (row of the episode table) of video feature ``key`` is.
+
+    Returns:
+        The MP4 file and the time of the episode's first frame in it (``from_timestamp``).
+    """
+    row = {name: layout.episodes[f"videos/{key}/{name}"][position].as_py()
+           for name in ("chunk_index", "file_index", "from_timestamp")}
+    path = layout.root / layout.info["video_path"].format(
+        video_key=key, chunk_index=int(row["chunk_index"]), file_index=int(row["file_index"]))
+    return path, float(row["from_timestamp"])
+
+
 def episode_images(layout: DatasetLayout, key: str, frame: int = 0) -> np.ndarray:
-    """Decode one frame (default the first) of image feature ``key`` for every episode."""
+    """Decode one frame (default the first) of image or video feature ``key`` per episode."""
+    feature = layout.features[key]
+    if feature.get("dtype") == "video":
+        fps = int(layout.info["fps"])
+        return np.stack([decode_frames(path, start + frame / fps, 1, fps, feature["shape"])[0]
+                         for path, start in (video_location(layout, position, key)
+                                             for position in range(layout.num_episodes))])
     rows = layout.episode_bounds()[:, 0] + frame
     column = read_columns(layout, [key])[key]
     return np.stack([decode_image(column[int(row)].as_py()) for row in rows])

@@ -105,23 +105,24 @@ def load_camera_frames(root: str | Path, side: int, *,
                        max_episodes: int | None = None) -> list[np.ndarray]:
     """Per episode ``(n_e, side, side, 3)`` uint8 frames of the dataset's camera stream.
 
-    Decodes one episode's PNG frames at a time, so memory holds the resized frames only.
+    The stream may be an ``image`` feature (PNG frames in the parquet files) or a ``video``
+    feature (MP4 files, decoded with PyAV). One episode is decoded at a time, so memory holds
+    the resized frames only.
     """
-    from ndp_il.data.episodes import decode_images, iter_episodes
+    from ndp_il.data.episodes import episode_feature, iter_episodes
 
     layout = read_layout(root)
     camera = next((k for k in layout.features if k.startswith("observation.images.")), None)
     if camera is None:
         raise NdpError(f"{root} has no camera stream (observation.images.*); collect it "
                        f"with --video")
-    shape = layout.features[camera]["shape"]
     count = layout.num_episodes if max_episodes is None else min(max_episodes,
                                                                  layout.num_episodes)
     frames = []
     for episode in iter_episodes(layout, [camera]):
         if len(frames) == count:
             break
-        frames.append(resize_frames(decode_images(episode.table[camera], shape), side))
+        frames.append(resize_frames(episode_feature(layout, episode, camera), side))
     return frames
 
 

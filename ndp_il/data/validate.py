@@ -29,6 +29,7 @@ from ndp_il.data.reader import (
     decode_image,
     parse_range,
 )
+from ndp_il.data.video import TIME_TOLERANCE_S, decode_frames, probe_video, video_columns
 from ndp_il.errors import NdpError
 
 
@@ -88,7 +89,14 @@ def _check_info(root: Path, problems: _Problems) -> dict | None:
         if ft["dtype"] == "image" and (len(shape) != 3 or shape[-1] not in (1, 3, 4)):
             problems.add("info", f"image feature {name!r} has shape {list(shape)}, expected "
                                  f"[H, W, C]")
+        if ft["dtype"] == "video" and (len(shape) != 3 or shape[-1] != 3):
+            problems.add("info", f"video feature {name!r} has shape {list(shape)}, expected "
+                                 f"[H, W, 3]")
         good[name] = {**ft, "shape": tuple(shape)}
+    if any(ft["dtype"] == "video" for ft in good.values()) \
+            and not isinstance(info.get("video_path"), str):
+        problems.add("info", f"{INFO_FILE} has video features but no video_path")
+        good = {k: ft for k, ft in good.items() if ft["dtype"] != "video"}
     missing_default = [k for k in DEFAULT_KEYS if k not in good]
     if missing_default:
         problems.add("info", f"{INFO_FILE} features lack lerobot's {missing_default}")
@@ -146,6 +154,8 @@ def _check_episodes(root: Path, info: dict, tasks: list[str] | None,
     if not files:
         problems.add("files", "no episode metadata (meta/episodes/chunk-*/file-*.parquet)")
         return None, False
+    columns = list(EPISODE_COLUMNS) + [c for key, ft in info["features"].items()
+                                       if ft["dtype"] == "video" for c in video_columns(key)]
     tables = []
     for path in files:
         rel = path.relative_to(root)
@@ -154,11 +164,11 @@ def _check_episodes(root: Path, info: dict, tasks: list[str] | None,
         except (pa.ArrowException, OSError) as err:
             problems.add("files", f"cannot read {rel}: {first_line(err)}")
             continue
-        missing = [c for c in EPISODE_COLUMNS if c not in table.column_names]
+        missing = [c for c in columns if c not in table.column_names]
         if missing:
             problems.add("episodes", f"{rel} lacks the columns {missing}")
             continue
-        tables.append(table.select(list(EPISODE_COLUMNS)))
+        tables.append(table.select(columns))
     if len(tables) != len(files):
         return None, False
     episodes = pa.concat_tables(tables).sort_by("episode_index")
@@ -429,6 +439,67 @@ def _check_images(rel: Path, parquet: pq.ParquetFile, group: int,
                                        f"{tuple(image.shape)}, info.json says uint8 {shape}")
 
 
+def _check_videos(root: Path, info: dict, episodes: pa.Table, problems: _Problems) -> None:
+    """Video files of every ``video`` feature: present, readable, covering their episodes.
+
+    Per file: it opens, its frame size is the feature's, its duration reaches the last
+    ``to_timestamp`` of its episodes; per episode: ``to_timestamp - from_timestamp`` is
+    ``length / fps`` and its first frame decodes. MP4 files no episode refers to are reported
+    (an interrupted write leaves them; the writer would not overwrite them).
+    """
+    fps = info.get("fps") if isinstance(info.get("fps"), int) and info.get("fps") else None
+    ep_index = episodes["episode_index"].to_numpy()
+    length = episodes["length"].to_numpy()
+    for key, ft in info["features"].items():
+        if ft["dtype"] != "video":
+            continue
+        chunk, file, start, stop = (episodes[c].to_numpy() for c in video_columns(key))
+        by_file: dict[tuple[int, int], list[int]] = {}
+        for row, pair in enumerate(zip(chunk.tolist(), file.tolist(), strict=True)):
+            by_file.setdefault(pair, []).append(row)
+        paths = {pair: root / info["video_path"].format(video_key=key, chunk_index=pair[0],
+                                                        file_index=pair[1])
+                 for pair in by_file}
+        folder = root / "videos" / key
+        on_disk = {p.resolve() for p in folder.rglob("*.mp4")} if folder.is_dir() else set()
+        for extra in sorted(on_disk - {p.resolve() for p in paths.values()}):
+            problems.add("files", f"video file {extra.relative_to(root.resolve())} is not "
+                                  f"referenced by any episode")
+        for pair, rows in sorted(by_file.items()):
+            path = paths[pair]
+            rel = path.relative_to(root)
+            if not path.is_file():
+                problems.add("files", f"video file {rel} is missing (episodes "
+                                      f"{ep_index[rows[0]]}..{ep_index[rows[-1]]})")
+                continue
+            try:
+                probe = probe_video(path)
+            except NdpError as err:
+                problems.add("files", str(err).replace(str(path), str(rel)))
+                continue
+            if (probe.height, probe.width) != tuple(ft["shape"][:2]):
+                problems.add("videos", f"{rel} is {probe.height}x{probe.width} px, info.json "
+                                       f"says {ft['shape'][0]}x{ft['shape'][1]}")
+                continue
+            end = float(max(stop[r] for r in rows))
+            if probe.duration_s + TIME_TOLERANCE_S < end:
+                problems.add("videos", f"{rel} lasts {probe.duration_s:.4f} s, its episodes "
+                                       f"reach {end:.4f} s")
+            for row in rows:
+                if fps and abs((stop[row] - start[row]) * fps - length[row]) > 1e-3 * fps:
+                    problems.add("videos", f"episode {ep_index[row]}: {key!r} spans "
+                                           f"{stop[row] - start[row]:.4f} s of {rel}, its "
+                                           f"{length[row]} frames need {length[row] / fps:.4f} s")
+                    continue
+                if fps and start[row] + TIME_TOLERANCE_S < probe.duration_s:
+                    try:
+                        decode_frames(path, float(start[row]), 1, fps, ft["shape"])
+                    except NdpError as err:
+                        problems.add("images", f"episode {ep_index[row]}: {key!r} frame 0 "
+                                               f"cannot be decoded: "
+                                               f"{str(err).replace(str(path), str(rel))}")
+
+
 def validate_dataset(root: str | Path) -> list[str]:
     """Check a dataset's files and values; return the problems found (empty = valid).
 
@@ -436,7 +507,9 @@ def validate_dataset(root: str | Path) -> list[str]:
     table are present and readable; every data parquet file opens (a truncated file fails at
     its footer) and holds exactly the columns of ``info.json`` with matching types (vector
     lengths, value types, image structs; the first frame of every episode is decoded and its
-    shape compared); float columns hold no NaN/inf; episode ranges are contiguous, lengths
+    shape compared); every video file opens, has the feature's frame size and lasts as long
+    as its episodes, whose first frames decode (and no MP4 file is left unreferenced); float
+    columns hold no NaN/inf; episode ranges are contiguous, lengths
     match, ``index`` runs ``0..N-1``, ``episode_index`` and ``frame_index`` match the episode
     table, timestamps are ``frame_index / fps``; the totals of ``info.json`` match.
 
@@ -467,4 +540,5 @@ def validate_dataset(root: str | Path) -> list[str]:
     if episodes is not None and episodes.num_rows:
         _check_data(root, info, episodes, consistent, None if tasks is None else len(tasks),
                     problems)
+        _check_videos(root, info, episodes, problems)
     return problems.result()

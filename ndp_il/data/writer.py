@@ -7,27 +7,54 @@ frame, a row-by-row ``datasets.map`` in ``embed_images``, and an ``info.json`` +
 have written, built from lerobot's own pieces:
 
 - the metadata object (:class:`lerobot.datasets.lerobot_dataset.LeRobotDatasetMetadata`): its
-  ``create``, task table, buffered episode-metadata parquet writer and ``info`` layout;
+  ``create``, task table, buffered episode-metadata parquet writer, ``info`` layout and
+  ``update_video_info``;
 - the feature schema (``get_hf_features_from_features``) for the data parquet files;
-- the statistics (``get_feature_stats``, ``sample_indices``, ``aggregate_stats``), applied to the
-  same arrays, in the same dtypes and the same episode order as the stock path; vector
-  features go through :func:`ndp_il.data.fast_stats.vector_stats`, a bit-identical, vectorised
-  form of lerobot's ``get_feature_stats`` (tested against it).
+- the statistics of non-image features (``get_feature_stats``, ``sample_indices``,
+  ``aggregate_stats``), applied to the same arrays, in the same dtypes and the same episode
+  order as the stock path; vector features go through
+  :func:`ndp_il.data.fast_stats.vector_stats`, a bit-identical, vectorised form of lerobot's
+  ``get_feature_stats`` (tested against it);
+- for ``video`` features, lerobot's encoder settings and file joining
+  (:mod:`ndp_il.data.video`).
 
-Images are PNG-encoded in memory once per distinct frame (a static image repeated over an
-episode is encoded once and stored once per row group thanks to parquet's dictionary encoding).
+Image statistics deliberately differ from lerobot 0.4.4's. Its running statistics square
+uint8 pixels in uint8 (``batch**2`` wraps around at 256), so an image's ``std`` comes out
+~1e-4 instead of ~0.2, and a quantile falling in the lowest histogram bin comes out as that
+bin's edge ``-1e-10 / 255`` (q01 ~ -3.9e-13 when 1% of the pixels are black): normalising
+with those numbers would blow camera inputs up by ~1000x.
+:func:`image_stats` takes the same frames lerobot would (``sample_indices``,
+``auto_downsample_height_width``) and computes min, max, mean, std and the quantiles exactly,
+in float64, from per-channel counts of the 256 pixel values (quantiles with numpy's default
+linear interpolation), divided by 255 as lerobot does; ``count`` is the number of sampled
+frames, as in lerobot. This holds for ``image`` and ``video`` features alike (video
+statistics come from the frames given, before encoding, as lerobot's come from its PNG
+frames). Over episodes, lerobot's ``aggregate_stats`` combines them (mean and std exactly,
+quantiles as the count-weighted mean of the episodes' quantiles).
+
+Images (``dtype: image``) are PNG-encoded in memory once per distinct frame (a static image
+repeated over an episode is encoded once and stored once per row group thanks to parquet's
+dictionary encoding). Video features (``dtype: video``) are encoded per episode into a
+temporary MP4 in a hidden folder of the dataset (``.video-parts-*``); at the next flush (or
+when a file reaches ``video_files_size_in_mb``) the waiting episodes are joined into the next
+``videos/<key>/chunk-XXX/file-XXX.mp4`` and the episode table gets lerobot's
+``videos/<key>/chunk_index``, ``file_index``, ``from_timestamp`` and ``to_timestamp``.
+Like the data files, a video file closed at a flush is never appended to again: the next
+episodes go to the next file (so a rollback only ever removes files).
+
 ``info.json`` and ``stats.json`` are written at :meth:`LeRobotWriter.flush` and
-:meth:`LeRobotWriter.finalize`; every flush closes the open parquet files so that the folder is
-a complete, loadable dataset holding every episode added so far (what interrupt-safe
-collection needs). :meth:`LeRobotWriter.open` continues an existing dataset in new files.
+:meth:`LeRobotWriter.finalize`; every flush closes the open parquet and video files so that
+the folder is a complete, loadable dataset holding every episode added so far (what
+interrupt-safe collection needs). :meth:`LeRobotWriter.open` continues an existing dataset in
+new files.
 
 Write failures. ``info.json`` and ``stats.json`` are replaced atomically (a temporary sibling,
-then ``os.replace``), so a full disk never truncates them; ``stats.json`` holds lerobot's
-numbers with a fixed key order (features in ``info.json`` order, then :data:`STAT_ORDER`),
-so equal datasets give equal bytes (lerobot's ``aggregate_stats`` iterates a set). When
-writing fails (``ENOSPC`` or any other error while an episode or a flush is written) the
-writer rolls the dataset back to its last successful flush (:meth:`LeRobotWriter.rollback`:
-the parquet files written since are removed, ``info.json``, ``stats.json`` and
+then ``os.replace``), so a full disk never truncates them; ``stats.json`` holds the numbers
+with a fixed key order (features in ``info.json`` order, then :data:`STAT_ORDER`), so equal
+datasets give equal bytes (lerobot's ``aggregate_stats`` iterates a set). When writing fails
+(``ENOSPC`` or any other error while an episode or a flush is written) the writer rolls the
+dataset back to its last successful flush (:meth:`LeRobotWriter.rollback`: the parquet and
+video files written since are removed, ``info.json``, ``stats.json`` and
 ``meta/tasks.parquet`` are those of that flush) and raises :class:`DatasetWriteError`, which
 says why and how many episodes the dataset still holds.
 
@@ -41,19 +68,21 @@ from __future__ import annotations
 import copy
 import io
 import json
+import os
+import shutil
+import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 from lerobot.datasets.compute_stats import (
-    RunningQuantileStats,
-    _reshape_stats_by_axis,
+    DEFAULT_QUANTILES,
     aggregate_stats,
     auto_downsample_height_width,
-    get_feature_stats,
     sample_indices,
 )
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
@@ -71,11 +100,13 @@ from PIL import Image
 from ndp_il.atomic import describe_write_failure, replace_file, replace_text
 from ndp_il.data.fast_stats import vector_stats
 from ndp_il.data.reader import INFO_FILE, read_layout
+from ndp_il.data.video import check_video_feature, encode_frames, join_videos, video_duration_s
 from ndp_il.errors import NdpError
 
 DEFAULT_REPO_ID = "local/ndp-il"
 STATS_FILE = "meta/stats.json"
 TASKS_FILE = "meta/tasks.parquet"
+VIDEO_PARTS_PREFIX = ".video-parts-"  # hidden folder of episode MP4s waiting for a flush
 STAT_ORDER = ("min", "max", "mean", "std", "count")  # then the quantiles q01, q10, ...
 
 
@@ -145,7 +176,19 @@ class _Checkpoint:
     episodes: object  # lerobot's ``meta.episodes`` then
     chunk_file: tuple[int, int]
     file_has_data: bool
-    files: frozenset[Path]  # data and episode-metadata parquet files on disk then
+    files: frozenset[Path]  # data, episode-metadata and video files on disk then
+    videos: dict  # video key -> (chunk_file, taken) of its video file then
+
+
+@dataclass
+class _VideoFile:
+    """The video file of one video feature that the next episodes go to."""
+
+    chunk_file: tuple[int, int]  # its chunk and file index
+    taken: bool  # a file with that index is on disk (closed): the next episode starts anew
+    parts: list[Path] = dataclass_field(default_factory=list)  # episode MP4s waiting to be joined
+    duration_s: float = 0.0  # to_timestamp of its last episode
+    size_mb: float = 0.0  # the parts' size
 
 
 def _png_bytes(image: np.ndarray) -> bytes:
@@ -182,30 +225,63 @@ def _vector_column(values: np.ndarray, arrow_type: pa.DataType) -> pa.Array:
     return pa.array(values.reshape(-1), arrow_type)
 
 
-def image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-channel stats of ``(n, H, W, C)`` uint8 frames exactly as lerobot computes them.
+def channel_counts(images: np.ndarray) -> np.ndarray:
+    """``(C, 256)`` int64 counts of every pixel value per channel of ``(k, C, H, W)`` uint8."""
+    return np.stack([np.bincount(images[:, c].reshape(-1), minlength=256)
+                     for c in range(images.shape[1])]).astype(np.int64)
 
-    lerobot samples frames with ``sample_indices``, reads them channel-first as uint8, may
-    downsample large ones, reduces over ``(0, 2, 3)`` with its ``RunningQuantileStats`` and
-    divides by 255. When every sampled frame is the same image (a static observation), the
-    statistics of ``K`` copies are those of one copy with ``K`` times the histogram counts: the
-    sums of uint8 values are exact integers in float64, so mean, std and the histogram
-    quantiles come out bit-identical at a hundredth of the cost.
+
+def counts_stats(counts: np.ndarray, frames: int) -> dict[str, np.ndarray]:
+    """Exact per-channel statistics in ``[0, 1]`` of pixels given as value counts.
+
+    Args:
+        counts: ``(C, 256)`` how many pixels of each channel have each uint8 value.
+        frames: the number of frames counted (lerobot's ``count``).
+
+    Returns:
+        lerobot's stats layout: ``min, max, mean, std, count, q01 .. q99``, every array but
+        ``count`` of shape ``(C, 1, 1)``, values ``v / 255``; quantiles with numpy's default
+        (linear) interpolation between the sorted pixel values, std the population std.
     """
-    sampled = np.ascontiguousarray(frames[sample_indices(len(frames))].transpose(0, 3, 1, 2))
-    sampled = np.stack([auto_downsample_height_width(img) for img in sampled])
+    values = np.arange(256, dtype=np.float64) / 255.0
+    total = counts.sum(axis=1)  # pixels per channel
+    mean = counts @ values / total
+    var = (counts * (values[None, :] - mean[:, None]) ** 2).sum(axis=1) / total
+    present = counts > 0
+    cumsum = np.cumsum(counts, axis=1)  # cumsum[c, v]: pixels with value <= v
+
+    def sorted_value(rank: np.ndarray) -> np.ndarray:  # value of the rank-th smallest pixel
+        return values[np.array([np.searchsorted(row, r, side="right")
+                                for row, r in zip(cumsum, rank, strict=True)])]
+
+    stats = {"min": values[np.argmax(present, axis=1)],
+             "max": values[255 - np.argmax(present[:, ::-1], axis=1)],
+             "mean": mean, "std": np.sqrt(var), "count": np.array([frames])}
+    for q in DEFAULT_QUANTILES:
+        position = (total - 1) * q
+        below = np.floor(position).astype(np.int64)
+        low = sorted_value(below)
+        high = sorted_value(np.minimum(below + 1, total - 1))
+        stats[f"q{int(q * 100):02d}"] = low + (high - low) * (position - below)
+    return {k: v if k == "count" else v.reshape(-1, 1, 1) for k, v in stats.items()}
+
+
+def image_stats(frames: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-channel statistics of ``(n, H, W, C)`` uint8 frames, exact, in ``[0, 1]``.
+
+    The frames are those lerobot would use (``sample_indices``: every frame of an episode up
+    to 100 frames, ~``n ** 0.75`` evenly spaced ones beyond; large frames subsampled by
+    ``auto_downsample_height_width``); the numbers are exact (:func:`counts_stats`), not
+    lerobot 0.4.4's overflowed ones (see the module doc). A static image (every sampled frame
+    the same) is counted once and its counts multiplied.
+    """
+    sampled = np.stack([auto_downsample_height_width(frame.transpose(2, 0, 1))
+                        for frame in frames[sample_indices(len(frames))]])  # (k, C, h, w)
     if len(sampled) >= 2 and (sampled == sampled[:1]).all():
-        copies = len(sampled)
-        running = RunningQuantileStats()
-        running.update(sampled[0].transpose(1, 2, 0).reshape(-1, sampled.shape[1]))
-        running._histograms = [hist * copies for hist in running._histograms]
-        running._count *= copies
-        stats = running.get_statistics()
-        stats["count"] = np.array([copies])
-        stats = _reshape_stats_by_axis(stats, (0, 2, 3), True, sampled.shape)
+        counts = channel_counts(sampled[:1]) * len(sampled)
     else:
-        stats = get_feature_stats(sampled, axis=(0, 2, 3), keepdims=True)
-    return {k: v if k == "count" else np.squeeze(v / 255.0, axis=0) for k, v in stats.items()}
+        counts = channel_counts(sampled)
+    return counts_stats(counts, len(sampled))
 
 
 class LeRobotWriter:
@@ -224,18 +300,23 @@ class LeRobotWriter:
         self.schema = self.hf_features.arrow_schema
         self.user_keys = [k for k in self.features if k not in DEFAULT_FEATURES]
         self.image_keys = [k for k, ft in self.features.items() if ft["dtype"] == "image"]
-        unsupported = [k for k, ft in self.features.items() if ft["dtype"] == "video"]
-        if unsupported:
-            raise NdpError(f"LeRobotWriter does not encode video features: {unsupported}")
+        self.video_keys = [k for k, ft in self.features.items() if ft["dtype"] == "video"]
+        for key in self.video_keys:
+            check_video_feature(key, self.features[key])
         self._writer: pq.ParquetWriter | None = None
         self._chunk_file = (0, 0)  # data file the next episode goes to
         self._file_has_data = False
         self._file_start_frame = 0
         self._stats_dirty = False
-        if meta.total_episodes > 0:  # continuing: new data files after the last one
+        self._videos = {key: _VideoFile((0, 0), False) for key in self.video_keys}
+        self._parts_dir: Path | None = None
+        if meta.total_episodes > 0:  # continuing: new data and video files after the last
             last = meta.episodes[-1]
             self._chunk_file = (last["data/chunk_index"], last["data/file_index"])
             self._file_has_data = True
+            for key in self.video_keys:
+                self._videos[key] = _VideoFile((int(last[f"videos/{key}/chunk_index"]),
+                                                int(last[f"videos/{key}/file_index"])), True)
         self._flushed = self._checkpoint()
 
     # ----------------------------------------------------------------------------- creation
@@ -243,11 +324,19 @@ class LeRobotWriter:
     def create(cls, root: str | Path, *, fps: int, features: Mapping[str, dict],
                robot_type: str | None = None, repo_id: str = DEFAULT_REPO_ID,
                metadata_buffer_size: int = 100) -> LeRobotWriter:
-        """Create a new dataset at ``root`` (which must not exist) with lerobot's metadata."""
+        """Create a new dataset at ``root`` (which must not exist) with lerobot's metadata.
+
+        Video features (``dtype: video``, ``(H, W, 3)`` with both sides >= 32 px) are encoded
+        to MP4 files (``info.json`` then has lerobot's ``video_path``).
+        """
         if Path(root).exists():
             raise NdpError(f"dataset root {root} already exists")
+        videos = [k for k, ft in features.items() if ft.get("dtype") == "video"]
+        for key in videos:
+            check_video_feature(key, features[key])
         meta = LeRobotDatasetMetadata.create(repo_id=repo_id, fps=fps, features=dict(features),
-                                             robot_type=robot_type, root=root, use_videos=False,
+                                             robot_type=robot_type, root=root,
+                                             use_videos=bool(videos),
                                              metadata_buffer_size=metadata_buffer_size)
         return cls(meta)
 
@@ -271,8 +360,9 @@ class LeRobotWriter:
         """Episodes in the dataset as of the last successful flush."""
         return int(self._flushed.info["total_episodes"])
 
-    def _parquet_files(self) -> set[Path]:
-        return {*self.root.glob("data/*/*.parquet"), *self.root.glob("meta/episodes/*/*.parquet")}
+    def _owned_files(self) -> set[Path]:
+        return {*self.root.glob("data/*/*.parquet"), *self.root.glob("meta/episodes/*/*.parquet"),
+                *self.root.glob("videos/*/chunk-*/file-*.mp4")}
 
     def _checkpoint(self) -> _Checkpoint:
         meta = self.meta
@@ -280,7 +370,8 @@ class LeRobotWriter:
                            tasks=None if meta.tasks is None else meta.tasks.copy(),
                            episodes=meta.episodes, chunk_file=self._chunk_file,
                            file_has_data=self._file_has_data,
-                           files=frozenset(self._parquet_files()))
+                           files=frozenset(self._owned_files()),
+                           videos={k: (v.chunk_file, v.taken) for k, v in self._videos.items()})
 
     def _failed(self, exc: BaseException) -> DatasetWriteError:
         """Roll back after ``exc`` and describe both for the caller."""
@@ -295,8 +386,9 @@ class LeRobotWriter:
     def rollback(self) -> int:
         """Return the dataset, on disk and in this writer, to its last successful flush.
 
-        Open parquet files are abandoned, the data and episode-metadata parquet files created
-        since that flush are removed, and ``info.json``, ``stats.json`` and
+        Open parquet files are abandoned, the data and episode-metadata parquet files and the
+        video files created since that flush are removed (and the episode videos waiting to be
+        joined), and ``info.json``, ``stats.json`` and
         ``meta/tasks.parquet`` are put back as they were (rewritten only where they differ).
         Episodes added since are lost; the writer can go on adding episodes.
 
@@ -316,7 +408,11 @@ class LeRobotWriter:
                 except Exception:  # noqa: BLE001, S110 - its file is removed below
                     pass
         self._writer, meta.writer = None, None
-        for path in sorted(self._parquet_files() - state.files):
+        try:
+            self._drop_parts()
+        except OSError as err:
+            problems.append(f"cannot remove {self._parts_dir}: {describe_write_failure(err)}")
+        for path in sorted(self._owned_files() - state.files):
             try:
                 path.unlink()
             except FileNotFoundError:
@@ -353,6 +449,7 @@ class LeRobotWriter:
         meta.episodes, meta.latest_episode = state.episodes, None
         self.features = meta.features
         self._chunk_file, self._file_has_data = state.chunk_file, state.file_has_data
+        self._videos = {k: _VideoFile(*v) for k, v in state.videos.items()}
         self._stats_dirty = False
         if problems:
             raise NdpError(f"rolling back {self.root} failed: {problems[0]}")
@@ -372,13 +469,13 @@ class LeRobotWriter:
             raise NdpError(f"episode features must have the same, non-zero length: {lengths}")
         for key in self.user_keys:
             ft, value = self.features[key], frames[key]
-            dtype = "uint8" if ft["dtype"] == "image" else ft["dtype"]
+            dtype = "uint8" if ft["dtype"] in ("image", "video") else ft["dtype"]
             shape = tuple(ft["shape"])
             if ft["dtype"] != "string" and (value.dtype != np.dtype(dtype)
                                              or tuple(value.shape[1:]) != shape):
                 raise NdpError(f"feature {key!r} must be {dtype} {shape} per frame, got "
                                f"{value.dtype} {tuple(value.shape[1:])}")
-            if ft["dtype"] != "image" and np.issubdtype(value.dtype, np.floating) \
+            if ft["dtype"] not in ("image", "video") and np.issubdtype(value.dtype, np.floating) \
                     and not np.isfinite(value).all():
                 raise NdpError(f"feature {key!r} contains NaN or inf")
         return length
@@ -424,12 +521,82 @@ class LeRobotWriter:
             }]
             meta.latest_episode = None
 
+    # ------------------------------------------------------------------------------- videos
+    def _parts(self) -> Path:
+        """The hidden folder of episode MP4s waiting to be joined (made when first needed)."""
+        if self._parts_dir is None or not self._parts_dir.is_dir():
+            self._parts_dir = Path(tempfile.mkdtemp(prefix=VIDEO_PARTS_PREFIX, dir=self.root))
+        return self._parts_dir
+
+    def _drop_parts(self) -> None:
+        """Forget the waiting episode MP4s and remove their folder."""
+        for state in self._videos.values():
+            state.parts = []
+        if self._parts_dir is not None:
+            if self._parts_dir.exists():
+                shutil.rmtree(self._parts_dir)
+            self._parts_dir = None
+
+    def _video_path(self, key: str, chunk_file: tuple[int, int]) -> Path:
+        return self.root / self.meta.video_path.format(video_key=key, chunk_index=chunk_file[0],
+                                                       file_index=chunk_file[1])
+
+    def _add_video(self, key: str, frames: np.ndarray, episode_index: int) -> dict:
+        """Encode one episode of ``key``; return its ``videos/<key>/...`` episode metadata.
+
+        The file rule is lerobot's ``_save_episode_video``: an episode joins the open file
+        unless that would reach ``video_files_size_in_mb``; a file closed at a flush is never
+        appended to (the episode starts the next file).
+        """
+        state = self._videos[key]
+        part = self._parts() / f"{key}-{episode_index:06d}.mp4"
+        encode_frames(frames, part, self.meta.fps)
+        size_mb, duration = get_file_size_in_mb(part), video_duration_s(part)
+        if state.parts and state.size_mb + size_mb >= self.meta.video_files_size_in_mb:
+            self._close_video(key)
+        if not state.parts:
+            if state.taken:
+                state.chunk_file = update_chunk_file_indices(*state.chunk_file,
+                                                             self.meta.chunks_size)
+                state.taken = False
+            state.duration_s, state.size_mb = 0.0, 0.0
+        start = state.duration_s
+        state.parts.append(part)
+        state.duration_s, state.size_mb = start + duration, state.size_mb + size_mb
+        return {f"videos/{key}/chunk_index": state.chunk_file[0],
+                f"videos/{key}/file_index": state.chunk_file[1],
+                f"videos/{key}/from_timestamp": start,
+                f"videos/{key}/to_timestamp": start + duration}
+
+    def _close_video(self, key: str) -> None:
+        """Join the waiting episodes of ``key`` into their video file (a new file)."""
+        state = self._videos[key]
+        if not state.parts:
+            return
+        path = self._video_path(key, state.chunk_file)
+        if path.exists():
+            raise NdpError(f"{path} exists already: the video files do not match the episodes")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if len(state.parts) == 1:
+            os.replace(state.parts[0], path)
+        else:
+            joined = self._parts() / f"{key}-joined.mp4"
+            join_videos(state.parts, joined)
+            os.replace(joined, path)
+            for part in state.parts:
+                part.unlink()
+        state.parts, state.taken = [], True
+        if not self.features[key].get("info"):  # lerobot's: read from chunk 0, file 0
+            self.meta.update_video_info(key)
+
+    # ------------------------------------------------------------------------------ writing
     def add_episode(self, frames: Mapping[str, np.ndarray], task: str | list[str]) -> int:
         """Append one episode and return its index.
 
         Args:
-            frames: one array per user feature, frames along axis 0 (images ``(n, H, W, C)``
-                uint8), dtypes and per-frame shapes exactly as declared in the features.
+            frames: one array per user feature, frames along axis 0 (images and videos
+                ``(n, H, W, C)`` uint8), dtypes and per-frame shapes exactly as declared in the
+                features.
             task: the episode's task string, or one per frame.
 
         Returns:
@@ -466,7 +633,7 @@ class LeRobotWriter:
         for key, value in columns.items():
             if self.features[key]["dtype"] == "string":
                 continue
-            if key in self.image_keys:
+            if key in self.image_keys or key in self.video_keys:
                 episode_stats[key] = image_stats(value)
             else:
                 episode_stats[key] = vector_stats(value)
@@ -481,6 +648,9 @@ class LeRobotWriter:
                                                           copy=False), field.type))
         table = pa.Table.from_arrays(arrays, schema=self.schema)
 
+        videos = {}
+        for key in self.video_keys:
+            videos.update(self._add_video(key, frames[key], episode_index))
         chunk_idx, file_idx = self._open_data_file(length)
         self._writer.write_table(table)
 
@@ -492,6 +662,7 @@ class LeRobotWriter:
             "data/file_index": file_idx,
             "dataset_from_index": start,
             "dataset_to_index": start + length,
+            **videos,
         }
         episode_meta.update(flatten_dict({"stats": episode_stats}))
         self.meta._save_episode_metadata(episode_meta)  # lerobot's buffered episodes writer
@@ -511,12 +682,17 @@ class LeRobotWriter:
         self.meta.info["splits"] = dict(splits)
 
     def flush(self) -> None:
-        """Close the open parquet files and write ``info.json``/``stats.json``: loadable now.
+        """Close the open parquet and video files, write ``info.json``/``stats.json``.
+
+        The dataset on disk is then complete and loadable.
 
         Raises:
             DatasetWriteError: Writing failed; the dataset was rolled back to the last flush.
         """
         try:
+            for key in self.video_keys:
+                self._close_video(key)
+            self._drop_parts()
             self._close_data_file()
             self._close_episodes_file()
             if self.meta.stats is not None and self._stats_dirty:
