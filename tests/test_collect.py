@@ -126,13 +126,16 @@ def test_collect_refuses_bad_requests(tmp_path):
         collect("pick", tmp_path / "d", 1, lambda obs: np.zeros(7), resume=True, progress=False)
 
 
-def test_collect_with_video_records_camera_frames(tmp_path):
+@pytest.mark.parametrize(("image_format", "dtype"), [(None, "video"), ("png", "image")])
+def test_collect_with_video_records_camera_frames(tmp_path, image_format, dtype):
     summary = collect("pick", tmp_path / "v", 1, lambda obs: np.zeros(7), seed=0, video=True,
-                      max_steps=5, progress=False)
+                      image_format=image_format, max_steps=5, progress=False)
     assert summary["frames"] == 5
     ds = load(tmp_path / "v")
     keys = [k for k in ds.features if k.startswith("observation.images.")]
-    assert len(keys) == 1
+    assert len(keys) == 1 and ds.features[keys[0]]["dtype"] == dtype
+    videos = sorted((tmp_path / "v").rglob("*.mp4"))
+    assert [p.name for p in videos] == (["file-000.mp4"] if dtype == "video" else [])
     frame = ds[0][keys[0]]
     assert frame.shape[0] == 3 and frame.shape[1] > 32 and float(frame.std()) > 0
 

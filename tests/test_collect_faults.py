@@ -281,6 +281,9 @@ def test_resume_takes_the_recorded_options_and_accepts_equal_ones(collection):
     ({"stop_after_success": -7},
      "--stop-after-success must be >= 0 (or -1 for the default), got -7"),
     ({"camera": "side"}, "--camera side needs --video"),
+    ({"image_format": "png"}, "--image-format png needs --video"),
+    ({"video": True, "image_format": "gif"},
+     "--image-format must be one of video, png, got 'gif'"),
     ({"video": True, "camera": "nosuchcam"},
      "unknown camera 'nosuchcam'; choose one of side, front, wide"),
 ])
@@ -306,6 +309,50 @@ def test_the_camera_is_recorded_and_kept_on_resume(tmp_path):
         collect("pick", out, 2, policy, video=True, camera="side", resume=True, progress=False)
     collect("pick", out, 2, policy, video=True, resume=True, progress=False)
     assert read_layout(out).num_episodes == 2
+
+
+def test_the_image_format_is_recorded_and_kept_on_resume(tmp_path):
+    out = tmp_path / "png"
+    collect("pick", out, 1, policy, video=True, image_format="png", max_steps=2,
+            progress=False)
+    assert json.loads((out / "meta/ndp_il.json").read_text())["image_format"] == "png"
+    assert read_layout(out).features["observation.images.side"]["dtype"] == "image"
+    with pytest.raises(NdpError, match=re.escape(
+            "--image-format video contradicts the collection being resumed (image_format "
+            "png)")):
+        collect("pick", out, 2, policy, video=True, image_format="video", resume=True,
+                progress=False)
+    collect("pick", out, 2, policy, video=True, resume=True, progress=False)
+    assert read_layout(out).num_episodes == 2
+    assert read_layout(out).features["observation.images.side"]["dtype"] == "image"
+
+    legacy = tmp_path / "video"  # default video; a record without image_format (older)
+    collect("pick", legacy, 1, policy, video=True, max_steps=2, progress=False)
+    assert read_layout(legacy).features["observation.images.side"]["dtype"] == "video"
+    meta = json.loads((legacy / "meta/ndp_il.json").read_text())
+    del meta["image_format"]
+    (legacy / "meta/ndp_il.json").write_text(json.dumps(meta))
+    with pytest.raises(NdpError, match=re.escape("(image_format video)")):
+        collect("pick", legacy, 2, policy, video=True, image_format="png", resume=True,
+                progress=False)
+    collect("pick", legacy, 2, policy, video=True, image_format="video", resume=True,
+            progress=False)
+    assert json.loads((legacy / "meta/ndp_il.json").read_text())["image_format"] == "video"
+    assert validate_dataset(legacy) == []
+
+
+def test_resume_drops_video_files_an_interrupted_flush_left(tmp_path):
+    out = tmp_path / "v"
+    collect("pick", out, 1, policy, video=True, max_steps=3, progress=False)
+    folder = out / "videos" / "observation.images.side" / "chunk-000"
+    shutil.copy(folder / "file-000.mp4", folder / "file-001.mp4")  # joined, never recorded
+    (out / ".video-parts-abc").mkdir()
+    (out / ".video-parts-abc" / "part.mp4").write_bytes(b"half")
+    collect("pick", out, 2, policy, video=True, resume=True, progress=False)
+    assert not (out / ".video-parts-abc").exists()
+    assert validate_dataset(out) == [] and read_layout(out).num_episodes == 2
+    ds = LeRobotDataset("local/x", root=out, video_backend=video_backend())
+    assert len(ds) == 6 and float(ds[5]["observation.images.side"].std()) > 0
 
 
 def test_a_failed_metadata_write_keeps_the_episodes_and_resume_reconciles(tmp_path,
