@@ -286,3 +286,24 @@ def test_info_plot_and_hdf5_read_video_features(tmp_path):
     again = load(back)
     for i, original in enumerate(np.concatenate(decoded)):
         assert np.abs(pixels(again[i]).astype(float) - original).mean() < 3.0, i
+
+
+def test_the_background_writer_writes_the_same_video_files(tmp_path):
+    from ndp_il.data.writer_process import BackgroundWriter
+
+    for name, sink_of in (("inline", lambda w: w), ("worker", BackgroundWriter)):
+        base = LeRobotWriter.create(tmp_path / name, fps=FPS, features=FEATURES)
+        base.flush()
+        sink = sink_of(base)
+        for i, episode in enumerate(make_episodes()):
+            sink.add_episode(episode, "move")
+            if i == 0:
+                sink.flush()
+        sink.finalize()
+    inline, worker = snapshot(tmp_path / "inline"), snapshot(tmp_path / "worker")
+    assert inline.keys() == worker.keys()
+    assert sum(name.endswith(".mp4") for name in inline) == 2
+    for name in inline:
+        if name.endswith((".mp4", ".json")):
+            assert inline[name] == worker[name], name
+    assert validate_dataset(tmp_path / "worker") == []

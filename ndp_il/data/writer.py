@@ -20,9 +20,9 @@ have written, built from lerobot's own pieces:
 
 Image statistics deliberately differ from lerobot 0.4.4's. Its running statistics square
 uint8 pixels in uint8 (``batch**2`` wraps around at 256), so an image's ``std`` comes out
-~1e-4 instead of ~0.2, and a quantile falling in the lowest histogram bin comes out as that
-bin's edge ``-1e-10 / 255`` (q01 ~ -3.9e-13 when 1% of the pixels are black): normalising
-with those numbers would blow camera inputs up by ~1000x.
+orders of magnitude too small (``docs/measurements.md``), and a quantile falling in the lowest
+histogram bin comes out as that bin's lower edge ``-1e-10 / 255`` (below 0): normalising with
+those numbers would blow image inputs up.
 :func:`image_stats` takes the same frames lerobot would (``sample_indices``,
 ``auto_downsample_height_width``) and computes min, max, mean, std and the quantiles exactly,
 in float64, from per-channel counts of the 256 pixel values (quantiles with numpy's default
