@@ -198,3 +198,16 @@ def test_a_resumed_summary_counts_the_whole_dataset_and_this_run_apart(tmp_path,
     assert summary["new_success_rate"] == 1.0 and summary["steps_per_s"] > 0
     meta = json.loads((tmp_path / "x" / "meta" / "ndp_il.json").read_text())
     assert meta["attempts_succeeded"] == 3 and meta["next_attempt"] == 4
+
+
+def test_the_cli_passes_image_format_and_refuses_unknown_ones_in_one_line(tmp_path):
+    out = tmp_path / "png"
+    command = [sys.executable, "-m", "ndp_il.cli", "collect", "--task", "pick", "--episodes",
+               "1", "--max-steps", "2", "--video", "--out", str(out)]
+    bad = subprocess.run([*command, "--image-format", "gif"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+    assert "--image-format" in bad.stderr and "Traceback" not in bad.stderr
+    good = subprocess.run([*command, "--image-format", "png"], capture_output=True, text=True)
+    assert good.returncode == 0, good.stderr
+    info = json.loads((out / "meta/info.json").read_text())
+    assert info["features"]["observation.images.side"]["dtype"] == "image"

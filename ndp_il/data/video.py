@@ -17,8 +17,9 @@ Decoding uses PyAV directly (its wheels bundle FFmpeg; torchcodec cannot load it
 libraries on this machine): seek to the keyframe at or before an episode's first frame, decode
 until its last, place every decoded frame by its time stamp.
 
-SVT-AV1 crashes the whole process (SIGFPE) on frames under about 25 px wide, so video
-features are refused below :data:`MIN_VIDEO_SIDE` px on either side. SVT-AV1's banner on
+SVT-AV1 crashes the whole process (SIGFPE) on very narrow frames and refuses very flat ones
+(``docs/measurements.md``), so video features are refused below :data:`MIN_VIDEO_SIDE` px
+on either side. SVT-AV1's banner on
 stderr is silenced (``SVT_LOG=1``, errors only) unless ``SVT_LOG`` is set.
 """
 
