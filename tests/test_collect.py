@@ -127,13 +127,16 @@ def test_collect_refuses_bad_requests(tmp_path):
         collect("pick", tmp_path / "d", 1, lambda obs: np.zeros(7), resume=True, progress=False)
 
 
-def test_collect_with_video_records_camera_frames(tmp_path):
+@pytest.mark.parametrize(("image_format", "dtype"), [(None, "video"), ("png", "image")])
+def test_collect_with_video_records_camera_frames(tmp_path, image_format, dtype):
     summary = collect("pick", tmp_path / "v", 1, lambda obs: np.zeros(7), seed=0, video=True,
-                      max_steps=5, progress=False)
+                      image_format=image_format, max_steps=5, progress=False)
     assert summary["frames"] == 5
     ds = load(tmp_path / "v")
     keys = [k for k in ds.features if k.startswith("observation.images.")]
-    assert len(keys) == 1
+    assert len(keys) == 1 and ds.features[keys[0]]["dtype"] == dtype
+    videos = sorted((tmp_path / "v").rglob("*.mp4"))
+    assert [p.name for p in videos] == (["file-000.mp4"] if dtype == "video" else [])
     frame = ds[0][keys[0]]
     assert frame.shape[0] == 3 and frame.shape[1] > 32 and float(frame.std()) > 0
 
@@ -196,3 +199,16 @@ def test_a_resumed_summary_counts_the_whole_dataset_and_this_run_apart(tmp_path,
     assert summary["new_success_rate"] == 1.0 and summary["steps_per_s"] > 0
     meta = json.loads((tmp_path / "x" / "meta" / "ndp_il.json").read_text())
     assert meta["attempts_succeeded"] == 3 and meta["next_attempt"] == 4
+
+
+def test_the_cli_passes_image_format_and_refuses_unknown_ones_in_one_line(tmp_path):
+    out = tmp_path / "png"
+    command = [sys.executable, "-m", "ndp_il.cli", "collect", "--task", "pick", "--episodes",
+               "1", "--max-steps", "2", "--video", "--out", str(out)]
+    bad = subprocess.run([*command, "--image-format", "gif"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+    assert "--image-format" in bad.stderr and "Traceback" not in bad.stderr
+    good = subprocess.run([*command, "--image-format", "png"], capture_output=True, text=True)
+    assert good.returncode == 0, good.stderr
+    info = json.loads((out / "meta/info.json").read_text())
+    assert info["features"]["observation.images.side"]["dtype"] == "image"
