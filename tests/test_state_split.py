@@ -101,9 +101,9 @@ def test_a_dataset_collected_before_the_split_still_loads_and_resumes(tmp_path, 
                                                                        monkeypatch):
     real_features = collect_module.robot_features
 
-    def old_features(spec, sim_names=None, camera=None, image_shape=None):
+    def old_features(spec, sim_names=None, camera=None, image_shape=None, image_format="video"):
         """The features ``collect`` wrote before the split: all of s in observation.state."""
-        features = real_features(spec, None, camera, image_shape)
+        features = real_features(spec, None, camera, image_shape, image_format)
         features.pop("observation.environment_state")
         features["observation.state"] = {"dtype": "float32", "shape": (spec.obs_dim,),
                                          "names": None}
