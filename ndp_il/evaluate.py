@@ -5,7 +5,9 @@ The metric (paper Table 2): per sample, the squared error averaged over the ``T 
 and 2 coordinates, in px^2, then averaged over samples; reported overall and per digit class,
 on the train and test splits. The MuJoCo rollout has the planar pen robot of
 :mod:`ndp_il.envs.tracer` trace each predicted trajectory; we report the traced path's error
-against the demonstration (same metric) and the tracking lag.
+against the demonstration (same metric) and the tracking lag. Smoothness: the RMS jerk of the
+predictions and of the demonstrations (:mod:`ndp_il.smoothness`, px / s^3 at the dataset's
+fps).
 """
 
 from __future__ import annotations
@@ -19,9 +21,11 @@ import torch
 
 from ndp_il.atomic import FILE, atomic_output
 from ndp_il.checkpoint import load_model
-from ndp_il.data.digit_dataset import DigitArrays, load_digit_dataset
+from ndp_il.data.digit_dataset import DIGIT_FPS, DigitArrays, load_digit_dataset
+from ndp_il.data.reader import read_layout
 from ndp_il.digit_data import per_sample_px2, predict_px, to_tensors
 from ndp_il.envs.tracer import PenTracer, traced_error_px2
+from ndp_il.smoothness import rms_jerk
 
 MODEL_ORDER = ("ndp", "cnn", "cnn-dmp")
 PAPER_TABLE2 = {"cnn": (10.42, 10.59), "cnn-dmp": (9.44, 8.46), "ndp": (0.70, 0.74)}
@@ -34,22 +38,32 @@ class SplitResult:
     predicted_px: np.ndarray  # (E, T + 1, 2)
     error_px2: np.ndarray  # (E,) per-sample metric
     labels: np.ndarray
+    jerk_rms: float | None = None  # RMS jerk of the predictions, px / s^3
+    demo_jerk_rms: float | None = None  # ... and of the demonstrations
 
     def summary(self) -> dict:
-        """Overall and per-class mean of the metric."""
+        """Overall and per-class mean of the metric, and the RMS jerks."""
         per_class = {str(c): float(self.error_px2[self.labels == c].mean())
                      for c in np.unique(self.labels)}
-        return {"px2": float(self.error_px2.mean()), "px2_std": float(self.error_px2.std()),
-                "per_class_px2": per_class, "samples": len(self.labels)}
+        summary = {"px2": float(self.error_px2.mean()), "px2_std": float(self.error_px2.std()),
+                   "per_class_px2": per_class, "samples": len(self.labels)}
+        if self.jerk_rms is not None:
+            summary.update(jerk_rms_px_s3=self.jerk_rms, demo_jerk_rms_px_s3=self.demo_jerk_rms)
+        return summary
 
 
-def predict_split(model, normalizer, arrays: DigitArrays, device="cpu") -> SplitResult:
-    """Run a model on a split and score it against the demonstrations."""
+def predict_split(model, normalizer, arrays: DigitArrays, device="cpu",
+                  fps: float = DIGIT_FPS) -> SplitResult:
+    """Run a model on a split and score it against the demonstrations.
+
+    ``fps`` is the dataset's (its trajectories' points per second), for the jerk.
+    """
     data = to_tensors(arrays, normalizer).to(device)
     predicted = predict_px(model, data, normalizer)
     target = torch.from_numpy(arrays.trajectory)
     return SplitResult(predicted.numpy(), per_sample_px2(predicted, target).numpy(),
-                       arrays.label)
+                       arrays.label, rms_jerk(predicted.numpy(), fps),
+                       rms_jerk(arrays.trajectory, fps))
 
 
 def trace_predictions(predicted_px: np.ndarray, demonstrations_px: np.ndarray,
@@ -85,13 +99,14 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: str | Path | None = Non
     model, normalizer, config = load_model(checkpoint, device)
     dataset = Path(dataset or config.get("dataset", ""))
     splits = load_digit_dataset(dataset)
+    fps = float(read_layout(dataset).info["fps"])
     report: dict = {"model": config["model"], "checkpoint": str(checkpoint),
                     "dataset": str(dataset), "epoch": config.get("epoch"),
                     "seed": config.get("train_config", {}).get("seed")}
     results = {}
     for name, arrays in splits.items():
         if len(arrays):
-            results[name] = predict_split(model, normalizer, arrays, device)
+            results[name] = predict_split(model, normalizer, arrays, device, fps)
             report[name] = results[name].summary()
     split = "test" if "test" in results else "train"
     if trace and split in results:
@@ -116,8 +131,8 @@ def comparison_table(reports: list[dict]) -> str:
     for report in reports:
         by_model.setdefault(report["model"], []).append(report)
     lines = ["| model | seeds | train px^2 | test px^2 | traced test px^2 | lag ms "
-             "| paper train / test |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+             "| test RMS jerk px/s^3 (demos) | paper train / test |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
 
     def cell(values: list[float]) -> str:
         if not values:
@@ -133,9 +148,15 @@ def comparison_table(reports: list[dict]) -> str:
         test = [r["test"]["px2"] for r in rows if "test" in r]
         traced = [r["test_mujoco"]["traced_vs_demo_px2"] for r in rows if "test_mujoco" in r]
         lag = [r["test_mujoco"]["lag_ms"] for r in rows if "test_mujoco" in r]
+        jerk = [r["test"]["jerk_rms_px_s3"] for r in rows if "jerk_rms_px_s3" in r.get("test", {})]
+        demo_jerk = [r["test"]["demo_jerk_rms_px_s3"] for r in rows
+                     if "demo_jerk_rms_px_s3" in r.get("test", {})]
+        jerk_cell = (f"{np.mean(jerk):.0f}" + (f" +- {np.std(jerk):.0f}" if len(jerk) > 1 else "")
+                     + f" ({np.mean(demo_jerk):.0f})") if jerk else "-"
         paper = PAPER_TABLE2.get(name)
         lines.append(f"| {name} | {len(rows)} | {cell(train)} | {cell(test)} | {cell(traced)} | "
-                     f"{cell(lag)} | {f'{paper[0]} / {paper[1]}' if paper else '-'} |")
+                     f"{cell(lag)} | {jerk_cell} | "
+                     f"{f'{paper[0]} / {paper[1]}' if paper else '-'} |")
     return "\n".join(lines)
 
 

@@ -32,6 +32,9 @@ def test_evaluate_reports_overall_per_class_and_mujoco_tracing(tiny_checkpoints,
         assert set(report[split]["per_class_px2"]) == {str(c) for c in range(10)}
         per_class = np.mean(list(report[split]["per_class_px2"].values()))
         assert per_class == pytest.approx(report[split]["px2"], rel=1e-9)  # balanced classes
+    # smoothness: the demonstrations are min-jerk strokes; every split reports both jerks
+    assert 0 < report["test"]["demo_jerk_rms_px_s3"] < float("inf")
+    assert report["test"]["jerk_rms_px_s3"] > 0
     mujoco = report["test_mujoco"]
     assert mujoco["traced"] == 4 and 0 < mujoco["lag_ms"] < 100
     assert mujoco["traced_vs_demo_px2"] > 0
@@ -44,6 +47,9 @@ def test_comparison_table_and_figure(tiny_checkpoints, tiny_digits, tmp_path):
                for path in tiny_checkpoints.values()]
     table = comparison_table(reports)
     assert table.splitlines()[2].startswith("| ndp | 1 |")
+    assert "RMS jerk" in table.splitlines()[0]
+    jerk = reports[0]["test"]
+    assert f"{jerk['jerk_rms_px_s3']:.0f} ({jerk['demo_jerk_rms_px_s3']:.0f})" in table
     assert "10.42 / 10.59" in table  # the paper's CNN row for reference
     assert "| cnn-dmp |" in per_class_table(reports)
     png = figure_traced_digits(tiny_checkpoints, tiny_digits, tmp_path / "fig.png", count=3)
