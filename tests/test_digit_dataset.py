@@ -128,3 +128,24 @@ def test_a_sigkilled_synthesis_leaves_a_temporary_that_the_next_run_removes(tmp_
     assert len(stale) == 1 and not out.exists()
     write_digit_dataset(out, num=3, progress=False)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["digits"]
+
+
+def test_synth_digits_style_options_are_recorded_and_bad_ones_refused(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "shifted"
+    done = subprocess.run([sys.executable, "-m", "ndp_il.cli", "synth-digits", "--num", "4",
+                           "--test-fraction", "0", "--rotation", "8", "20", "--noise-std", "20",
+                           "--stroke-width", "1.6", "--seed", "7", "--out", str(out)],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    style = json.loads((out / "meta" / "ndp_il.json").read_text())["style"]
+    assert (style["min_rotation_deg"], style["max_rotation_deg"]) == (8.0, 20.0)
+    assert style["noise_std"] == 20.0 and style["stroke_width_px"] == 1.6
+    bad = subprocess.run([sys.executable, "-m", "ndp_il.cli", "synth-digits", "--num", "4",
+                          "--rotation", "20", "8", "--out", str(tmp_path / "bad")],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1
+    assert "min <= max" in bad.stderr and not (tmp_path / "bad").exists()

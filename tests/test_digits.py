@@ -48,7 +48,7 @@ def fit_affine(src, dst):
 def test_constants_and_style_defaults():
     assert N_POINTS == 301 and IMAGE_SIZE == 40
     style = DigitStyle()
-    assert dataclasses.astuple(style) == (0.6, 8.0, 3.0, 0.10, 0.10, 2.6, 0.6)
+    assert dataclasses.astuple(style) == (0.6, 8.0, 3.0, 0.10, 0.10, 2.6, 0.6, 0.0, 0.0, 0.0)
     with pytest.raises(dataclasses.FrozenInstanceError):
         style.jitter_px = 1.0
 
@@ -305,3 +305,44 @@ def test_classes_differ_and_vary_within(data):
     fresh = synthesise(200, seed=4)
     dist = np.linalg.norm(fresh["image"].astype(np.float64)[:, None] - means[None], axis=(2, 3))
     assert (dist.argmin(axis=1) == fresh["label"]).mean() > 0.7
+
+
+# ----------------------------------------------------------- shifted styles (generalisation)
+def test_signed_range_keeps_the_sign_and_the_plain_range_is_unchanged():
+    from ndp_il.data.digits import _signed_range
+
+    u = np.linspace(-1, 1, 41)
+    assert [_signed_range(x, 0.0, 8.0) for x in u] == [float(x * 8.0) for x in u]
+    shifted = np.array([_signed_range(x, 8.0, 20.0) for x in u if x != 0])
+    assert np.all(np.abs(shifted) >= 8.0) and np.all(np.abs(shifted) <= 20.0)
+    assert np.array_equal(np.sign(shifted), np.sign(u[u != 0]))
+
+
+def test_a_shifted_rotation_turns_the_digit_further_than_training_ever_does():
+    def angle_of(style, index):
+        path = synthesise_one(1, 3, index, style)[1].astype(np.float64)
+        d = path[-1] - path[0]  # a "1" is one stroke: its direction shows the rotation
+        return np.degrees(np.arctan2(d[0], d[1]))
+
+    plain = DigitStyle(jitter_px=0.0, max_shear=0.0)
+    upright = angle_of(DigitStyle(jitter_px=0.0, max_shear=0.0, max_rotation_deg=0.0), 0)
+    turned = DigitStyle(jitter_px=0.0, max_shear=0.0, min_rotation_deg=15.0,
+                        max_rotation_deg=20.0)
+    for index in range(10):
+        assert abs(angle_of(plain, index) - upright) <= 8.0 + 1e-6
+        assert 15.0 - 1e-6 <= abs(angle_of(turned, index) - upright) <= 20.0 + 1e-6
+
+
+def test_image_noise_changes_the_image_but_not_the_trajectory():
+    clean_image, clean_path = synthesise_one(4, 0, 5, DigitStyle())
+    noisy_image, noisy_path = synthesise_one(4, 0, 5, DigitStyle(noise_std=20.0))
+    np.testing.assert_array_equal(clean_path, noisy_path)
+    difference = noisy_image.astype(float) - clean_image
+    assert 10.0 < difference.std() < 20.0  # clipped at 0 / 255, so below the std asked for
+
+
+def test_bad_styles_are_refused():
+    with pytest.raises(ValueError, match="min <= max"):
+        DigitStyle(min_rotation_deg=10.0, max_rotation_deg=5.0)
+    with pytest.raises(ValueError, match="finite number >= 0"):
+        DigitStyle(noise_std=-1.0)

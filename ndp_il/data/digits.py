@@ -39,6 +39,7 @@ Determinism:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -66,6 +67,13 @@ class DigitStyle:
         max_shear: horizontal shear ``x += k * (y - 19.5)`` with ``k`` uniform in ``[-max, max]``.
         stroke_width_px: stroke width of the rendered ink (px of the 40x40 frame).
         blur_sigma_px: std of the Gaussian blur applied after rendering (px); 0 disables it.
+        min_rotation_deg: the rotation's magnitude is at least this (uniform in
+            ``[min, max]``, either sign); 0 (the default) keeps the draws of the plain range.
+            With ``min`` at the training ``max``, a test set rotated beyond training.
+        min_scale: the same for the scale's deviation from 1: ``|factor - 1|`` uniform in
+            ``[min_scale, max_scale]``.
+        noise_std: std of Gaussian noise added to the rendered image (0..255 units, then
+            rounded and clipped), drawn after the path so the trajectory is unchanged.
     """
 
     jitter_px: float = 0.6
@@ -75,6 +83,21 @@ class DigitStyle:
     max_shear: float = 0.10
     stroke_width_px: float = 2.6
     blur_sigma_px: float = 0.6
+    min_rotation_deg: float = 0.0
+    min_scale: float = 0.0
+    noise_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name, value in dataclasses.asdict(self).items():
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"digit style {name} must be a finite number >= 0, got {value}")
+        if self.min_rotation_deg > self.max_rotation_deg or self.min_scale > self.max_scale:
+            raise ValueError(f"digit style ranges must have min <= max: rotation "
+                             f"{self.min_rotation_deg}..{self.max_rotation_deg} deg, scale "
+                             f"{self.min_scale}..{self.max_scale}")
+        if self.max_scale >= 1 or self.stroke_width_px <= 0:
+            raise ValueError(f"digit style needs max_scale < 1 and stroke_width_px > 0, got "
+                             f"{self.max_scale} and {self.stroke_width_px}")
 
 
 # Key points in the 40x40 px frame, (x, y) with y down; consecutive equal rows = sharp corner.
@@ -243,6 +266,14 @@ def _check_label(label: int) -> int:
     return label
 
 
+def _signed_range(u: float, low: float, high: float) -> float:
+    """``u`` in ``[-1, 1]`` -> a value of magnitude in ``[low, high]`` with the sign of ``u``.
+
+    For ``low = 0`` this is ``u * high`` exactly, the plain symmetric range.
+    """
+    return float(np.sign(u) * (low + abs(u) * (high - low))) if low else float(u * high)
+
+
 def pen_path(label: int, rng: np.random.Generator, style: DigitStyle = DigitStyle()) -> np.ndarray:
     """Random pen trajectory of one digit: key-point jitter, one affine transform, min-jerk.
 
@@ -262,11 +293,12 @@ def pen_path(label: int, rng: np.random.Generator, style: DigitStyle = DigitStyl
     template = _TEMPLATES[_check_label(label)]
     jitter = np.clip(rng.standard_normal(template.points.shape), -_JITTER_CLIP, _JITTER_CLIP)
     rot, scale, shear, tx, ty = rng.uniform(-1.0, 1.0, size=5)
-    angle = np.deg2rad(rot * style.max_rotation_deg)
+    angle = np.deg2rad(_signed_range(rot, style.min_rotation_deg, style.max_rotation_deg))
     cos, sin = np.cos(angle), np.sin(angle)
     rotation = np.array([[cos, -sin], [sin, cos]])
     shear_matrix = np.array([[1.0, shear * style.max_shear], [0.0, 1.0]])
-    matrix = (1.0 + scale * style.max_scale) * (rotation @ shear_matrix)
+    matrix = (1.0 + _signed_range(scale, style.min_scale, style.max_scale)) * \
+        (rotation @ shear_matrix)
     offset = _CENTRE + style.max_translation_px * np.array([tx, ty])
     points = template.points + style.jitter_px * jitter
     points = (points - _CENTRE) @ matrix.T + offset
@@ -327,7 +359,11 @@ def synthesise_one(label: int, seed: int, index: int,
     """
     rng = np.random.default_rng([seed, index])
     path = pen_path(label, rng, style)
-    return render(path, style), path.astype(np.float32)
+    image = render(path, style)
+    if style.noise_std > 0:  # drawn after the path: the trajectory is that of the clean style
+        noisy = image + rng.normal(0.0, style.noise_std, image.shape)
+        image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    return image, path.astype(np.float32)
 
 
 def synthesise(num: int, seed: int = 0, style: DigitStyle = DigitStyle(),
