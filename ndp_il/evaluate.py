@@ -5,7 +5,9 @@ The metric (paper Table 2): per sample, the squared error averaged over the ``T 
 and 2 coordinates, in px^2, then averaged over samples; reported overall and per digit class,
 on the train and test splits. The MuJoCo rollout has the planar pen robot of
 :mod:`ndp_il.envs.tracer` trace each predicted trajectory; we report the traced path's error
-against the demonstration (same metric) and the tracking lag. Smoothness: the RMS jerk of the
+against the demonstration (same metric) and the tracking lag; with ``robot_limits`` the
+robot has realistic servo torque limits and the report gives the share of physics steps in
+which a servo saturated ("saturated %" in the table). Smoothness: the RMS jerk of the
 predictions and of the demonstrations (:mod:`ndp_il.smoothness`, px / s^3 at the dataset's
 fps).
 """
@@ -24,7 +26,13 @@ from ndp_il.checkpoint import load_model
 from ndp_il.data.digit_dataset import DIGIT_FPS, DigitArrays, load_digit_dataset
 from ndp_il.data.reader import read_layout
 from ndp_il.digit_data import per_sample_px2, predict_px, to_tensors
-from ndp_il.envs.tracer import PenTracer, traced_error_px2
+from ndp_il.envs.tracer import (
+    ROBOT_LIMITS_NM,
+    TORQUE_LIMITS_NM,
+    PenTracer,
+    TracerConfig,
+    traced_error_px2,
+)
 from ndp_il.smoothness import rms_jerk
 
 MODEL_ORDER = ("ndp", "cnn", "cnn-dmp")
@@ -67,9 +75,14 @@ def predict_split(model, normalizer, arrays: DigitArrays, device="cpu",
 
 
 def trace_predictions(predicted_px: np.ndarray, demonstrations_px: np.ndarray,
-                      progress: bool = False) -> dict:
-    """Trace predicted trajectories with the MuJoCo pen robot; errors vs the demonstrations."""
-    tracer = PenTracer()
+                      progress: bool = False, robot_limits: bool = False) -> dict:
+    """Trace predicted trajectories with the MuJoCo pen robot; errors vs the demonstrations.
+
+    ``robot_limits``: the servos have the realistic torque limits :data:`ROBOT_LIMITS_NM`
+    instead of the generous default; the report then says how often they saturate.
+    """
+    limits = ROBOT_LIMITS_NM if robot_limits else TORQUE_LIMITS_NM
+    tracer = PenTracer(TracerConfig(torque_limits_nm=limits))
     results = tracer.trace_batch(predicted_px, progress=progress)
     traced = np.stack([r.traced_px for r in results])
     traced_vs_demo = traced_error_px2(traced, demonstrations_px)
@@ -80,12 +93,18 @@ def trace_predictions(predicted_px: np.ndarray, demonstrations_px: np.ndarray,
         "lag_ms": float(1e3 * np.mean([r.lag_s for r in results])),
         "clipped_points": int(sum(r.clipped for r in results)),
         "traced": len(results),
+        "robot_limits": robot_limits,
+        "torque_limits_nm": list(limits),
+        "saturated_step_fraction": float(np.mean([r.saturated_fraction for r in results])),
+        "saturated_trace_fraction": float(np.mean([r.saturated_fraction > 0
+                                                   for r in results])),
     }
 
 
 def evaluate_checkpoint(checkpoint: str | Path, dataset: str | Path | None = None, *,
                         trace: bool = True, trace_limit: int | None = 500,
-                        device: str = "cpu", progress: bool = False) -> dict:
+                        device: str = "cpu", progress: bool = False,
+                        robot_limits: bool = False) -> dict:
     """Score a checkpoint on every split of a digit dataset and trace test predictions.
 
     Args:
@@ -95,6 +114,8 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: str | Path | None = Non
         trace_limit: trace at most this many test samples (None: all).
         device: torch device for the forward passes.
         progress: progress bar for tracing.
+        robot_limits: trace with the realistic servo torque limits (see
+            :func:`trace_predictions`).
     """
     model, normalizer, config = load_model(checkpoint, device)
     dataset = Path(dataset or config.get("dataset", ""))
@@ -112,7 +133,8 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: str | Path | None = Non
     if trace and split in results:
         count = len(splits[split]) if trace_limit is None else min(trace_limit, len(splits[split]))
         traced = trace_predictions(results[split].predicted_px[:count],
-                                   splits[split].trajectory[:count], progress=progress)
+                                   splits[split].trajectory[:count], progress=progress,
+                                   robot_limits=robot_limits)
         traced.pop("traced_px")
         report[f"{split}_mujoco"] = traced
     return report
@@ -131,8 +153,8 @@ def comparison_table(reports: list[dict]) -> str:
     for report in reports:
         by_model.setdefault(report["model"], []).append(report)
     lines = ["| model | seeds | train px^2 | test px^2 | traced test px^2 | lag ms "
-             "| test RMS jerk px/s^3 (demos) | paper train / test |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "| saturated % | test RMS jerk px/s^3 (demos) | paper train / test |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def cell(values: list[float]) -> str:
         if not values:
@@ -148,6 +170,8 @@ def comparison_table(reports: list[dict]) -> str:
         test = [r["test"]["px2"] for r in rows if "test" in r]
         traced = [r["test_mujoco"]["traced_vs_demo_px2"] for r in rows if "test_mujoco" in r]
         lag = [r["test_mujoco"]["lag_ms"] for r in rows if "test_mujoco" in r]
+        saturated = [100 * r["test_mujoco"]["saturated_step_fraction"] for r in rows
+                     if r.get("test_mujoco", {}).get("robot_limits")]
         jerk = [r["test"]["jerk_rms_px_s3"] for r in rows if "jerk_rms_px_s3" in r.get("test", {})]
         demo_jerk = [r["test"]["demo_jerk_rms_px_s3"] for r in rows
                      if "demo_jerk_rms_px_s3" in r.get("test", {})]
@@ -155,7 +179,7 @@ def comparison_table(reports: list[dict]) -> str:
                      + f" ({np.mean(demo_jerk):.0f})") if jerk else "-"
         paper = PAPER_TABLE2.get(name)
         lines.append(f"| {name} | {len(rows)} | {cell(train)} | {cell(test)} | {cell(traced)} | "
-                     f"{cell(lag)} | {jerk_cell} | "
+                     f"{cell(lag)} | {cell(saturated)} | {jerk_cell} | "
                      f"{f'{paper[0]} / {paper[1]}' if paper else '-'} |")
     return "\n".join(lines)
 

@@ -58,6 +58,20 @@ def test_comparison_table_and_figure(tiny_checkpoints, tiny_digits, tmp_path):
     assert Image.open(png).size[0] > Image.open(png).size[1] > 200
 
 
+def test_robot_limits_are_reported_with_how_often_they_saturate(tiny_checkpoints, tiny_digits):
+    plain = evaluate_checkpoint(tiny_checkpoints["cnn"], tiny_digits, trace_limit=3)
+    limited = evaluate_checkpoint(tiny_checkpoints["cnn"], tiny_digits, trace_limit=3,
+                                  robot_limits=True)
+    assert not plain["test_mujoco"]["robot_limits"] and limited["test_mujoco"]["robot_limits"]
+    assert limited["test_mujoco"]["torque_limits_nm"] == [1.5, 0.75]
+    for key in ("saturated_step_fraction", "saturated_trace_fraction"):
+        assert 0.0 <= limited["test_mujoco"][key] <= 1.0
+    assert limited["test_mujoco"]["saturated_step_fraction"] >= \
+        plain["test_mujoco"]["saturated_step_fraction"]
+    row = comparison_table([limited]).splitlines()[2].split("|")
+    assert row[7].strip() == f"{100 * limited['test_mujoco']['saturated_step_fraction']:.2f}"
+
+
 def test_evaluating_something_that_is_not_a_checkpoint_fails_clearly(tmp_path, tiny_digits):
     with pytest.raises(NdpError, match="does not exist"):
         evaluate_checkpoint(tmp_path / "missing", tiny_digits)

@@ -200,3 +200,25 @@ def test_error_metric():
     np.testing.assert_allclose(batch, [0.0, 1.0])
     with pytest.raises(ValueError):
         traced_error_px2(ref, ref[:-1])
+
+
+# ------------------------------------------------------------------ realistic robot limits
+def test_realistic_limits_are_met_smoothly_and_saturate_on_jitter():
+    from ndp_il.envs.tracer import ROBOT_LIMITS_NM
+
+    limited = PenTracer(TracerConfig(torque_limits_nm=ROBOT_LIMITS_NM))
+    smooth = limited.trace(line())
+    assert smooth.saturated_fraction == 0.0  # a min-jerk stroke stays inside the limits
+    assert np.all(smooth.peak_torque_nm <= np.array(ROBOT_LIMITS_NM) * (1 + 1e-9))
+    rng = np.random.default_rng(0)
+    jitter = line() + rng.normal(0, 0.5, (301, 2))  # point-to-point noise, as a regression
+    rough = limited.trace(jitter)
+    assert 0.05 < rough.saturated_fraction <= 1.0
+    np.testing.assert_allclose(rough.peak_torque_nm, ROBOT_LIMITS_NM)
+    # the generous default servos follow the same jitter without saturating as often
+    assert PenTracer().trace(jitter).saturated_fraction < rough.saturated_fraction
+
+
+def test_bad_torque_limits_are_refused():
+    with pytest.raises(ValueError, match="two positive torques"):
+        TracerConfig(torque_limits_nm=(1.0, 0.0))

@@ -297,6 +297,9 @@ def add_compare(subparsers) -> argparse.ArgumentParser:
                              default="outputs/compare"), "folder for table.md, reports, PNG")
     p.add_argument("--trace-limit", type=int_in(0), default=500,
                    help="test digits traced per model (0 = all)")
+    p.add_argument("--robot-limits", action="store_true",
+                   help="trace with realistic servo torque limits (1.5 / 0.75 N m) and report "
+                        "how often they saturate")
     add_seed(p)
     return p
 
@@ -316,7 +319,8 @@ def run_compare(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     inputs = [*args.checkpoints, args.dataset]
-    reports = [evaluate_checkpoint(c, args.dataset, trace_limit=args.trace_limit or None)
+    reports = [evaluate_checkpoint(c, args.dataset, trace_limit=args.trace_limit or None,
+                                   robot_limits=args.robot_limits)
                for c in args.checkpoints]
     table = comparison_table(reports) + "\n\nPer-class test px^2:\n\n" + per_class_table(reports)
     first = {}

@@ -60,7 +60,16 @@ WORKSPACE_PX: tuple[float, float] = (-5.0, 45.0)
 LINK_LENGTHS_M: tuple[float, float] = (0.25, 0.22)
 """``L1`` (shoulder to elbow) and ``L2`` (elbow to pen tip)."""
 TORQUE_LIMITS_NM: tuple[float, float] = (12.0, 6.0)
-"""Servo torque limits of the shoulder and the elbow."""
+"""Servo torque limits of the shoulder and the elbow (generous: the demonstrations never
+reach them)."""
+ROBOT_LIMITS_NM: tuple[float, float] = (1.5, 0.75)
+"""Realistic torque limits (``--robot-limits``): a desk-size pen arm driven by small smart
+servos (the Dynamixel XL430-W250 class stalls at about 1.4 N m, its bigger XM430 at about
+4 N m): 1.5 N m at the shoulder, half that at the elbow, which carries only link 2 and the pen.
+With the arm's inertia about the shoulder (about 0.05 kg m^2 stretched out) this caps the
+shoulder's angular acceleration near 30 rad/s^2, so the torque limit is also the arm's
+acceleration limit."""
+SATURATION_FRACTION = 0.999  # |tau| at or above this share of a limit counts as saturated
 JOINT_DAMPING: float = 0.05
 JOINT_ARMATURE: float = 0.005
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -81,6 +90,8 @@ class TracerConfig:
             each one for the whole period (False).
         lag_max_s: Upper end of the lag search.
         lag_resolution_s: Grid step of the lag search (refined by a parabola).
+        torque_limits_nm: Servo torque limits (shoulder, elbow): the generous
+            :data:`TORQUE_LIMITS_NM` or the realistic :data:`ROBOT_LIMITS_NM`.
     """
 
     duration_s: float = 3.0
@@ -91,8 +102,12 @@ class TracerConfig:
     interpolate: bool = True
     lag_max_s: float = 0.2
     lag_resolution_s: float = 0.0005
+    torque_limits_nm: tuple[float, float] = TORQUE_LIMITS_NM
 
     def __post_init__(self) -> None:
+        if len(self.torque_limits_nm) != 2 or not all(t > 0 for t in self.torque_limits_nm):
+            raise ValueError(f"TracerConfig.torque_limits_nm must be two positive torques, got "
+                             f"{self.torque_limits_nm}")
         for name in ("duration_s", "timestep_s", "kp", "lag_max_s", "lag_resolution_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"TracerConfig.{name} must be positive, got {getattr(self, name)}")
@@ -116,7 +131,9 @@ class TraceResult:
         target_px: ``(T + 1, 2)`` the clipped points the robot was steered to.
         times_s: ``(T + 1,)`` sample instants ``t_i`` after the settle phase.
         peak_torque_nm: ``(2,)`` largest absolute servo torque (shoulder, elbow); equal to
-            ``TORQUE_LIMITS_NM`` where a servo saturated.
+            the config's ``torque_limits_nm`` where a servo saturated.
+        saturated_fraction: Share of the physics steps after the settle in which a servo
+            was at its torque limit (either joint).
     """
 
     commanded_px: np.ndarray
@@ -128,6 +145,7 @@ class TraceResult:
     target_px: np.ndarray
     times_s: np.ndarray
     peak_torque_nm: np.ndarray
+    saturated_fraction: float = 0.0
 
 
 # ------------------------------------------------------------------------------------ geometry
@@ -240,7 +258,7 @@ def estimate_lag_s(traced_px: np.ndarray, commanded_px: np.ndarray, times_s: np.
 def tracer_mjcf(config: TracerConfig = TracerConfig()) -> str:
     """The MJCF of the pen robot with the servo gains and timestep of ``config``."""
     l1, l2 = LINK_LENGTHS_M
-    t1, t2 = TORQUE_LIMITS_NM
+    t1, t2 = config.torque_limits_nm
     cx, cy = FRAME_CENTRE_M
     half = FRAME_PX * PX_TO_M / 2
     return f"""
@@ -373,6 +391,8 @@ class PenTracer:
         qpos = np.concatenate([init[:, None, 1:1 + nq], state[:, :, 1:1 + nq]], axis=1)
         traced_px = world_to_px(forward_kinematics(qpos[:, self._settle_steps + knots]))
         peak = np.abs(torque).max(axis=1)
+        limits = SATURATION_FRACTION * np.asarray(self.config.torque_limits_nm)
+        saturated = (np.abs(torque[:, self._settle_steps:]) >= limits).any(axis=-1).mean(axis=1)
         results = []
         for b in range(y.shape[0]):
             results.append(TraceResult(
@@ -386,6 +406,7 @@ class PenTracer:
                 target_px=target_px[b],
                 times_s=times.copy(),
                 peak_torque_nm=peak[b],
+                saturated_fraction=float(saturated[b]),
             ))
         return results
 
