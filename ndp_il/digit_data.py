@@ -100,19 +100,31 @@ class DigitDataModule:
         dataset: a digit dataset (``synth-digits``).
         normalizer: the run's normaliser (a resumed run); None fits it on the train split.
         eval_train_samples: training digits scored by the evaluator (the first ones).
+        validation_fraction: hold out the last share of the training split as validation
+            (``valid_px2``); the test split is then left alone (tuning runs).
     """
 
     kind = "digits"
 
     def __init__(self, dataset: str | Path, normalizer: Normalizer | None = None, *,
-                 eval_train_samples: int = 2000):
+                 eval_train_samples: int = 2000, validation_fraction: float = 0.0):
         splits = load_digit_dataset(dataset)
         if "train" not in splits or len(splits["train"]) == 0:
             raise NdpError(f"{dataset} has no training episodes")
-        self.normalizer = normalizer or fit_position_normalizer(splits["train"].trajectory)
-        self.train = to_tensors(splits["train"], self.normalizer)
-        self.test = (to_tensors(splits["test"], self.normalizer)
-                     if len(splits.get("test", [])) else None)
+        train, held_out, self.held_out_key = splits["train"], splits.get("test"), "test_px2"
+        if validation_fraction > 0:
+            count = int(round(len(train) * validation_fraction))
+            if not 0 < count < len(train):
+                raise NdpError(f"--validation-fraction {validation_fraction} of "
+                               f"{len(train)} training digits leaves no validation or no "
+                               f"training digit")
+            held_out = train.subset(range(len(train) - count, len(train)))
+            train = train.subset(range(len(train) - count))
+            self.held_out_key = "valid_px2"
+        self.normalizer = normalizer or fit_position_normalizer(train.trajectory)
+        self.train = to_tensors(train, self.normalizer)
+        self.test = (to_tensors(held_out, self.normalizer)
+                     if held_out is not None and len(held_out) else None)
         self.eval_train_samples = eval_train_samples
 
     def model_context(self) -> dict:
@@ -134,11 +146,11 @@ class DigitDataModule:
         self.test = self.test.to(device) if self.test is not None else None
 
     def evaluate(self, model) -> dict[str, float]:
-        """The evaluator hook: test px^2 and px^2 on the first training digits."""
+        """The evaluator hook: test (or validation) px^2 and px^2 on the first training digits."""
         record = {}
         if self.test is not None:
             test_px = self.normalizer.denormalize(POSITION, self.test.trajectory).cpu()
-            record["test_px2"] = float(per_sample_px2(
+            record[self.held_out_key] = float(per_sample_px2(
                 predict_px(model, self.test, self.normalizer), test_px).mean())
         count = min(self.eval_train_samples, len(self.train))
         if count:

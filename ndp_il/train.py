@@ -16,6 +16,7 @@ uninterrupted one; checkpoints (:mod:`ndp_il.checkpoint`) change only by whole e
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
@@ -41,7 +42,8 @@ from ndp_il.train_config import TrainConfig, resume_config
 
 __all__ = ["TrainConfig", "data_module", "plot_curves", "resolve_device", "train"]
 
-HELD_OUT_KEYS = (("test_px2", "test px^2"), ("train_px2", "train px^2"),
+HELD_OUT_KEYS = (("test_px2", "test px^2"), ("valid_px2", "validation px^2"),
+                 ("train_px2", "train px^2"),
                  ("val_loss", "validation loss"))
 
 
@@ -54,13 +56,24 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def epoch_lr(config: TrainConfig, epoch: int) -> float:
+    """The step size of ``epoch`` (0-based) under ``config.lr_schedule``."""
+    if config.lr_schedule == "cosine":
+        return config.lr * 0.5 * (1.0 + math.cos(math.pi * epoch / config.epochs))
+    return config.lr
+
+
 def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfig):
     """The data module of the dataset's kind (digits or robot)."""
     kind = dataset_kind(dataset)
     if kind == "digits":
         from ndp_il.digit_data import DigitDataModule
 
-        return DigitDataModule(dataset, normalizer, eval_train_samples=config.eval_train_samples)
+        return DigitDataModule(dataset, normalizer, eval_train_samples=config.eval_train_samples,
+                               validation_fraction=config.validation_fraction)
+    if config.validation_fraction:
+        raise NdpError("--validation-fraction is for digit datasets (a robot run holds out a "
+                       "share of its episodes for the validation loss already)")
     from ndp_il.robot_data import RobotDataModule
 
     return RobotDataModule(dataset, normalizer)
@@ -172,6 +185,8 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
     try:
         for epoch in range(start_epoch, config.epochs):
             began = time.perf_counter()
+            for group in optimizer.param_groups:
+                group["lr"] = epoch_lr(config, epoch)
             epoch_generator = torch.Generator().manual_seed(config.seed * 100003 + epoch)
             order = torch.randperm(len(train_data), generator=epoch_generator)
             losses = []

@@ -16,11 +16,20 @@ __all__ = ["RESUMABLE_CHANGES", "TrainConfig", "resume_config"]
 
 @dataclass(frozen=True)
 class TrainConfig(StrictConfig):
-    """Options of a training run (defaults: the paper's digit setting)."""
+    """Options of a training run (defaults: the paper's digit setting).
+
+    ``lr_schedule``: ``constant`` (the paper's) or ``cosine``, the step size of epoch ``e``
+    (0-based) of ``E`` being ``lr * (1 + cos(pi e / E)) / 2``, a function of the epoch alone so
+    that a resumed run continues it. ``validation_fraction`` (digits only): hold out the
+    last share of the *training* split as a validation set, evaluated as ``valid_px2``; the
+    test split is then not used at all (what a tuning run must not see).
+    """
 
     epochs: int = option(71, low=1, high=1_000_000)
     batch_size: int = option(100, low=1, high=1_000_000)
     lr: float = option(1e-3, low=0.0, low_open=True, high=10.0)
+    lr_schedule: str = option("constant", choices=("constant", "cosine"))
+    validation_fraction: float = option(0.0, low=0.0, high=0.5)
     eval_every: int = option(5, low=1)
     eval_train_samples: int = option(2000, low=0)
     seed: int = option(0, low=0, high=MAX_SEED)

@@ -126,6 +126,11 @@ def add_train(subparsers) -> argparse.ArgumentParser:
                    help=f"default {d.batch_size}")
     p.add_argument("--lr", type=float_in(0.0, 10.0, low_open=True), default=None,
                    help=f"Adam step size (default {d.lr:g})")
+    p.add_argument("--lr-schedule", choices=("constant", "cosine"), default=None,
+                   help=f"step size over the epochs (default {d.lr_schedule})")
+    p.add_argument("--validation-fraction", type=float_in(0.0, 0.5), default=None,
+                   help="digits: hold out this last share of the training split as validation "
+                        "(valid px^2) and leave the test split alone (default 0)")
     p.add_argument("--eval-every", type=int_in(1), default=None,
                    help=f"epochs between evals (default {d.eval_every})")
     p.add_argument("--device", default=None, help="cpu or cuda (default cpu)")
@@ -157,6 +162,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     model_class(args.model)
     given = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
+             "lr_schedule": args.lr_schedule, "validation_fraction": args.validation_fraction,
              "eval_every": args.eval_every, "seed": args.seed, "device": args.device}
     dataset = args.dataset
     if args.resume:
@@ -170,6 +176,7 @@ def run_train(args: argparse.Namespace) -> int:
                     resume=args.resume, overwrite=args.overwrite)
     last = metrics[-1] if metrics else {}
     held_out = (f"test {last['test_px2']:.3f} px^2" if "test_px2" in last else
+                f"validation {last['valid_px2']:.3f} px^2" if "valid_px2" in last else
                 f"validation loss {last['val_loss']:.4g}" if "val_loss" in last else
                 "no held-out data")
     parameters = read_checkpoint_config(args.out).get("parameters")

@@ -1,0 +1,54 @@
+"""The options a fair tuning protocol needs: an LR schedule and a validation split carved
+from the training split (the test split never seen)."""
+
+import math
+
+import pytest
+
+from ndp_il.digit_data import DigitDataModule
+from ndp_il.errors import NdpError
+from ndp_il.train import TrainConfig, epoch_lr, train
+
+
+def test_cosine_schedule_falls_from_lr_to_near_zero_and_constant_stays():
+    config = TrainConfig(epochs=4, lr=1e-3, lr_schedule="cosine")
+    assert [epoch_lr(config, e) for e in range(4)] == pytest.approx(
+        [1e-3 * (1 + math.cos(math.pi * e / 4)) / 2 for e in range(4)])
+    assert epoch_lr(config, 0) == 1e-3 and epoch_lr(config, 3) < 0.2e-3
+    assert epoch_lr(TrainConfig(epochs=4, lr=1e-3), 3) == 1e-3
+    with pytest.raises(NdpError, match="lr_schedule"):
+        TrainConfig(lr_schedule="step")
+
+
+def test_a_cosine_run_resumes_exactly_and_differs_from_a_constant_one(tiny_digits, tmp_path):
+    def config(epochs, schedule="cosine"):
+        return TrainConfig(epochs=epochs, batch_size=10, eval_every=1, lr_schedule=schedule)
+
+    full = train("cnn", tiny_digits, tmp_path / "full", config(3), progress=False)
+    train("cnn", tiny_digits, tmp_path / "part", config(1), progress=False)
+    # the schedule is a function of the epoch and the total: a resumed run must say the total
+    resumed = train("cnn", tiny_digits, tmp_path / "part", config(3), resume=True,
+                    progress=False)
+    constant = train("cnn", tiny_digits, tmp_path / "constant", config(3, "constant"),
+                     progress=False)
+    assert [m["train_loss"] for m in full][:1] == [m["train_loss"] for m in constant][:1]
+    assert [m["train_loss"] for m in full][2] != [m["train_loss"] for m in constant][2]
+    assert [m["epoch"] for m in resumed] == [1, 2, 3]
+    assert [m["train_loss"] for m in resumed] == pytest.approx(
+        [m["train_loss"] for m in full], rel=1e-6)
+
+
+def test_validation_is_carved_from_the_training_split_and_test_is_left_alone(tiny_digits,
+                                                                             tmp_path):
+    data = DigitDataModule(tiny_digits, validation_fraction=0.2)
+    assert len(data.train) == 24 and len(data.test) == 6  # of the 30 training digits
+    plain = DigitDataModule(tiny_digits)
+    assert len(plain.train) == 30 and len(plain.test) == 10
+    # the validation digits are the last training digits, not test digits
+    assert (data.test.image == plain.train.image[24:]).all()
+    metrics = train("ndp", tiny_digits, tmp_path / "tune",
+                    TrainConfig(epochs=1, batch_size=10, validation_fraction=0.2),
+                    progress=False)
+    assert "valid_px2" in metrics[-1] and "test_px2" not in metrics[-1]
+    with pytest.raises(NdpError, match="leaves no validation"):
+        DigitDataModule(tiny_digits, validation_fraction=0.01)
