@@ -1,0 +1,46 @@
+"""tools/tune_digits.py: trials on validation only, the choice, final runs, resumable."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+TOOL = Path(__file__).resolve().parents[1] / "tools" / "tune_digits.py"
+sys.path.insert(0, str(TOOL.parent))
+
+from tune_digits import draw_settings  # noqa: E402
+
+
+def test_every_model_gets_the_same_budget_with_its_defaults_first():
+    for model in ("ndp", "cnn", "cnn-dmp"):
+        settings = draw_settings(model, 5, seed=0)
+        assert len(settings) == 5 and settings[0] == {"lr": 1e-3, "lr_schedule": "constant",
+                                                      "model_config": {}}
+        assert all(1e-4 <= s["lr"] <= 3e-3 for s in settings)
+        assert draw_settings(model, 5, seed=0) == settings  # seeded
+        assert draw_settings(model, 5, seed=1) != settings
+    assert set(draw_settings("ndp", 3, 0)[1]["model_config"]) == {"w_scale", "n_basis"}
+    assert set(draw_settings("cnn-dmp", 3, 0)[1]["model_config"]) == {"fit_ridge"}
+
+
+def test_tuning_chooses_on_validation_and_reports_on_test(tiny_digits, tmp_path):
+    out = tmp_path / "tune"
+    command = [sys.executable, str(TOOL), "--dataset", str(tiny_digits), "--out", str(out),
+               "--models", "cnn", "--trials", "2", "--seeds", "0", "--epochs", "1",
+               "--eval-every", "1", "--validation-fraction", "0.2", "--trace-limit", "2"]
+    done = subprocess.run(command, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    report = json.loads((out / "tuning.json").read_text())
+    scores = [t["valid_px2"] for t in report["trials"]["cnn"]]
+    assert report["chosen"]["cnn"]["trial"] == scores.index(min(scores))
+    for i in range(2):  # tuning never saw the test split
+        metrics = (out / "trials" / "cnn" / f"trial{i}" / "metrics.jsonl").read_text()
+        assert "valid_px2" in metrics and "test_px2" not in metrics
+    final = json.loads((out / "final" / "cnn-seed0" / "config.json").read_text())
+    assert final["train_config"]["validation_fraction"] == 0.0
+    assert final["train_config"]["lr"] == report["chosen"]["cnn"]["lr"]
+    assert "Tuned Table 2" in (out / "tuning.md").read_text()
+    before = (out / "final" / "cnn-seed0" / "model.safetensors").stat().st_mtime_ns
+    again = subprocess.run(command, capture_output=True, text=True)
+    assert again.returncode == 0
+    assert (out / "final" / "cnn-seed0" / "model.safetensors").stat().st_mtime_ns == before
