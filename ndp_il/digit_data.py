@@ -102,12 +102,14 @@ class DigitDataModule:
         eval_train_samples: training digits scored by the evaluator (the first ones).
         validation_fraction: hold out the last share of the training split as validation
             (``valid_px2``); the test split is then left alone (tuning runs).
+        train_limit: train on the first that many training digits (0: all of them).
     """
 
     kind = "digits"
 
     def __init__(self, dataset: str | Path, normalizer: Normalizer | None = None, *,
-                 eval_train_samples: int = 2000, validation_fraction: float = 0.0):
+                 eval_train_samples: int = 2000, validation_fraction: float = 0.0,
+                 train_limit: int = 0):
         splits = load_digit_dataset(dataset)
         if "train" not in splits or len(splits["train"]) == 0:
             raise NdpError(f"{dataset} has no training episodes")
@@ -121,6 +123,11 @@ class DigitDataModule:
             held_out = train.subset(range(len(train) - count, len(train)))
             train = train.subset(range(len(train) - count))
             self.held_out_key = "valid_px2"
+        if train_limit:
+            if train_limit > len(train):
+                raise NdpError(f"--train-limit {train_limit} exceeds the {len(train)} "
+                               f"training digits of {dataset}")
+            train = train.subset(range(train_limit))
         self.normalizer = normalizer or fit_position_normalizer(train.trajectory)
         self.train = to_tensors(train, self.normalizer)
         self.test = (to_tensors(held_out, self.normalizer)

@@ -70,10 +70,12 @@ def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfi
         from ndp_il.digit_data import DigitDataModule
 
         return DigitDataModule(dataset, normalizer, eval_train_samples=config.eval_train_samples,
-                               validation_fraction=config.validation_fraction)
-    if config.validation_fraction:
-        raise NdpError("--validation-fraction is for digit datasets (a robot run holds out a "
-                       "share of its episodes for the validation loss already)")
+                               validation_fraction=config.validation_fraction,
+                               train_limit=config.train_limit)
+    if config.validation_fraction or config.train_limit:
+        raise NdpError("--validation-fraction and --train-limit are for digit datasets (a "
+                       "robot run holds out a share of its episodes for the validation loss "
+                       "already; collect fewer demonstrations for a smaller set)")
     from ndp_il.robot_data import RobotDataModule
 
     return RobotDataModule(dataset, normalizer)

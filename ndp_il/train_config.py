@@ -22,7 +22,9 @@ class TrainConfig(StrictConfig):
     (0-based) of ``E`` being ``lr * (1 + cos(pi e / E)) / 2``, a function of the epoch alone so
     that a resumed run continues it. ``validation_fraction`` (digits only): hold out the
     last share of the *training* split as a validation set, evaluated as ``valid_px2``; the
-    test split is then not used at all (what a tuning run must not see).
+    test split is then not used at all (what a tuning run must not see). ``train_limit``
+    (digits only, 0 = all): train on the first that many digits of the training split (after
+    any validation hold-out), for data-efficiency studies on the same test split.
     """
 
     epochs: int = option(71, low=1, high=1_000_000)
@@ -30,6 +32,7 @@ class TrainConfig(StrictConfig):
     lr: float = option(1e-3, low=0.0, low_open=True, high=10.0)
     lr_schedule: str = option("constant", choices=("constant", "cosine"))
     validation_fraction: float = option(0.0, low=0.0, high=0.5)
+    train_limit: int = option(0, low=0)
     eval_every: int = option(5, low=1)
     eval_train_samples: int = option(2000, low=0)
     seed: int = option(0, low=0, high=MAX_SEED)

@@ -52,3 +52,31 @@ def test_validation_is_carved_from_the_training_split_and_test_is_left_alone(tin
     assert "valid_px2" in metrics[-1] and "test_px2" not in metrics[-1]
     with pytest.raises(NdpError, match="leaves no validation"):
         DigitDataModule(tiny_digits, validation_fraction=0.01)
+
+
+def test_train_limit_trains_on_the_first_digits_of_the_training_split(tiny_digits, tmp_path):
+    data = DigitDataModule(tiny_digits, train_limit=12)
+    plain = DigitDataModule(tiny_digits)
+    assert len(data.train) == 12 and len(data.test) == 10  # the same test split
+    assert (data.train.image == plain.train.image[:12]).all()
+    with pytest.raises(NdpError, match="exceeds the 30 training digits"):
+        DigitDataModule(tiny_digits, train_limit=31)
+
+
+def test_the_digit_data_efficiency_tool_keeps_the_gradient_steps(tiny_digits, tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tool = Path(__file__).resolve().parents[1] / "tools" / "digit_data_efficiency.py"
+    out = tmp_path / "eff"
+    done = subprocess.run([sys.executable, str(tool), "--dataset", str(tiny_digits), "--out",
+                           str(out), "--models", "cnn", "--sizes", "10", "30", "--seeds", "0",
+                           "--epochs", "1"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    small = json.loads((out / "n10" / "cnn-seed0" / "config.json").read_text())
+    assert small["epoch"] == 3 and small["train_config"]["train_limit"] == 10  # 30 / 10 x 1
+    report = json.loads((out / "data_efficiency.json").read_text())
+    assert set(report["test_px2"]["cnn"]) == {"10", "30"}
+    assert (out / "data_efficiency.png").stat().st_size > 0

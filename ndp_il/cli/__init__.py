@@ -131,6 +131,8 @@ def add_train(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--validation-fraction", type=float_in(0.0, 0.5), default=None,
                    help="digits: hold out this last share of the training split as validation "
                         "(valid px^2) and leave the test split alone (default 0)")
+    p.add_argument("--train-limit", type=int_in(0), default=None,
+                   help="digits: train on the first N training digits only (default 0 = all)")
     p.add_argument("--eval-every", type=int_in(1), default=None,
                    help=f"epochs between evals (default {d.eval_every})")
     p.add_argument("--device", default=None, help="cpu or cuda (default cpu)")
@@ -163,6 +165,7 @@ def run_train(args: argparse.Namespace) -> int:
     model_class(args.model)
     given = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
              "lr_schedule": args.lr_schedule, "validation_fraction": args.validation_fraction,
+             "train_limit": args.train_limit,
              "eval_every": args.eval_every, "seed": args.seed, "device": args.device}
     dataset = args.dataset
     if args.resume:

@@ -1,0 +1,130 @@
+"""Digit data efficiency: test px^2 of every model at 100 ... 10,000 training digits, 3 seeds.
+
+Each run trains on the first N digits of the dataset's training split (``ndp-il train
+--train-limit N``) and is scored on the whole test split, the same for every size. Every size
+gets the same number of gradient steps as the full run (``epochs = round(71 * n_train / N)``
+for the ``n_train`` training digits, so 100 digits get 100x the epochs): with fixed epochs
+the small sets would also be under-trained, which is not what data efficiency asks. Runs
+resume (a finished one is skipped); ``data_efficiency.md`` / ``.json`` / ``.png`` are written
+once every run is done.
+
+    python tools/digit_data_efficiency.py --dataset datasets/digits --out runs/digit_efficiency
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+MODELS = ("ndp", "cnn", "cnn-dmp")
+SIZES = (100, 300, 1000, 3000, 10000)
+
+
+def epochs_for(size: int, n_train: int, base_epochs: int) -> int:
+    """Epochs that give ``size`` digits the gradient steps of ``base_epochs`` on ``n_train``."""
+    return max(1, round(base_epochs * n_train / size))
+
+
+def run_one(model: str, size: int, seed: int, args: argparse.Namespace, n_train: int) -> Path:
+    out = Path(args.out) / f"n{size}" / f"{model}-seed{seed}"
+    epochs = epochs_for(size, n_train, args.epochs)
+    config = out / "config.json"
+    done = int(json.loads(config.read_text()).get("epoch", 0)) if config.is_file() else 0
+    if done >= epochs:
+        return out
+    command = [sys.executable, "-m", "ndp_il.cli", "train", "--model", model, "--dataset",
+               args.dataset, "--out", str(out), "--seed", str(seed), "--epochs", str(epochs),
+               "--train-limit", str(size), "--eval-every", str(max(1, epochs // 5)),
+               "--resume" if done else "--overwrite"]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    with open(out.parent / f"{out.name}.log", "a") as log:
+        result = subprocess.run(command, env=env, stdout=log, stderr=subprocess.STDOUT)
+    if result.returncode != 0:
+        raise SystemExit(f"{' '.join(command)} failed (exit {result.returncode})")
+    return out
+
+
+def test_px2(folder: Path) -> float:
+    lines = (folder / "metrics.jsonl").read_text().splitlines()
+    return float([json.loads(x)["test_px2"] for x in lines if "test_px2" in json.loads(x)][-1])
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", default="datasets/digits")
+    parser.add_argument("--out", default="runs/digit_efficiency")
+    parser.add_argument("--models", nargs="+", default=list(MODELS), choices=MODELS)
+    parser.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--epochs", type=int, default=71,
+                        help="epochs of a run on the whole training split (71)")
+    parser.add_argument("--jobs", type=int, default=2)
+    args = parser.parse_args(argv)
+
+    from ndp_il.data.digit_dataset import load_digit_dataset
+
+    n_train = len(load_digit_dataset(args.dataset)["train"])
+    too_big = [s for s in args.sizes if s > n_train]
+    if too_big:
+        raise SystemExit(f"sizes {too_big} exceed the {n_train} training digits")
+    runs = [(m, n, s) for n in sorted(args.sizes, reverse=True) for s in args.seeds
+            for m in args.models]
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
+            tqdm(total=len(runs), desc="digit data efficiency", unit="run") as bar:
+        futures = [pool.submit(run_one, *run, args, n_train) for run in runs]
+        for future in futures:
+            future.result()
+            bar.update(1)
+
+    results = {m: {n: [test_px2(Path(args.out) / f"n{n}" / f"{m}-seed{s}") for s in args.seeds]
+                   for n in args.sizes} for m in args.models}
+    sizes = sorted(args.sizes)
+    lines = ["| model | " + " | ".join(f"{n} digits" for n in sizes) + " |",
+             "|---|" + "---:|" * len(sizes)]
+    for model, by_size in results.items():
+        lines.append(f"| {model} | " + " | ".join(
+            f"{np.mean(by_size[n]):.2f} +- {np.std(by_size[n]):.2f}" for n in sizes) + " |")
+    table = "\n".join(lines)
+    out = Path(args.out)
+    for name, content in (("data_efficiency.md", table + "\n"),
+                          ("data_efficiency.json", json.dumps(
+                              {"test_px2": results, "args": vars(args)}, indent=2))):
+        tmp = out / f".{name}.tmp"
+        tmp.write_text(content)
+        tmp.replace(out / name)
+    plot(results, sizes, out / "data_efficiency.png")
+    print(table)
+
+
+def plot(results: dict, sizes: list[int], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for model, by_size in results.items():
+        ax.errorbar(sizes, [np.mean(by_size[n]) for n in sizes],
+                    yerr=[np.std(by_size[n]) for n in sizes], marker="o", capsize=3,
+                    label=model)
+    ax.set(xscale="log", yscale="log", xlabel="training digits", ylabel="test px^2",
+           title="digit data efficiency (equal gradient steps)")
+    ax.legend()
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+if __name__ == "__main__":
+    main()
