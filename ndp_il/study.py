@@ -394,9 +394,14 @@ def plot_bars(summary: dict, groups: list[str], path: Path, title: str,
     ax.set(ylabel="success rate", ylim=(0, 1.1), title=title)
     ax.legend(fontsize=7, ncol=8, loc="upper center", bbox_to_anchor=(0.5, -0.1))
     fig.tight_layout()
+    save_png(fig, path, dpi=110)
+
+
+def save_png(fig, path: Path, dpi: int = 120) -> None:
+    """Save a matplotlib figure as ``path`` through a temporary file and a rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    fig.savefig(tmp, dpi=dpi)
     os.replace(tmp, path)
 
 

@@ -111,6 +111,8 @@ def plot(results: dict, sizes: list[int], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ndp_il.study import save_png
+
     fig, ax = plt.subplots(figsize=(6, 4))
     for model, by_size in results.items():
         ax.errorbar(sizes, [np.mean(by_size[n]) for n in sizes],
@@ -120,10 +122,8 @@ def plot(results: dict, sizes: list[int], path: Path) -> None:
            title="digit data efficiency (equal gradient steps)")
     ax.legend()
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
+    save_png(fig, path)
     plt.close(fig)
-    tmp.replace(path)
 
 
 if __name__ == "__main__":

@@ -100,6 +100,8 @@ def plot(results: dict[str, dict[str, list[float]]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ndp_il.study import save_png
+
     names = list(SETS)
     width = 0.8 / max(1, len(results))
     fig, ax = plt.subplots(figsize=(10, 4))
@@ -114,10 +116,8 @@ def plot(results: dict[str, dict[str, list[float]]], path: Path) -> None:
     ax.set_title("digit models on test sets outside the training distribution")
     ax.legend()
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
+    save_png(fig, path)
     plt.close(fig)
-    tmp.replace(path)
 
 
 if __name__ == "__main__":
