@@ -22,7 +22,10 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from run_table2 import finished_epochs  # tools/ is on sys.path when a tool runs
 from tqdm.auto import tqdm
+
+from ndp_il.study import save_png, write_text
 
 MODELS = ("ndp", "cnn", "cnn-dmp")
 SIZES = (100, 300, 1000, 3000, 10000)
@@ -36,8 +39,7 @@ def epochs_for(size: int, n_train: int, base_epochs: int) -> int:
 def run_one(model: str, size: int, seed: int, args: argparse.Namespace, n_train: int) -> Path:
     out = Path(args.out) / f"n{size}" / f"{model}-seed{seed}"
     epochs = epochs_for(size, n_train, args.epochs)
-    config = out / "config.json"
-    done = int(json.loads(config.read_text()).get("epoch", 0)) if config.is_file() else 0
+    done = finished_epochs(out)
     if done >= epochs:
         return out
     command = [sys.executable, "-m", "ndp_il.cli", "train", "--model", model, "--dataset",
@@ -95,12 +97,9 @@ def main(argv: list[str] | None = None) -> None:
             f"{np.mean(by_size[n]):.2f} +- {np.std(by_size[n]):.2f}" for n in sizes) + " |")
     table = "\n".join(lines)
     out = Path(args.out)
-    for name, content in (("data_efficiency.md", table + "\n"),
-                          ("data_efficiency.json", json.dumps(
-                              {"test_px2": results, "args": vars(args)}, indent=2))):
-        tmp = out / f".{name}.tmp"
-        tmp.write_text(content)
-        tmp.replace(out / name)
+    write_text(out / "data_efficiency.md", table + "\n")
+    write_text(out / "data_efficiency.json",
+               json.dumps({"test_px2": results, "args": vars(args)}, indent=2))
     plot(results, sizes, out / "data_efficiency.png")
     print(table)
 
@@ -110,8 +109,6 @@ def plot(results: dict, sizes: list[int], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from ndp_il.study import save_png
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for model, by_size in results.items():

@@ -35,7 +35,10 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from run_table2 import finished_epochs  # tools/ is on sys.path when a tool runs
 from tqdm.auto import tqdm
+
+from ndp_il.study import write_text
 
 MODELS = ("ndp", "cnn", "cnn-dmp")
 DEFAULT_LR = 1e-3
@@ -55,11 +58,6 @@ def draw_settings(model: str, trials: int, seed: int) -> list[dict]:
             setting["model_config"] = {"fit_ridge": float(10 ** rng.uniform(-4, -1))}
         settings.append(setting)
     return settings[:trials]
-
-
-def finished_epochs(folder: Path) -> int:
-    config = folder / "config.json"
-    return int(json.loads(config.read_text()).get("epoch", 0)) if config.is_file() else 0
 
 
 def last_metric(folder: Path, key: str) -> float | None:
@@ -162,11 +160,9 @@ def main(argv: list[str] | None = None) -> None:
             f"{args.validation_fraction:g} of the training split; trial 0 = the defaults):\n\n"
             + "\n".join(lines) + "\n\nTuned Table 2 (the chosen settings, seeds "
             + " ".join(map(str, args.seeds)) + ", test split):\n\n" + table)
-    for name, content in (("tuning.md", text), ("tuning.json", json.dumps(
-            {"trials": trials, "chosen": chosen, "args": vars(args)}, indent=2))):
-        tmp = out / f".{name}.tmp"
-        tmp.write_text(content)
-        tmp.replace(out / name)
+    write_text(out / "tuning.md", text)
+    write_text(out / "tuning.json", json.dumps(
+        {"trials": trials, "chosen": chosen, "args": vars(args)}, indent=2))
     print(text)
 
 

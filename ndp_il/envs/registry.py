@@ -171,7 +171,7 @@ class TaskSpec:
         names = _JACO_NAMES if self.family == "jaco" else _METAWORLD_NAMES
         if self.name == "throw":
             names = (*names, "bin_minus_cube_x", "bin_minus_cube_y", "bin_minus_cube_z")
-        if len(names) != self.obs_dim:  # a spec and its env disagree: a bug, said at import
+        if len(names) != self.obs_dim:  # a spec and its name table disagree: a bug
             raise AssertionError(f"{self.name}: {len(names)} names for {self.obs_dim} entries")
         return names
 
