@@ -39,7 +39,10 @@ def test_tuning_chooses_on_validation_and_reports_on_test(tiny_digits, tmp_path)
     final = json.loads((out / "final" / "cnn-seed0" / "config.json").read_text())
     assert final["train_config"]["validation_fraction"] == 0.0
     assert final["train_config"]["lr"] == report["chosen"]["cnn"]["lr"]
-    assert "Tuned Table 2" in (out / "tuning.md").read_text()
+    text = (out / "tuning.md").read_text()
+    assert "Tuned Table 2" in text and "robot with limits" in text
+    limited = json.loads((out / "compare_robot_limits" / "reports.json").read_text())
+    assert all(r["test_mujoco"]["robot_limits"] for r in limited["reports"])
     before = (out / "final" / "cnn-seed0" / "model.safetensors").stat().st_mtime_ns
     again = subprocess.run(command, capture_output=True, text=True)
     assert again.returncode == 0

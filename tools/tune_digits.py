@@ -18,6 +18,7 @@
 
 Every run resumes (a finished one is skipped), so the study can span sessions. Outputs in
 ``--out``: ``trials/<model>/trial<i>``, ``final/<model>-seed<s>``, ``compare/`` and
+``compare_robot_limits/`` (the same final checkpoints traced by the servo-limited robot),
 ``tuning.md`` / ``tuning.json`` (every trial's setting and validation px^2, the choices).
 
     python tools/tune_digits.py --dataset datasets/digits --out runs/tune_digits
@@ -144,10 +145,11 @@ def main(argv: list[str] | None = None) -> None:
     final_jobs = [(m, chosen[m], out / "final" / f"{m}-seed{s}", s, False)
                   for s in args.seeds for m in args.models]
     checkpoints = run_all(final_jobs, args, "final runs")
-    subprocess.run([sys.executable, "-m", "ndp_il.cli", "compare", "--checkpoints",
-                    *map(str, checkpoints), "--dataset", args.dataset, "--out",
-                    str(out / "compare"), "--trace-limit", str(args.trace_limit),
-                    "--overwrite"], check=True, stdout=subprocess.DEVNULL)
+    for folder, extra in (("compare", []), ("compare_robot_limits", ["--robot-limits"])):
+        subprocess.run([sys.executable, "-m", "ndp_il.cli", "compare", "--checkpoints",
+                        *map(str, checkpoints), "--dataset", args.dataset, "--out",
+                        str(out / folder), "--trace-limit", str(args.trace_limit),
+                        "--overwrite", *extra], check=True, stdout=subprocess.DEVNULL)
 
     lines = ["| model | trial | setting | validation px^2 | chosen |", "|---|---:|---|---:|---|"]
     for model in args.models:
@@ -156,10 +158,13 @@ def main(argv: list[str] | None = None) -> None:
             lines.append(f"| {model} | {i} | {describe(trial)} | {score} | "
                          f"{'**yes**' if i == chosen[model]['trial'] else ''} |")
     table = (out / "compare" / "table.md").read_text()
+    limited = (out / "compare_robot_limits" / "table.md").read_text().split("\n\n")[0]
     text = ("Tuning trials (validation = the last "
             f"{args.validation_fraction:g} of the training split; trial 0 = the defaults):\n\n"
             + "\n".join(lines) + "\n\nTuned Table 2 (the chosen settings, seeds "
-            + " ".join(map(str, args.seeds)) + ", test split):\n\n" + table)
+            + " ".join(map(str, args.seeds)) + ", test split):\n\n" + table
+            + "\n\nThe same checkpoints traced by the robot with limits "
+            f"(--robot-limits, first {args.trace_limit} test digits):\n\n" + limited + "\n")
     write_text(out / "tuning.md", text)
     write_text(out / "tuning.json", json.dumps(
         {"trials": trials, "chosen": chosen, "args": vars(args)}, indent=2))
