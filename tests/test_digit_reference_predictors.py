@@ -1,0 +1,41 @@
+"""tools/digit_reference_predictors.py: the image-free floors a digit model must beat."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+TOOL = Path(__file__).resolve().parents[1] / "tools" / "digit_reference_predictors.py"
+sys.path.insert(0, str(TOOL.parent))
+
+from digit_reference_predictors import reference_errors  # noqa: E402
+
+from ndp_il.errors import NdpError  # noqa: E402
+
+
+def test_each_predictor_uses_what_it_says():
+    base = np.linspace(0, 1, 5)[:, None] * np.array([[1.0, 2.0]])  # (5, 2)
+    train = np.stack([base, base + 1.0, -base, -base + 3.0])  # classes 0, 0, 1, 1
+    labels = np.array([0, 0, 1, 1])
+    test = np.stack([base + 0.5 + 7.0, -base + 1.5 + 7.0])  # class means, moved by 7 px
+    errors = reference_errors(train, labels, test, np.array([0, 1]))
+    assert errors["class mean"] == pytest.approx(49.0)  # off by the 7 px shift in x and y
+    assert errors["class mean from y0"] == pytest.approx(0.0, abs=1e-12)
+    assert errors["mean trajectory"] > errors["class mean"]
+    with pytest.raises(NdpError, match=r"test classes \[2\]"):
+        reference_errors(train, labels, test, np.array([0, 2]))
+
+
+def test_tool_on_a_dataset_and_on_a_missing_one(tiny_digits, tmp_path):
+    done = subprocess.run([sys.executable, str(TOOL), "--dataset", str(tiny_digits), "--json"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    errors = json.loads(done.stdout)
+    assert errors["class mean from y0"] < errors["class mean"] < errors["mean trajectory"]
+    bad = subprocess.run([sys.executable, str(TOOL), "--dataset", str(tmp_path / "none")],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and bad.stderr.strip().startswith("error:")
+    assert len(bad.stderr.strip().splitlines()) == 1
