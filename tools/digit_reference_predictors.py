@@ -21,14 +21,17 @@ import argparse
 import json
 
 import numpy as np
+import torch
 
 from ndp_il.data.digit_dataset import load_digit_dataset
+from ndp_il.digit_data import per_sample_px2
 from ndp_il.errors import NdpError
 
 
 def px2(predicted: np.ndarray, target: np.ndarray) -> float:
-    """The paper's metric: per-sample mean squared error in px^2, averaged over samples."""
-    return float(np.mean((predicted - target) ** 2, axis=(1, 2)).mean())
+    """The models' own metric (:func:`ndp_il.digit_data.per_sample_px2`), averaged over samples."""
+    return float(per_sample_px2(torch.from_numpy(np.ascontiguousarray(predicted)),
+                                torch.from_numpy(target)).mean())
 
 
 def reference_errors(train_trajectory: np.ndarray, train_label: np.ndarray,
@@ -55,9 +58,12 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     try:
         splits = load_digit_dataset(args.dataset)
+        if "test" not in splits or "train" not in splits:
+            raise NdpError(f"{args.dataset} has splits {sorted(splits)}; the reference "
+                           "predictors need a train and a test split")
         train, test = splits["train"], splits["test"]
         errors = reference_errors(train.trajectory, train.label, test.trajectory, test.label)
-    except (NdpError, KeyError, FileNotFoundError) as err:
+    except NdpError as err:
         raise SystemExit(f"error: {err}") from None
     if args.json:
         print(json.dumps(errors, indent=2))
