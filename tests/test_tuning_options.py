@@ -80,3 +80,43 @@ def test_the_digit_data_efficiency_tool_keeps_the_gradient_steps(tiny_digits, tm
     report = json.loads((out / "data_efficiency.json").read_text())
     assert set(report["test_px2"]["cnn"]) == {"10", "30"}
     assert (out / "data_efficiency.png").stat().st_size > 0
+
+
+def test_the_digit_data_efficiency_tool_trains_tuned_settings_and_reuses_full_runs(
+        tiny_digits, tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tool = Path(__file__).resolve().parents[1] / "tools" / "digit_data_efficiency.py"
+    tuning = tmp_path / "tuning.json"
+    tuning.write_text(json.dumps({"chosen": {"cnn": {
+        "trial": 1, "lr": 2e-3, "lr_schedule": "cosine", "model_config": {}}}}))
+
+    def run(out, *extra):
+        return subprocess.run([sys.executable, str(tool), "--dataset", str(tiny_digits),
+                               "--out", str(out), "--models", "cnn", "--seeds", "0",
+                               "--epochs", "1", *extra], capture_output=True, text=True)
+
+    first = run(tmp_path / "a", "--sizes", "30", "--tuning", str(tuning))
+    assert first.returncode == 0, first.stderr[-2000:]
+    full = tmp_path / "a" / "n30" / "cnn-seed0"
+    second = run(tmp_path / "b", "--sizes", "10", "30", "--tuning", str(tuning),
+                 "--reuse-full", str(full.parent))
+    assert second.returncode == 0, second.stderr[-2000:]
+    copied = tmp_path / "b" / "n30" / "cnn-seed0"
+    assert (copied / "model.safetensors").read_bytes() == (full / "model.safetensors").read_bytes()
+    small = json.loads((tmp_path / "b" / "n10" / "cnn-seed0" / "config.json").read_text())
+    assert small["train_config"]["lr"] == 2e-3
+    assert small["train_config"]["lr_schedule"] == "cosine"
+    report = json.loads((tmp_path / "b" / "data_efficiency.json").read_text())
+    assert report["settings"]["cnn"]["lr"] == 2e-3
+
+    # A full run trained with another setting is refused, in one line, before anything is copied.
+    wrong = run(tmp_path / "c", "--sizes", "30", "--reuse-full", str(full.parent))
+    assert wrong.returncode != 0 and "Traceback" not in wrong.stderr
+    assert "lr 0.002 (wanted 0.001)" in wrong.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "c" / "n30" / "cnn-seed0").exists()
+    bad = run(tmp_path / "d", "--sizes", "30", "--tuning", str(tmp_path / "missing.json"))
+    assert bad.returncode != 0 and "not a tune_digits tuning.json" in bad.stderr

@@ -8,7 +8,14 @@ the small sets would also be under-trained, which is not what data efficiency as
 resume (a finished one is skipped); ``data_efficiency.md`` / ``.json`` / ``.png`` are written
 once every run is done.
 
-    python tools/digit_data_efficiency.py --dataset datasets/digits --out runs/digit_efficiency
+``--tuning runs/tune_digits/tuning.json`` trains every model with the setting the fair tuning
+protocol chose for it (``tools/tune_digits.py``, chosen on validation only), so the curves
+compare tuned models. A run on the whole training split is then exactly one of that
+protocol's final runs; ``--reuse-full runs/tune_digits/final`` copies those (after checking
+that their model, seed, epochs and setting match) instead of training them again.
+
+    python tools/digit_data_efficiency.py --dataset datasets/digits --out runs/digit_efficiency \
+        --tuning runs/tune_digits/tuning.json --reuse-full runs/tune_digits/final
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -36,16 +44,70 @@ def epochs_for(size: int, n_train: int, base_epochs: int) -> int:
     return max(1, round(base_epochs * n_train / size))
 
 
-def run_one(model: str, size: int, seed: int, args: argparse.Namespace, n_train: int) -> Path:
+DEFAULT_SETTING = {"lr": 1e-3, "lr_schedule": "constant", "model_config": {}}
+
+
+def load_settings(tuning: str | None, models: list[str]) -> dict[str, dict]:
+    """Per model: lr, lr_schedule and model_config; the defaults, or the tuning's choice."""
+    if tuning is None:
+        return {m: dict(DEFAULT_SETTING) for m in models}
+    try:
+        chosen = json.loads(Path(tuning).read_text())["chosen"]
+    except (OSError, ValueError, KeyError) as error:
+        raise SystemExit(f"--tuning {tuning}: not a tune_digits tuning.json ({error})") from None
+    missing = [m for m in models if m not in chosen]
+    if missing:
+        raise SystemExit(f"--tuning {tuning} has no chosen setting for {missing}")
+    return {m: {k: chosen[m][k] for k in DEFAULT_SETTING} for m in models}
+
+
+def reusable(run: Path, model: str, seed: int, epochs: int, setting: dict,
+             n_train: int) -> str | None:
+    """Why ``run`` is not the full-size run asked for, or None when it is."""
+    try:
+        config = json.loads((run / "config.json").read_text())
+    except (OSError, ValueError):
+        return f"{run} has no readable config.json"
+    train = config["train_config"]
+    wanted = {"model": model, "seed": seed, "epoch": epochs, "lr": setting["lr"],
+              "lr_schedule": setting["lr_schedule"], "validation_fraction": 0.0}
+    found = {"model": config["model"], "seed": train["seed"], "epoch": config.get("epoch"),
+             "lr": train["lr"], "lr_schedule": train.get("lr_schedule", "constant"),
+             "validation_fraction": train.get("validation_fraction", 0.0)}
+    wrong = [f"{k} {found[k]!r} (wanted {v!r})" for k, v in wanted.items() if found[k] != v]
+    if train.get("train_limit", 0) not in (0, None, n_train):
+        wrong.append(f"train_limit {train['train_limit']}")
+    for key, value in setting["model_config"].items():
+        if config["model_config"].get(key) != value:
+            wrong.append(f"model_config.{key} {config['model_config'].get(key)!r}")
+    return f"{run}: " + ", ".join(wrong) if wrong else None
+
+
+def run_one(model: str, size: int, seed: int, args: argparse.Namespace, n_train: int,
+            setting: dict) -> Path:
     out = Path(args.out) / f"n{size}" / f"{model}-seed{seed}"
     epochs = epochs_for(size, n_train, args.epochs)
     done = finished_epochs(out)
     if done >= epochs:
         return out
+    if size == n_train and args.reuse_full:
+        source = Path(args.reuse_full) / f"{model}-seed{seed}"
+        problem = reusable(source, model, seed, epochs, setting, n_train)
+        if problem:
+            raise SystemExit(f"--reuse-full: {problem}")
+        shutil.rmtree(out, ignore_errors=True)
+        partial = out.with_name(out.name + ".copying")
+        shutil.rmtree(partial, ignore_errors=True)
+        shutil.copytree(source, partial)
+        partial.rename(out)
+        return out
     command = [sys.executable, "-m", "ndp_il.cli", "train", "--model", model, "--dataset",
                args.dataset, "--out", str(out), "--seed", str(seed), "--epochs", str(epochs),
                "--train-limit", str(size), "--eval-every", str(max(1, epochs // 5)),
-               "--resume" if done else "--overwrite"]
+               "--lr", repr(setting["lr"]), "--lr-schedule", setting["lr_schedule"]]
+    if setting["model_config"]:
+        command += ["--model-config", json.dumps(setting["model_config"])]
+    command.append("--resume" if done else "--overwrite")
     out.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     with open(out.parent / f"{out.name}.log", "a") as log:
@@ -70,7 +132,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--epochs", type=int, default=71,
                         help="epochs of a run on the whole training split (71)")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--tuning", default=None,
+                        help="tune_digits tuning.json: train each model with its chosen setting")
+    parser.add_argument("--reuse-full", default=None,
+                        help="folder of finished whole-split runs (tune_digits final/) to copy")
     args = parser.parse_args(argv)
+    settings = load_settings(args.tuning, args.models)
 
     from ndp_il.data.digit_dataset import load_digit_dataset
 
@@ -78,11 +145,11 @@ def main(argv: list[str] | None = None) -> None:
     too_big = [s for s in args.sizes if s > n_train]
     if too_big:
         raise SystemExit(f"sizes {too_big} exceed the {n_train} training digits")
-    runs = [(m, n, s) for n in sorted(args.sizes, reverse=True) for s in args.seeds
-            for m in args.models]
+    # Seed by seed, so that a study stopped part-way already has whole curves for its first seeds.
+    runs = [(m, n, s) for s in args.seeds for n in sorted(args.sizes) for m in args.models]
     with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
             tqdm(total=len(runs), desc="digit data efficiency", unit="run") as bar:
-        futures = [pool.submit(run_one, *run, args, n_train) for run in runs]
+        futures = [pool.submit(run_one, *run, args, n_train, settings[run[0]]) for run in runs]
         for future in futures:
             future.result()
             bar.update(1)
@@ -99,7 +166,8 @@ def main(argv: list[str] | None = None) -> None:
     out = Path(args.out)
     write_text(out / "data_efficiency.md", table + "\n")
     write_text(out / "data_efficiency.json",
-               json.dumps({"test_px2": results, "args": vars(args)}, indent=2))
+               json.dumps({"test_px2": results, "settings": settings, "args": vars(args)},
+                          indent=2))
     plot(results, sizes, out / "data_efficiency.png")
     print(table)
 
