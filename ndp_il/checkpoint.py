@@ -41,7 +41,8 @@ CURVE_FILE = "loss_curve.png"
 
 def save_checkpoint(out: Path, model, optimizer, payload: dict, metrics: list[dict],
                     normalizer: Normalizer, inputs: list[Path],
-                    curves: Callable[[Path], None] | None = None) -> None:
+                    curves: Callable[[Path], None] | None = None,
+                    kept_epoch: int | None = None) -> None:
     """Write the whole checkpoint of ``payload["epoch"]`` into a temporary folder, swap it in.
 
     Args:
@@ -53,6 +54,8 @@ def save_checkpoint(out: Path, model, optimizer, payload: dict, metrics: list[di
         normalizer: the run's normaliser.
         inputs: the run's inputs (the dataset), which the output must not be inside.
         curves: writes the curves PNG to the path it is given.
+        kept_epoch: the epoch of the checkpoint already in ``out`` (0: none), named when this
+            write fails; ``epoch - 1`` when not given.
     """
     epoch = int(payload["epoch"])
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
@@ -73,7 +76,8 @@ def save_checkpoint(out: Path, model, optimizer, payload: dict, metrics: list[di
             raise
         reason = err.reason if isinstance(err, OutputWriteError) else \
             describe_write_failure(err, out)
-        kept = f"epoch {epoch - 1} is kept" if epoch > 1 else "nothing was written"
+        kept_epoch = epoch - 1 if kept_epoch is None else kept_epoch
+        kept = f"epoch {kept_epoch} is kept" if kept_epoch > 0 else "nothing was written"
         raise NdpError(f"cannot write the checkpoint of epoch {epoch} to {out} ({reason}); "
                        f"{kept}") from None
 

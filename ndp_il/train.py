@@ -11,6 +11,12 @@ The loop knows no kind of data. Its hooks come from the data module of the datas
 Epochs, seeds, progress bar, ``metrics.jsonl`` and curves are the loop's. The data order of
 epoch ``e`` depends only on ``(seed, e)``, so a resumed run continues exactly as an
 uninterrupted one; checkpoints (:mod:`ndp_il.checkpoint`) change only by whole epochs.
+
+A checkpoint is written after every evaluated epoch, after the last epoch, and otherwise
+once ``CHECKPOINT_INTERVAL_S`` seconds have passed since the last one. Writing one after
+every epoch cost more than the epoch itself when an epoch is a single batch (100 digits at
+the full run's gradient steps: 7,100 epochs); an interruption now loses at most that
+interval of training, and a resume still continues exactly.
 """
 
 from __future__ import annotations
@@ -41,6 +47,8 @@ from ndp_il.seeding import seed_everything
 from ndp_il.train_config import TrainConfig, resume_config
 
 __all__ = ["TrainConfig", "data_module", "plot_curves", "resolve_device", "train"]
+
+CHECKPOINT_INTERVAL_S = 30.0
 
 HELD_OUT_KEYS = (("test_px2", "test px^2"), ("valid_px2", "validation px^2"),
                  ("train_px2", "train px^2"),
@@ -184,6 +192,7 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
     bar = tqdm(total=(config.epochs - start_epoch) * n_batches, desc=f"train {model_name}",
                unit="batch", disable=not progress)
     model.train()
+    last_saved_epoch, last_saved_at = start_epoch, time.perf_counter()
     try:
         for epoch in range(start_epoch, config.epochs):
             began = time.perf_counter()
@@ -204,14 +213,18 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
                 bar.update(1)
             record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
                       "epoch_time_s": time.perf_counter() - began}
-            if (epoch + 1) % config.eval_every == 0 or epoch + 1 == config.epochs:
+            evaluated = (epoch + 1) % config.eval_every == 0 or epoch + 1 == config.epochs
+            if evaluated:
                 record.update(data.evaluate(model))
                 bar.set_postfix({k: f"{record[k]:.4g}" for k, _ in HELD_OUT_KEYS if k in record})
             metrics.append(record)
-            save_checkpoint(out, model, optimizer, {**payload, "epoch": epoch + 1}, metrics,
-                            data.normalizer, [dataset],
-                            curves=lambda path: plot_curves(
-                                metrics, path, f"{model_name}, seed {config.seed}"))
+            if evaluated or time.perf_counter() - last_saved_at >= CHECKPOINT_INTERVAL_S:
+                save_checkpoint(out, model, optimizer, {**payload, "epoch": epoch + 1}, metrics,
+                                data.normalizer, [dataset],
+                                curves=lambda path: plot_curves(
+                                    metrics, path, f"{model_name}, seed {config.seed}"),
+                                kept_epoch=last_saved_epoch)
+                last_saved_epoch, last_saved_at = epoch + 1, time.perf_counter()
     finally:
         bar.close()
     return metrics

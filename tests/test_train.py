@@ -85,7 +85,7 @@ def test_a_failed_overwrite_run_leaves_the_previous_checkpoint_untouched(tiny_di
         train("ndp", tiny_digits, tmp_path / "fresh", TrainConfig(epochs=1, batch_size=10),
               progress=False)
     assert not (tmp_path / "fresh").exists()
-    with pytest.raises(NdpError, match="epoch 1 to"):
+    with pytest.raises(NdpError, match="epoch 2 to.*nothing was written"):
         train("ndp", tiny_digits, out, TrainConfig(epochs=2, batch_size=20, seed=1),
               overwrite=True, progress=False)
     assert _files(out) == before  # normalization.json included: the old score still holds
@@ -118,3 +118,27 @@ def test_a_checkpoint_changes_only_by_whole_epochs(tiny_digits, tmp_path, monkey
                  TrainConfig(epochs=4, batch_size=10, eval_every=1), progress=False)
     assert [m["train_loss"] for m in resumed] == pytest.approx(
         [m["train_loss"] for m in full], rel=1e-6)
+
+
+def test_checkpoints_are_written_at_evaluations_the_end_and_by_interval(tiny_digits, tmp_path,
+                                                                        monkeypatch):
+    import ndp_il.train as train_module
+
+    written = []
+    real_save = train_module.save_checkpoint
+
+    def counting_save(out, model, optimizer, payload, *args, **kwargs):
+        written.append(payload["epoch"])
+        real_save(out, model, optimizer, payload, *args, **kwargs)
+
+    monkeypatch.setattr(train_module, "save_checkpoint", counting_save)
+    monkeypatch.setattr(train_module, "CHECKPOINT_INTERVAL_S", float("inf"))
+    metrics = train("cnn", tiny_digits, tmp_path / "a",
+                    TrainConfig(epochs=5, batch_size=10, eval_every=2), progress=False)
+    assert written == [2, 4, 5]  # evaluated epochs and the last one only
+    assert len((tmp_path / "a" / "metrics.jsonl").read_text().splitlines()) == len(metrics) == 5
+    written.clear()
+    monkeypatch.setattr(train_module, "CHECKPOINT_INTERVAL_S", 0.0)
+    train("cnn", tiny_digits, tmp_path / "b", TrainConfig(epochs=3, batch_size=10, eval_every=5),
+          progress=False)
+    assert written == [1, 2, 3]  # the interval has always passed
