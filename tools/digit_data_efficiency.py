@@ -83,6 +83,25 @@ def reusable(run: Path, model: str, seed: int, epochs: int, setting: dict,
     return f"{run}: " + ", ".join(wrong) if wrong else None
 
 
+def training_digits(dataset: str) -> int:
+    """Digits in the dataset's training split, from ``info.json`` alone.
+
+    Loading the dataset here would hold its arrays in this process for the whole study,
+    beside those of every training run it starts.
+    """
+    from ndp_il.data.reader import parse_range, read_layout
+    from ndp_il.errors import NdpError
+
+    try:
+        layout = read_layout(dataset)
+        splits = layout.info.get("splits") or {"train": f"0:{layout.num_episodes}"}
+        if "train" not in splits:
+            raise NdpError(f"{dataset} has splits {sorted(splits)}, no 'train'")
+        return len(parse_range(splits["train"]))
+    except NdpError as error:
+        raise SystemExit(f"error: {error}") from None
+
+
 def run_one(model: str, size: int, seed: int, args: argparse.Namespace, n_train: int,
             setting: dict) -> Path:
     out = Path(args.out) / f"n{size}" / f"{model}-seed{seed}"
@@ -139,9 +158,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     settings = load_settings(args.tuning, args.models)
 
-    from ndp_il.data.digit_dataset import load_digit_dataset
-
-    n_train = len(load_digit_dataset(args.dataset)["train"])
+    n_train = training_digits(args.dataset)
     too_big = [s for s in args.sizes if s > n_train]
     if too_big:
         raise SystemExit(f"sizes {too_big} exceed the {n_train} training digits")
