@@ -201,8 +201,32 @@ def episode_images(layout: DatasetLayout, key: str, frame: int = 0) -> np.ndarra
                          for path, start in (video_location(layout, position, key)
                                              for position in range(layout.num_episodes))])
     rows = layout.episode_bounds()[:, 0] + frame
-    column = read_columns(layout, [key])[key]
-    return np.stack([decode_image(column[int(row)].as_py()) for row in rows])
+    cells = _cells_at(layout, key, rows)
+    return np.stack([decode_image(cells[int(row)]) for row in rows])
+
+
+def _cells_at(layout: DatasetLayout, key: str, rows: np.ndarray) -> dict[int, Mapping]:
+    """The ``key`` cells of the frames with global ``index`` in ``rows``, batch by batch.
+
+    An image column stores one encoded image per frame; a digit episode repeats its image on
+    all 301 frames, which parquet's dictionary encoding keeps small on disk but arrow expands
+    in memory (about 1 MB per episode). Reading it in batches and keeping only the wanted
+    cells bounds the memory to one batch instead of the whole column.
+    """
+    cells: dict[int, Mapping] = {}
+    for path in layout.data_files:
+        try:
+            batches = pq.ParquetFile(path).iter_batches(batch_size=4096, columns=["index", key])
+            for batch in batches:
+                index = batch.column(0).to_numpy()
+                for position in np.flatnonzero(np.isin(index, rows)):
+                    cells[int(index[position])] = batch.column(1)[int(position)].as_py()
+        except (pa.ArrowInvalid, OSError) as err:
+            raise NdpError(f"cannot read {path}: {str(err).splitlines()[0]}") from None
+    missing = [int(row) for row in rows if int(row) not in cells]
+    if missing:
+        raise NdpError(f"{layout.root}: the data files hold no {key} for frames {missing[:5]}")
+    return cells
 
 
 def parse_range(text: str) -> range:
