@@ -32,7 +32,9 @@ from pathlib import Path
 import numpy as np
 from run_table2 import finished_epochs  # tools/ is on sys.path when a tool runs
 from tqdm.auto import tqdm
+from tune_digits import DEFAULT_SETTING
 
+from ndp_il.atomic import FOLDER, atomic_output
 from ndp_il.study import save_png, write_text
 
 MODELS = ("ndp", "cnn", "cnn-dmp")
@@ -44,13 +46,10 @@ def epochs_for(size: int, n_train: int, base_epochs: int) -> int:
     return max(1, round(base_epochs * n_train / size))
 
 
-DEFAULT_SETTING = {"lr": 1e-3, "lr_schedule": "constant", "model_config": {}}
-
-
 def load_settings(tuning: str | None, models: list[str]) -> dict[str, dict]:
     """Per model: lr, lr_schedule and model_config; the defaults, or the tuning's choice."""
     if tuning is None:
-        return {m: dict(DEFAULT_SETTING) for m in models}
+        return {m: {**DEFAULT_SETTING, "model_config": {}} for m in models}
     try:
         chosen = json.loads(Path(tuning).read_text())["chosen"]
     except (OSError, ValueError, KeyError) as error:
@@ -89,15 +88,15 @@ def training_digits(dataset: str) -> int:
     Loading the dataset here would hold its arrays in this process for the whole study,
     beside those of every training run it starts.
     """
-    from ndp_il.data.reader import parse_range, read_layout
+    from ndp_il.data.digit_dataset import read_splits
+    from ndp_il.data.reader import read_layout
     from ndp_il.errors import NdpError
 
     try:
-        layout = read_layout(dataset)
-        splits = layout.info.get("splits") or {"train": f"0:{layout.num_episodes}"}
+        splits = read_splits(read_layout(dataset))
         if "train" not in splits:
             raise NdpError(f"{dataset} has splits {sorted(splits)}, no 'train'")
-        return len(parse_range(splits["train"]))
+        return len(splits["train"])
     except NdpError as error:
         raise SystemExit(f"error: {error}") from None
 
@@ -114,11 +113,8 @@ def run_one(model: str, size: int, seed: int, args: argparse.Namespace, n_train:
         problem = reusable(source, model, seed, epochs, setting, n_train)
         if problem:
             raise SystemExit(f"--reuse-full: {problem}")
-        shutil.rmtree(out, ignore_errors=True)
-        partial = out.with_name(out.name + ".copying")
-        shutil.rmtree(partial, ignore_errors=True)
-        shutil.copytree(source, partial)
-        partial.rename(out)
+        with atomic_output(out, overwrite=True, kind=FOLDER, inputs=[source]) as tmp:
+            shutil.copytree(source, tmp)
         return out
     command = [sys.executable, "-m", "ndp_il.cli", "train", "--model", model, "--dataset",
                args.dataset, "--out", str(out), "--seed", str(seed), "--epochs", str(epochs),

@@ -43,12 +43,13 @@ from ndp_il.study import write_text
 
 MODELS = ("ndp", "cnn", "cnn-dmp")
 DEFAULT_LR = 1e-3
+DEFAULT_SETTING = {"lr": DEFAULT_LR, "lr_schedule": "constant", "model_config": {}}
 
 
 def draw_settings(model: str, trials: int, seed: int) -> list[dict]:
     """``trials`` settings of ``model``: its defaults first, then seeded random draws."""
     rng = np.random.default_rng([seed, zlib.crc32(model.encode())])
-    settings = [{"lr": DEFAULT_LR, "lr_schedule": "constant", "model_config": {}}]
+    settings = [{**DEFAULT_SETTING, "model_config": {}}]
     for _ in range(trials - 1):
         setting = {"lr": float(10 ** rng.uniform(-4, np.log10(3e-3))),
                    "lr_schedule": str(rng.choice(["constant", "cosine"])), "model_config": {}}

@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 from ndp_il.atomic import FOLDER, atomic_output, check_free_space, check_output
 from ndp_il.data.digits import IMAGE_SIZE, N_POINTS, DigitStyle, synthesise
 from ndp_il.data.reader import (
+    DatasetLayout,
     check_features,
     episode_images,
     parse_range,
@@ -176,6 +177,15 @@ def load_digit_dataset(root: str | Path) -> dict[str, DigitArrays]:
     images = episode_images(layout, "observation.image")[..., 0]
     all_arrays = DigitArrays(images, trajectory, labels[bounds[:, 0]],
                              layout.episodes["episode_index"].to_numpy())
+    return {name: all_arrays.subset(episodes) for name, episodes in read_splits(layout).items()}
+
+
+def read_splits(layout: DatasetLayout) -> dict[str, range]:
+    """The episode ranges of ``info.json``'s splits (all episodes are ``train`` without them).
+
+    Raises:
+        NdpError: when a split is malformed or reaches outside the dataset's episodes.
+    """
     splits = layout.info.get("splits") or {"train": f"0:{layout.num_episodes}"}
     result = {}
     for name, text in splits.items():
@@ -183,5 +193,5 @@ def load_digit_dataset(root: str | Path) -> dict[str, DigitArrays]:
         if episodes.start < 0 or episodes.stop > layout.num_episodes:
             raise NdpError(f"{layout.root}: split {name!r} = {text} is outside the "
                            f"{layout.num_episodes} episodes")
-        result[name] = all_arrays.subset(episodes)
+        result[name] = episodes
     return result
