@@ -10,12 +10,18 @@ any work, from the command's :class:`OutputSpec`) and writes through :func:`atom
 - an output is never, contains, or sits inside one of the command's inputs, and never sits
   inside an existing LeRobot dataset or ndp-il checkpoint (it would corrupt it);
 - the path must be writable: a read-only file system, a missing permission, a parent that is
-  a file, or a name or path too long for the file system are stated before work starts.
+  a file, or a name or path too long for the file system are stated before work starts;
+- ``overwrite`` never deletes what ndp-il did not write: an existing folder is replaced only
+  when it is a LeRobot dataset, an ndp-il checkpoint, an expert folder, or a folder this
+  module wrote (its :data:`MANIFEST` lists every file, and nothing else is in it). A folder
+  the user owns (a video folder with other files in it, say) is refused in one line.
 
 Temporary folders are named ``.<name>.ndp-<pid>-<random>.tmp`` beside the output and hold an
 ``owner.json``. They are removed when the write fails; one left by a process that was killed
-(its pid is gone) is removed by the next write of the same output, which first puts back a
-previous output the killed process had moved aside.
+(its pid is gone), or by an earlier failed write of this process that a late writer recreated
+after its removal (no ``owner.json`` then: the pid is read from the name), is removed by the
+next write of the same output, which first puts back a previous output the killed process had
+moved aside.
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import errno
+import fcntl
+import hashlib
 import json
 import os
 import re
@@ -38,6 +46,10 @@ FILE, FOLDER = "file", "folder"
 TMP_MARK = ".ndp-"
 OWNER_FILE = "owner.json"
 OLD_NAME = "previous"
+MANIFEST = ".ndp-il-output.json"
+"""Written into every plain folder output: the files ndp-il wrote (what ``overwrite`` may
+delete)."""
+_ACTIVE: set[Path] = set()  # this process's temporary folders in use
 _TMP_PREFIX_CHARS = 64  # of the output's name in its temporary folder's name
 NO_SPACE = os.strerror(errno.ENOSPC)
 
@@ -55,7 +67,7 @@ class OutputSpec:
     """How a command's ``--out`` is guarded (declared once per command, checked by the CLI).
 
     Attributes:
-        kind: ``"file"`` or ``"folder"``.
+        kind: ``"file"`` or ``"folder"`` (of ``--out``).
         inputs: names of the argparse destinations that hold the command's input paths.
         resume: name of the flag that continues an existing output in place (``"resume"``).
         default: the ``--out`` used when none is given; ``{name}`` fields are filled from
@@ -67,6 +79,9 @@ class OutputSpec:
     inputs: tuple[str, ...] = ()
     resume: str | None = None
     default: str | None = None
+    others: tuple[tuple[str, str], ...] = ()
+    """Further outputs of the command: ``(argparse destination, kind)``, guarded like
+    ``--out`` (``("video", "folder")`` for ``eval --video DIR``)."""
 
 
 def _exists(path: Path) -> bool:
@@ -100,6 +115,36 @@ def _is_dataset_or_checkpoint(folder: Path) -> str | None:
     if (folder / "config.json").is_file() and (folder / "model.safetensors").is_file():
         return "ndp-il checkpoint"
     return None
+
+
+def _files_under(folder: Path) -> list[str]:
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*")
+                  if not p.is_dir() or p.is_symlink())
+
+
+def write_manifest(folder: Path) -> None:
+    """Record the files of a plain folder output (not a dataset or checkpoint) in it."""
+    if _is_dataset_or_checkpoint(folder) or (folder / "card.json").is_file():
+        return
+    files = [f for f in _files_under(folder) if f != MANIFEST]
+    (folder / MANIFEST).write_text(json.dumps({"written_by": "ndp-il", "files": files},
+                                              indent=1) + "\n")
+
+
+def foreign_files(folder: Path) -> list[str]:
+    """Files in an existing folder output that ndp-il did not write (empty: replaceable).
+
+    Datasets, checkpoints and expert folders are replaced whole; any other folder only when
+    its :data:`MANIFEST` lists every file in it.
+    """
+    if _is_dataset_or_checkpoint(folder) or (folder / "card.json").is_file():
+        return []
+    present = [f for f in _files_under(folder) if f != MANIFEST]
+    try:
+        listed = set(json.loads((folder / MANIFEST).read_text())["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        listed = set()
+    return [f for f in present if f not in listed]
 
 
 def describe_write_failure(err: BaseException, path: str | os.PathLike | None = None) -> str:
@@ -182,6 +227,13 @@ def check_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str 
         if what:
             raise NdpError(f"{option} {out} is inside the {what} {parent}; refusing to write "
                            f"into it")
+    if overwrite and not resume and absolute.is_dir() and not absolute.is_symlink():
+        foreign = foreign_files(absolute)
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more"
+                                               if len(foreign) > 3 else "")
+            raise NdpError(f"{option} {out} holds files ndp-il did not write ({shown}); "
+                           f"--overwrite never deletes them: choose a new or empty folder")
     ancestor = _existing_ancestor(resolved)
     if not ancestor.is_dir():
         raise NdpError(f"{option} {out}: {ancestor} is not a folder")
@@ -193,7 +245,26 @@ def check_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str 
         raise NdpError(f"{option} {out}: {ancestor} is on a read-only file system")
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise NdpError(f"{option} {out}: no permission to write in {ancestor}")
+    _probe_write(ancestor, out, option)
     return out
+
+
+def _probe_write(folder: Path, out: Path, option: str) -> None:
+    """Create and remove an empty file in ``folder``: what permission bits cannot tell.
+
+    ``/proc`` and ``/sys`` pass ``os.access`` as root yet take no new files; their free space
+    reads 0 B, which would otherwise be reported as a full disk.
+    """
+    probe = folder / f".ndp-il-probe-{os.getpid()}-{os.urandom(4).hex()}"
+    try:
+        os.close(os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
+    except OSError as err:
+        if err.errno in (errno.ENOSPC, errno.EDQUOT):  # full: said by the write itself
+            return
+        raise NdpError(f"{option} {out}: {folder} is not a folder files can be written in "
+                       f"({err.strerror})") from None
+    with contextlib.suppress(OSError):
+        os.unlink(probe)
 
 
 def check_free_space(out: str | os.PathLike, needed: int, what: str) -> None:
@@ -225,12 +296,34 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_temporaries(final: str | os.PathLike) -> list[Path]:
-    """Remove the temporary folders of ``final`` left by killed processes; return them.
+def _stale_owner(candidate: Path, final: Path) -> bool:
+    """Whether ``candidate`` is a temporary folder of ``final`` that no live write uses."""
+    try:
+        owner = json.loads((candidate / OWNER_FILE).read_text())
+        name, pid = owner.get("name"), int(owner.get("pid", -1))
+    except (OSError, ValueError, TypeError, AttributeError):
+        # no owner.json: a writer recreated the folder after its removal; the name tells
+        found = re.fullmatch(rf"\.(.*){re.escape(TMP_MARK)}(\d+)-[^/]*\.tmp", candidate.name)
+        if found is None:
+            return False
+        name, pid = found.group(1), int(found.group(2))
+        if name != final.name[:_TMP_PREFIX_CHARS]:
+            return False
+        name = final.name
+    if name != final.name:
+        return False
+    if pid == os.getpid():
+        return Path(os.path.abspath(candidate)) not in _ACTIVE
+    return not _pid_alive(pid)
 
-    A stale folder that holds the previous output moved aside (the kill came between the two
-    renames of a replacement on a file system without an atomic exchange) puts it back first
-    when ``final`` is missing.
+
+def remove_stale_temporaries(final: str | os.PathLike) -> list[Path]:
+    """Remove the temporary folders of ``final`` that no live write uses; return them.
+
+    Stale: its process is gone (killed), or it is this process's and no longer in use (a late
+    writer recreated it after a failed write had removed it). A stale folder that holds the
+    previous output moved aside (the kill came between the two renames of a replacement on a
+    file system without an atomic exchange) puts it back first when ``final`` is missing.
     """
     final = Path(final)
     parent = final.parent if str(final.parent) else Path(".")
@@ -238,11 +331,7 @@ def remove_stale_temporaries(final: str | os.PathLike) -> list[Path]:
     if not parent.is_dir():
         return removed
     for candidate in parent.glob(f".*{TMP_MARK}*.tmp"):
-        try:
-            owner = json.loads((candidate / OWNER_FILE).read_text())
-        except (OSError, ValueError):
-            continue
-        if owner.get("name") != final.name or _pid_alive(int(owner.get("pid", -1))):
+        if not candidate.is_dir() or not _stale_owner(candidate, final):
             continue
         previous = candidate / OLD_NAME
         if _exists(previous) and not _exists(final):
@@ -270,13 +359,24 @@ def _exchange(a: Path, b: Path) -> bool:
 
 def _make_temporary(final: Path) -> Path:
     prefix = f".{final.name[:_TMP_PREFIX_CHARS]}{TMP_MARK}{os.getpid()}-"
+    tmp_dir = None
     try:
         final.parent.mkdir(parents=True, exist_ok=True)
         tmp_dir = Path(tempfile.mkdtemp(prefix=prefix, suffix=".tmp", dir=final.parent))
+        _ACTIVE.add(Path(os.path.abspath(tmp_dir)))
         (tmp_dir / OWNER_FILE).write_text(json.dumps({"name": final.name, "pid": os.getpid()}))
     except OSError as err:
-        raise NdpError(f"cannot write {final}: {describe_write_failure(err)}") from None
+        if tmp_dir is not None:  # a full disk can refuse owner.json: leave no folder
+            _release_temporary(tmp_dir)
+        reason = describe_write_failure(err)
+        kept = "the existing one is kept" if _exists(final) else "nothing was written"
+        raise OutputWriteError(f"cannot write {final} ({reason}); {kept}", reason) from None
     return tmp_dir
+
+
+def _release_temporary(tmp_dir: Path) -> None:
+    shutil.rmtree(tmp_dir, ignore_errors=True)
+    _ACTIVE.discard(Path(os.path.abspath(tmp_dir)))
 
 
 @contextlib.contextmanager
@@ -309,6 +409,8 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str
         written_folder = tmp.is_dir() and not tmp.is_symlink()
         if kind is not None and written_folder != (kind == FOLDER):
             raise NdpError(f"{final}: expected a {kind} to be written")
+        if written_folder:
+            write_manifest(tmp)
         if _exists(final):
             if not overwrite and not _is_empty_folder(final):  # appeared while writing
                 raise NdpError(f"output {final} already exists (pass --overwrite to replace it)")
@@ -333,50 +435,7 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str
             raise OutputWriteError(f"cannot write {final} ({reason}); {kept}", reason) from None
         raise
     finally:
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-
-
-@contextlib.contextmanager
-def set_aside(path: str | os.PathLike, *, active: bool = True) -> Iterator[Path | None]:
-    """Move an existing output aside while its replacement is built in place at ``path``.
-
-    For outputs that must be built where they live (an expert's folder checkpoints and
-    resumes in place): the old output goes into an owned temporary folder beside ``path``;
-    if the block fails or is interrupted, the new, partial output is removed and the old one
-    put back; when it succeeds the old one is deleted. A process killed inside the block
-    leaves the old output in that temporary folder, which the next write of ``path`` puts
-    back if ``path`` is missing (:func:`remove_stale_temporaries`).
-
-    Args:
-        path: the existing output.
-        active: False: do nothing (``path`` is new or continued).
-
-    Yields:
-        The temporary folder holding the old output, or None when inactive.
-    """
-    if not active:
-        yield None
-        return
-    final = Path(path)
-    remove_stale_temporaries(final)
-    tmp_dir = _make_temporary(final)
-    os.replace(final, tmp_dir / OLD_NAME)
-    try:
-        yield tmp_dir
-    except BaseException:
-        if _exists(final):
-            _remove(final)
-        os.replace(tmp_dir / OLD_NAME, final)
-        shutil.rmtree(tmp_dir, ignore_errors=True)
-        raise
-    shutil.rmtree(tmp_dir, ignore_errors=True)
-
-
-def _remove(path: Path) -> None:
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path)
-    else:
-        path.unlink()
+        _release_temporary(tmp_dir)
 
 
 def replace_file(path: str | os.PathLike, write) -> Path:
@@ -401,3 +460,44 @@ def replace_text(path: str | os.PathLike, text: str) -> Path:
     """:func:`replace_file` for a UTF-8 text file (its folder is created if missing)."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     return replace_file(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+LOCK_DIR = Path(tempfile.gettempdir()) / "ndp-il-locks"
+
+
+@contextlib.contextmanager
+def lock_output(path: str | os.PathLike, option: str = "--out") -> Iterator[None]:
+    """Hold an exclusive lock on the output ``path`` while the block runs.
+
+    Two commands writing one output at once (two ``collect --resume`` on one dataset, say)
+    would interleave their files; the second is refused in one line. The lock is an ``flock``
+    on a file named by a hash of the resolved path in :data:`LOCK_DIR`, not a file beside the
+    output (which would change the folder it guards); the kernel drops it when the process
+    ends, even by SIGKILL. It guards processes of one machine (not across NFS clients).
+
+    Raises:
+        NdpError: another process holds the lock (its pid is named).
+    """
+    resolved = os.path.realpath(os.path.abspath(path))
+    name = hashlib.sha256(os.fsencode(resolved)).hexdigest()[:32] + ".lock"
+    try:
+        LOCK_DIR.mkdir(parents=True, exist_ok=True)
+        handle = open(LOCK_DIR / name, "a+")  # noqa: SIM115 - held for the block
+    except OSError:  # no usable temporary folder: run unguarded rather than not at all
+        yield
+        return
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            raise NdpError(f"{option} {path} is being written by {holder}; wait for it to "
+                           f"finish or stop it") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"ndp-il pid {os.getpid()}")
+        handle.flush()
+        yield
+    finally:
+        handle.close()

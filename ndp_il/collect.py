@@ -56,7 +56,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import FOLDER, check_output, describe_write_failure, replace_text
+from ndp_il.atomic import (
+    FOLDER,
+    atomic_output,
+    check_output,
+    describe_write_failure,
+    replace_text,
+)
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import VIDEO_PARTS_PREFIX, DatasetWriteError, LeRobotWriter
@@ -340,7 +346,9 @@ def _check_options(spec, seed: int | None, max_steps: int | None,
 
 
 def _failure_message(reason: str, kept: int, out: Path, removed: bool,
-                     rollback_problem: str | None) -> str:
+                     rollback_problem: str | None, replacing: Path | None = None) -> str:
+    if replacing is not None:
+        return f"writing the dataset failed ({reason}); the existing {replacing} is kept"
     if removed:
         message = f"writing the dataset failed ({reason}); 0 episodes kept, {out} removed"
     else:
@@ -390,7 +398,9 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         resume: continue an existing collection at ``out`` up to ``episodes``; the dataset
             must validate (:func:`~ndp_il.data.validate.validate_dataset`) after the files of
             an unfinished write are dropped.
-        overwrite: replace an existing ``out`` (not with ``resume``).
+        overwrite: replace an existing ``out`` (not with ``resume``): the new dataset is
+            collected in a temporary folder beside it and swapped in once complete; when the
+            collection gives up, fails, is interrupted or killed, ``out`` stays as it was.
         progress: show a progress bar with the success rate.
         policy_name: recorded in ``meta/ndp_il.json``.
         background_writer: write in a worker process
@@ -409,6 +419,37 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             successful flush (``meta/ndp_il.json`` agrees, so ``resume`` continues), and the
             one-line message says why and how many episodes were kept.
     """
+    out = Path(out)
+    options = dict(seed=seed, video=video, camera=camera, image_format=image_format,
+                   only_success=only_success, max_steps=max_steps,
+                   stop_after_success=stop_after_success, flush_every=flush_every,
+                   max_attempts=max_attempts, progress=progress, policy_name=policy_name,
+                   background_writer=background_writer)
+    if resume or not overwrite or not out.exists() or _is_empty(out):
+        return _collect(task, out, episodes, policy, resume=resume, overwrite=overwrite,
+                        **options)
+    task_spec(task)
+    check_output(out, overwrite=True, kind=FOLDER)
+    try:
+        with atomic_output(out, overwrite=True, kind=FOLDER) as tmp:
+            return _collect(task, tmp, episodes, policy, replacing=out, **options)
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(f"the new collection was discarded; {out} is kept as it "
+                                f"was") from None
+
+
+def _is_empty(folder: Path) -> bool:
+    return folder.is_dir() and not any(folder.iterdir())
+
+
+def _collect(task: str, out: Path, episodes: int, policy: Policy | None, *,
+             seed: int | None, video: bool, camera: str | None, image_format: str | None,
+             only_success: bool | None, max_steps: int | None,
+             stop_after_success: int | None, flush_every: int, max_attempts: int | None,
+             progress: bool, policy_name: str, background_writer: bool,
+             resume: bool = False, overwrite: bool = False,
+             replacing: Path | None = None) -> dict:
+    """:func:`collect` into ``out`` (``replacing``: the dataset ``out`` will replace)."""
     spec = task_spec(task)
     if episodes < 1:
         raise NdpError(f"--episodes must be at least 1, got {episodes}")
@@ -483,8 +524,8 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
                 "image_format": image_format, "next_attempt": 0,
                 "episode_seeds": [], "attempts_succeeded": 0}
         try:
-            if out.exists():
-                shutil.rmtree(out)
+            if out.exists():  # an empty folder (a non-empty one is replaced by collect())
+                out.rmdir()
             writer = LeRobotWriter.create(out, fps=int(spec.control_hz), features=features,
                                           robot_type=spec.family, repo_id=f"local/{out.name}")
             writer.flush()
@@ -494,7 +535,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
             shutil.rmtree(out, ignore_errors=True)
             reason = (err.reason if isinstance(err, DatasetWriteError)
                       else describe_write_failure(err))
-            raise NdpError(_failure_message(reason, 0, out, True, None)) from None
+            raise NdpError(_failure_message(reason, 0, out, True, None, replacing)) from None
 
     done = done_before = writer.meta.total_episodes
     frames_before = writer.meta.total_frames
@@ -528,8 +569,10 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
     try:
         while done < episodes:
             if attempt >= max_attempts:
+                kept_old = f"; the existing {replacing} is kept" if replacing else ""
                 raise NdpError(f"gave up after {attempt} attempts: {done} of {episodes} "
-                               f"episodes collected (success rate too low for --only-success)")
+                               f"episodes collected (success rate too low for "
+                               f"--only-success){kept_old}")
             episode = run_episode(env, policy, seed + attempt, max_steps=max_steps,
                                       stop_after_success=stop_after_success, render=video,
                                       record_sim_state="sim_state" in features,
@@ -589,7 +632,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
                     _reconcile_meta(out, meta, kept, rewind=True)
                     replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
             failure_text = _failure_message(failure.reason, kept, out, removed,
-                                            failure.rollback_problem)
+                                            failure.rollback_problem, replacing)
         elif done == 0 and not resume:  # nothing collected: leave no empty dataset behind
             shutil.rmtree(out, ignore_errors=True)
     if failure is not None:

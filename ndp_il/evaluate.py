@@ -33,6 +33,7 @@ from ndp_il.envs.tracer import (
     TracerConfig,
     traced_error_px2,
 )
+from ndp_il.inputs import trained_dataset
 from ndp_il.smoothness import rms_jerk
 
 MODEL_ORDER = ("ndp", "cnn", "cnn-dmp")
@@ -118,7 +119,7 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: str | Path | None = Non
             :func:`trace_predictions`).
     """
     model, normalizer, config = load_model(checkpoint, device)
-    dataset = Path(dataset or config.get("dataset", ""))
+    dataset = Path(dataset) if dataset else trained_dataset(config, checkpoint)
     splits = load_digit_dataset(dataset)
     fps = float(read_layout(dataset).info["fps"])
     report: dict = {"model": config["model"], "checkpoint": str(checkpoint),

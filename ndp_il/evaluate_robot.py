@@ -96,9 +96,31 @@ class _Runner:
 _RUNNER: _Runner | None = None
 
 
+def _end_with_parent(parent: int) -> None:
+    """Make a worker end quietly with its parent (Linux ``PR_SET_PDEATHSIG``).
+
+    The parent handles Ctrl-C and SIGTERM (it stops the pool); a worker ignores SIGINT, dies
+    silently on SIGTERM (the pool's terminate), and gets SIGTERM when the parent dies, even by
+    SIGKILL, instead of printing a BrokenPipeError traceback when it next reports a result.
+    """
+    import ctypes
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+    except (OSError, AttributeError):  # not Linux: the pool's own clean-up only
+        pass
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
 def _init_worker(checkpoint: str, task: str, device: str, noise_scale: float,
-                 stop_at_success: bool) -> None:
+                 stop_at_success: bool, parent: int) -> None:
     global _RUNNER
+    _end_with_parent(parent)
     _RUNNER = _Runner(checkpoint, task, device, noise_scale, stop_at_success)
 
 
@@ -198,7 +220,7 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
             context = multiprocessing.get_context(method)
             with context.Pool(workers, initializer=_init_worker,
                               initargs=(str(checkpoint), trained_on, device,
-                                        noise_scale, stop_at_success)) as pool:
+                                        noise_scale, stop_at_success, os.getpid())) as pool:
                 for result in pool.imap(_run_one, jobs, chunksize=1):
                     results.append(result)
                     if bar is not None:
@@ -214,6 +236,7 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
         "checkpoint": str(checkpoint), "epoch": config.get("epoch"),
         "train_seed": config.get("train_config", {}).get("seed"),
         "episodes": episodes, "seed": seed, "demo_seeds": config.get("demo_seeds"),
+        "seed_overlap_checked": config.get("demo_seeds") is not None,
         "noise_scale": float(noise_scale),
         "stopped_at_success": stop_at_success,
         "success_rate": successes / episodes, "success_ci95": [low, high],

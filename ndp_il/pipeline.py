@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ndp_il.atomic import FOLDER, check_output, replace_text
+from ndp_il.atomic import FOLDER, atomic_output, check_output, replace_text
 from ndp_il.data.digit_dataset import write_digit_dataset
 from ndp_il.evaluate import (
     comparison_table,
@@ -34,18 +34,24 @@ def run_digit_pipeline(out: str | Path = "outputs/demo", *, num: int = 2000, epo
     out = check_output(out, overwrite=overwrite, kind=FOLDER)
     for name in models:
         model_class(name)
-    dataset = write_digit_dataset(out / "digits", num=num, seed=seed, overwrite=True,
-                                  progress=progress)
-    config = TrainConfig(epochs=epochs, seed=seed, device=device,
-                         eval_every=max(1, epochs // 3))
-    checkpoints = {}
-    for name in models:
-        checkpoints[name] = out / "checkpoints" / name
-        train(name, dataset, checkpoints[name], config, overwrite=True, progress=progress)
-    reports = [evaluate_checkpoint(path, dataset, trace_limit=trace_limit)
-               for path in checkpoints.values()]
-    table = comparison_table(reports) + "\n\nPer-class test px^2:\n\n" + per_class_table(reports)
-    replace_text(out / "table.md", table + "\n")
-    write_json(out / "reports.json", {"reports": reports}, overwrite=True)
-    figure_traced_digits(checkpoints, dataset, out / "traced_digits.png", overwrite=True)
+    # built whole in a temporary folder and swapped in: a failed or interrupted demo leaves
+    # an earlier one as it was (the checkpoints find their dataset by its relative path)
+    with atomic_output(out, overwrite=overwrite, kind=FOLDER) as tmp:
+        dataset = write_digit_dataset(tmp / "digits", num=num, seed=seed, progress=progress)
+        config = TrainConfig(epochs=epochs, seed=seed, device=device,
+                             eval_every=max(1, epochs // 3))
+        checkpoints = {}
+        for name in models:
+            checkpoints[name] = tmp / "checkpoints" / name
+            train(name, dataset, checkpoints[name], config, progress=progress)
+        reports = [evaluate_checkpoint(path, dataset, trace_limit=trace_limit)
+                   for path in checkpoints.values()]
+        table = comparison_table(reports) + "\n\nPer-class test px^2:\n\n" + \
+            per_class_table(reports)
+        replace_text(tmp / "table.md", table + "\n")
+        for report in reports:  # name the final paths, not the temporary ones
+            report["checkpoint"] = str(out / Path(report["checkpoint"]).relative_to(tmp))
+            report["dataset"] = str(out / "digits")
+        write_json(tmp / "reports.json", {"reports": reports})
+        figure_traced_digits(checkpoints, dataset, tmp / "traced_digits.png")
     return table

@@ -134,6 +134,17 @@ def plan_runs(tasks, models, seeds, k_values: dict[str, list[int]] | None = None
     return runs
 
 
+def _last_line(log: Path) -> str:
+    """The last line of a step's log that is not a progress bar (its one-line error)."""
+    try:
+        text = log.read_text(errors="replace").replace("\r", "\n")
+    except OSError:
+        return ""
+    lines = [line.strip() for line in text.splitlines()
+             if line.strip() and "%|" not in line and not line.startswith("$ ndp-il")]
+    return lines[-1][:300] if lines else ""
+
+
 def _cli(args: list[str], log: Path) -> None:
     """Run ``ndp-il ARGS`` with one torch thread, appending its output to ``log``."""
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
@@ -144,7 +155,56 @@ def _cli(args: list[str], log: Path) -> None:
         result = subprocess.run([sys.executable, "-m", "ndp_il.cli", *args], env=env,
                                 stdout=handle, stderr=subprocess.STDOUT)
     if result.returncode != 0:
-        raise NdpError(f"ndp-il {args[0]} failed (exit {result.returncode}); see {log}")
+        last = _last_line(log)
+        raise NdpError(f"ndp-il {args[0]} failed (exit {result.returncode}"
+                       f"{': ' + last if last else ''}); see {log}")
+
+
+class _SkippedError(NdpError):
+    """A step not tried because a step it needs failed (counted once, as that failure)."""
+
+
+SETTINGS_FILE = "grid.json"
+RESULT_SETTINGS = ("demos", "demo_episodes", "demo_seed", "episodes", "eval_seed", "epochs",
+                   "batch_size")
+"""The settings a grid's results depend on: recorded in ``grid.json`` by its first run and
+required of every later one (other values would label old figures with new settings)."""
+
+
+def check_grid_settings(settings: StudySettings, record: bool) -> None:
+    """Refuse settings that contradict the grid's recorded ones; record them on a new grid.
+
+    Raises:
+        NdpError: one line naming the first contradicting option.
+    """
+    out = Path(settings.out)
+    given = {k: getattr(settings, k) for k in RESULT_SETTINGS}
+    given["demos"] = os.path.realpath(given["demos"])
+    path = out / SETTINGS_FILE
+    recorded = None
+    if path.is_file():
+        try:
+            recorded = json.loads(path.read_text())
+        except ValueError as err:
+            raise NdpError(f"{path} is not valid JSON: {err}") from None
+    elif (out / "results.json").is_file():  # a grid from before grid.json
+        try:
+            recorded = {k: v for k, v in json.loads((out / "results.json").read_text())
+                        .get("settings", {}).items() if k in RESULT_SETTINGS}
+            if "demos" in recorded:
+                recorded["demos"] = os.path.realpath(recorded["demos"])
+        except ValueError:
+            recorded = None
+    if recorded is not None:
+        for key in RESULT_SETTINGS:
+            if key in recorded and recorded[key] != given[key]:
+                option = "--" + key.replace("_", "-").replace("demo-seed", "seed")
+                raise NdpError(f"{option} {given[key]} contradicts the grid {out} (its results "
+                               f"are for {key} {recorded[key]}, see {SETTINGS_FILE}): repeat its "
+                               f"settings, or start a new --grid")
+    if record and not path.is_file():
+        out.mkdir(parents=True, exist_ok=True)
+        write_text(path, json.dumps(given, indent=2) + "\n")
 
 
 class Grid:
@@ -154,6 +214,7 @@ class Grid:
         self.s = settings
         self._locks: dict[str, threading.Lock] = {}
         self._guard = threading.Lock()
+        self._failed: set[str] = set()
 
     def _lock(self, key: str) -> threading.Lock:
         with self._guard:
@@ -167,7 +228,23 @@ class Grid:
                 _cli(["collect", "--task", task, "--episodes", str(self.s.demo_episodes),
                       "--seed", str(self.s.demo_seed), "--only-success", "--out", str(path)],
                      Path(self.s.out) / task / "collect.log")
+            self._check_demos(path)
         return path
+
+    def _check_demos(self, path: Path) -> None:
+        """Refuse demonstrations collected with other settings than the grid's."""
+        try:
+            meta = json.loads((path / "meta" / "ndp_il.json").read_text())
+            total = int(json.loads((path / "meta" / "info.json").read_text())["total_episodes"])
+        except (OSError, ValueError, KeyError, TypeError):
+            raise NdpError(f"{path} is not a dataset collected by ndp-il collect") from None
+        wanted = (self.s.demo_episodes, self.s.demo_seed, True)
+        found = (total, meta.get("seed"), bool(meta.get("only_success")))
+        if found != wanted:
+            raise NdpError(f"{path} holds {total} episodes from seed {meta.get('seed')} "
+                           f"(only-success {'on' if found[2] else 'off'}), but the grid asks "
+                           f"for {self.s.demo_episodes} from seed {self.s.demo_seed} "
+                           f"(only-success on): use another --demos folder")
 
     def expert(self, task: str) -> dict:
         """The shipped expert's report on the evaluation seeds."""
@@ -201,14 +278,23 @@ class Grid:
         """Train if needed, then evaluate one run on the evaluation seeds; its report."""
         folder = Path(self.s.out) / run.task / run.name
         report = folder.parent / f"{run.name}{self.s.suffix}"
-        with self._lock(f"run:{run.task}/{run.name}"):
+        key = f"run:{run.task}/{run.name}"
+        with self._lock(key):
+            if key in self._failed:
+                raise _SkippedError(f"skipped: {run.task}/{run.name} failed")
             if not report.is_file():
-                self.train(run)
-                _cli(["eval", "--checkpoint", str(folder), "--episodes", str(self.s.episodes),
-                  "--seed", str(self.s.eval_seed), "--workers", "1", "--noise-scale",
-                      f"{self.s.noise_scale:g}", "--out", str(report)],
-                     folder.with_suffix(".log"))
+                try:
+                    self._train_and_eval(run, folder, report)
+                except NdpError:
+                    self._failed.add(key)
+                    raise
         return json.loads(report.read_text())
+
+    def _train_and_eval(self, run: Run, folder: Path, report: Path) -> None:
+        self.train(run)
+        _cli(["eval", "--checkpoint", str(folder), "--episodes", str(self.s.episodes),
+              "--seed", str(self.s.eval_seed), "--workers", "1", "--noise-scale",
+              f"{self.s.noise_scale:g}", "--out", str(report)], folder.with_suffix(".log"))
 
     def video(self, run: Run) -> Path | None:
         """MP4s of the first ``videos`` evaluation episodes of ``run`` (None: none asked)."""
@@ -242,7 +328,7 @@ class Grid:
             from tqdm.auto import tqdm
 
             bar = tqdm(total=len(steps), desc=f"study {Path(self.s.out).name}", unit="step")
-        rows, expert_reports, failures = [], [], []
+        rows, expert_reports, failures, skipped = [], [], [], 0
         began = time.perf_counter()
         with ThreadPoolExecutor(max(1, self.s.jobs)) as pool:
             futures = {pool.submit(self._step, kind, item): (kind, item) for kind, item in steps}
@@ -250,6 +336,8 @@ class Grid:
                 kind, item = futures[future]
                 try:
                     result = future.result()
+                except _SkippedError:
+                    skipped += 1
                 except (NdpError, OSError) as err:
                     failures.append(f"{kind} {item}: {err}")
                     print(f"failed: {kind} {item}: {err}", file=sys.stderr, flush=True)
@@ -264,7 +352,8 @@ class Grid:
         if bar is not None:
             bar.close()
         if failures:
-            raise NdpError(f"{len(failures)} of {len(steps)} study steps failed (first: "
+            after = f", {skipped} skipped after them" if skipped else ""
+            raise NdpError(f"{len(failures)} of {len(steps)} study steps failed{after} (first: "
                            f"{failures[0]})")
         return rows, expert_reports
 

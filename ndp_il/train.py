@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -41,6 +42,7 @@ from ndp_il.checkpoint import (
 )
 from ndp_il.data.robot_dataset import dataset_kind
 from ndp_il.errors import NdpError
+from ndp_il.inputs import dataset_record
 from ndp_il.models import build_model, model_class
 from ndp_il.normalizer import Normalizer
 from ndp_il.seeding import seed_everything
@@ -71,8 +73,9 @@ def epoch_lr(config: TrainConfig, epoch: int) -> float:
     return config.lr
 
 
-def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfig):
-    """The data module of the dataset's kind (digits or robot)."""
+def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfig,
+                episodes: int | None = None):
+    """The data module of the dataset's kind (digits or robot); robots: the first ``episodes``."""
     kind = dataset_kind(dataset)
     if kind == "digits":
         from ndp_il.digit_data import DigitDataModule
@@ -86,7 +89,29 @@ def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfi
                        "already; collect fewer demonstrations for a smaller set)")
     from ndp_il.robot_data import RobotDataModule
 
-    return RobotDataModule(dataset, normalizer)
+    return RobotDataModule(dataset, normalizer, max_episodes=episodes)
+
+
+def _run_episodes(saved: dict, dataset: Path) -> int | None:
+    """The episodes a resumed robot run trains on: those it began with (its split kept).
+
+    A dataset that has grown since (a resumed collection) would otherwise move the run's
+    validation episodes into training; the run keeps its first episodes and says so.
+    """
+    if saved.get("kind") != "robot" or "train_episodes" not in saved:
+        return None
+    began = int(saved["train_episodes"]) + int(saved.get("val_episodes", 0))
+    from ndp_il.inputs import peek_dataset
+
+    now = int(peek_dataset(dataset).get("total_episodes", began))
+    if now < began:
+        raise NdpError(f"cannot resume: {dataset} holds {now} episodes, fewer than the {began} "
+                       f"the run began with")
+    if now > began:
+        print(f"note: {dataset} has grown from {began} to {now} episodes since the run began; "
+              f"the resumed run keeps its first {began} (the same train / validation split)",
+              file=sys.stderr)
+    return began
 
 
 def plot_curves(metrics: list[dict], path: Path, title: str) -> None:
@@ -158,7 +183,7 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
     check_output(out, overwrite=overwrite, kind=FOLDER, inputs=[dataset], resume=resume)
     kind = dataset_kind(dataset)
     model_class(model_name, kind)  # a model that cannot use this dataset: one line
-    start_epoch, metrics, saved_state, normalizer = 0, [], None, None
+    start_epoch, metrics, saved_state, normalizer, episodes = 0, [], None, None, None
     if resume:
         saved, saved_state, metrics = _resume(out, model_name, model_config, config, dataset)
         if saved["kind"] != kind:
@@ -166,8 +191,9 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
                            f"dataset")
         model_config, start_epoch = saved["model_config"], int(saved_state["epoch"])
         normalizer = Normalizer.load(out)
+        episodes = _run_episodes(saved, dataset)
 
-    data = data_module(dataset, normalizer, config)
+    data = data_module(dataset, normalizer, config, episodes)
     seed_everything(config.seed)
     model = build_model(model_name, model_config, kind, **data.model_context())
     train_data = data.training_data(model)
@@ -185,7 +211,7 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
             if isinstance(value, torch.Tensor) and value.dim() > 0:
                 group[key] = value.to(device)
     data.to(device)
-    payload = {"train_config": config.to_dict(), "dataset": str(dataset),
+    payload = {"train_config": config.to_dict(), **dataset_record(dataset, out),
                "parameters": model.parameter_count(), **data.describe()}
 
     n_batches = (len(train_data) + config.batch_size - 1) // config.batch_size

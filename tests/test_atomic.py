@@ -4,6 +4,15 @@ from ndp_il.atomic import atomic_output
 from ndp_il.errors import NdpError
 
 
+def written_folder(path, files):
+    """A folder output as ndp-il writes one (through atomic_output, so with its manifest)."""
+    with atomic_output(path, kind="folder") as tmp:
+        tmp.mkdir()
+        for name, text in files.items():
+            (tmp / name).write_text(text)
+    return path
+
+
 def test_atomic_output_writes_file_and_refuses_existing(tmp_path):
     out = tmp_path / "a" / "result.txt"
     with atomic_output(out) as tmp:
@@ -16,9 +25,7 @@ def test_atomic_output_writes_file_and_refuses_existing(tmp_path):
 
 
 def test_atomic_output_keeps_old_result_when_writer_fails(tmp_path):
-    out = tmp_path / "folder"
-    out.mkdir()
-    (out / "keep.txt").write_text("old")
+    out = written_folder(tmp_path / "folder", {"keep.txt": "old"})
     with pytest.raises(RuntimeError), atomic_output(out, overwrite=True) as tmp:
         tmp.mkdir()
         (tmp / "half.txt").write_text("half")
@@ -29,13 +36,51 @@ def test_atomic_output_keeps_old_result_when_writer_fails(tmp_path):
 
 
 def test_atomic_output_replaces_folder_with_overwrite(tmp_path):
-    out = tmp_path / "folder"
-    out.mkdir()
-    (out / "old.txt").write_text("old")
+    out = written_folder(tmp_path / "folder", {"old.txt": "old"})
     with atomic_output(out, overwrite=True) as tmp:
         tmp.mkdir()
         (tmp / "new.txt").write_text("new")
-    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [".ndp-il-output.json", "new.txt"]
+
+
+def test_overwrite_never_deletes_what_ndp_il_did_not_write(tmp_path):
+    from ndp_il.atomic import check_output
+
+    out = written_folder(tmp_path / "videos", {"episode_0.mp4": "v"})
+    (out / "notes.txt").write_text("mine")  # the user's own file, added later
+    with pytest.raises(NdpError, match=r"holds files ndp-il did not write \(notes.txt\)"):
+        check_output(out, overwrite=True, kind="folder")
+    with pytest.raises(NdpError, match="did not write"), \
+            atomic_output(out, overwrite=True, kind="folder") as tmp:
+        tmp.mkdir()
+    plain = tmp_path / "plain"  # a folder ndp-il never wrote
+    plain.mkdir()
+    (plain / "a.txt").write_text("a")
+    with pytest.raises(NdpError, match="did not write"):
+        check_output(plain, overwrite=True, kind="folder")
+    assert (out / "notes.txt").read_text() == "mine" and (plain / "a.txt").read_text() == "a"
+    (out / "notes.txt").unlink()  # only ndp-il's files left: replaceable
+    assert check_output(out, overwrite=True, kind="folder") == out
+
+
+def test_a_temporary_a_late_writer_recreated_is_removed_by_the_next_write(tmp_path):
+    import os
+
+    from ndp_il.atomic import OWNER_FILE
+
+    out = tmp_path / "result"
+    with pytest.raises(RuntimeError), atomic_output(out, kind="folder") as tmp:
+        tmp.mkdir()
+        leaked = tmp
+        raise RuntimeError("writer crashed")
+    # a writer object still alive writes after the removal: the folder is back, no owner.json
+    leaked.mkdir(parents=True)
+    (leaked / "late.parquet").write_text("late")
+    assert not (leaked.parent / OWNER_FILE).exists()
+    assert f".ndp-{os.getpid()}-" in leaked.parent.name
+    with atomic_output(out, kind="folder") as tmp:
+        tmp.mkdir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result"]
 
 
 def test_overwrite_never_changes_kind_and_outputs_avoid_inputs(tmp_path):
@@ -123,6 +168,7 @@ def test_stale_temporaries_of_killed_writers_are_removed(tmp_path):
     (stale / "result").mkdir()
     (stale / "previous").mkdir()  # killed between the two renames of a replacement
     (stale / "previous" / "old.txt").write_text("old")
+    (stale / "previous" / ".ndp-il-output.json").write_text('{"files": ["old.txt"]}')
     alive = tmp_path / ".result.ndp-1-abc.tmp"  # pid 1 is alive: not ours to remove
     alive.mkdir()
     (alive / OWNER_FILE).write_text(json.dumps({"name": "result", "pid": 1}))
@@ -135,7 +181,7 @@ def test_stale_temporaries_of_killed_writers_are_removed(tmp_path):
     with atomic_output(out, overwrite=True, kind="folder") as tmp:
         tmp.mkdir()
         (tmp / "new.txt").write_text("new")
-    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [".ndp-il-output.json", "new.txt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         [alive.name, other.name, "result"])
 

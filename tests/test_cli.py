@@ -3,6 +3,7 @@ import sys
 
 from PIL import Image
 
+from ndp_il.atomic import MANIFEST
 from ndp_il.cli import main
 
 
@@ -81,7 +82,8 @@ def test_eval_and_compare_from_the_command_line(tmp_path, tiny_digits, tiny_chec
                      "--dataset", str(tiny_digits), "--trace-limit", "2", "--out", str(out))
     assert result.returncode == 0, result.stderr
     assert "| ndp | 1 |" in result.stdout
-    assert {p.name for p in out.iterdir()} == {"table.md", "reports.json", "traced_digits.png"}
+    assert {p.name for p in out.iterdir()} == {"table.md", "reports.json", "traced_digits.png",
+                                               MANIFEST}
 
 
 def test_parser_names_match_the_registries_and_stay_torch_free():

@@ -379,3 +379,39 @@ def test_a_failed_metadata_write_keeps_the_episodes_and_resume_reconciles(tmp_pa
     collect("pick", out, 6, policy, resume=True, progress=False)
     assert seeds_of(out) == [1, 2, 3, 4, 5, 6]
     assert validate_dataset(out) == []
+
+
+def tree_bytes(root):
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file()}
+
+
+@pytest.mark.parametrize("background", [True, False], ids=["worker", "in-process"])
+def test_an_overwrite_that_fills_the_disk_keeps_the_old_dataset(small_disk, background):
+    disk = small_disk(256, data_writes=2)
+    out = disk.path / "ds"
+    collect("pick", out, 2, policy, max_steps=10, flush_every=2, progress=False, seed=3,
+            background_writer=background)
+    before = tree_bytes(out)
+    with pytest.raises(NdpError, match=r"^writing the dataset failed \(No space left on "
+                                       r"device\); the existing .*ds is kept$"):
+        collect("pick", out, 40, policy, max_steps=10, flush_every=2, progress=False,
+                seed=50, overwrite=True, background_writer=background)
+    assert tree_bytes(out) == before
+    assert sorted(p.name for p in disk.path.iterdir()) == ["ds"]  # no temporary left
+
+
+def test_an_overwrite_that_gives_up_keeps_the_old_dataset(tmp_path):
+    out = tmp_path / "ds"
+    collect("pick", out, 2, policy, max_steps=10, progress=False, seed=3)
+    before = tree_bytes(out)
+    with pytest.raises(NdpError, match=r"gave up after 4 attempts: 0 of 2 .*the existing "
+                                       r".*ds is kept$"):
+        collect("pick", out, 2, policy, max_steps=1, only_success=True, max_attempts=4,
+                overwrite=True, progress=False)
+    assert tree_bytes(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+    summary = collect("pick", out, 3, policy, max_steps=10, progress=False, seed=7,
+                      overwrite=True)  # a complete replacement is swapped in
+    assert summary["episodes"] == 3 and seeds_of(out) == [7, 8, 9]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]

@@ -171,6 +171,52 @@ CASES = [
      "no meta/info.json"),
     ("robot-policy-k-zero", "train --model ndp --dataset {ws}/robot --out {ws}/new "
      "--model-config {{\"k\":0}}", "NDPPolicyConfig.k must be an integer >= 1"),
+    # --- a failed overwrite destroys nothing; outputs the user owns are not deleted -------
+    ("collect-overwrite-gives-up", "collect --task pick --episodes 1 --out {ws}/robot "
+     "--overwrite --only-success --max-steps 1", "the existing {ws}/robot is kept"),
+    ("eval-video-overwrite-user-folder", "eval --checkpoint {ws}/robot_ck --episodes 1 "
+     "--video {ws}/videos --overwrite", "holds files ndp-il did not write (notes.txt)"),
+    ("demo-overwrite-user-folder", "demo --out {ws}/videos --overwrite",
+     "holds files ndp-il did not write (notes.txt)"),
+    ("eval-out-is-video", "eval --checkpoint {ws}/robot_ck --out {ws}/same --video {ws}/same",
+     "--out {ws}/same is --video {ws}/same"),
+    ("eval-out-inside-video", "eval --checkpoint {ws}/robot_ck --out {ws}/v/r.json "
+     "--video {ws}/v", "overlaps --video"),
+    # --- report: settings of a grid, and --grid through the output guard ------------------
+    ("report-rerun-other-episodes", "report --grid {ws}/grid --demos {ws}/demos --no-run "
+     "--episodes 50", "--episodes 50 contradicts the grid"),
+    ("report-rerun-other-eval-seed", "report --grid {ws}/grid --demos {ws}/demos --no-run "
+     "--eval-seed 2000000", "--eval-seed 2000000 contradicts the grid"),
+    ("report-rerun-other-demo-episodes", "report --grid {ws}/grid --demos {ws}/demos --no-run "
+     "--demo-episodes 30", "--demo-episodes 30 contradicts the grid"),
+    ("report-rerun-other-epochs", "report --grid {ws}/grid --demos {ws}/demos --no-run "
+     "--epochs 5", "--epochs 5 contradicts the grid"),
+    ("report-grid-inside-a-dataset", "report --grid {ws}/robot/grid --no-run",
+     "inside the LeRobot dataset"),
+    ("report-grid-is-a-dataset", "report --grid {ws}/robot --no-run", "is a dataset"),
+    ("report-grid-empty", "report --grid '' --no-run", "--grid is empty"),
+    # --- what a command reports is what is on disk ----------------------------------------
+    ("compare-one-checkpoint-twice", "compare --checkpoints {ws}/ck {ws}/ck/ --out {ws}/cmp",
+     "names {ws}/ck twice"),
+    ("compare-a-robot-checkpoint", "compare --checkpoints {ws}/robot_ck --out {ws}/cmp",
+     "is a robot policy"),
+    ("eval-robot-options-on-digits", "eval --checkpoint {ws}/ck --episodes 5 --task pick",
+     "--task, --episodes are for robot checkpoints"),
+    ("eval-dataset-on-robot", "eval --checkpoint {ws}/robot_ck --dataset {ws}/digits",
+     "--dataset is for digit checkpoints"),
+    ("eval-trace-limit-on-robot", "eval --checkpoint {ws}/robot_ck --trace-limit 3",
+     "--trace-limit is for digit checkpoints"),
+    # --- messages name the real problem ---------------------------------------------------
+    ("synth-into-proc", "synth-digits --num 3 --out /proc/ndp-il-x",
+     "/proc is not a folder files can be written in"),
+    ("eval-digits-dataset-gone", "eval --checkpoint {ws}/ck_moved --no-trace",
+     "was trained on the dataset {ws}/gone, which is gone; pass --dataset"),
+    ("train-missing-dataset", "train --model ndp --dataset {ws}/nothing --out {ws}/new",
+     "dataset {ws}/nothing does not exist"),
+    ("eval-missing-checkpoint", "eval --checkpoint {ws}/nothing",
+     "checkpoint {ws}/nothing does not exist"),
+    ("eval-malformed-checkpoint", "eval --checkpoint {ws}/ck_bad_json",
+     "config.json is not valid JSON"),
 ]
 
 
@@ -212,6 +258,22 @@ def workspace(tiny_digits, tiny_checkpoints, tmp_path_factory):
     (ws / "report.json").write_text('{"kept": true}\n')
     (ws / "picture.png").write_bytes(b"\x89PNG not really")
     collect("pick", ws / "robot", 2, load_expert("pick").act, seed=3, progress=False)
+    from ndp_il.train import train
+    from ndp_il.train_config import TrainConfig
+
+    train("mlp", ws / "robot", ws / "robot_ck", TrainConfig(epochs=1), progress=False)
+    (ws / "videos").mkdir()
+    (ws / "videos" / "notes.txt").write_text("the user's own notes\n")
+    shutil.copytree(ws / "ck", ws / "ck_moved")
+    moved = json.loads((ws / "ck_moved" / "config.json").read_text())
+    moved.update(dataset=str(ws / "gone"), dataset_relative="../gone")
+    (ws / "ck_moved" / "config.json").write_text(json.dumps(moved))
+    shutil.copytree(ws / "ck", ws / "ck_bad_json")
+    (ws / "ck_bad_json" / "config.json").write_text("{not json")
+    (ws / "grid").mkdir()
+    (ws / "grid" / "grid.json").write_text(json.dumps({
+        "demos": os.path.realpath(ws / "demos"), "demo_episodes": 100, "demo_seed": 0,
+        "episodes": 100, "eval_seed": 1_000_000, "epochs": 71, "batch_size": 100}))
     for name in ("robot_no_info", "robot_no_episodes", "robot_truncated"):
         shutil.copytree(ws / "robot", ws / name)
     (ws / "robot_no_info" / "meta" / "info.json").unlink()
@@ -224,7 +286,7 @@ def workspace(tiny_digits, tiny_checkpoints, tmp_path_factory):
 @pytest.mark.parametrize("case,command,fragment", CASES, ids=[c[0] for c in CASES])
 def test_sweep_case(capsys, workspace, case, command, fragment):
     ws = str(workspace)
-    argv = command.format(ws=ws).split()
+    argv = ["" if a == "''" else a for a in command.format(ws=ws).split()]
     before = tree_hash(workspace, SHIPPED_PICK)
     code, lines = one_line_error(capsys, argv)
     assert code == 2, (case, lines)
@@ -236,7 +298,7 @@ def test_sweep_case(capsys, workspace, case, command, fragment):
 def test_sweep_has_every_case_once():
     names = [c[0] for c in CASES]
     assert len(names) == len(set(names))
-    assert len(CASES) >= 60
+    assert len(CASES) >= 85
 
 
 @pytest.mark.parametrize("command", [" ".join(path) for path, _ in iter_parsers(build_parser())])

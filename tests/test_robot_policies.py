@@ -245,7 +245,8 @@ def test_eval_cli_reports_success_with_an_interval_and_videos(capsys, tmp_path,
     assert report["success_rate"] == successes / 3
     low, high = report["success_ci95"]
     assert 0 <= low <= report["success_rate"] <= high <= 1
-    assert sorted(p.name for p in video.iterdir()) == ["episode_1000000.mp4"]
+    assert sorted(p.name for p in video.iterdir()) == [".ndp-il-output.json",
+                                                        "episode_1000000.mp4"]
     with av.open(str(video / "episode_1000000.mp4")) as container:
         frames = sum(1 for _ in container.decode(video=0))
     assert frames == report["per_episode"][0]["steps"]

@@ -9,14 +9,17 @@ become one line on stderr and exit status 2; set ``NDP_IL_DEBUG=1`` to see the t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import json
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable
 
 from ndp_il import __version__
-from ndp_il.atomic import FILE, FOLDER, OutputSpec
+from ndp_il.atomic import FILE, FOLDER, OutputSpec, lock_output
 from ndp_il.cli.args import (
     Parser,
     add_output,
@@ -157,6 +160,20 @@ def _json_option(text: str | None, name: str) -> dict | None:
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``ndp-il train``."""
+    from ndp_il.inputs import peek_checkpoint, peek_dataset, trained_dataset
+
+    if args.model not in MODEL_NAMES:
+        raise NdpError(f"unknown model {args.model!r}; choose one of "
+                       f"{', '.join(sorted(MODEL_NAMES))}")
+    saved = peek_checkpoint(args.out) if args.resume else None
+    if args.dataset is not None:
+        peek_dataset(args.dataset)
+    elif saved is not None:
+        args.dataset = str(trained_dataset(saved, args.out))
+    else:
+        peek_dataset("datasets/digits")
+    announce(f"train {args.model}: loading torch and the dataset "
+             f"{args.dataset or 'datasets/digits'}")
     from ndp_il.checkpoint import read_checkpoint_config
     from ndp_il.models import model_class
     from ndp_il.train import train
@@ -188,6 +205,15 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+ROBOT_EVAL_OPTIONS = {"task": "--task", "episodes": "--episodes", "workers": "--workers",
+                      "video": "--video", "video_episodes": "--video-episodes",
+                      "noise_scale": "--noise-scale", "stop_at_success": "--stop-at-success",
+                      "seed": "--seed"}
+DIGIT_EVAL_OPTIONS = {"dataset": "--dataset", "no_trace": "--no-trace",
+                      "trace_limit": "--trace-limit"}
+EVAL_DEFAULTS = {"episodes": 100, "video_episodes": 3, "noise_scale": 1.0, "trace_limit": 500}
+
+
 def add_eval(subparsers) -> argparse.ArgumentParser:
     """Declare ``ndp-il eval``."""
     p = subparsers.add_parser("eval", help="evaluate a checkpoint (digits: px^2 + tracing; "
@@ -197,41 +223,70 @@ def add_eval(subparsers) -> argparse.ArgumentParser:
                                           "pen-robot tracing. Robot checkpoints: rollouts in "
                                           "MuJoCo on seeds disjoint from the demonstrations; "
                                           "success rate with a 95% Wilson interval, mean "
-                                          "return, per-episode JSON, optional MP4s.")
+                                          "return, per-episode JSON, optional MP4s. Options "
+                                          "of the other kind of checkpoint are refused.")
     p.add_argument("--checkpoint", required=True, help="checkpoint folder")
-    p.add_argument("--dataset", default=None, help="digits: dataset (default: the training one)")
-    add_output(p, OutputSpec(FILE, inputs=("checkpoint", "dataset")),
+    p.add_argument("--dataset", default=None,
+                   help="digits: dataset (default: the training one, found by its recorded "
+                        "path and fingerprint)")
+    add_output(p, OutputSpec(FILE, inputs=("checkpoint", "dataset"),
+                             others=(("video", FOLDER),)),
                "write the report as JSON here")
     p.add_argument("--no-trace", action="store_true", help="digits: skip the MuJoCo rollouts")
-    p.add_argument("--trace-limit", type=int_in(0), default=500,
-                   help="digits: test digits traced (0 = all)")
+    p.add_argument("--trace-limit", type=int_in(0), default=None,
+                   help="digits: test digits traced (0 = all; default 500)")
     p.add_argument("--task", default=None, help="robots: the task (must be the checkpoint's)")
-    p.add_argument("--episodes", type=int_in(1, 100_000), default=100,
+    p.add_argument("--episodes", type=int_in(1, 100_000), default=None,
                    help="robots: evaluation episodes (default 100)")
     p.add_argument("--workers", type=int_in(1, 256), default=None,
                    help="robots: parallel processes (default: the number of cores)")
     p.add_argument("--video", default=None,
-                   help="robots: folder to write MP4s of the first --video-episodes episodes")
-    p.add_argument("--video-episodes", type=int_in(1, 1000), default=3)
-    p.add_argument("--noise-scale", type=float_in(0.0, 100.0), default=1.0,
+                   help="robots: folder to write MP4s of the first --video-episodes episodes "
+                        "(--overwrite replaces only a folder ndp-il wrote)")
+    p.add_argument("--video-episodes", type=int_in(1, 1000), default=None,
+                   help="robots: episodes recorded with --video (default 3)")
+    p.add_argument("--noise-scale", type=float_in(0.0, 100.0), default=None,
                    help="robots: scale of the start-position noise (cube, bin, object and "
-                        "goal ranges; 2: the robustness study's harder starts)")
+                        "goal ranges; default 1; 2: the robustness study's harder starts)")
     p.add_argument("--stop-at-success", action="store_true",
                    help="robots: end Meta-World episodes at their first success (the "
                         "success rate is unchanged; returns then stop there)")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     add_seed(p, default=None, help_text="robots: seed of the first episode (default 1000000, "
                                         "disjoint from the demonstrations')")
     return p
 
 
+def _refuse_other_kind(args: argparse.Namespace, kind: str) -> None:
+    """Options meant for the other kind of checkpoint are refused, not ignored."""
+    other = DIGIT_EVAL_OPTIONS if kind == "robot" else ROBOT_EVAL_OPTIONS
+    given = [flag for dest, flag in other.items() if getattr(args, dest) not in (None, False)]
+    if given:
+        meant = "digit" if kind == "robot" else "robot"
+        raise NdpError(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for {meant} "
+                       f"checkpoints; {args.checkpoint} is a {kind} checkpoint")
+    for dest, value in EVAL_DEFAULTS.items():
+        if getattr(args, dest) is None:
+            setattr(args, dest, value)
+
+
+def announce(text: str) -> None:
+    """The first line of a heavy command, printed before torch and lerobot load."""
+    print(text, flush=True)
+
+
 def run_eval(args: argparse.Namespace) -> int:
     """Run ``ndp-il eval``."""
-    from ndp_il.checkpoint import read_checkpoint_config
+    from ndp_il.inputs import peek_checkpoint, peek_dataset
+
+    kind = peek_checkpoint(args.checkpoint)["kind"]
+    _refuse_other_kind(args, kind)
+    if args.dataset is not None:
+        peek_dataset(args.dataset)
+    announce(f"eval: loading the {kind} checkpoint {args.checkpoint}")
     from ndp_il.evaluate import write_json
     from ndp_il.train import resolve_device
 
-    kind = read_checkpoint_config(args.checkpoint)["kind"]
     device = resolve_device(args.device)
     if kind == "robot":
         report = _eval_robot(args, str(device))
@@ -264,6 +319,11 @@ def _eval_robot(args: argparse.Namespace, device: str) -> dict:
             report = evaluate_robot_checkpoint(args.checkpoint, video_dir=tmp,
                                                video_episodes=args.video_episodes, **options)
         report["video_dir"] = str(video)
+    if not report.get("seed_overlap_checked", True):
+        print(f"warning: {args.checkpoint} records no demonstration seeds (its dataset has no "
+              f"episode_seed), so evaluation seeds {report['seed']}.."
+              f"{report['seed'] + report['episodes'] - 1} could not be checked against its "
+              f"training starts", file=sys.stderr)
     low, high = report["success_ci95"]
     noise = f", noise scale {args.noise_scale:g}" if args.noise_scale != 1.0 else ""
     print(f"{report['model']} on {report['task']}: success {report['success_rate']:.3f} "
@@ -318,6 +378,21 @@ def run_compare(args: argparse.Namespace) -> int:
     """Run ``ndp-il compare``."""
     from pathlib import Path
 
+    from ndp_il.inputs import peek_checkpoint, peek_dataset
+
+    seen: dict[str, str] = {}
+    for checkpoint in args.checkpoints:
+        if peek_checkpoint(checkpoint)["kind"] != "digits":
+            raise NdpError(f"compare scores digit checkpoints; {checkpoint} is a robot policy "
+                           f"(evaluate it with ndp-il eval, or a grid with ndp-il report)")
+        real = os.path.realpath(checkpoint)
+        if real in seen:
+            raise NdpError(f"--checkpoints names {seen[real]} twice (as {checkpoint}): one run "
+                           f"would count as two seeds")
+        seen[real] = checkpoint
+    if args.dataset is not None:
+        peek_dataset(args.dataset)
+    announce(f"compare: loading {len(args.checkpoints)} checkpoints")
     from ndp_il.atomic import atomic_output
     from ndp_il.evaluate import (
         comparison_table,
@@ -394,18 +469,23 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
                               description="Roll out the shipped (or a given) PPO expert of a "
                                           "task and write a LeRobot v3.0 dataset.")
     p.add_argument("--task", required=True, help="throw | pick | push | soccer | faucet")
-    p.add_argument("--episodes", type=int_in(1), default=100)
+    p.add_argument("--episodes", type=int_in(1), default=100,
+                   help="episodes the dataset should hold (default 100)")
     add_output(p, OutputSpec(FOLDER, inputs=("expert",), resume="resume",
                              default="datasets/{task}"), "dataset folder")
-    p.add_argument("--expert", default=None, help="expert folder (default: the shipped one)")
-    p.add_argument("--video", action="store_true", help="add a camera stream")
-    p.add_argument("--camera", default=None, help="camera name for --video")
+    p.add_argument("--expert", default=None,
+                   help="expert folder (default: the task's shipped expert, whatever folders "
+                        "the current directory holds)")
+    p.add_argument("--video", action="store_true", help="add a camera stream (default: off)")
+    p.add_argument("--camera", default=None,
+                   help="camera name for --video (default: the task's camera: corner for "
+                        "Meta-World, side for pick, wide for throw)")
     p.add_argument("--image-format", choices=("video", "png"), default=None,
                    help="how --video stores the frames: video (default: AV1 MP4 files, a "
                         "LeRobot video feature) or png (lossless PNG frames in the parquet "
                         "files); a resumed collection keeps its own")
     p.add_argument("--only-success", action="store_true", default=None,
-                   help="keep successful episodes only")
+                   help="keep successful episodes only (default: keep every episode)")
     p.add_argument("--max-steps", type=int_in(1), default=None,
                    help="cap on steps per episode (default: the task's length)")
     p.add_argument("--stop-after-success", type=int_in(-1), default=None,
@@ -421,13 +501,21 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
 
 def run_collect(args: argparse.Namespace) -> int:
     """Run ``ndp-il collect``."""
-    from ndp_il.collect import collect
+    from pathlib import Path
+
     from ndp_il.envs.registry import task_spec
 
     task_spec(args.task)
+    if args.resume and not (Path(args.out) / "meta" / "info.json").is_file():
+        raise NdpError(f"cannot resume: {args.out} is not a valid dataset (meta/info.json is "
+                       f"missing)")
+    announce(f"collect {args.task}: loading the expert and MuJoCo")
+    from ndp_il.collect import collect
     from ndp_il.experts import load_expert
 
-    expert = load_expert(args.expert or args.task)
+    # a task name is the shipped expert; only --expert names a folder (a folder called
+    # like the task in the current directory is not taken for one)
+    expert = load_expert(Path(args.expert) if args.expert else args.task)
     if expert.task != args.task:
         raise NdpError(f"expert {args.expert} is for task {expert.task!r}, not {args.task!r}")
     summary = collect(args.task, args.out, args.episodes, expert.act,
@@ -521,13 +609,20 @@ def main(argv: list[str] | None = None) -> int:
         return print_stdout_closed()
     except SystemExit as done:  # --help, --version, or a one-line argument error
         return done.code if isinstance(done.code, int) else 2
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.getsignal(signal.SIGTERM) if in_main_thread else None
     try:
-        guard_output(args)
-        status = int(args.run(args) or 0)
-        sys.stdout.flush()
-        return status
-    except KeyboardInterrupt:
-        print("ndp-il: interrupted", file=sys.stderr)
+        with contextlib.ExitStack() as held:
+            if in_main_thread:  # a kill stops like Ctrl-C: outputs clean up, one line
+                signal.signal(signal.SIGTERM, _stop_on_sigterm)
+            for path, option in guard_output(args):
+                held.enter_context(lock_output(path, option))
+            status = int(args.run(args) or 0)
+            sys.stdout.flush()
+            return status
+    except KeyboardInterrupt as stop:
+        detail = f": {stop}" if str(stop) else ""
+        print(f"ndp-il {args.command}: interrupted{detail}", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return print_stdout_closed()
@@ -540,3 +635,10 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"ndp-il {args.command}: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_USER_ERROR
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _stop_on_sigterm(signum, frame) -> None:
+    raise KeyboardInterrupt("stopped by SIGTERM")

@@ -113,24 +113,52 @@ def _inputs(args: argparse.Namespace, spec: OutputSpec) -> list[str]:
     return paths
 
 
-def guard_output(args: argparse.Namespace) -> None:
-    """Resolve ``args.out`` from the command's spec and check it (NdpError when refused)."""
+def guard_output(args: argparse.Namespace) -> list[tuple[str, str]]:
+    """Resolve ``args.out`` from the command's spec and check it and the command's other outputs.
+
+    Every output is checked (:func:`~ndp_il.atomic.check_output`) before any work, and two
+    outputs of one command may not be the same path or lie one inside the other (``eval --out
+    X --video X`` would run the whole evaluation and then fail).
+
+    Returns:
+        ``(path, option)`` of every output, for :func:`~ndp_il.atomic.lock_output`.
+
+    Raises:
+        NdpError: an output is refused.
+    """
     spec: OutputSpec | None = getattr(args, "output_spec", None)
     if spec is None:
-        return
+        return []
     if args.out is None and spec.default is not None:
         fields = {k: (v if v is not None else "") for k, v in vars(args).items()}
         fields.update({f"{k}_name": Path(v).name or "dataset" for k, v in vars(args).items()
                        if isinstance(v, str)})
         args.out = spec.default.format(**fields)
-    if args.out is None:
-        return
     resume = bool(getattr(args, spec.resume, False)) if spec.resume else False
     if resume and args.overwrite:
         raise NdpError("--resume and --overwrite contradict each other: --resume continues "
                        "--out, --overwrite starts it over")
-    check_output(args.out, overwrite=args.overwrite, kind=spec.kind,
-                 inputs=_inputs(args, spec), resume=resume)
+    outputs: list[tuple[str, str]] = []
+    if args.out is not None:
+        check_output(args.out, overwrite=args.overwrite, kind=spec.kind,
+                     inputs=_inputs(args, spec), resume=resume)
+        outputs.append((str(args.out), "--out"))
+    for dest, kind in spec.others:
+        value = getattr(args, dest, None)
+        if value is None:
+            continue
+        option = "--" + dest.replace("_", "-")
+        check_output(value, overwrite=args.overwrite, kind=kind, inputs=_inputs(args, spec),
+                     option=option)
+        outputs.append((str(value), option))
+    for i, (a, option_a) in enumerate(outputs):
+        for b, option_b in outputs[i + 1:]:
+            path_a, path_b = (Path(os.path.realpath(os.path.abspath(x))) for x in (a, b))
+            if path_a == path_b or path_a in path_b.parents or path_b in path_a.parents:
+                relation = "is" if path_a == path_b else "overlaps"
+                raise NdpError(f"{option_a} {a} {relation} {option_b} {b}: give each output "
+                               f"its own path")
+    return outputs
 
 
 def iter_parsers(parser: argparse.ArgumentParser,

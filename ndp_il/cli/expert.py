@@ -127,7 +127,7 @@ def run_expert(args: argparse.Namespace) -> int:
     if args.expert_action == "plot":
         from ndp_il.experts.ppo import load_expert, plot_training
 
-        expert = load_expert(args.expert if args.expert else args.task, task=args.task)
+        expert = load_expert(Path(args.expert) if args.expert else args.task, task=args.task)
         path = plot_training(expert.path, args.out, overwrite=args.overwrite)
         print(f"wrote {path}")
         return 0
@@ -137,7 +137,7 @@ def run_expert(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise NdpError(f"--episodes must be at least 1, got {args.episodes}")
-    expert = load_expert(args.expert if args.expert else args.task, task=args.task)
+    expert = load_expert(Path(args.expert) if args.expert else args.task, task=args.task)
     result = evaluate_expert(expert, args.task, episodes=args.episodes, seed=args.seed,
                              progress=args.progress, noise_scale=args.noise_scale)
     successes = sum(e["success"] for e in result["per_episode"])

@@ -63,9 +63,26 @@ def add_report(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+def check_grid_folder(grid: str) -> None:
+    """Check ``--grid`` as every output is checked (a grid is continued in place).
+
+    It must be a writable folder, new or continued, never a dataset or checkpoint nor inside
+    one.
+    """
+    from ndp_il.atomic import FOLDER, check_output
+
+    if grid == "":
+        raise NdpError("--grid is empty")
+    path = Path(grid)
+    check_output(path, kind=FOLDER, resume=path.exists(), option="--grid")
+    if (path / "meta" / "info.json").is_file() or (path / "model.safetensors").is_file():
+        raise NdpError(f"--grid {grid} is a dataset or checkpoint; a grid is a folder of its own")
+
+
 def run_report(args: argparse.Namespace) -> int:
     """Run ``ndp-il report``."""
-    from ndp_il.study import Grid, StudySettings, plan_runs, write_report
+    from ndp_il.atomic import lock_output
+    from ndp_il.study import Grid, StudySettings, check_grid_settings, plan_runs, write_report
 
     settings = StudySettings(out=Path(args.grid), demos=Path(args.demos),
                              demo_episodes=args.demo_episodes, demo_seed=args.seed,
@@ -78,13 +95,14 @@ def run_report(args: argparse.Namespace) -> int:
         raise NdpError(f"--eval-seed {args.eval_seed} is too close to the demonstration "
                        f"seeds from --seed {args.seed}: evaluation must use unseen starts")
     out = Path(args.grid)
-    if out.exists() and not out.is_dir():
-        raise NdpError(f"--grid {out} exists and is not a folder")
+    check_grid_folder(args.grid)
+    check_grid_settings(settings, record=not args.no_run)
     runs = plan_runs(args.tasks, args.models, args.train_seeds)
-    if not args.no_run:
-        out.mkdir(parents=True, exist_ok=True)
-        Grid(settings).run(runs, progress=not args.no_progress)
-    results = write_report(settings, runs, args.models)
+    with lock_output(out, "--grid"):
+        if not args.no_run:
+            out.mkdir(parents=True, exist_ok=True)
+            Grid(settings).run(runs, progress=not args.no_progress)
+        results = write_report(settings, runs, args.models)
     stem = "table1" if args.noise_scale == 1.0 else f"table1_noise{args.noise_scale:g}"
     print((out / f"{stem}.md").read_text(), end="")
     missing = results["missing"]

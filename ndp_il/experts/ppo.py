@@ -43,6 +43,7 @@ observation statistics and normalises ``s`` itself.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pickle
@@ -57,7 +58,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ndp_il.atomic import FILE, atomic_output, replace_file, set_aside
+from ndp_il.atomic import FILE, FOLDER, atomic_output, replace_file
 from ndp_il.envs.registry import TASKS, make_env, task_spec
 from ndp_il.errors import NdpError
 from ndp_il.experts.config import ROLLOUT_STEPS, PPOConfig
@@ -304,9 +305,10 @@ def train_expert(
         config: The run's options (:class:`~ndp_il.experts.config.PPOConfig`, checked when
             built; default: all defaults).
         resume: Continue from the checkpoint in ``out_dir`` (the warm start is not redone).
-        overwrite: Replace a non-empty ``out_dir``: it is moved aside after the arguments are
-            checked, put back if the new run fails or is interrupted, and deleted once the
-            new expert is complete; without it (or ``resume``) an existing one is an error.
+        overwrite: Replace a non-empty ``out_dir``: the new expert is trained in a temporary
+            folder beside it and swapped in once complete, so a failed, interrupted or killed
+            run leaves the old one as it was; without it (or ``resume``) an existing one is
+            an error.
         progress: Show a tqdm progress bar.
         command: The command line recorded in the card (default: the equivalent CLI call).
 
@@ -332,7 +334,12 @@ def train_expert(
     if replacing and not overwrite:
         raise NdpError(f"output {out} already exists (pass --resume to continue it or "
                        f"--overwrite to replace it)")
-    with set_aside(out, active=replacing):
+    final = out
+    # a replacement is built beside the old expert and swapped in only when complete
+    # (atomic_output): a failure or a kill, even SIGKILL, leaves the old expert as it was
+    build = atomic_output(final, overwrite=True, kind=FOLDER) if replacing else \
+        contextlib.nullcontext(final)
+    with build as out:
         torch.set_num_threads(1)
         torch.manual_seed(config.seed)
         np.random.seed(config.seed % 2**32)
@@ -350,7 +357,7 @@ def train_expert(
             if c.select_every:
                 options += [("select-every", c.select_every),
                             ("select-episodes", c.select_episodes)]
-            options.append(("out", shlex.quote(str(out))))
+            options.append(("out", shlex.quote(str(final))))
             command = "ndp-il expert train " + " ".join(
                 f"--{name} {value}" for name, value in options if value is not None)
             command += " --resume" if resume else ""
@@ -585,8 +592,12 @@ class Expert:
 
 
 def resolve_expert_dir(task_or_dir: str | os.PathLike) -> Path:
-    """A task name -> its shipped folder; anything else is taken as a folder path."""
-    if isinstance(task_or_dir, str) and task_or_dir in TASKS and not Path(task_or_dir).is_dir():
+    """A task name (a ``str``) -> its shipped folder; a ``Path`` or any other name is a folder.
+
+    A folder of the current directory named like a task is never taken for the task's expert
+    (a grid holds ``pick/``): pass it as a ``Path`` (the CLI's ``--expert``) to load it.
+    """
+    if isinstance(task_or_dir, str) and task_or_dir in TASKS:
         return SHIPPED_DIR / task_or_dir
     return Path(task_or_dir)
 
