@@ -17,4 +17,13 @@ fi
 
 # --locked: install exactly the versions in uv.lock and fail if the lock is stale.
 "${UV[@]}" sync --locked --extra dev --python 3.11
+
+# A command-line ffmpeg for viewing or converting the AV1 videos (README), with no system
+# FFmpeg: imageio-ffmpeg (a dependency of imageio and robomimic) ships a static build.
+if ffmpeg_exe=$(.venv/bin/python -c "import imageio_ffmpeg; print(imageio_ffmpeg.get_ffmpeg_exe())" \
+                2>/dev/null); then
+  ln -sf "$ffmpeg_exe" .venv/bin/ffmpeg
+else
+  echo "bootstrap: no ffmpeg from imageio-ffmpeg on this platform; .venv/bin/ffmpeg not made" >&2
+fi
 touch .venv/.ndp-il-installed
