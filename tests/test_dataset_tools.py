@@ -1,5 +1,6 @@
 import argparse
 import json
+import re
 import shutil
 
 import numpy as np
@@ -11,8 +12,8 @@ from PIL import Image
 from ndp_il.cli.dataset import add_dataset, run_dataset
 from ndp_il.data.digit_dataset import write_digit_dataset
 from ndp_il.data.info import dataset_info, render_info
-from ndp_il.data.plot import plot_dataset
-from ndp_il.data.validate import expected_arrow_type, validate_dataset
+from ndp_il.data.plot import dataset_figure, plot_dataset
+from ndp_il.data.validate import check_dataset, expected_arrow_type, validate_dataset
 from ndp_il.data.writer import LeRobotWriter
 from ndp_il.errors import NdpError
 
@@ -53,6 +54,29 @@ def robot(tmp_path_factory):
     return root
 
 
+CAMERA = "observation.images.front"
+LONG_TASK = ("pick up the small red cube from the left corner of the table, lift it above the "
+             "blue bowl and put it down gently inside the bowl without touching the rim")
+CAMERA_FEATURES = {
+    CAMERA: {"dtype": "video", "shape": (32, 40, 3), "names": ["height", "width", "channels"]},
+    "observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
+    "action": {"dtype": "float32", "shape": (2,), "names": None},
+}
+
+
+@pytest.fixture(scope="module")
+def camera(tmp_path_factory):
+    """Two episodes with a video camera stream, a state, an action and a long task."""
+    root = tmp_path_factory.mktemp("tools") / "camera"
+    rng = np.random.default_rng(2)
+    with LeRobotWriter.create(root, fps=10, features=CAMERA_FEATURES) as w:
+        for n in (6, 8):
+            w.add_episode({CAMERA: rng.integers(0, 256, (n, 32, 40, 3), dtype=np.uint8),
+                           "observation.state": rng.normal(size=(n, 3)).astype(np.float32),
+                           "action": rng.normal(size=(n, 2)).astype(np.float32)}, LONG_TASK)
+    return root
+
+
 def parser():
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="command")
@@ -72,6 +96,7 @@ def copy(root, tmp_path, name="copy"):
 def test_good_datasets_validate_and_the_cli_says_ok(digits, robot, capsys):
     assert validate_dataset(digits) == []
     assert validate_dataset(robot) == []
+    assert check_dataset(digits).warnings == []  # the writer's image statistics are exact
     assert cli("validate", digits, "--seed", 3) == 0
     out = capsys.readouterr().out
     assert out.startswith("OK: ") and "10 episodes, 3010 frames" in out
@@ -171,6 +196,64 @@ def test_frame_columns_and_totals_are_checked(robot, tmp_path):
     assert any("total_frames = 49" in p for p in problems), problems
 
 
+def edit_info(root, **changes):
+    info = json.loads((root / "meta/info.json").read_text())
+    for key, value in changes.items():
+        if value is KeyError:
+            del info[key]
+        else:
+            info[key] = value
+    (root / "meta/info.json").write_text(json.dumps(info))
+    return root
+
+
+@pytest.mark.parametrize("changes,fragment", [
+    ({"fps": 0}, "fps = 0 is not a positive integer"),
+    ({"fps": -20}, "fps = -20 is not a positive integer"),
+    ({"fps": "twenty"}, "fps = 'twenty' is not a positive integer"),
+    ({"fps": True}, "fps = True is not a positive integer"),
+    ({"fps": 2.5}, "fps = 2.5 is not a positive integer"),
+    ({"fps": KeyError}, "lacks fps"),
+    ({"chunks_size": 0}, "chunks_size = 0 is not a positive integer"),
+    ({"chunks_size": KeyError}, "lacks chunks_size"),
+    ({"data_files_size_in_mb": 0}, "data_files_size_in_mb = 0 is not a positive number"),
+    ({"video_files_size_in_mb": "big"}, "video_files_size_in_mb = 'big' is not a positive"),
+    ({"total_frames": -49}, "total_frames = -49 is not a count"),
+    ({"total_episodes": True}, "total_episodes = True is not a count"),
+    ({"data_path": "data/{chunk}/{file}.parquet"}, "data_path 'data/{chunk}/{file}.parquet' is "
+                                                   "not a template"),
+    ({"splits": ["0:4"]}, "splits is not a JSON object"),
+])
+def test_info_json_fields_a_loader_relies_on_are_named_problems(robot, tmp_path, capsys,
+                                                                changes, fragment):
+    root = edit_info(copy(robot, tmp_path), **changes)
+    problems = validate_dataset(root)
+    assert any(fragment in p for p in problems), problems
+    assert cli("validate", root) == 1
+    out = capsys.readouterr().out
+    assert "problem(s):" in out and fragment in out and not out.startswith("OK")
+
+
+def test_a_missing_video_file_is_a_problem_and_info_names_it(camera, tmp_path, capsys):
+    report = check_dataset(camera)
+    assert report.problems == [] and report.warnings == []
+    assert dataset_info(camera)["video_files"] == 1
+    root = copy(camera, tmp_path)
+    video = f"videos/{CAMERA}/chunk-000/file-000.mp4"
+    (root / video).unlink()
+    message = f"video file {video} is missing (episodes 0..1)"
+    assert any(message in p for p in validate_dataset(root))
+    assert cli("validate", root) == 1 and message in capsys.readouterr().out
+    for argv in (["info", root], ["info", root, "--json"]):
+        with pytest.raises(NdpError, match=re.escape(message)) as err:
+            cli(*argv)
+        assert "\n" not in str(err.value)
+    assert capsys.readouterr().out == ""  # no summary of files that are not there
+    (root / DATA_FILE).unlink()  # a missing data file: the same kind of line
+    with pytest.raises(NdpError, match=f"data file {DATA_FILE} is missing"):
+        dataset_info(root)
+
+
 def test_validate_refuses_what_is_not_a_dataset(tmp_path):
     with pytest.raises(NdpError, match="does not exist"):
         validate_dataset(tmp_path / "nope")
@@ -213,6 +296,27 @@ def test_plots_are_sensible_pngs(digits, robot, tmp_path):
     with pytest.raises(NdpError, match="outside"):
         plot_dataset(robot, tmp_path / "other.png", episodes=[7])
     assert not (tmp_path / "other.png").exists()
+
+
+def test_a_camera_plot_has_the_curves_and_the_whole_task(camera, tmp_path):
+    figure = dataset_figure(camera, "0,1")
+    axes = figure.get_axes()
+    frames = [ax for ax in axes if ax.images]
+    curves = {ax.get_title(): ax for ax in axes if ax.lines}
+    assert len(frames) == 2 and set(curves) == {"observation.state", "action"}
+    assert len(curves["observation.state"].lines) == 2 * 3  # 2 episodes x 3 dimensions
+    assert len(curves["action"].lines) == 2 * 2
+    np.testing.assert_array_equal(curves["action"].lines[0].get_xdata(), np.arange(6))
+    texts = [figure.get_suptitle(), *(ax.get_title() for ax in axes)]
+    assert any(" ".join(t.split()).endswith(LONG_TASK) for t in texts), texts
+    figure.savefig(tmp_path / "camera.png")  # lays the figure out: every title is inside it
+    box = figure.bbox
+    for text in [figure._suptitle, *(ax.title for ax in axes)]:
+        extent = text.get_window_extent()
+        assert box.x0 - 1 <= extent.x0 and extent.x1 <= box.x1 + 1, text.get_text()
+        assert box.y0 - 1 <= extent.y0 and extent.y1 <= box.y1 + 1, text.get_text()
+    assert cli("plot", camera, "--out", tmp_path / "cli.png", "--episodes", "1") == 0
+    assert Image.open(tmp_path / "cli.png").format == "PNG"
 
 
 # ------------------------------------------------------------------------- cli and errors

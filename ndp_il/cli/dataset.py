@@ -4,6 +4,8 @@ Actions (nested subcommands), each taking ``--seed`` like every ndp-il command (
 
     ndp-il dataset info PATH [--json]
     ndp-il dataset validate PATH                  exit 0 "OK: ...", or the problems and exit 1
+    ndp-il dataset stats PATH                     the stored statistics and their warnings
+    ndp-il dataset stats PATH --recompute (--out NEW [--overwrite] | --in-place)
     ndp-il dataset plot PATH --out FILE.png [--episodes 0,3,5 | 0:8] [--overwrite]
     ndp-il dataset export PATH --format hdf5 --out FILE.hdf5 [--valid-fraction F] [--overwrite]
     ndp-il dataset import FILE.hdf5 --out PATH [--overwrite] [--fps N] [--task T]
@@ -11,6 +13,12 @@ Actions (nested subcommands), each taking ``--seed`` like every ndp-il command (
 A dataset is a folder of episodes (trajectories ``y`` of frames, one value per feature); the
 HDF5 files use robomimic's layout (:mod:`ndp_il.data.hdf5`). Bad input raises
 :class:`ndp_il.errors.NdpError` (one line, exit 2 through :func:`ndp_il.cli.main`).
+
+``validate`` prints its problems (exit 1) and its warnings, one ``warning:`` line each, on
+stdout; warnings alone (image statistics that lerobot 0.4.4's writer overflowed) keep exit 0,
+since the dataset loads, but its normalisation would be wrong: ``stats --recompute`` fixes
+them (:mod:`ndp_il.data.stats`), in a copy (``--out``, the guarded output path) or in place
+(``--in-place`` replaces ``meta/stats.json`` atomically and nothing else).
 """
 
 from __future__ import annotations
@@ -31,8 +39,9 @@ def _add_seed(parser: argparse.ArgumentParser) -> None:
 
 
 def add_dataset(subparsers) -> argparse.ArgumentParser:
-    """Declare ``ndp-il dataset {info,validate,plot,export,import}``."""
-    p = subparsers.add_parser("dataset", help="inspect, validate, plot, export/import datasets",
+    """Declare ``ndp-il dataset {info,validate,stats,plot,export,import}``."""
+    p = subparsers.add_parser("dataset", help="inspect, validate, fix statistics, plot, "
+                                              "export/import datasets",
                               description="Look at and convert LeRobot v3.0 datasets.")
     actions = p.add_subparsers(dest="dataset_command", metavar="ACTION")
     actions.required = True
@@ -48,9 +57,25 @@ def add_dataset(subparsers) -> argparse.ArgumentParser:
     a.add_argument("path", help="dataset folder")
     _add_seed(a)
 
+    a = actions.add_parser("stats", help="show or recompute meta/stats.json",
+                           description="Show a dataset's statistics and what is implausible "
+                                       "in them, or recompute them exactly over every frame "
+                                       "(lerobot's layout; images per channel in [0, 1]).")
+    a.add_argument("path", help="dataset folder")
+    a.add_argument("--recompute", action="store_true",
+                   help="recompute the statistics over every frame and write them to --out "
+                        "(a copy of the dataset) or --in-place")
+    a.add_argument("--in-place", action="store_true",
+                   help="with --recompute: replace PATH/meta/stats.json (atomically; nothing "
+                        "else changes)")
+    add_output(a, OutputSpec(FOLDER, inputs=("path",)),
+               "with --recompute: folder for a copy of the dataset with the new statistics")
+    _add_seed(a)
+
     a = actions.add_parser("plot", help="PNG of a few episodes",
                            description="Digit datasets: images with their pen paths; robot "
-                                       "datasets: state/action curves.")
+                                       "datasets: state/action curves (under the first "
+                                       "frames when there is a camera).")
     a.add_argument("path", help="dataset folder")
     add_output(a, OutputSpec(FILE, inputs=("path",), default="outputs/{path_name}.png"),
                "PNG to write")
@@ -93,17 +118,42 @@ def _run_info(args: argparse.Namespace) -> int:
 
 def _run_validate(args: argparse.Namespace) -> int:
     from ndp_il.data.reader import read_layout
-    from ndp_il.data.validate import validate_dataset
+    from ndp_il.data.validate import check_dataset
 
-    problems = validate_dataset(args.path)
-    if problems:
-        print(f"{args.path}: {len(problems)} problem(s):")
-        for line in problems:
+    report = check_dataset(args.path)
+    warned = f"; {len(report.warnings)} warning(s):" if report.warnings else ""
+    if report.problems:
+        print(f"{args.path}: {len(report.problems)} problem(s):")
+        for line in report.problems:
             print(f"  - {line}")
-        return EXIT_INVALID
-    layout = read_layout(args.path)
-    print(f"OK: {args.path}: {layout.num_episodes} episodes, {layout.info['total_frames']} "
-          f"frames, {len(layout.features)} features")
+    else:
+        layout = read_layout(args.path)
+        print(f"OK: {args.path}: {layout.num_episodes} episodes, "
+              f"{layout.info['total_frames']} frames, {len(layout.features)} features{warned}")
+    for line in report.warnings:
+        print(f"  warning: {line}")
+    return EXIT_INVALID if report.problems else 0
+
+
+def _run_stats(args: argparse.Namespace) -> int:
+    if not args.recompute:
+        if args.out is not None or args.in_place:
+            raise NdpError("--out and --in-place write recomputed statistics: add --recompute")
+        from ndp_il.data.info import render_stats
+
+        print(render_stats(args.path))
+        return 0
+    if args.in_place and (args.out is not None or args.overwrite):
+        raise NdpError("--in-place contradicts --out/--overwrite: --in-place replaces "
+                       "meta/stats.json of PATH, --out writes a copy")
+    if not args.in_place and args.out is None:
+        raise NdpError("--recompute needs --out NEW (a copy of the dataset) or --in-place "
+                       "(replace its meta/stats.json)")
+    from ndp_il.data.stats import recompute_stats
+
+    out = recompute_stats(args.path, args.out, in_place=args.in_place, overwrite=args.overwrite)
+    where = f"{out}/meta/stats.json" if args.in_place else str(out)
+    print(f"wrote {where}: statistics recomputed over every frame")
     return 0
 
 
@@ -135,7 +185,7 @@ def _run_import(args: argparse.Namespace) -> int:
     return 0
 
 
-ACTIONS = {"info": _run_info, "validate": _run_validate, "plot": _run_plot,
+ACTIONS = {"info": _run_info, "validate": _run_validate, "stats": _run_stats, "plot": _run_plot,
            "export": _run_export, "import": _run_import}
 
 

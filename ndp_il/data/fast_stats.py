@@ -1,4 +1,13 @@
-"""lerobot's per-episode feature statistics, bit-identical, without its per-dimension loops.
+"""Feature statistics in lerobot's layout: per episode as lerobot computes them, or exact.
+
+Two kinds, both in lerobot 0.4.4's layout (``min, max, mean, std, count`` and the quantiles
+``q01, q10, q50, q90, q99`` of :data:`QUANTILES`):
+
+- :func:`vector_stats`, lerobot's per-episode statistics of a vector feature, bit-identical,
+  without its per-dimension loops (what :class:`ndp_il.data.writer.LeRobotWriter` writes);
+- :func:`exact_vector_stats` and :func:`pixel_counts_stats`, exact float64 statistics of a
+  feature over every frame of a dataset (what ``ndp-il dataset stats --recompute`` writes,
+  :mod:`ndp_il.data.stats`).
 
 lerobot 0.4.4 computes an episode's stats of a vector feature with ``get_feature_stats(x,
 axis=0, ...)``: min, max, mean, std and quantiles q01..q99 from a 5,000-bin histogram per
@@ -11,19 +20,27 @@ once per dimension instead of once per quantile (integer-valued float64 sums: ex
 interpolation is the same IEEE arithmetic, element-wise. A test compares it with lerobot's
 function on many random arrays of every dtype.
 
-Notation: ``x (n, d)`` the frames of one feature in one episode (``(n,)`` for scalars).
+The exact statistics have no histogram: ``mean`` and ``std`` (the population std) are numpy's
+two-pass float64 reductions, the quantiles numpy's default (linear) interpolation between the
+sorted values, ``count`` the number of frames. Images are counted per channel and pixel value
+(:func:`channel_counts`), so the statistics of every frame cost 256 numbers per channel;
+they are scaled to ``[0, 1]`` and shaped ``(C, 1, 1)`` as lerobot's image statistics are.
+
+lerobot is imported only when :func:`vector_stats` needs it, so the exact statistics (and
+``ndp-il dataset validate``, which checks image statistics) do not pay its start-up time.
+
+Notation: ``x (n, d)`` the frames of one feature (``(n,)`` for scalars); ``C`` channels.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from lerobot.datasets.compute_stats import (
-    DEFAULT_QUANTILES,
-    _reshape_stats_by_axis,
-    get_feature_stats,
-)
 
 NUM_BINS = 5000  # RunningQuantileStats' default
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)  # lerobot 0.4.4's DEFAULT_QUANTILES (a test checks)
+QUANTILE_KEYS = tuple(f"q{int(q * 100):02d}" for q in QUANTILES)  # q01, q10, q50, q90, q99
+STAT_KEYS = ("min", "max", "mean", "std", "count", *QUANTILE_KEYS)  # lerobot's, in its order
+PIXEL_MAX = 255.0  # lerobot divides uint8 image statistics by it
 
 
 def _histogram_counts(column: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -39,6 +56,8 @@ def _histogram_counts(column: np.ndarray, edges: np.ndarray) -> np.ndarray:
 
 def vector_stats(array: np.ndarray) -> dict[str, np.ndarray]:
     """``get_feature_stats(array, axis=0, keepdims=array.ndim == 1)``, bit-identical, faster."""
+    from lerobot.datasets.compute_stats import _reshape_stats_by_axis, get_feature_stats
+
     keepdims = array.ndim == 1
     if len(array) < 2 or array.ndim > 2:
         return get_feature_stats(array, axis=0, keepdims=keepdims)
@@ -63,7 +82,7 @@ def vector_stats(array: np.ndarray) -> dict[str, np.ndarray]:
     cumsum = np.cumsum(np.stack([_histogram_counts(batch[:, i], edges[i])
                                  for i in range(batch.shape[1])]), axis=1)  # (d, bins)
     rows = np.arange(batch.shape[1])
-    for q in DEFAULT_QUANTILES:
+    for q in QUANTILES:
         target = q * count
         idx = (cumsum < target).sum(axis=1)  # np.searchsorted(row, target), row by row
         inner = np.clip(idx, 1, NUM_BINS - 1)
@@ -80,3 +99,79 @@ def vector_stats(array: np.ndarray) -> dict[str, np.ndarray]:
             value = value.astype(edges.dtype)
         stats[f"q{int(q * 100):02d}"] = value
     return _reshape_stats_by_axis(stats, 0, keepdims, array.shape)
+
+
+def exact_vector_stats(array: np.ndarray) -> dict[str, np.ndarray]:
+    """Exact statistics of ``(n, d)`` (or ``(n,)``) frames over every frame, in float64.
+
+    ``min`` and ``max`` keep the frames' dtype (lerobot writes ``false``/``true`` for bool
+    features, integers for integer ones); ``mean``, ``std`` (population) and the quantiles
+    (numpy's linear interpolation) are float64 of shape ``(d,)`` (``(1,)`` for scalars);
+    ``count`` is ``[n]``.
+
+    Raises:
+        ValueError: for no frames.
+    """
+    if len(array) == 0:
+        raise ValueError("no frames to compute statistics of")
+    frames = array.reshape(len(array), -1)
+    values = frames.astype(np.float64)
+    stats = {"min": frames.min(axis=0), "max": frames.max(axis=0),
+             "mean": values.mean(axis=0), "std": values.std(axis=0),
+             "count": np.array([len(frames)])}
+    for key, row in zip(QUANTILE_KEYS, np.quantile(values, QUANTILES, axis=0), strict=True):
+        stats[key] = row
+    return stats
+
+
+def channel_counts(images: np.ndarray, weight: int = 1) -> np.ndarray:
+    """``(C, 256)`` int64 counts of every pixel value per channel of ``(..., C)`` uint8 images.
+
+    Args:
+        images: frames ``(n, H, W, C)`` (or one ``(H, W, C)`` frame), channels last.
+        weight: how many times each frame counts (a frame repeated over an episode).
+    """
+    channels = images.shape[-1]
+    flat = images.reshape(-1, channels)
+    return np.stack([np.bincount(flat[:, c], minlength=256)
+                     for c in range(channels)]).astype(np.int64) * int(weight)
+
+
+def pixel_counts_stats(counts: np.ndarray, frames: int) -> dict[str, np.ndarray]:
+    """Exact per-channel statistics in ``[0, 1]`` of pixels given as value counts.
+
+    Args:
+        counts: ``(C, 256)`` how many pixels of each channel have each uint8 value.
+        frames: the number of frames counted (lerobot's ``count``).
+
+    Returns:
+        lerobot's image stats layout: every array but ``count`` of shape ``(C, 1, 1)``, values
+        ``v / 255``; the quantiles those of numpy's linear interpolation between the sorted
+        pixel values, ``std`` the population std, as if every pixel had been listed.
+
+    Raises:
+        ValueError: when a channel has no pixels.
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    total = counts.sum(axis=1)  # pixels per channel
+    if (total <= 0).any():
+        raise ValueError("no pixels to compute statistics of")
+    values = np.arange(counts.shape[1], dtype=np.float64) / PIXEL_MAX
+    mean = counts @ values / total
+    var = (counts * (values[None, :] - mean[:, None]) ** 2).sum(axis=1) / total
+    present = counts > 0
+    cumsum = np.cumsum(counts, axis=1)  # cumsum[c, v]: pixels with value <= v
+
+    def sorted_value(rank: np.ndarray) -> np.ndarray:  # value of each channel's rank-th pixel
+        return values[(cumsum <= rank[:, None]).sum(axis=1)]
+
+    stats = {"min": values[np.argmax(present, axis=1)],
+             "max": values[counts.shape[1] - 1 - np.argmax(present[:, ::-1], axis=1)],
+             "mean": mean, "std": np.sqrt(var), "count": np.array([int(frames)])}
+    for q, key in zip(QUANTILES, QUANTILE_KEYS, strict=True):
+        position = (total - 1) * q
+        below = np.floor(position).astype(np.int64)
+        low = sorted_value(below)
+        high = sorted_value(np.minimum(below + 1, total - 1))
+        stats[key] = low + (high - low) * (position - below)
+    return {k: v if k == "count" else v.reshape(-1, 1, 1) for k, v in stats.items()}

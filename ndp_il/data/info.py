@@ -1,7 +1,9 @@
 """``ndp-il dataset info``: a dataset summarised.
 
 Episodes, frames, fps, features (with the codec of ``video`` features), tasks, splits, data and
-video files, and compact statistics (``meta/stats.json``).
+video files, and compact statistics (``meta/stats.json``). What is reported is what is on
+disk: a dataset whose episode table refers to a data or video file that is missing is refused
+in one line naming the file, as ``ndp-il dataset validate`` names it (exit 2 in the CLI).
 
 Notation (episodes, frames, features) as in :mod:`ndp_il.data.episodes`.
 """
@@ -17,10 +19,13 @@ import numpy as np
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     STATS_FILE,
+    first_line,
     read_project_meta,
     read_tasks,
 )
 from ndp_il.data.reader import (
+    INFO_FILE,
+    DatasetLayout,
     parse_range,
     read_layout,
 )
@@ -35,6 +40,37 @@ def _compact_stats(stats: Mapping) -> dict[str, list[float]]:
     return out
 
 
+def check_video_files(layout: DatasetLayout) -> None:
+    """Raise :class:`NdpError` naming the video files the episode table refers to that are missing.
+
+    :func:`~ndp_il.data.reader.read_layout` refuses a missing data file the same way; the
+    message is that of ``ndp-il dataset validate`` (which lists every problem).
+    """
+    missing = []
+    for key in layout.video_keys:
+        files: dict[tuple[int, int], list[int]] = {}
+        for episode, chunk, file in zip(
+                layout.episodes["episode_index"].to_pylist(),
+                layout.episodes[f"videos/{key}/chunk_index"].to_pylist(),
+                layout.episodes[f"videos/{key}/file_index"].to_pylist(), strict=True):
+            files.setdefault((int(chunk), int(file)), []).append(int(episode))
+        for (chunk, file), episodes in sorted(files.items()):
+            try:
+                rel = layout.info["video_path"].format(video_key=key, chunk_index=chunk,
+                                                       file_index=file)
+            except (KeyError, IndexError, ValueError) as err:
+                raise NdpError(f"{layout.root}: {INFO_FILE} video_path "
+                               f"{layout.info['video_path']!r} cannot be formatted: "
+                               f"{first_line(err)}") from None
+            if not (layout.root / rel).is_file():
+                missing.append(f"video file {rel} is missing (episodes {episodes[0]}.."
+                               f"{episodes[-1]})")
+    if missing:
+        more = f"; and {len(missing) - 1} more missing video file(s)" if len(missing) > 1 else ""
+        raise NdpError(f"{layout.root}: {missing[0]}{more} (ndp-il dataset validate lists "
+                       f"every problem)")
+
+
 def dataset_info(root: str | Path) -> dict:
     """Summarise a dataset.
 
@@ -46,9 +82,11 @@ def dataset_info(root: str | Path) -> dict:
         size_bytes`` and ``project`` (the content of ``meta/ndp_il.json`` or None).
 
     Raises:
-        NdpError: when ``root`` is not a readable LeRobot v3.0 dataset.
+        NdpError: when ``root`` is not a readable LeRobot v3.0 dataset, or a data or video
+            file its episode table refers to is missing (what is reported is what is on disk).
     """
     layout = read_layout(root)
+    check_video_files(layout)
     info = layout.info
     lengths = layout.episodes["length"].to_numpy()
     tasks = read_tasks(layout.root)
@@ -145,4 +183,37 @@ def render_info(summary: Mapping) -> str:
     project = summary.get("project")
     if project:
         lines.append(f"  meta/ndp_il.json: kind {project.get('kind')!r}")
+    return "\n".join(lines)
+
+
+def render_stats(root: str | Path) -> str:
+    """What ``ndp-il dataset stats PATH`` prints: the stored statistics and their warnings.
+
+    One line per feature of ``info.json`` (its ``count`` and compact ``mean``, ``std``,
+    ``min``, ``max``; features without statistics say so), then one ``warning:`` line per
+    implausible image statistic (:func:`ndp_il.data.stats.stats_warnings`).
+    """
+    from ndp_il.data.stats import read_stats, stats_warnings
+
+    layout = read_layout(root)
+    stats = read_stats(layout.root)
+    features = {k: ft for k, ft in layout.features.items() if ft.get("dtype") != "string"}
+    lines = [f"{layout.root}: {STATS_FILE}: statistics of "
+             f"{sum(k in stats for k in features)} of {len(features)} features"]
+    width = max((len(name) for name in features), default=0)
+    for name in features:
+        entry = stats.get(name)
+        if not isinstance(entry, dict):
+            lines.append(f"  {name:<{width}}  no statistics")
+            continue
+        count = entry.get("count")
+        count_text = f"count {count[0] if isinstance(count, list) and count else count}"
+        try:
+            compact = _compact_stats(entry)
+        except (TypeError, ValueError):
+            lines.append(f"  {name:<{width}}  {count_text}  (not numeric)")
+            continue
+        lines.append(f"  {name:<{width}}  {count_text}  " + "  ".join(
+            f"{key} {_numbers(values)}" for key, values in compact.items()))
+    lines += [f"  warning: {line}" for line in stats_warnings(layout.features, stats)]
     return "\n".join(lines)

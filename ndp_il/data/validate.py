@@ -1,13 +1,19 @@
 """``ndp-il dataset validate``: every problem of a dataset as a list (empty = valid).
 
+Problems make a dataset invalid (lerobot or ndp-il would fail on it, or load wrong values);
+warnings name what loads but is doubtful: image statistics that lerobot 0.4.4's own writer
+overflowed (:mod:`ndp_il.data.stats`, which also recomputes them).
+
 Notation (episodes, frames, features) as in :mod:`ndp_il.data.episodes`.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +35,7 @@ from ndp_il.data.reader import (
     decode_image,
     parse_range,
 )
+from ndp_il.data.stats import stats_warnings
 from ndp_il.data.video import TIME_TOLERANCE_S, decode_frames, probe_video, video_columns
 from ndp_il.errors import NdpError
 
@@ -52,6 +59,39 @@ class _Problems:
         return self.lines + extra
 
 
+# info.json fields lerobot relies on beyond the totals: each a positive number
+LOADER_FIELDS = {
+    "fps": "frames per second",
+    "chunks_size": "files per chunk folder; lerobot's writer needs it to add episodes",
+    "data_files_size_in_mb": "lerobot's writer needs it to add episodes",
+    "video_files_size_in_mb": "lerobot's writer needs it to add episodes",
+}
+
+
+def _is_int(value: object) -> bool:
+    """A JSON integer (``true``/``false`` are not)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _formats(template: str, **fields: object) -> bool:
+    """Whether ``template.format(**fields)`` works (lerobot formats its paths so)."""
+    try:
+        template.format(**fields)
+    except (KeyError, IndexError, ValueError, AttributeError):
+        return False
+    return True
+
+
+def _fps(info: Mapping) -> int | None:
+    """The dataset's fps when it is usable (a positive integer), else None."""
+    fps = info.get("fps")
+    return fps if _is_int(fps) and fps > 0 else None
+
+
 def _check_info(root: Path, problems: _Problems) -> dict | None:
     path = root / INFO_FILE
     if not path.is_file():
@@ -68,11 +108,24 @@ def _check_info(root: Path, problems: _Problems) -> dict | None:
     if info.get("codebase_version") != "v3.0":
         problems.add("info", f"codebase_version is {info.get('codebase_version')!r}, "
                              f"expected 'v3.0'")
-    for key in ("total_episodes", "total_frames", "total_tasks", "fps"):
-        if not isinstance(info.get(key), int) or info[key] < 0:
+    for key in ("total_episodes", "total_frames", "total_tasks"):
+        if not _is_int(info.get(key)) or info[key] < 0:
             problems.add("info", f"{INFO_FILE}: {key} = {info.get(key)!r} is not a count")
+    for key, what in LOADER_FIELDS.items():
+        value = info.get(key)
+        if key not in info:
+            problems.add("info", f"{INFO_FILE} lacks {key} ({what})")
+        elif not (_is_int(value) if key in ("fps", "chunks_size") else _is_number(value)) \
+                or not math.isfinite(value) or value <= 0:
+            kind = "integer" if key in ("fps", "chunks_size") else "number"
+            problems.add("info", f"{INFO_FILE}: {key} = {value!r} is not a positive {kind} "
+                                 f"({what})")
     if not isinstance(info.get("data_path"), str):
         problems.add("info", f"{INFO_FILE} lacks data_path")
+        return None
+    if not _formats(info["data_path"], chunk_index=0, file_index=0):
+        problems.add("info", f"{INFO_FILE}: data_path {info['data_path']!r} is not a "
+                             f"template of chunk_index and file_index")
         return None
     features = info.get("features")
     if not isinstance(features, dict) or not features:
@@ -83,7 +136,7 @@ def _check_info(root: Path, problems: _Problems) -> dict | None:
         shape = ft.get("shape") if isinstance(ft, dict) else None
         if not isinstance(ft, dict) or not isinstance(ft.get("dtype"), str) \
                 or not isinstance(shape, list | tuple) or not shape \
-                or not all(isinstance(s, int) and s > 0 for s in shape):
+                or not all(_is_int(s) and s > 0 for s in shape):
             problems.add("info", f"feature {name!r} has a bad dtype/shape: {ft!r}")
             continue
         if ft["dtype"] == "image" and (len(shape) != 3 or shape[-1] not in (1, 3, 4)):
@@ -93,21 +146,30 @@ def _check_info(root: Path, problems: _Problems) -> dict | None:
             problems.add("info", f"video feature {name!r} has shape {list(shape)}, expected "
                                  f"[H, W, 3]")
         good[name] = {**ft, "shape": tuple(shape)}
-    if any(ft["dtype"] == "video" for ft in good.values()) \
-            and not isinstance(info.get("video_path"), str):
-        problems.add("info", f"{INFO_FILE} has video features but no video_path")
-        good = {k: ft for k, ft in good.items() if ft["dtype"] != "video"}
+    if any(ft["dtype"] == "video" for ft in good.values()):
+        video_path = info.get("video_path")
+        if not isinstance(video_path, str):
+            problems.add("info", f"{INFO_FILE} has video features but no video_path")
+            good = {k: ft for k, ft in good.items() if ft["dtype"] != "video"}
+        elif not _formats(video_path, video_key="k", chunk_index=0, file_index=0):
+            problems.add("info", f"{INFO_FILE}: video_path {video_path!r} is not a template "
+                                 f"of video_key, chunk_index and file_index")
+            good = {k: ft for k, ft in good.items() if ft["dtype"] != "video"}
     missing_default = [k for k in DEFAULT_KEYS if k not in good]
     if missing_default:
         problems.add("info", f"{INFO_FILE} features lack lerobot's {missing_default}")
     total = info.get("total_episodes")
-    for name, text in (info.get("splits") or {}).items():
+    splits = info.get("splits") or {}
+    if not isinstance(splits, dict):
+        problems.add("info", f"{INFO_FILE}: splits is not a JSON object of 'start:stop' ranges")
+        splits = {}
+    for name, text in splits.items():
         try:
             span = parse_range(str(text))
         except NdpError:
             problems.add("info", f"split {name!r} = {text!r} is not 'start:stop'")
             continue
-        if isinstance(total, int) and not 0 <= span.start <= span.stop <= total:
+        if _is_int(total) and not 0 <= span.start <= span.stop <= total:
             problems.add("info", f"split {name!r} = {text} is outside the {total} episodes")
     return {**info, "features": good, "declared": list(features)}
 
@@ -118,13 +180,13 @@ def _check_tasks(root: Path, info: dict, problems: _Problems) -> list[str] | Non
     except NdpError as err:
         problems.add("files", str(err).replace(f"{root}: ", ""))
         return None
-    if isinstance(info.get("total_tasks"), int) and len(tasks) != info["total_tasks"]:
+    if _is_int(info.get("total_tasks")) and len(tasks) != info["total_tasks"]:
         problems.add("totals", f"info.json total_tasks = {info['total_tasks']}, "
                                f"{TASKS_FILE} has {len(tasks)}")
     return tasks
 
 
-def _check_stats(root: Path, info: dict, problems: _Problems) -> None:
+def _check_stats(root: Path, info: dict, problems: _Problems, warnings: list[str]) -> None:
     path = root / STATS_FILE
     if not path.is_file():
         problems.add("files", f"{STATS_FILE} is missing")
@@ -134,17 +196,27 @@ def _check_stats(root: Path, info: dict, problems: _Problems) -> None:
     except (json.JSONDecodeError, UnicodeDecodeError, OSError) as err:
         problems.add("files", f"{STATS_FILE} is not readable JSON: {first_line(err)}")
         return
+    if not isinstance(stats, dict):
+        problems.add("stats", f"{STATS_FILE} is not a JSON object")
+        return
     for name, ft in info["features"].items():
         if ft["dtype"] == "string":
             continue
         if name not in stats:
             problems.add("stats", f"{STATS_FILE} has no statistics for {name!r}")
             continue
+        if not isinstance(stats[name], dict):
+            problems.add("stats", f"{STATS_FILE}: {name} is not a JSON object of statistics")
+            continue
         for key, value in stats[name].items():
-            values = np.asarray(value, dtype=np.float64).reshape(-1) \
-                if not isinstance(value, str) else np.array([0.0])
+            try:
+                values = np.asarray(value, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError):
+                problems.add("stats", f"{STATS_FILE}: {name}/{key} is not an array of numbers")
+                continue
             if not np.isfinite(values).all():
                 problems.add("stats", f"{STATS_FILE}: {name}/{key} contains NaN or inf")
+    warnings.extend(stats_warnings(info["features"], stats))
 
 
 def _check_episodes(root: Path, info: dict, tasks: list[str] | None,
@@ -351,7 +423,7 @@ def _check_rows(rel: Path, parquet: pq.ParquetFile, info: dict, present: list[st
                 consistent: bool, num_tasks: int | None, problems: _Problems) -> None:
     """Row-group-wise value checks of one data file."""
     features = info["features"]
-    fps = info.get("fps") if isinstance(info.get("fps"), int) and info.get("fps") else None
+    fps = _fps(info)
     row0 = 0
     for group in range(parquet.metadata.num_row_groups):
         try:
@@ -447,7 +519,7 @@ def _check_videos(root: Path, info: dict, episodes: pa.Table, problems: _Problem
     ``length / fps`` and its first frame decodes. MP4 files no episode refers to are reported
     (an interrupted write leaves them; the writer would not overwrite them).
     """
-    fps = info.get("fps") if isinstance(info.get("fps"), int) and info.get("fps") else None
+    fps = _fps(info)
     ep_index = episodes["episode_index"].to_numpy()
     length = episodes["length"].to_numpy()
     for key, ft in info["features"].items():
@@ -500,24 +572,43 @@ def _check_videos(root: Path, info: dict, episodes: pa.Table, problems: _Problem
                                                f"{str(err).replace(str(path), str(rel))}")
 
 
-def validate_dataset(root: str | Path) -> list[str]:
-    """Check a dataset's files and values; return the problems found (empty = valid).
+@dataclass(frozen=True)
+class ValidationReport:
+    """What :func:`check_dataset` found.
+
+    Attributes:
+        problems: one line per problem (at most a few per kind, then a count); a dataset with
+            problems is invalid (``ndp-il dataset validate`` exits 1).
+        warnings: one line per doubtful but loadable part (image statistics that lerobot
+            0.4.4's writer overflowed); they do not make the dataset invalid.
+    """
+
+    problems: list[str]
+    warnings: list[str]
+
+
+def check_dataset(root: str | Path) -> ValidationReport:
+    """Check a dataset's files and values; return its problems and warnings.
 
     Checked: ``meta/info.json``, ``meta/tasks.parquet``, ``meta/stats.json`` and the episode
-    table are present and readable; every data parquet file opens (a truncated file fails at
+    table are present and readable; ``info.json`` holds counts for its totals, positive
+    integers for ``fps`` and ``chunks_size``, positive file sizes, path templates lerobot can
+    format; every data parquet file opens (a truncated file fails at
     its footer) and holds exactly the columns of ``info.json`` with matching types (vector
     lengths, value types, image structs; the first frame of every episode is decoded and its
-    shape compared); every video file opens, has the feature's frame size and lasts as long
-    as its episodes, whose first frames decode (and no MP4 file is left unreferenced); float
-    columns hold no NaN/inf; episode ranges are contiguous, lengths
+    shape compared); every video file is present, opens, has the feature's frame size and
+    lasts as long as its episodes, whose first frames decode (and no MP4 file is left
+    unreferenced); float columns hold no NaN/inf; episode ranges are contiguous, lengths
     match, ``index`` runs ``0..N-1``, ``episode_index`` and ``frame_index`` match the episode
-    table, timestamps are ``frame_index / fps``; the totals of ``info.json`` match.
+    table, timestamps are ``frame_index / fps``; the totals of ``info.json`` match. Warned
+    about: image and video statistics that cannot be those of pixels in ``[0, 1]``
+    (:func:`ndp_il.data.stats.image_stats_problem`).
 
     Args:
         root: the dataset folder.
 
     Returns:
-        One line per problem (at most a few per kind, then a count).
+        The problems and warnings.
 
     Raises:
         NdpError: when ``root`` does not exist or is not a dataset folder at all (no ``meta/``
@@ -531,14 +622,24 @@ def validate_dataset(root: str | Path) -> list[str]:
     if not (root / "meta").is_dir() and not (root / "data").is_dir():
         raise NdpError(f"{root} is not a LeRobot dataset (no meta/ or data/ folder)")
     problems = _Problems()
+    warnings: list[str] = []
     info = _check_info(root, problems)
     if info is None:
-        return problems.result()
+        return ValidationReport(problems.result(), warnings)
     tasks = _check_tasks(root, info, problems)
-    _check_stats(root, info, problems)
+    _check_stats(root, info, problems, warnings)
     episodes, consistent = _check_episodes(root, info, tasks, problems)
     if episodes is not None and episodes.num_rows:
         _check_data(root, info, episodes, consistent, None if tasks is None else len(tasks),
                     problems)
         _check_videos(root, info, episodes, problems)
-    return problems.result()
+    return ValidationReport(problems.result(), warnings)
+
+
+def validate_dataset(root: str | Path) -> list[str]:
+    """The problems of a dataset (empty = valid): :func:`check_dataset` without the warnings.
+
+    Raises:
+        NdpError: when ``root`` is not a dataset folder at all (see :func:`check_dataset`).
+    """
+    return check_dataset(root).problems
