@@ -1,15 +1,19 @@
 import json
+import re
+import shutil
 
 import h5py
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from ndp_il.cli import main
 from ndp_il.data.backend import video_backend
 from ndp_il.data.digit_dataset import write_digit_dataset
-from ndp_il.data.hdf5 import export_hdf5, import_hdf5
+from ndp_il.data.hdf5 import export_hdf5, feature_paths, import_hdf5
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import LeRobotWriter
 from ndp_il.errors import NdpError
@@ -321,3 +325,168 @@ def test_collected_robot_dataset_round_trip_keeps_every_value(tmp_path):
     import_hdf5(tmp_path / "collected.hdf5", tmp_path / "back")
     assert_same_dataset(tmp_path / "collected", tmp_path / "back")
     assert validate_dataset(tmp_path / "back") == []
+
+
+# ------------------------------------------------------- issue 21: names, NaN, task checks
+IMAGE = {"dtype": "image", "shape": (4, 5, 3), "names": ["height", "width", "channels"]}
+VECTOR = {"dtype": "float32", "shape": (2,), "names": None}
+
+
+def test_observation_names_have_no_dots_and_stay_unique():
+    paths = feature_paths({
+        "observation.images.side": IMAGE, "observation.images_side": IMAGE,
+        "observation.state": VECTOR, "observation.environment_state": VECTOR,
+        "observation.a/b.c": VECTOR, "action": VECTOR, "next.success": VECTOR})
+    assert paths == {
+        "observation.images.side": "obs/images_side_2",  # images_side is a feature already
+        "observation.images_side": "obs/images_side", "observation.state": "obs/state",
+        "observation.environment_state": "obs/environment_state",
+        "observation.a/b.c": "obs/a%2Fb_c", "action": "actions",
+        "next.success": "extra/next.success"}
+
+
+@pytest.fixture(scope="module")
+def camera(tmp_path_factory):
+    """Two episodes of a camera stream and a state, PNG frames."""
+    root = tmp_path_factory.mktemp("hdf5") / "camera"
+    rng = np.random.default_rng(4)
+    with LeRobotWriter.create(root, fps=10, features={
+            "observation.images.side": IMAGE, "observation.state": VECTOR,
+            "action": VECTOR}, repo_id="local/camera") as writer:
+        for n in (3, 5):
+            writer.add_episode({
+                "observation.images.side": rng.integers(0, 256, (n, 4, 5, 3), dtype=np.uint8),
+                "observation.state": rng.normal(size=(n, 2)).astype(np.float32),
+                "action": rng.uniform(-1, 1, (n, 2)).astype(np.float32)}, "look")
+    return root
+
+
+def test_camera_export_uses_robomimic_safe_names_and_round_trips(camera, tmp_path):
+    path = export_hdf5(camera, tmp_path / "camera.hdf5")
+    with h5py.File(path) as f:
+        assert sorted(f["data/demo_1/obs"]) == ["images_side", "state"]
+        assert sorted(f["data/demo_1/next_obs"]) == ["images_side", "state"]
+        assert f["data/demo_1/obs/images_side"].attrs["lerobot_feature"] == \
+            "observation.images.side"
+        assert json.loads(f["data"].attrs["lerobot_feature_paths"])[
+            "observation.images.side"] == "obs/images_side"
+    assert_same_dataset(camera, import_hdf5(path, tmp_path / "back"))
+
+
+def test_older_exports_with_dotted_names_still_import_exactly(camera, tmp_path):
+    path = export_hdf5(camera, tmp_path / "old.hdf5")
+    with h5py.File(path, "a") as f:  # what the export wrote before the names lost their dots
+        for demo in f["data"].values():
+            for group in ("obs", "next_obs"):
+                demo[group].move("images_side", "images.side")
+        data = f["data"]
+        paths = json.loads(data.attrs["lerobot_feature_paths"])
+        paths["observation.images.side"] = "obs/images.side"
+        data.attrs["lerobot_feature_paths"] = json.dumps(paths)
+        env_args = json.loads(data.attrs["env_args"])
+        env_args["lerobot"]["feature_paths"] = paths
+        data.attrs["env_args"] = json.dumps(env_args)
+    assert_same_dataset(camera, import_hdf5(path, tmp_path / "back"))
+
+
+def test_a_copy_without_env_args_keeps_the_recorded_feature_names(camera, tmp_path):
+    path = export_hdf5(camera, tmp_path / "bare.hdf5")
+    with h5py.File(path, "a") as f:
+        del f["data"].attrs["env_args"]
+        images = f["data/demo_1/obs/images_side"][()]
+    root = import_hdf5(path, tmp_path / "bare", task="look")
+    features = json.loads((root / "meta/info.json").read_text())["features"]
+    assert "observation.images.side" in features and "observation.images_side" not in features
+    assert "observation.state" in features
+    item = load(root)[3 + 2]
+    pixels = (item["observation.images.side"] * 255).round().to(torch.uint8).permute(1, 2, 0)
+    assert torch.equal(pixels, torch.from_numpy(images[2]))
+
+
+def with_bad_value(source, root, feature, row, value):
+    """A copy of a dataset with one value of ``feature`` replaced (LeRobotWriter refuses NaN)."""
+    shutil.copytree(source, root)
+    path = root / "data/chunk-000/file-000.parquet"
+    table = pq.read_table(path)
+    column = table.column(feature)
+    values = np.stack(column.to_numpy(zero_copy_only=False)).astype(np.float32)
+    values[row, 1] = value
+    index = table.schema.get_field_index(feature)
+    table = table.set_column(index, table.schema.field(index),
+                             pa.array(list(values), type=column.type))
+    pq.write_table(table, path)
+    return root
+
+
+@pytest.mark.parametrize(("feature", "value", "stats"), [
+    ("action", np.nan, True), ("action", np.inf, False), ("observation.state", -np.inf, True)])
+def test_non_finite_values_are_refused_on_export_and_nothing_is_written(
+        robot, tmp_path, capsys, feature, value, stats):
+    root = with_bad_value(robot, tmp_path / "bad", feature, ROBOT_LENGTHS[0] + 3, value)
+    if not stats:  # the action range then comes from a pass over the actions
+        (root / "meta/stats.json").unlink()
+    out = tmp_path / "out" / "bad.hdf5"
+    out.parent.mkdir()
+    fragment = f"episode 1: feature '{feature}' contains NaN or inf (frame 3)"
+    with pytest.raises(NdpError, match=re.escape(fragment)) as err:
+        export_hdf5(root, out)
+    assert "\n" not in str(err.value) and "robomimic cannot train on it" in str(err.value)
+    assert main(["dataset", "export", str(root), "--out", str(out)]) == 2
+    lines = [line for line in capsys.readouterr().err.replace("\r", "\n").splitlines()
+             if line.strip() and "%|" not in line]
+    assert len(lines) == 1 and fragment in lines[0], lines
+    assert list(out.parent.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def pick_hdf5(tmp_path_factory):
+    from ndp_il.collect import collect
+
+    folder = tmp_path_factory.mktemp("hdf5")
+    rng = np.random.default_rng(0)
+    collect("pick", folder / "pick", 2, lambda obs: rng.uniform(-1, 1, 7), seed=3,
+            max_steps=4, progress=False)
+    return export_hdf5(folder / "pick", folder / "pick.hdf5")
+
+
+def refused_task(path, out, task):
+    with pytest.raises(NdpError, match="env metadata names task") as err:
+        import_hdf5(path, out, task=task)
+    assert "\n" not in str(err.value) and not out.exists()
+    assert not list(out.parent.glob(".*.ndp-*"))
+    return str(err.value)
+
+
+def test_an_export_imports_only_as_its_recorded_task(pick_hdf5, tmp_path):
+    message = refused_task(pick_hdf5, tmp_path / "push", "push")
+    assert message == f"{pick_hdf5}'s env metadata names task pick (ndp_il/Pick-v0), not push; " \
+        "refusing to import it as push"
+    for other in ("ndp_il/Push-v0", "pick up the cube and throw it into the bin", "digits"):
+        refused_task(pick_hdf5, tmp_path / "x", other)  # another task, or any other text
+    for same in ("pick", "ndp_il/Pick-v0", "PICK", "pick up the cube and hold it up"):
+        import_hdf5(pick_hdf5, tmp_path / same.replace("/", "_"), task=same)
+    assert_same_dataset(pick_hdf5.parent / "pick", tmp_path / "pick")  # still exact
+
+
+def test_the_digits_export_names_no_robot_task(digits, tmp_path):
+    path = export_hdf5(digits, tmp_path / "digits.hdf5")
+    assert "names task pen_tracer, not pick" in refused_task(path, tmp_path / "d", "pick")
+    assert main(["dataset", "import", str(path), "--out", str(tmp_path / "d"),
+                 "--task", "pick"]) == 2
+
+
+def test_a_foreign_file_is_refused_as_one_of_our_tasks(tmp_path):
+    write_robomimic(tmp_path / "lift.hdf5")
+    for ours in ("pick", "ndp_il/Push-v0", "Pick up the cube and hold it up"):
+        assert f"names task Lift, not {ours}" in refused_task(tmp_path / "lift.hdf5",
+                                                              tmp_path / "x", ours)
+    write_robomimic(tmp_path / "ours.hdf5", lengths=(3, 4), train=["demo_0"], valid=["demo_1"],
+                    env_name="ndp_il/Pick-v0")
+    assert "names task pick (ndp_il/Pick-v0), not push" in refused_task(
+        tmp_path / "ours.hdf5", tmp_path / "x", "push")
+    root = import_hdf5(tmp_path / "ours.hdf5", tmp_path / "pick", task="pick")
+    assert load(root)[0]["task"] == "pick"
+    with h5py.File(tmp_path / "lift.hdf5", "a") as f:  # nothing names a task: any --task goes
+        del f["data"].attrs["env_args"]
+    assert load(import_hdf5(tmp_path / "lift.hdf5", tmp_path / "any", task="pick"))[0][
+        "task"] == "pick"

@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -28,6 +29,7 @@ from ndp_il.errors import NdpError
 # lerobot's quantile histogram of bool features (next.done) warns that it casts them to uint8
 pytestmark = pytest.mark.filterwarnings("ignore:Converting input from bool:RuntimeWarning")
 PICK_STEPS = 50
+CAMERA = "observation.images.side"
 SIM_NAMES = [f"qpos{i}" for i in range(4)] + [f"qvel{i}" for i in range(3)]
 
 
@@ -110,6 +112,35 @@ def robomimic_config(algo, data, out, validate=False):
     return config
 
 
+def robomimic_image_config(data, out, epochs=4):
+    """robomimic's BC on a camera stream (rgb ``images_side``) and the robot's state: a small
+    encoder (ShallowConv, 16 features) on tiny frames, ``epochs`` epochs of 3 steps."""
+    config = robomimic_config("bc", data, out)
+    with config.values_unlocked():
+        config.train.hdf5_load_next_obs = False
+        config.train.num_epochs = epochs
+        config.experiment.save.every_n_epochs = epochs
+        config.observation.modalities.obs.low_dim = ["state"]
+        config.observation.modalities.obs.rgb = ["images_side"]
+        core = config.observation.encoder.rgb.core_kwargs
+        core.backbone_class = "ShallowConv"
+        core.backbone_kwargs = {}
+        core.feature_dimension = 16
+        config.algo.optim_params.policy.learning_rate.initial = 1e-3
+    config.lock()
+    return config
+
+
+def epoch_losses(stdout):
+    """The ``Loss`` of every ``Train Epoch N`` log robomimic's train() printed, in order."""
+    decoder, losses = json.JSONDecoder(), []
+    for found in re.finditer(r"^Train Epoch (\d+)$", stdout, flags=re.MULTILINE):
+        log, _ = decoder.raw_decode(stdout, found.end() + 1)
+        assert int(found.group(1)) == len(losses) + 1
+        losses.append(float(log["Loss"]))
+    return losses
+
+
 def robomimic_train(config):
     """robomimic's train.py entry (``train(config, device)``); returns the final checkpoint."""
     from robomimic.scripts.train import train
@@ -118,6 +149,33 @@ def robomimic_train(config):
     checkpoints = list(Path(config.train.output_dir).rglob("*.pth"))
     assert len(checkpoints) == 1
     return checkpoints[0]
+
+
+@pytest.fixture(scope="module")
+def pick_camera_hdf5(tmp_path_factory):
+    """2 short Pick expert episodes collected with the side camera (PNG frames), the frames
+    cut down to 24 x 32 (every 10th pixel: software rendering and a CPU encoder are slow),
+    exported."""
+    from ndp_il.data.episodes import DEFAULT_KEYS, episode_feature, iter_episodes
+    from ndp_il.data.reader import read_layout
+
+    folder = tmp_path_factory.mktemp("robomimic")
+    assert main(["collect", "--task", "pick", "--episodes", "2", "--seed", "0", "--max-steps",
+                 "8", "--video", "--image-format", "png", "--out", str(folder / "cam")]) == 0
+    layout = read_layout(folder / "cam")
+    features = {k: ft for k, ft in layout.features.items() if k not in DEFAULT_KEYS}
+    assert features[CAMERA]["shape"] == [240, 320, 3]
+    features[CAMERA] = {**features[CAMERA], "shape": (24, 32, 3)}
+    small = folder / "small"
+    with LeRobotWriter.create(small, fps=layout.info["fps"], features=features,
+                              robot_type=layout.info["robot_type"],
+                              repo_id="local/small") as writer:
+        for episode in iter_episodes(layout, list(features)):
+            frames = {key: episode_feature(layout, episode, key) for key in features}
+            frames[CAMERA] = np.ascontiguousarray(frames[CAMERA][:, ::10, ::10])
+            writer.add_episode(frames, episode.tasks[0])
+    (small / "meta/ndp_il.json").write_bytes((folder / "cam/meta/ndp_il.json").read_bytes())
+    return export_hdf5(small, folder / "cam.hdf5")
 
 
 def sequence_dataset(path, **kwargs):
@@ -144,6 +202,28 @@ def test_robomimic_trains_on_an_exported_collection(pick_hdf5, tmp_path, algo,
         action = policy(ob={key: f[f"data/demo_0/obs/{key}"][0]
                             for key in ("state", "environment_state")})
     assert action.shape == (7,) and np.all(np.abs(action) <= 1)
+
+
+def test_robomimic_trains_image_bc_on_a_camera_export(pick_camera_hdf5, tmp_path, capsys,
+                                                      robomimic_globals):
+    with h5py.File(pick_camera_hdf5) as f:
+        image = f["data/demo_0/obs/images_side"]
+        assert image.dtype == np.uint8 and image.shape == (8, 24, 32, 3)
+        assert image.attrs["lerobot_feature"] == CAMERA
+        assert all("." not in key for key in f["data/demo_0/obs"])  # robomimic module names
+        first = {key: f[f"data/demo_0/obs/{key}"][0] for key in ("state", "images_side")}
+    config = robomimic_image_config(pick_camera_hdf5, tmp_path / "out")
+    # robomimic's train.py prints a failed run and exits 0; train() itself raises
+    checkpoint = robomimic_train(config)
+    losses = epoch_losses(capsys.readouterr().out)
+    assert len(losses) == 4 and all(math.isfinite(loss) for loss in losses), losses
+    assert losses[-1] < 0.7 * losses[0], losses  # it learned
+    policy, ckpt = FileUtils.policy_from_checkpoint(ckpt_path=str(checkpoint), device="cpu")
+    assert sorted(ckpt["shape_metadata"]["all_obs_keys"]) == ["images_side", "state"]
+    assert ckpt["env_metadata"]["env_kwargs"]["camera"] == "side"
+    policy.start_episode()  # robomimic's env wrappers hand images over as CHW floats in [0, 1]
+    action = policy(ob=ObsUtils.process_obs_dict(first))
+    assert action.shape == (7,) and np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1)
 
 
 def test_next_obs_is_the_next_frame_and_the_last_repeats(pick_hdf5):
@@ -179,12 +259,12 @@ def test_image_streams_get_next_obs_and_a_constant_one_is_a_link(tmp_path):
     path = export_hdf5(root, tmp_path / "cam.hdf5")
     with h5py.File(path) as f:
         moving, linked = f["data/demo_0"], f["data/demo_1"]
-        nxt = moving["next_obs/images.side"]
+        nxt = moving["next_obs/images_side"]
         assert nxt.dtype == np.uint8 and nxt.chunks == (1, 4, 5, 3)
         np.testing.assert_array_equal(nxt[()], frames[[1, 2, 2]])
-        assert "lerobot_feature" not in nxt.attrs and nxt.id != moving["obs/images.side"].id
-        assert linked["next_obs/images.side"].id == linked["obs/images.side"].id  # no copy
-        np.testing.assert_array_equal(linked["next_obs/images.side"][()], still)
+        assert "lerobot_feature" not in nxt.attrs and nxt.id != moving["obs/images_side"].id
+        assert linked["next_obs/images_side"].id == linked["obs/images_side"].id  # no copy
+        np.testing.assert_array_equal(linked["next_obs/images_side"][()], still)
     back = import_hdf5(path, tmp_path / "back")
     assert pq.read_table(back / "data/chunk-000/file-000.parquet").equals(
         pq.read_table(root / "data/chunk-000/file-000.parquet"))

@@ -14,11 +14,12 @@ File layout written by :func:`export_hdf5` (robomimic's, plus what an exact roun
                                 action_offset, action_scale (float64 (k,): a = offset +
                                 scale * actions)
       demo_<i>                  attrs num_samples, task, episode_index [, tasks]
-        obs/<key>               feature observation.<key>: (n, *shape); images and videos
-                                (n, H, W, C) uint8, one frame per chunk, gzip
-        next_obs/<key>          obs/<key> one frame later: s_{t+1}; the last frame's is its
+        obs/<name>              feature observation.<key>: (n, *shape); images and videos
+                                (n, H, W, C) uint8, one frame per chunk, gzip; <name> is
+                                <key> with every '.' as '_' (images.side -> images_side)
+        next_obs/<name>         obs/<name> one frame later: s_{t+1}; the last frame's is its
                                 own s_{n-1} (the state after the last action is not recorded);
-                                a hard link to obs/<key> when that is constant in the demo
+                                a hard link to obs/<name> when that is constant in the demo
                                 (a digit's image), else a copy
         actions                 action (n, k), normalised to [-1, 1] where it leaves that
                                 range (see below); zeros (n, 0) if there is no action
@@ -48,6 +49,14 @@ and robomimic's rollouts must stay off. ``lerobot_feature_paths`` maps each feat
 its path in a demo, and every such dataset carries its feature name in the attribute
 ``lerobot_feature``. Booleans are stored as uint8 and restored from the feature dtype.
 
+Observation names have no '.': robomimic 0.3.0 keys a ``torch.nn.ModuleDict`` by them, which
+refuses a dotted name ("module name can't contain '.'"; its ``train.py`` still exits 0), so
+image training on ``obs/images.side`` failed. :func:`obs_name` maps ``observation.<key>`` to
+``obs/<key>`` with '.' -> '_' (``observation.images.side`` -> ``obs/images_side``,
+``observation.state`` -> ``obs/state``); a name taken already (``observation.images_side``
+beside ``observation.images.side``) gets ``_2``, ``_3``, ... Older exports, which wrote
+``obs/images.side``, record that path in ``lerobot_feature_paths`` and import as before.
+
 ``states`` holds only simulator states: a dataset without ``sim_state`` (older collections,
 the digits) gets no ``states`` rather than a copy of the observation; robomimic reads it only
 when asked to (``train.dataset_keys``, dataset playback). ``actions``: robomimic expects
@@ -65,14 +74,20 @@ their ``dtype: video`` in ``env_args``.
 robot type, hence identical ``stats.json``), except video features: they stay ``video``
 features (what LeRobot's trainers read fastest), re-encoded from the decoded frames, so their
 pixels and statistics are within the codec's loss of the original, not identical. Any other
-robomimic file is mapped: ``obs/<k>`` -> ``observation.<k>`` (``(n, H, W, 3)`` uint8 -> image
+robomimic file is mapped: ``obs/<k>`` -> ``observation.<k>``, or the ``lerobot_feature`` its
+dataset records (a copy of our export without its ``env_args``) (``(n, H, W, 3)`` uint8 -> image
 feature, lossless PNG frames as robomimic's arrays are, anything else a float32 vector;
 1-D per-frame values get shape ``(1,)``, higher-dimensional ones are flattened), ``actions`` ->
 ``action`` (float32), ``rewards`` -> ``next.reward`` (float32 ``(1,)``), ``dones`` ->
 ``next.done`` (bool ``(1,)``), ``states`` (the simulator state) -> ``states`` (float32); the
 task is ``env_args["env_name"]`` unless one is given; ``mask/train`` and ``mask/valid`` become
 the ``train``/``test`` splits (when they are contiguous demo ranges; every mask is also listed
-in ``meta/ndp_il.json``).
+in ``meta/ndp_il.json``). A ``task`` given to the import is checked against the task the env
+metadata names (see :func:`import_hdf5`).
+
+Refusals. The export refuses NaN and inf in any float feature (naming it, the episode and the
+frame; robomimic cannot train on them). The import checks every demo's layout before writing
+and stops its writer on any later failure, so a refused import leaves no temporary folder.
 """
 
 from __future__ import annotations
@@ -85,6 +100,7 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
@@ -103,6 +119,9 @@ from ndp_il.data.episodes import (
 )
 from ndp_il.data.reader import DatasetLayout, parse_range, read_layout
 from ndp_il.errors import NdpError
+
+if TYPE_CHECKING:
+    from ndp_il.data.writer import LeRobotWriter
 
 FORMAT = "ndp_il.hdf5.v1"
 OBS_PREFIX = "observation."
@@ -124,14 +143,45 @@ def _hdf5_name(name: str) -> str:
     return name.replace("/", "%2F") or "_"
 
 
+def obs_name(key: str) -> str:
+    """The robomimic observation name of feature ``observation.<key>``: no '.' (``images_side``).
+
+    robomimic 0.3.0 keys a ``torch.nn.ModuleDict`` by observation name, and torch refuses a
+    module name holding a '.'; so every '.' becomes '_' (and '/' becomes ``%2F``).
+    """
+    return _hdf5_name(key).replace(".", "_")
+
+
+def _obs_names(keys: list[str]) -> dict[str, str]:
+    """:func:`obs_name` of each key, unique: a name already taken gets ``_2``, ``_3``, ...
+
+    Keys that need no change keep their names; the others are named in the order given.
+    """
+    names = {key: obs_name(key) for key in keys if obs_name(key) == key}
+    taken = set(names.values())
+    for key in keys:
+        if key in names:
+            continue
+        base = candidate = obs_name(key)
+        count = 1
+        while candidate in taken:
+            count += 1
+            candidate = f"{base}_{count}"
+        names[key] = candidate
+        taken.add(candidate)
+    return names
+
+
 def feature_paths(features: Mapping[str, dict]) -> dict[str, str]:
     """Where each user feature goes in a demo group (``obs/state``, ``actions``, ...)."""
     paths = {}
+    observed = _obs_names([name[len(OBS_PREFIX):] for name in features
+                           if name.startswith(OBS_PREFIX) and name not in DEFAULT_KEYS])
     for name in features:
         if name in DEFAULT_KEYS:
             continue
         if name.startswith(OBS_PREFIX):
-            paths[name] = "obs/" + _hdf5_name(name[len(OBS_PREFIX):])
+            paths[name] = "obs/" + observed[name[len(OBS_PREFIX):]]
         elif name == "action":
             paths[name] = "actions"
         elif name == "next.reward":
@@ -221,12 +271,28 @@ def _stats_bounds(root: Path, name: str, width: int) -> tuple[np.ndarray, np.nda
     return low, high
 
 
+def _refuse_non_finite(values: np.ndarray, feature: str, root: Path, episode: int) -> None:
+    """Raise NdpError when a float feature of an episode holds NaN or inf.
+
+    robomimic cannot train on such values (one NaN action makes the loss NaN), and
+    :func:`import_hdf5` would refuse the file, so the export refuses the dataset instead.
+    """
+    if not np.issubdtype(values.dtype, np.floating):
+        return
+    bad = ~np.isfinite(values)
+    if bad.any():
+        frame = int(np.argwhere(bad)[0][0])
+        raise NdpError(f"{root}: episode {episode}: feature {feature!r} contains NaN or inf "
+                       f"(frame {frame}); robomimic cannot train on it, nothing was exported")
+
+
 def action_normalisation(layout: DatasetLayout) -> tuple[np.ndarray, np.ndarray]:
     """``(offset, scale)`` (float64 ``(k,)``) with ``a = offset + scale * actions`` in [-1, 1].
 
     A dimension whose dataset range ``[lo, hi]`` lies in ``[-1, 1]`` keeps offset 0, scale 1;
     any other gets ``(lo + hi) / 2`` and ``(hi - lo) / 2`` (1 if constant). The range comes
-    from ``meta/stats.json`` or, without it, from one pass over the action column.
+    from ``meta/stats.json`` or, without it (or when it is not finite), from one pass over the
+    action column, which refuses NaN and inf (:func:`_refuse_non_finite`).
     """
     width = int(layout.features["action"]["shape"][0])
     bounds = _stats_bounds(layout.root, "action", width)
@@ -234,6 +300,7 @@ def action_normalisation(layout: DatasetLayout) -> tuple[np.ndarray, np.ndarray]
         low, high = np.full(width, np.inf), np.full(width, -np.inf)
         for episode in iter_episodes(layout, ["action"]):
             values = feature_frames(episode.table["action"], layout.features["action"])
+            _refuse_non_finite(values, "action", layout.root, episode.episode_index)
             low = np.minimum(low, values.min(axis=0))
             high = np.maximum(high, values.max(axis=0))
     else:
@@ -316,8 +383,10 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
     Raises:
         NdpError: when the dataset is missing or broken (a video that does not decode), or
             has string or multi-dimensional vector features, when ``valid_fraction`` leaves no
-            demo for training, or when the actions leave the range recorded in
-            ``meta/stats.json``.
+            demo for training, when the actions leave the range recorded in
+            ``meta/stats.json``, or when a float feature (the action, the state, ...) holds
+            NaN or inf: refused, naming the feature, episode and frame, rather than exported
+            (robomimic cannot train on it); nothing is written then.
     """
     layout = read_layout(dataset_root)
     features = layout.features
@@ -356,9 +425,12 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
             data = h5.create_group("data")
             largest = 0
             for episode in iter_episodes(layout, [*user, "task_index"]):
-                demo = data.create_group(f"demo_{episode.episode_index}")
                 n = episode.length
                 frames = {key: episode_feature(layout, episode, key) for key in user}
+                for key, values in frames.items():
+                    if user[key]["dtype"] not in ("image", "video"):
+                        _refuse_non_finite(values, key, layout.root, episode.episode_index)
+                demo = data.create_group(f"demo_{episode.episode_index}")
                 largest = max(largest, sum(v.nbytes for v in frames.values()) + sum(
                     frames[k].nbytes for k, path in paths.items() if path in obs_paths))
                 ensure_free_space(tmp, out, SPACE_RESERVE + 2 * largest)
@@ -504,6 +576,16 @@ def _robot_type(env_args: dict) -> str | None:
     return None
 
 
+def _recorded_feature(item: h5py.Dataset) -> str | None:
+    """The ``observation.*`` name an :func:`export_hdf5` dataset records (``lerobot_feature``)."""
+    name = item.attrs.get("lerobot_feature")
+    if isinstance(name, bytes):
+        name = name.decode(errors="replace")
+    if isinstance(name, str) and name.startswith(OBS_PREFIX) and name not in DEFAULT_KEYS:
+        return name
+    return None
+
+
 def _foreign_plan(demo: h5py.Group, env_args: dict, path: Path, fps: int | None,
                   task: str | None) -> _Plan:
     """Features of a robomimic file, from its first demo."""
@@ -519,7 +601,9 @@ def _foreign_plan(demo: h5py.Group, env_args: dict, path: Path, fps: int | None,
             if not isinstance(item, h5py.Dataset) or item.ndim == 0:
                 skipped.append(f"obs/{key}")
                 continue
-            name = OBS_PREFIX + key
+            name = _recorded_feature(item)
+            if name is None or name in features:
+                name = OBS_PREFIX + key
             per_frame = tuple(int(s) for s in item.shape[1:])
             if item.dtype == np.uint8 and item.ndim == 4 and per_frame[-1] == 3:
                 features[name] = {"dtype": "image", "shape": per_frame, "names": IMAGE_NAMES}
@@ -555,17 +639,23 @@ def _foreign_plan(demo: h5py.Group, env_args: dict, path: Path, fps: int | None,
                  skipped=skipped)
 
 
-def _read_demo(demo: h5py.Group, plan: _Plan, path: Path,
-               foreign: bool) -> tuple[dict[str, np.ndarray], str | list[str]]:
-    """One demo's frames in the plan's features (dtypes, shapes) and its task(s)."""
+def _demo_items(demo: h5py.Group, plan: _Plan,
+                path: Path) -> tuple[dict[str, h5py.Dataset], int]:
+    """A demo's dataset per feature and its length, checked on shapes and dtypes (no data read).
+
+    Raises:
+        NdpError: a dataset of the plan is missing, lengths differ (``num_samples`` included),
+            the demo has no frames, an image is not uint8 of the feature's shape, or a vector
+            is not numeric or not of the feature's size per frame.
+    """
     where = f"{path}: {demo.name.lstrip('/')}"
-    raw: dict[str, np.ndarray] = {}
+    items: dict[str, h5py.Dataset] = {}
     for name, source in plan.sources.items():
         item = demo.get(source)
         if not isinstance(item, h5py.Dataset):
             raise NdpError(f"{where} has no {source!r} (the first demo has it)")
-        raw[name] = item[()]
-    lengths = {plan.sources[k]: (len(v) if v.ndim else 0) for k, v in raw.items()}
+        items[name] = item
+    lengths = {plan.sources[k]: (int(v.shape[0]) if v.ndim else 0) for k, v in items.items()}
     declared = demo.attrs.get("num_samples")
     if declared is not None:
         lengths["num_samples"] = int(declared)
@@ -575,22 +665,36 @@ def _read_demo(demo: h5py.Group, plan: _Plan, path: Path,
     n = next(iter(lengths.values()))
     if n == 0:
         raise NdpError(f"{where} has no frames")
-    frames = {}
-    for name, values in raw.items():
-        ft = plan.features[name]
+    for name, item in items.items():
+        ft, source = plan.features[name], plan.sources[name]
         shape = tuple(ft["shape"])
         if ft["dtype"] in ("image", "video"):
-            if values.dtype != np.uint8 or tuple(values.shape[1:]) != shape:
-                raise NdpError(f"{where}: {plan.sources[name]} is {values.dtype} "
-                               f"{tuple(values.shape[1:])} per frame, expected uint8 {shape}")
+            if item.dtype != np.uint8 or tuple(item.shape[1:]) != shape:
+                raise NdpError(f"{where}: {source} is {item.dtype} {tuple(item.shape[1:])} per "
+                               f"frame, expected uint8 {shape}")
+        elif item.dtype.kind not in "biuf":
+            raise NdpError(f"{where}: {source} holds {item.dtype} values, not numbers")
+        elif item.size != n * int(np.prod(shape)):
+            raise NdpError(f"{where}: {source} has per-frame shape {tuple(item.shape[1:])}, "
+                           f"expected {shape}")
+    return items, n
+
+
+def _read_demo(demo: h5py.Group, plan: _Plan, path: Path,
+               foreign: bool) -> tuple[dict[str, np.ndarray], str | list[str]]:
+    """One demo's frames in the plan's features (dtypes, shapes) and its task(s)."""
+    where = f"{path}: {demo.name.lstrip('/')}"
+    items, n = _demo_items(demo, plan, path)
+    frames = {}
+    for name, item in items.items():
+        ft = plan.features[name]
+        values = item[()]
+        if ft["dtype"] in ("image", "video"):
             frames[name] = values
             continue
-        if values.size != n * int(np.prod(shape)):
-            raise NdpError(f"{where}: {plan.sources[name]} has per-frame shape "
-                           f"{tuple(values.shape[1:])}, expected {shape}")
         if np.issubdtype(values.dtype, np.floating) and not np.isfinite(values).all():
             raise NdpError(f"{where}: {plan.sources[name]} contains NaN or inf")
-        values = values.reshape(n, *shape)
+        values = values.reshape(n, *tuple(ft["shape"]))
         frames[name] = (values != 0) if ft["dtype"] == "bool" else values.astype(ft["dtype"])
     if foreign:
         return frames, plan.task
@@ -637,6 +741,71 @@ def _foreign_splits(h5: h5py.File, demos: list[str], path: Path
     return splits or None, masks
 
 
+def _named_task(env_args: dict, own: bool) -> tuple[str, set[str]] | None:
+    """The task a file's env metadata names: ``(how to say it, the --task values naming it)``.
+
+    Our own exports: the recorded task (``meta/ndp_il.json`` of a collection, ``pick``), else
+    the task whose gymnasium id is ``env_name``; a task of ours is named by its name, its id
+    and its description. Otherwise ``env_args["env_name"]`` (robosuite's ``Lift``, the digits'
+    ``pen_tracer``), plus the one task text of an own export that has one. None: no env name.
+    """
+    from ndp_il.envs.registry import TASK_SPECS
+
+    lerobot = env_args.get("lerobot") if own else None
+    project = (lerobot or {}).get("ndp_il_meta") or {}
+    env_name = env_args.get("env_name")
+    spec = None
+    if isinstance(project, dict) and project.get("kind") == "robot":
+        spec = TASK_SPECS.get(project.get("task"))
+    if spec is None and isinstance(env_name, str):
+        spec = next((s for s in TASK_SPECS.values() if s.env_id == env_name), None)
+    if spec is not None:
+        return f"{spec.name} ({spec.env_id})", {spec.name, spec.env_id, spec.description}
+    if not isinstance(env_name, str) or not env_name:
+        return None
+    names = {env_name}
+    tasks = (lerobot or {}).get("tasks")
+    if isinstance(tasks, list) and len(tasks) == 1 and isinstance(tasks[0], str):
+        names.add(tasks[0])
+    return env_name, names
+
+
+def _check_task(path: Path, task: str | None, env_args: dict, own: bool) -> None:
+    """Refuse ``--task`` when the file's env metadata names another task (see import_hdf5)."""
+    from ndp_il.envs.registry import TASK_SPECS
+
+    if task is None:
+        return
+    named = _named_task(env_args, own)
+    wanted = task.casefold()
+    if named is not None and wanted in {name.casefold() for name in named[1]}:
+        return
+    ours = {name.casefold() for s in TASK_SPECS.values()
+            for name in (s.name, s.env_id, s.description)}
+    if named is None and not own:
+        return  # nothing names a task: --task is the episodes' task text
+    if own or wanted in ours:
+        label = named[0] if named is not None else "no task"
+        raise NdpError(f"{path}'s env metadata names task {label}, not {task}; refusing to "
+                       f"import it as {task}")
+
+
+def _abandon(writer: LeRobotWriter) -> None:
+    """Stop a dataset writer for good before its (temporary) folder is removed.
+
+    lerobot's ``LeRobotDatasetMetadata`` writes its buffered episode rows when it is garbage
+    collected (and pyarrow closes an open parquet writer then), which after a failed import
+    came after ``atomic_output`` had removed the temporary folder, and recreated it without
+    its ``owner.json``. :meth:`~ndp_il.data.writer.LeRobotWriter.rollback` closes the open
+    parquet writers and empties that buffer first; the folder is removed next anyway, so a
+    problem later in the rollback does not hide the error that stopped the import.
+    """
+    try:
+        writer.rollback()
+    except Exception:  # noqa: BLE001, S110 - the original error is the one to report
+        pass
+
+
 def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
                 progress: bool = False, fps: int | None = None,
                 task: str | None = None) -> Path:
@@ -647,20 +816,39 @@ def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
     order) with :class:`~ndp_il.data.writer.LeRobotWriter`; the dataset appears only once
     complete.
 
+    Every demo's layout (datasets present, lengths, per-frame shapes, dtypes) is checked from
+    the file's metadata before anything is written, so such a refusal writes nothing at all;
+    values (NaN, inf) are checked as each demo is read, and a refusal then (or any failure
+    while writing) stops the writer before its temporary folder is removed, so a failed import
+    leaves nothing beside ``out_root`` and an existing ``out_root`` as it was.
+
+    ``task`` is checked against what the file's env metadata names (:func:`_named_task`): our
+    own exports name their recorded task (a collection's ``pick``, also matched by its
+    gymnasium id ``ndp_il/Pick-v0`` and its description) or else ``env_name`` (the digits'
+    ``pen_tracer``); other files name ``env_args["env_name"]`` (robosuite's ``Lift``, or one of
+    our gymnasium ids). The comparison ignores case. A ``task`` that does not match is refused
+    (one line, "FILE's env metadata names task X, not T") when the file is one of our exports
+    (whose episodes keep their recorded tasks: ``task`` would silently do nothing) or when
+    ``task`` names one of our tasks (a name, id or description): the file would be taken for
+    data of a task it is not. Otherwise (a foreign file, a free-text ``task``, or a file
+    without ``env_name``) ``task`` is the task text of every episode, as before.
+
     Args:
         file: the HDF5 file.
         out_root: the dataset folder to write; refused if it exists unless ``overwrite``.
         overwrite: replace an existing ``out_root``.
         progress: show a progress bar.
         fps: frames per second (default: the exported dataset's, or 20 for foreign files).
-        task: task string of every episode of a foreign file (default ``env_args["env_name"]``).
+        task: the task the file should hold (checked as said above); for a foreign file also
+            the task text of every episode (default ``env_args["env_name"]``).
 
     Returns:
         The dataset path.
 
     Raises:
         NdpError: for a missing or non-HDF5 file, no ``data`` group or demos, demos whose
-            arrays differ in length or layout, NaN/inf values.
+            arrays are missing, empty, differ in length or layout, NaN/inf values, or a
+            ``task`` that the file's env metadata contradicts.
     """
     from ndp_il.data.writer import LeRobotWriter
 
@@ -677,34 +865,23 @@ def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
         lerobot = env_args.get("lerobot")
         own = isinstance(lerobot, dict) and lerobot.get("format") == FORMAT \
             and "lerobot_feature_paths" in data.attrs
+        _check_task(path, task, env_args, own)
         masks: dict[str, list[int]] = {}
         if own:
             plan = _own_plan(lerobot, fps)
         else:
             plan = _foreign_plan(data[demos[0]], env_args, path, fps, task)
             plan.splits, masks = _foreign_splits(h5, demos, path)
+        for name in demos:  # every layout problem before the writer exists
+            _demo_items(data[name], plan, path)
         with atomic_output(out, overwrite=overwrite, kind=FOLDER, inputs=[path]) as tmp:
             writer = LeRobotWriter.create(tmp, fps=plan.fps, features=plan.features,
                                           robot_type=plan.robot_type, repo_id=f"local/{out.name}")
-            if plan.chunk_settings:
-                writer.meta.update_chunk_settings(**plan.chunk_settings)
-            if plan.tasks_table:  # same task_index values as the exported dataset
-                writer.meta.save_episode_tasks(plan.tasks_table)
-            with warnings.catch_warnings(), tqdm(total=len(demos), desc="importing demos",
-                                                 unit="demo", disable=not progress) as bar:
-                # lerobot's histogram of bool features warns that it converts them to uint8
-                warnings.filterwarnings("ignore", message="Converting input from bool",
-                                        category=RuntimeWarning)
-                for name in demos:
-                    frames, tasks = _read_demo(data[name], plan, path, foreign=not own)
-                    try:
-                        writer.add_episode(frames, tasks)
-                    except NdpError as err:
-                        raise NdpError(f"{path}: {name}: {err}") from None
-                    bar.update(1)
-            if plan.splits:
-                writer.set_splits(plan.splits)
-            writer.finalize()
+            try:
+                _write_demos(writer, data, demos, plan, path, own, progress)
+            except BaseException:
+                _abandon(writer)  # nothing may write into tmp once atomic_output removes it
+                raise
             meta = plan.project_meta
             if not own:
                 meta = {"kind": "hdf5_import", "source": str(path), "layout": "robomimic",
@@ -723,3 +900,27 @@ def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
             if meta is not None:
                 (tmp / PROJECT_META).write_text(json.dumps(meta, indent=2))
     return out
+
+
+def _write_demos(writer: LeRobotWriter, data: h5py.Group, demos: list[str], plan: _Plan,
+                 path: Path, own: bool, progress: bool) -> None:
+    """Add every demo as an episode, set the splits and finalize the dataset."""
+    if plan.chunk_settings:
+        writer.meta.update_chunk_settings(**plan.chunk_settings)
+    if plan.tasks_table:  # same task_index values as the exported dataset
+        writer.meta.save_episode_tasks(plan.tasks_table)
+    with warnings.catch_warnings(), tqdm(total=len(demos), desc="importing demos",
+                                         unit="demo", disable=not progress) as bar:
+        # lerobot's histogram of bool features warns that it converts them to uint8
+        warnings.filterwarnings("ignore", message="Converting input from bool",
+                                category=RuntimeWarning)
+        for name in demos:
+            frames, tasks = _read_demo(data[name], plan, path, foreign=not own)
+            try:
+                writer.add_episode(frames, tasks)
+            except NdpError as err:
+                raise NdpError(f"{path}: {name}: {err}") from None
+            bar.update(1)
+    if plan.splits:
+        writer.set_splits(plan.splits)
+    writer.finalize()
