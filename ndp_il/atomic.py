@@ -465,6 +465,12 @@ def replace_text(path: str | os.PathLike, text: str) -> Path:
 LOCK_DIR = Path(tempfile.gettempdir()) / "ndp-il-locks"
 
 
+def lock_path(path: str | os.PathLike) -> Path:
+    """The lock file of the output ``path`` (:func:`lock_output`)."""
+    resolved = os.path.realpath(os.path.abspath(path))
+    return LOCK_DIR / (hashlib.sha256(os.fsencode(resolved)).hexdigest()[:32] + ".lock")
+
+
 @contextlib.contextmanager
 def lock_output(path: str | os.PathLike, option: str = "--out") -> Iterator[None]:
     """Hold an exclusive lock on the output ``path`` while the block runs.
@@ -478,11 +484,9 @@ def lock_output(path: str | os.PathLike, option: str = "--out") -> Iterator[None
     Raises:
         NdpError: another process holds the lock (its pid is named).
     """
-    resolved = os.path.realpath(os.path.abspath(path))
-    name = hashlib.sha256(os.fsencode(resolved)).hexdigest()[:32] + ".lock"
     try:
         LOCK_DIR.mkdir(parents=True, exist_ok=True)
-        handle = open(LOCK_DIR / name, "a+")  # noqa: SIM115 - held for the block
+        handle = open(lock_path(path), "a+")  # noqa: SIM115 - held for the block
     except OSError:  # no usable temporary folder: run unguarded rather than not at all
         yield
         return

@@ -35,10 +35,13 @@ LEROBOT_FEATURES = {
 
 @pytest.fixture(scope="module")
 def lerobot_written(tmp_path_factory):
+    return write_with_lerobot(tmp_path_factory.mktemp("stats") / "lerobot")
+
+
+def write_with_lerobot(root):
     """2 episodes x 5 frames written by lerobot 0.4.4's own create/add_frame/save_episode."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    root = tmp_path_factory.mktemp("stats") / "lerobot"
     dataset = LeRobotDataset.create("local/stats", fps=10, features=LEROBOT_FEATURES, root=root,
                                     use_videos=False)
     rng = np.random.default_rng(5)

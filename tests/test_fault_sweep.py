@@ -19,6 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ndp_il.cli import build_parser, main
@@ -217,6 +218,48 @@ CASES = [
      "checkpoint {ws}/nothing does not exist"),
     ("eval-malformed-checkpoint", "eval --checkpoint {ws}/ck_bad_json",
      "config.json is not valid JSON"),
+    ("info-video-file-missing", "dataset info {ws}/robot_camera_no_video",
+     "video file videos/observation.images.side/chunk-000/file-000.mp4 is missing"),
+    ("info-data-file-missing", "dataset info {ws}/robot_no_data",
+     "data file data/chunk-000/file-000.parquet is missing"),
+    ("stats-recompute-nowhere", "dataset stats {ws}/robot --recompute",
+     "--recompute needs --out NEW"),
+    ("stats-in-place-and-out", "dataset stats {ws}/robot --recompute --in-place "
+     "--out {ws}/new", "--in-place contradicts"),
+    ("stats-out-into-its-dataset", "dataset stats {ws}/robot --recompute "
+     "--out {ws}/robot/copy", "inside the input"),
+    # --- failed imports and exports leave nothing; data stay what they claim --------------
+    ("import-no-actions", "dataset import {ws}/no_actions.hdf5 --out {ws}/new",
+     "demo_1 has no 'actions'"),
+    ("import-zero-length-demo", "dataset import {ws}/zero_length.hdf5 --out {ws}/new",
+     "demo_1 has no frames"),
+    ("import-wrong-action-size", "dataset import {ws}/action_size.hdf5 --out {ws}/new",
+     "actions has per-frame shape (5,), expected (3,)"),
+    ("import-nan-in-a-demo", "dataset import {ws}/nan_demo.hdf5 --out {ws}/new",
+     "demo_2: actions contains NaN or inf"),
+    ("import-overwrite-fails", "dataset import {ws}/nan_demo.hdf5 --out {ws}/digits "
+     "--overwrite", "contains NaN or inf"),
+    ("export-nan-action", "dataset export {ws}/robot_nan_action --out {ws}/x.hdf5",
+     "feature 'action' contains NaN or inf"),
+    ("import-task-contradicts-env", "dataset import {ws}/digits.hdf5 --out {ws}/new "
+     "--task pick", "env metadata names task pen_tracer, not pick"),
+    ("import-robot-as-push", "dataset import {ws}/robot.hdf5 --out {ws}/new --task push",
+     "names task pick (ndp_il/Pick-v0), not push"),
+]
+
+# `dataset validate` reports on stdout: problems exit 1, warnings alone exit 0
+VALIDATE_CASES = [
+    ("validate-fps-0", "{ws}/robot_fps0", 1, "fps = 0 is not a positive integer"),
+    ("validate-fps-text", "{ws}/robot_fps_text", 1, "fps = 'twenty' is not a positive integer"),
+    ("validate-chunks-size-0", "{ws}/robot_chunks0", 1,
+     "chunks_size = 0 is not a positive integer"),
+    ("validate-negative-total", "{ws}/robot_negative_frames", 1,
+     "total_frames = -1 is not a count"),
+    ("validate-video-file-missing", "{ws}/robot_camera_no_video", 1,
+     "video file videos/observation.images.side/chunk-000/file-000.mp4 is missing "
+     "(episodes 0..1)"),
+    ("validate-lerobot-image-stats", "{ws}/lerobot_written", 0,
+     "'observation.images.cam' image statistics are implausible"),
 ]
 
 
@@ -270,6 +313,7 @@ def workspace(tiny_digits, tiny_checkpoints, tmp_path_factory):
     (ws / "ck_moved" / "config.json").write_text(json.dumps(moved))
     shutil.copytree(ws / "ck", ws / "ck_bad_json")
     (ws / "ck_bad_json" / "config.json").write_text("{not json")
+    _damaged_copies(ws)
     (ws / "grid").mkdir()
     (ws / "grid" / "grid.json").write_text(json.dumps({
         "demos": os.path.realpath(ws / "demos"), "demo_episodes": 100, "demo_seed": 0,
@@ -281,6 +325,49 @@ def workspace(tiny_digits, tiny_checkpoints, tmp_path_factory):
     data = next((ws / "robot_truncated" / "data").rglob("*.parquet"))
     data.write_bytes(data.read_bytes()[: data.stat().st_size // 3])
     return ws
+
+
+def _damaged_copies(ws: Path) -> None:
+    """Datasets and files that other tools (or accidents) could leave, for the sweep."""
+    from test_dataset_stats import write_with_lerobot
+    from test_hdf5 import with_bad_value
+    from test_hdf5_faults import write_demos
+
+    from ndp_il.collect import collect
+    from ndp_il.data.hdf5 import export_hdf5
+    from ndp_il.experts import load_expert
+
+    for name, key, value in (("robot_fps0", "fps", 0), ("robot_fps_text", "fps", "twenty"),
+                             ("robot_chunks0", "chunks_size", 0),
+                             ("robot_negative_frames", "total_frames", -1)):
+        shutil.copytree(ws / "robot", ws / name)
+        info = json.loads((ws / name / "meta/info.json").read_text())
+        info[key] = value
+        (ws / name / "meta/info.json").write_text(json.dumps(info, indent=4))
+    collect("pick", ws / "robot_camera", 2, load_expert("pick").act, seed=3, video=True,
+            max_steps=10, progress=False)
+    shutil.copytree(ws / "robot_camera", ws / "robot_camera_no_video")
+    (ws / "robot_camera_no_video/videos/observation.images.side/chunk-000/file-000.mp4").unlink()
+    shutil.copytree(ws / "robot", ws / "robot_no_data")
+    (ws / "robot_no_data/data/chunk-000/file-000.parquet").unlink()
+    write_with_lerobot(ws / "lerobot_written")
+    for damage in ("no-actions", "zero-length", "action-size", "nan"):
+        write_demos(ws / f"{damage.replace('-', '_')}.hdf5", damage)
+    (ws / "nan.hdf5").rename(ws / "nan_demo.hdf5")
+    with_bad_value(ws / "robot", ws / "robot_nan_action", "action", 53, np.nan)
+    export_hdf5(ws / "robot", ws / "robot.hdf5")
+
+
+@pytest.mark.parametrize("case,path,status,fragment", VALIDATE_CASES,
+                         ids=[c[0] for c in VALIDATE_CASES])
+def test_validate_reports_what_is_on_disk(capsys, workspace, case, path, status, fragment):
+    before = tree_hash(workspace)
+    code = main(["dataset", "validate", path.format(ws=workspace)])
+    captured = capsys.readouterr()
+    assert code == status, (case, captured.out)
+    assert fragment in captured.out, (case, captured.out)
+    assert captured.err.strip() == "", captured.err
+    assert tree_hash(workspace) == before
 
 
 @pytest.mark.parametrize("case,command,fragment", CASES, ids=[c[0] for c in CASES])
@@ -298,7 +385,7 @@ def test_sweep_case(capsys, workspace, case, command, fragment):
 def test_sweep_has_every_case_once():
     names = [c[0] for c in CASES]
     assert len(names) == len(set(names))
-    assert len(CASES) >= 85
+    assert len(CASES) >= 95
 
 
 @pytest.mark.parametrize("command", [" ".join(path) for path, _ in iter_parsers(build_parser())])
@@ -320,6 +407,7 @@ OUTPUT_COMMANDS = {
     "dataset plot": "{ws}/digits",
     "dataset export": "{ws}/digits",
     "dataset import": "{ws}/digits.hdf5",
+    "dataset stats": "{ws}/robot --recompute",
     "expert train": "--task pick --steps 10",
     "expert plot": "--task pick",
     "expert eval": "--task pick --episodes 1",
@@ -406,3 +494,142 @@ def test_file_system_faults_are_one_line(capsys, workspace, small_filesystem, mo
     assert fragment in lines[0], lines[0]
     assert tree_hash(workspace) == before
     assert [p.name for p in fs.iterdir()] == [], "a failed write left files behind"
+
+
+# --- signals, concurrent writers and the working folder ----------------------------------
+def _cli_process(*args: str, cwd=None) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "ndp_il.cli", *args], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_temporary(parent: Path, name: str, process: subprocess.Popen,
+                        timeout: float = 120.0) -> Path:
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = [p for p in parent.glob(f".{name}.ndp-*.tmp") if (p / name).exists()]
+        if found:
+            return found[0]
+        assert process.poll() is None, process.communicate()
+        time.sleep(0.2)
+    raise AssertionError(f"no temporary of {name} appeared")
+
+
+def _stderr_lines(text: str) -> list[str]:
+    return [line for line in text.replace("\r", "\n").splitlines()
+            if line.strip() and "%|" not in line]
+
+
+@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGKILL"])
+def test_a_stopped_collect_overwrite_keeps_the_old_dataset(workspace, tmp_path, signal_name):
+    import signal
+    import time
+
+    out = tmp_path / "robot"
+    shutil.copytree(workspace / "robot", out)
+    before = tree_hash(out)
+    process = _cli_process("collect", "--task", "pick", "--episodes", "500", "--out", str(out),
+                           "--overwrite", "--seed", "40")
+    _wait_for_temporary(tmp_path, "robot", process)
+    time.sleep(1.0)  # into the loop: episodes of the new collection exist
+    process.send_signal(getattr(signal, signal_name))
+    _, err = process.communicate(timeout=120)
+    assert tree_hash(out) == before, "the old dataset changed"
+    if signal_name == "SIGINT":
+        assert process.returncode == 130
+        lines = _stderr_lines(err)
+        assert len(lines) == 1 and "interrupted" in lines[0] and "is kept" in lines[0], err
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["robot"]
+    else:  # nothing can clean up after SIGKILL: the next write of the output does
+        assert process.returncode == -signal.SIGKILL
+        time.sleep(1.0)  # the background writer flushes what it was sent, then ends
+        assert main(["collect", "--task", "pick", "--episodes", "1", "--max-steps", "3",
+                     "--out", str(out), "--overwrite", "--seed", "9"]) == 0
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["robot"]
+        assert json.loads((out / "meta/ndp_il.json").read_text())["episode_seeds"] == [9]
+
+
+@pytest.mark.parametrize("signal_name", ["SIGTERM", "SIGKILL"])
+def test_a_signal_ends_eval_workers_quietly(workspace, tmp_path, signal_name):
+    import signal
+    import time
+
+    video = tmp_path / "video"
+    process = _cli_process("eval", "--checkpoint", str(workspace / "robot_ck"), "--episodes",
+                           "400", "--workers", "2", "--video", str(video), "--video-episodes",
+                           "1")
+    _wait_for_temporary(tmp_path, "video", process)
+    time.sleep(8.0)  # the spawned workers are up and running episodes
+    process.send_signal(getattr(signal, signal_name))
+    _, err = process.communicate(timeout=120)  # returns once every worker closed stderr
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
+    if signal_name == "SIGTERM":
+        assert process.returncode == 130
+        lines = _stderr_lines(err)
+        assert len(lines) == 1 and "interrupted: stopped by SIGTERM" in lines[0], err
+        assert list(tmp_path.iterdir()) == []
+    else:
+        assert process.returncode == -signal.SIGKILL
+
+
+def test_two_writers_of_one_output_are_refused(workspace, tmp_path, capsys):
+    from ndp_il.atomic import lock_output, lock_path
+
+    out = tmp_path / "robot"
+    shutil.copytree(workspace / "robot", out)
+    before = tree_hash(out)
+    with lock_output(out):  # as a first `collect --resume` holds it
+        code, lines = one_line_error(capsys, ["collect", "--task", "pick", "--episodes", "3",
+                                              "--out", str(out), "--resume"])
+    assert code == 2 and len(lines) == 1, lines
+    assert "is being written by ndp-il pid" in lines[0]
+    assert tree_hash(out) == before
+    holder = _cli_process("collect", "--task", "pick", "--episodes", "400", "--out", str(out),
+                          "--resume")  # a real second process holds it now
+    try:
+        import time
+
+        deadline = time.monotonic() + 60
+        while lock_path(out).read_text() != f"ndp-il pid {holder.pid}":
+            assert time.monotonic() < deadline and holder.poll() is None
+            time.sleep(0.2)
+        code, lines = one_line_error(capsys, ["collect", "--task", "pick", "--episodes", "3",
+                                              "--out", str(out), "--resume"])
+        assert code == 2 and len(lines) == 1 and f"pid {holder.pid}" in lines[0], lines
+    finally:
+        holder.kill()
+        holder.communicate()
+
+
+def test_a_folder_named_like_the_task_is_not_taken_for_the_expert(workspace, tmp_path,
+                                                                  monkeypatch):
+    (tmp_path / "pick").mkdir()  # e.g. inside a grid, which holds pick/
+    (tmp_path / "pick" / "mine.txt").write_text("not an expert")
+    monkeypatch.chdir(tmp_path)
+    assert main(["collect", "--task", "pick", "--episodes", "1", "--max-steps", "2",
+                 "--out", "demo_pick"]) == 0
+    meta = json.loads((tmp_path / "demo_pick" / "meta/ndp_il.json").read_text())
+    assert meta["policy"] == "shipped" and meta["episode_seeds"] == [0]
+
+
+def test_missing_inputs_are_reported_before_torch_loads(workspace):
+    probe = ("import sys; from ndp_il.cli import main; code = main(sys.argv[1:]); "
+             "print('torch' in sys.modules, 'lerobot' in sys.modules, code)")
+    cases = [["train", "--model", "ndp", "--dataset", str(workspace / "nothing"), "--out",
+              str(workspace / "new")],
+             ["train", "--model", "ndp", "--dataset", str(workspace / "robot_no_info"),
+              "--out", str(workspace / "new")],
+             ["eval", "--checkpoint", str(workspace / "nothing")],
+             ["eval", "--checkpoint", str(workspace / "ck_bad_json")],
+             ["eval", "--checkpoint", str(workspace / "ck"), "--episodes", "3"],
+             ["compare", "--checkpoints", str(workspace / "ck"), str(workspace / "ck"),
+              "--out", str(workspace / "cmp")],
+             ["collect", "--task", "pick", "--out", str(workspace / "robot_no_info"),
+              "--resume"]]
+    for argv in cases:
+        result = subprocess.run([sys.executable, "-c", probe, *argv], capture_output=True,
+                                text=True)
+        assert result.stdout.split() == ["False", "False", "2"], (argv, result.stdout,
+                                                                  result.stderr)
+        assert len(_stderr_lines(result.stderr)) == 1, result.stderr

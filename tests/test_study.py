@@ -127,7 +127,8 @@ def _mtimes(folder: Path) -> dict[str, float]:
             and p.name not in ("results.json",)}
 
 
-def test_report_collects_trains_evaluates_and_resumes_without_redoing(capsys, tmp_path):
+def test_report_collects_trains_evaluates_and_resumes_without_redoing(capsys, tmp_path,
+                                                                      monkeypatch):
     grid, demos = tmp_path / "grid", tmp_path / "demos"
     argv = ["report", "--grid", str(grid), "--demos", str(demos), "--tasks", "pick",
             "--models", "mlp", "--train-seeds", "0", "1", "--demo-episodes", "3",
@@ -158,6 +159,27 @@ def test_report_collects_trains_evaluates_and_resumes_without_redoing(capsys, tm
         "noise_scale"] == 2.0
     assert (grid / "table1_noise2.md").is_file()
     assert {k for k in before if before[k] != _mtimes(grid).get(k)} == changed  # no retrain
+
+
+    (grid / "pick" / "expert.eval.json").unlink()  # rerun from inside the grid, which holds
+    monkeypatch.chdir(grid)  # pick/: not to be taken for the expert's folder
+    assert main([*argv[:2], ".", *argv[3:]]) == 0
+    assert (grid / "pick" / "expert.eval.json").is_file()
+
+
+def test_a_failed_step_is_counted_once_with_its_reason(capsys, tmp_path):
+    from ndp_il.study import Grid, Run
+
+    grid, demos = tmp_path / "grid", tmp_path / "demos"
+    settings = StudySettings(out=grid, demos=demos, demo_episodes=2, episodes=1, epochs=1,
+                             videos=1, jobs=1)
+    runs = [Run("pick", "ndp", 0, "ndp-seed0", {"k": 0})]  # training refuses k = 0
+    with pytest.raises(NdpError) as caught:
+        Grid(settings).run(runs, experts=False, progress=False)
+    message = str(caught.value)
+    assert message.startswith("1 of 2 study steps failed, 1 skipped after them"), message
+    assert "NDPPolicyConfig.k must be an integer >= 1" in message  # the log's last line
+    assert capsys.readouterr().err.count("failed:") == 1
 
 
 def test_report_refusals_are_one_line(capsys, tmp_path):

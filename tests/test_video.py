@@ -277,7 +277,7 @@ def test_info_plot_and_hdf5_read_video_features(tmp_path):
     export_hdf5(root, tmp_path / "ds.hdf5")
     with h5py.File(tmp_path / "ds.hdf5") as h5:
         for i, frames in enumerate(decoded):
-            stored = h5[f"data/demo_{i}/obs/images.cam"]
+            stored = h5[f"data/demo_{i}/obs/images_cam"]
             assert stored.dtype == np.uint8 and stored.shape == (len(frames), *SHAPE)
             np.testing.assert_array_equal(stored[()], frames)
     back = import_hdf5(tmp_path / "ds.hdf5", tmp_path / "back")

@@ -103,7 +103,9 @@ def add_dataset(subparsers) -> argparse.ArgumentParser:
     a.add_argument("--fps", type=int_in(1, 10_000), default=None,
                    help="frames per second (default: the exported dataset's, or 20)")
     a.add_argument("--task", default=None,
-                   help="task of every episode of a foreign file (default: env_args env_name)")
+                   help="the task the file holds: refused when its env metadata names "
+                        "another (an export's recorded task, else env_args env_name); for a "
+                        "foreign file also every episode's task text (default: env_name)")
     _add_seed(a)
     return p
 

@@ -105,20 +105,25 @@ def write_digit_dataset(out: str | Path, *, num: int = 12_000, seed: int = 0,
     with atomic_output(out, overwrite=overwrite, kind=FOLDER) as tmp:
         writer = LeRobotWriter.create(tmp, fps=DIGIT_FPS, features=DIGIT_FEATURES,
                                       robot_type="pen_tracer", repo_id=f"local/{out.name}")
-        with tqdm(total=num, desc="synthesising digits", unit="digit",
-                  disable=not progress) as bar:
-            for start in range(0, num, chunk):
-                batch = synthesise(min(chunk, num - start), seed=seed, style=style, start=start)
-                for image, trajectory, label in zip(batch["image"], batch["trajectory"],
-                                                    batch["label"], strict=True):
-                    writer.add_episode(digit_episode(image, trajectory, int(label)),
-                                       digit_task(int(label)))
-                bar.update(len(batch["label"]))
-        splits = {"train": f"0:{n_train}"}
-        if n_test:
-            splits["test"] = f"{n_train}:{num}"
-        writer.set_splits(splits)
-        writer.finalize()
+        try:
+            with tqdm(total=num, desc="synthesising digits", unit="digit",
+                      disable=not progress) as bar:
+                for start in range(0, num, chunk):
+                    batch = synthesise(min(chunk, num - start), seed=seed, style=style,
+                                       start=start)
+                    for image, trajectory, label in zip(batch["image"], batch["trajectory"],
+                                                        batch["label"], strict=True):
+                        writer.add_episode(digit_episode(image, trajectory, int(label)),
+                                           digit_task(int(label)))
+                    bar.update(len(batch["label"]))
+            splits = {"train": f"0:{n_train}"}
+            if n_test:
+                splits["test"] = f"{n_train}:{num}"
+            writer.set_splits(splits)
+            writer.finalize()
+        except BaseException:  # Ctrl-C included: nothing may be written after the removal
+            writer.abandon()
+            raise
         meta = {"kind": "digits", "generator": "ndp_il.data.digits", "seed": seed, "num": num,
                 "test_fraction": test_fraction, "splits": splits,
                 "style": dataclasses.asdict(style)}

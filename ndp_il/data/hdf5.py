@@ -790,22 +790,6 @@ def _check_task(path: Path, task: str | None, env_args: dict, own: bool) -> None
                        f"import it as {task}")
 
 
-def _abandon(writer: LeRobotWriter) -> None:
-    """Stop a dataset writer for good before its (temporary) folder is removed.
-
-    lerobot's ``LeRobotDatasetMetadata`` writes its buffered episode rows when it is garbage
-    collected (and pyarrow closes an open parquet writer then), which after a failed import
-    came after ``atomic_output`` had removed the temporary folder, and recreated it without
-    its ``owner.json``. :meth:`~ndp_il.data.writer.LeRobotWriter.rollback` closes the open
-    parquet writers and empties that buffer first; the folder is removed next anyway, so a
-    problem later in the rollback does not hide the error that stopped the import.
-    """
-    try:
-        writer.rollback()
-    except Exception:  # noqa: BLE001, S110 - the original error is the one to report
-        pass
-
-
 def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
                 progress: bool = False, fps: int | None = None,
                 task: str | None = None) -> Path:
@@ -880,7 +864,7 @@ def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
             try:
                 _write_demos(writer, data, demos, plan, path, own, progress)
             except BaseException:
-                _abandon(writer)  # nothing may write into tmp once atomic_output removes it
+                writer.abandon()  # nothing may write into tmp once atomic_output removes it
                 raise
             meta = plan.project_meta
             if not own:

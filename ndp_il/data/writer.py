@@ -65,6 +65,7 @@ Per frame the data holds the user features plus lerobot's defaults: ``timestamp`
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import io
 import json
@@ -382,6 +383,18 @@ class LeRobotWriter:
             problem = str(err)
         return DatasetWriteError(describe_write_failure(exc), self.flushed_episodes, self.root,
                                  problem)
+
+    def abandon(self) -> None:
+        """Stop writing for good, before the dataset's (temporary) folder is removed.
+
+        lerobot's ``LeRobotDatasetMetadata`` writes its buffered episode rows when it is
+        garbage collected (and pyarrow closes an open parquet writer then): after a failed
+        write inside :func:`ndp_il.atomic.atomic_output` that came after the temporary folder
+        had been removed, and recreated it. :meth:`rollback` closes the open parquet writers
+        and empties the buffer first; a problem in it does not hide the error being raised.
+        """
+        with contextlib.suppress(Exception):
+            self.rollback()
 
     def rollback(self) -> int:
         """Return the dataset, on disk and in this writer, to its last successful flush.
