@@ -105,12 +105,20 @@ def dataset_record(dataset: str | os.PathLike, checkpoint: str | os.PathLike) ->
             "dataset_fingerprint": dataset_fingerprint(resolved)}
 
 
-def trained_dataset(config: dict, checkpoint: str | os.PathLike) -> Path:
+def trained_dataset(config: dict, checkpoint: str | os.PathLike, *,
+                    same_content: bool = True) -> Path:
     """The dataset a checkpoint was trained on, found from any working folder.
 
     Tried in order: the recorded path (absolute; older checkpoints recorded it as given,
     relative to where training ran), then the path relative to the checkpoint (the two were
     moved together), each only where its fingerprint matches the recorded one.
+
+    Args:
+        config: the checkpoint's ``config.json``.
+        checkpoint: its folder.
+        same_content: require the recorded fingerprint (evaluation: the same test split);
+            False (a resumed run, which checks a grown dataset itself): the recorded path
+            is taken as it is when it still holds a dataset.
 
     Raises:
         NdpError: in one line, naming the expected dataset, when none is found.
@@ -119,6 +127,8 @@ def trained_dataset(config: dict, checkpoint: str | os.PathLike) -> Path:
     if not recorded:
         raise NdpError(f"checkpoint {checkpoint} records no dataset; pass --dataset")
     expected = config.get("dataset_fingerprint")
+    if not same_content and (Path(recorded) / INFO_FILE).is_file():
+        return Path(recorded)
     candidates = [Path(recorded)]
     if config.get("dataset_relative"):
         candidates.append(Path(os.path.abspath(checkpoint)) / config["dataset_relative"])

@@ -95,3 +95,38 @@ def test_checkpoint_of_another_model_is_refused(tiny_checkpoints, tmp_path):
 def test_split_loading_is_consistent(tiny_digits):
     splits = load_digit_dataset(tiny_digits)
     assert splits["test"].episode_index.tolist() == list(range(30, 40))
+
+
+def test_a_checkpoint_evaluates_from_any_folder_and_names_a_missing_dataset(
+        tiny_digits, tmp_path, monkeypatch, capsys):
+    import json
+    import shutil
+
+    from ndp_il.cli import main
+
+    work = tmp_path / "work"
+    work.mkdir()
+    shutil.copytree(tiny_digits, work / "ds")
+    monkeypatch.chdir(work)
+    assert main(["train", "--model", "cnn", "--dataset", "ds", "--out", "ck", "--epochs",
+                 "1"]) == 0  # a relative --dataset, as a user types it
+    config = json.loads((work / "ck" / "config.json").read_text())
+    assert config["dataset"] == str((work / "ds").resolve())
+    assert config["dataset_relative"] == "../ds" and len(config["dataset_fingerprint"]) == 16
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    capsys.readouterr()
+    assert main(["eval", "--checkpoint", str(work / "ck"), "--no-trace"]) == 0
+    assert "cnn test:" in capsys.readouterr().out
+    moved = tmp_path / "moved"  # the checkpoint and its dataset moved together
+    shutil.move(str(work), str(moved))
+    assert main(["eval", "--checkpoint", str(moved / "ck"), "--no-trace"]) == 0
+    shutil.rmtree(moved / "ds")
+    capsys.readouterr()
+    assert main(["eval", "--checkpoint", str(moved / "ck"), "--no-trace"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and f"was trained on the dataset {work / 'ds'}" in err[0]
+    assert "which is gone; pass --dataset" in err[0]
+    assert main(["eval", "--checkpoint", str(moved / "ck"), "--no-trace", "--dataset",
+                 str(tiny_digits)]) == 0

@@ -24,6 +24,7 @@ from ndp_il.cli.args import (
     Parser,
     add_output,
     add_seed,
+    announce,
     float_in,
     guard_output,
     int_in,
@@ -58,6 +59,7 @@ def add_dmp_demo(subparsers) -> argparse.ArgumentParser:
 
 def run_dmp_demo(args: argparse.Namespace) -> int:
     """Run ``ndp-il dmp-demo``."""
+    announce(f"dmp-demo: {args.num} random DMPs -> {args.out} (loading torch)")
     from ndp_il.dmp_demo import plot_dmp_demo
 
     out = plot_dmp_demo(args.out, n=args.num, n_basis=args.n_basis, n_steps=args.n_steps,
@@ -92,6 +94,7 @@ def add_synth_digits(subparsers) -> argparse.ArgumentParser:
 
 def run_synth_digits(args: argparse.Namespace) -> int:
     """Run ``ndp-il synth-digits``."""
+    announce(f"synth-digits: {args.num} digits -> {args.out} (loading lerobot)")
     from ndp_il.data.digit_dataset import write_digit_dataset
     from ndp_il.data.digits import DigitStyle
 
@@ -169,7 +172,7 @@ def run_train(args: argparse.Namespace) -> int:
     if args.dataset is not None:
         peek_dataset(args.dataset)
     elif saved is not None:
-        args.dataset = str(trained_dataset(saved, args.out))
+        args.dataset = str(trained_dataset(saved, args.out, same_content=False))
     else:
         peek_dataset("datasets/digits")
     announce(f"train {args.model}: loading torch and the dataset "
@@ -268,11 +271,6 @@ def _refuse_other_kind(args: argparse.Namespace, kind: str) -> None:
     for dest, value in EVAL_DEFAULTS.items():
         if getattr(args, dest) is None:
             setattr(args, dest, value)
-
-
-def announce(text: str) -> None:
-    """The first line of a heavy command, printed before torch and lerobot load."""
-    print(text, flush=True)
 
 
 def run_eval(args: argparse.Namespace) -> int:
@@ -438,6 +436,7 @@ def add_demo(subparsers) -> argparse.ArgumentParser:
 
 def run_demo(args: argparse.Namespace) -> int:
     """Run ``ndp-il demo``."""
+    announce(f"demo: digits end to end -> {args.out} (loading torch, lerobot and MuJoCo)")
     from ndp_il.pipeline import run_digit_pipeline
     from ndp_il.train import resolve_device
 

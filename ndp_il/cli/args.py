@@ -178,6 +178,16 @@ def options_of(parser: argparse.ArgumentParser) -> set[str]:
     return {s for a in parser._actions for s in a.option_strings}
 
 
+def announce(text: str) -> None:
+    """Print the first line of a heavy command at once, before torch, lerobot or MuJoCo load.
+
+    Those imports take 5-20 s on a busy machine; the line says what is being loaded, so a
+    command is never silent that long before its first word (stdout: errors stay one line on
+    stderr).
+    """
+    print(text, flush=True)
+
+
 def print_stdout_closed() -> int:
     """Report a closed stdout (``ndp-il ... | head -1``) in one line; return exit status 2."""
     try:  # keep Python from failing again when it flushes stdout at exit

@@ -25,10 +25,12 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from ndp_il.atomic import FILE, FOLDER, OutputSpec
-from ndp_il.cli.args import add_output, add_seed, float_in, int_in
+from ndp_il.cli.args import add_output, add_seed, announce, float_in, int_in
 from ndp_il.errors import NdpError
+from ndp_il.inputs import peek_dataset
 
 FORMATS = ("hdf5",)
 EXIT_INVALID = 1
@@ -160,6 +162,8 @@ def _run_stats(args: argparse.Namespace) -> int:
 
 
 def _run_plot(args: argparse.Namespace) -> int:
+    peek_dataset(args.path)
+    announce(f"dataset plot: {args.path} -> {args.out}")
     from ndp_il.data.plot import plot_dataset
 
     out = plot_dataset(args.path, args.out, episodes=args.episodes, overwrite=args.overwrite)
@@ -170,6 +174,8 @@ def _run_plot(args: argparse.Namespace) -> int:
 def _run_export(args: argparse.Namespace) -> int:
     if args.format.lower() not in FORMATS:
         raise NdpError(f"unknown --format {args.format!r}; supported: {', '.join(FORMATS)}")
+    peek_dataset(args.path)
+    announce(f"dataset export: {args.path} -> {args.out} (loading lerobot)")
     from ndp_il.data.hdf5 import export_hdf5
 
     out = export_hdf5(args.path, args.out, overwrite=args.overwrite, progress=True,
@@ -179,6 +185,11 @@ def _run_export(args: argparse.Namespace) -> int:
 
 
 def _run_import(args: argparse.Namespace) -> int:
+    if not Path(args.file).exists():
+        raise NdpError(f"HDF5 file {args.file} does not exist")
+    if not Path(args.file).is_file():
+        raise NdpError(f"{args.file} is not a file")
+    announce(f"dataset import: {args.file} -> {args.out} (loading lerobot)")
     from ndp_il.data.hdf5 import import_hdf5
 
     out = import_hdf5(args.file, args.out, overwrite=args.overwrite, progress=True,

@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 
 from ndp_il.atomic import FILE, FOLDER, OutputSpec
-from ndp_il.cli.args import add_output, add_seed, float_in, int_in
+from ndp_il.cli.args import add_output, add_seed, announce, float_in, int_in
 from ndp_il.errors import NdpError
 
 
@@ -108,6 +108,7 @@ def run_expert(args: argparse.Namespace) -> int:
     from ndp_il.envs.registry import task_spec
 
     task_spec(args.task)
+    announce(f"expert {args.expert_action} {args.task}: loading Stable-Baselines3 and MuJoCo")
     if args.expert_action == "train":
         from ndp_il.experts.config import PPOConfig
         from ndp_il.experts.ppo import train_expert

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ndp_il.cli.args import add_seed, float_in, int_in
+from ndp_il.cli.args import add_seed, announce, float_in, int_in
 from ndp_il.errors import NdpError
 
 TASK_NAMES = ("throw", "pick", "push", "soccer", "faucet")
@@ -98,6 +98,8 @@ def run_report(args: argparse.Namespace) -> int:
     check_grid_folder(args.grid)
     check_grid_settings(settings, record=not args.no_run)
     runs = plan_runs(args.tasks, args.models, args.train_seeds)
+    if not args.no_run:
+        announce(f"report: {len(runs)} runs in {out}, {args.jobs} at a time")
     with lock_output(out, "--grid"):
         if not args.no_run:
             out.mkdir(parents=True, exist_ok=True)

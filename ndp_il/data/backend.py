@@ -3,8 +3,10 @@
 - Offline: ``import ndp_il`` sets ``HF_HUB_OFFLINE=1`` (unless set), so a complete local
   dataset ``root`` loads without the Hub.
 - Video decoding: lerobot defaults to torchcodec whenever the package is *installed*, even when
-  its shared libraries cannot load (no system FFmpeg). :func:`video_backend` tries to load it
-  and falls back to PyAV, whose wheels bundle FFmpeg.
+  its shared libraries cannot load (no system FFmpeg). The environment therefore does not
+  install torchcodec (``pyproject.toml``), so lerobot's own default is PyAV, whose wheels
+  bundle FFmpeg, and ``LeRobotDataset(repo_id, root=...)`` works as it is. Where a user adds
+  torchcodec with the system FFmpeg it needs, :func:`video_backend` picks it if it loads.
 """
 
 from __future__ import annotations

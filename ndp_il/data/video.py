@@ -13,8 +13,8 @@ memory instead of from PNG files written to disk and read back (the MP4 bytes ar
 tested). Episode files are joined with lerobot's ``concatenate_video_files`` (stream copy, no
 re-encoding).
 
-Decoding uses PyAV directly (its wheels bundle FFmpeg; torchcodec cannot load its FFmpeg
-libraries on this machine): seek to the keyframe at or before an episode's first frame, decode
+Decoding uses PyAV directly (its wheels bundle FFmpeg; torchcodec needs system FFmpeg
+libraries and is not installed): seek to the keyframe at or before an episode's first frame, decode
 until its last, place every decoded frame by its time stamp.
 
 SVT-AV1 crashes the whole process (SIGFPE) on very narrow frames and refuses very flat ones
