@@ -199,23 +199,28 @@ def per_class_table(reports: list[dict], split: str = "test") -> str:
     return "\n".join(lines)
 
 
+def figure_rows(labels: np.ndarray, count: int) -> list[int]:
+    """The digits a figure draws: the first of every class in class order, then the next ones."""
+    first_of_class = [int(np.flatnonzero(labels == c)[0]) for c in np.unique(labels)]
+    return (first_of_class + [i for i in range(len(labels)) if i not in first_of_class])[:count]
+
+
 def figure_traced_digits(checkpoints: dict[str, str | Path], dataset: str | Path, out: str | Path,
-                         *, count: int = 8, overwrite: bool = False) -> Path:
+                         *, count: int = 10, overwrite: bool = False) -> Path:
     """Figure 4 style PNG: input image | NDP | CNN | CNN-DMP traced paths on held-out digits.
 
     Args:
         checkpoints: model name -> checkpoint folder.
         dataset: digit dataset (the first ``count`` test digits are drawn, one per class first).
         out: PNG path.
-        count: number of digits (rows).
+        count: number of digits (rows; the default 10 shows every class once).
         overwrite: replace an existing PNG.
     """
     from matplotlib.figure import Figure
 
     splits = load_digit_dataset(dataset)
     arrays = splits.get("test") or splits["train"]
-    first_of_class = [int(np.flatnonzero(arrays.label == c)[0]) for c in np.unique(arrays.label)]
-    rows = (first_of_class + [i for i in range(len(arrays)) if i not in first_of_class])[:count]
+    rows = figure_rows(arrays.label, count)
     subset = arrays.subset(np.array(rows))
     names = [m for m in MODEL_ORDER if m in checkpoints] + \
         sorted(set(checkpoints) - set(MODEL_ORDER))

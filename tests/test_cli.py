@@ -103,3 +103,21 @@ def test_parser_names_match_the_registries_and_stay_torch_free():
              "print(sorted(m for m in ('torch', 'lerobot') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_every_option_with_a_default_states_it_in_its_help():
+    import argparse
+
+    from ndp_il.cli import build_parser
+    from ndp_il.cli.args import iter_parsers
+
+    missing = []
+    for path, parser in iter_parsers(build_parser()):
+        for action in parser._actions:
+            if not action.option_strings or action.required or action.nargs == 0:
+                continue
+            if action.default is None or action.default is argparse.SUPPRESS:
+                continue
+            if "default" not in (action.help or ""):
+                missing.append(f"{' '.join(path)} {action.option_strings[0]}")
+    assert missing == []

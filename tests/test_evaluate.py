@@ -130,3 +130,16 @@ def test_a_checkpoint_evaluates_from_any_folder_and_names_a_missing_dataset(
     assert "which is gone; pass --dataset" in err[0]
     assert main(["eval", "--checkpoint", str(moved / "ck"), "--no-trace", "--dataset",
                  str(tiny_digits)]) == 0
+
+
+def test_the_comparison_figure_shows_every_class_once(tiny_digits):
+    from ndp_il.data.digit_dataset import load_digit_dataset
+    from ndp_il.evaluate import figure_rows
+
+    labels = np.repeat(np.arange(10), 3)[::-1].copy()  # classes 9..0, three each
+    rows = figure_rows(labels, 10)
+    assert sorted(labels[rows].tolist()) == list(range(10))
+    assert labels[rows].tolist() == list(range(10))  # in class order
+    test = load_digit_dataset(tiny_digits)["test"]
+    assert sorted(set(test.label[figure_rows(test.label, 10)].tolist())) == \
+        sorted(set(test.label.tolist()))

@@ -633,3 +633,33 @@ def test_missing_inputs_are_reported_before_torch_loads(workspace):
         assert result.stdout.split() == ["False", "False", "2"], (argv, result.stdout,
                                                                   result.stderr)
         assert len(_stderr_lines(result.stderr)) == 1, result.stderr
+
+
+def test_eval_out_on_a_full_disk_leaves_no_temporary(capsys, workspace, small_filesystem,
+                                                     monkeypatch, tmp_path):
+    fs = small_filesystem(64)
+    if fs is not None:  # fill the tmpfs to the last block
+        descriptor = os.open(fs / "filler", os.O_WRONLY | os.O_CREAT)
+        try:
+            while True:
+                os.write(descriptor, b"x" * 4096)
+        except OSError:
+            pass
+        finally:
+            os.close(descriptor)
+    else:  # cannot mount here: the disk is full when owner.json is written
+        fs = tmp_path / "fs"
+        fs.mkdir()
+        real = Path.write_text
+
+        def full(path, *args, **kwargs):
+            if path.name == "owner.json" and str(path).startswith(str(fs)):
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+            return real(path, *args, **kwargs)
+
+        monkeypatch.setattr(Path, "write_text", full)
+        (fs / "filler").write_bytes(b"")
+    code, lines = one_line_error(capsys, ["eval", "--checkpoint", str(workspace / "ck"),
+                                          "--no-trace", "--out", str(fs / "r.json")])
+    assert code == 2 and len(lines) == 1 and "No space left on device" in lines[0], lines
+    assert [p.name for p in fs.iterdir()] == ["filler"], "a failed write left a temporary"

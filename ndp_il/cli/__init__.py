@@ -28,6 +28,7 @@ from ndp_il.cli.args import (
     float_in,
     guard_output,
     int_in,
+    iter_parsers,
     print_stdout_closed,
 )
 from ndp_il.errors import NdpError
@@ -584,7 +585,28 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers.required = True
     for name, (add, _run) in COMMANDS.items():
         add(subparsers).set_defaults(run=COMMANDS[name][1])
+    for _path, leaf in iter_parsers(parser):
+        state_defaults(leaf)
     return parser
+
+
+def _shown(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return " ".join(_shown(v) for v in value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def state_defaults(parser: argparse.ArgumentParser) -> None:
+    """Append ``(default: X)`` to every option whose help does not state its default yet."""
+    for action in parser._actions:
+        if not action.option_strings or action.help == argparse.SUPPRESS or action.required:
+            continue
+        if action.default is None or action.default is False or action.nargs == 0 \
+                or action.default is argparse.SUPPRESS:
+            continue
+        text = action.help or ""
+        if "default" not in text:
+            action.help = f"{text} (default: {_shown(action.default)})".strip()
 
 
 # OS errors a user's environment causes (a full disk, a read-only or missing path): one line
