@@ -28,8 +28,8 @@ from safetensors.torch import load_file, save_file
 
 from ndp_il.atomic import FOLDER, OutputWriteError, atomic_output, describe_write_failure
 from ndp_il.errors import NdpError
+from ndp_il.inputs import peek_checkpoint
 from ndp_il.models import build_model, model_class
-from ndp_il.models.registry import KINDS
 from ndp_il.normalizer import Normalizer
 
 CONFIG_FILE = "config.json"
@@ -88,20 +88,7 @@ def read_checkpoint_config(folder: str | Path) -> dict:
     Checkpoints written before the ``kind`` field are digit checkpoints.
     """
     folder = Path(folder)
-    if not folder.is_dir():
-        raise NdpError(f"checkpoint {folder} does not exist or is not a folder")
-    for name in (CONFIG_FILE, WEIGHTS_FILE):
-        if not (folder / name).is_file():
-            raise NdpError(f"{folder} is not an ndp-il checkpoint (no {name})")
-    try:
-        config = json.loads((folder / CONFIG_FILE).read_text())
-    except json.JSONDecodeError as err:
-        raise NdpError(f"{folder / CONFIG_FILE} is not valid JSON: {err}") from None
-    if not isinstance(config, dict) or "model" not in config or "model_config" not in config:
-        raise NdpError(f"{folder / CONFIG_FILE} lacks 'model'/'model_config'")
-    config.setdefault("kind", "digits")
-    if config["kind"] not in KINDS:
-        raise NdpError(f"{folder / CONFIG_FILE}: unknown kind {config['kind']!r}")
+    config = peek_checkpoint(folder)  # the checks made before heavy imports
     if config["kind"] == "robot" and not isinstance(config.get("task"), str):
         raise NdpError(f"{folder / CONFIG_FILE}: a robot checkpoint without its task")
     model_class(config["model"], config["kind"])  # unknown names fail here

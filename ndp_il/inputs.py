@@ -30,7 +30,7 @@ CHECKPOINT_WEIGHTS = "model.safetensors"
 KINDS = ("digits", "robot")
 
 
-def _json_object(path: Path) -> dict:
+def _json_object(path: Path, not_object: str) -> dict:
     try:
         value = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
@@ -38,7 +38,7 @@ def _json_object(path: Path) -> dict:
     except OSError as err:
         raise NdpError(f"cannot read {path}: {err.strerror}") from None
     if not isinstance(value, dict):
-        raise NdpError(f"{path} is not a JSON object")
+        raise NdpError(not_object)
     return value
 
 
@@ -57,7 +57,8 @@ def peek_dataset(root: str | os.PathLike) -> dict:
     info_path = root / INFO_FILE
     if not info_path.is_file():
         raise NdpError(f"{root} is not a LeRobot dataset (no {INFO_FILE})")
-    info = _json_object(info_path)
+    info = _json_object(info_path, f"{info_path} lacks 'features'/'data_path': not a LeRobot "
+                                   f"v3.0 dataset")
     if not isinstance(info.get("features"), dict) or "data_path" not in info:
         raise NdpError(f"{info_path} lacks 'features'/'data_path': not a LeRobot v3.0 dataset")
     return info
@@ -76,7 +77,8 @@ def peek_checkpoint(folder: str | os.PathLike) -> dict:
     for name in (CHECKPOINT_CONFIG, CHECKPOINT_WEIGHTS):
         if not (folder / name).is_file():
             raise NdpError(f"{folder} is not an ndp-il checkpoint (no {name})")
-    config = _json_object(folder / CHECKPOINT_CONFIG)
+    config = _json_object(folder / CHECKPOINT_CONFIG,
+                          f"{folder / CHECKPOINT_CONFIG} lacks 'model'/'model_config'")
     if "model" not in config or "model_config" not in config:
         raise NdpError(f"{folder / CHECKPOINT_CONFIG} lacks 'model'/'model_config'")
     config.setdefault("kind", "digits")  # checkpoints from before the field

@@ -503,14 +503,18 @@ def run_collect(args: argparse.Namespace) -> int:
     """Run ``ndp-il collect``."""
     from pathlib import Path
 
-    from ndp_il.envs.registry import task_spec
+    from ndp_il.cli.report import TASK_NAMES
 
-    task_spec(args.task)
+    if args.task not in TASK_NAMES:  # the registry's names (a test keeps them equal)
+        raise NdpError(f"unknown task {args.task!r}; choose from {', '.join(TASK_NAMES)}")
     if args.resume and not (Path(args.out) / "meta" / "info.json").is_file():
         raise NdpError(f"cannot resume: {args.out} is not a valid dataset (meta/info.json is "
                        f"missing)")
     announce(f"collect {args.task}: loading the expert and MuJoCo")
     from ndp_il.collect import collect
+    from ndp_il.envs.registry import task_spec
+
+    task_spec(args.task)
     from ndp_il.experts import load_expert
 
     # a task name is the shipped expert; only --expert names a folder (a folder called

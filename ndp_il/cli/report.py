@@ -81,6 +81,7 @@ def check_grid_folder(grid: str) -> None:
 
 def run_report(args: argparse.Namespace) -> int:
     """Run ``ndp-il report``."""
+    check_grid_folder(args.grid)  # before the study's imports (MuJoCo's take ~1 s)
     from ndp_il.atomic import lock_output
     from ndp_il.study import Grid, StudySettings, check_grid_settings, plan_runs, write_report
 
@@ -95,7 +96,6 @@ def run_report(args: argparse.Namespace) -> int:
         raise NdpError(f"--eval-seed {args.eval_seed} is too close to the demonstration "
                        f"seeds from --seed {args.seed}: evaluation must use unseen starts")
     out = Path(args.grid)
-    check_grid_folder(args.grid)
     check_grid_settings(settings, record=not args.no_run)
     runs = plan_runs(args.tasks, args.models, args.train_seeds)
     if not args.no_run:

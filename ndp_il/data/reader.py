@@ -14,7 +14,6 @@ Notation: an episode is one trajectory ``y`` of ``T + 1`` frames (``y0`` = frame
 from __future__ import annotations
 
 import io
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +25,7 @@ from PIL import Image
 
 from ndp_il.data.video import VIDEO_COLUMNS, decode_frames
 from ndp_il.errors import NdpError
+from ndp_il.inputs import peek_dataset
 
 INFO_FILE = "meta/info.json"
 
@@ -71,19 +71,8 @@ def _read_parquet(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
 def read_layout(root: str | Path) -> DatasetLayout:
     """Read ``meta/info.json`` and the episode table; raise :class:`NdpError` when broken."""
     root = Path(root)
-    if not root.exists():
-        raise NdpError(f"dataset {root} does not exist")
-    if not root.is_dir():
-        raise NdpError(f"dataset {root} is not a folder")
+    info = peek_dataset(root)  # the checks made before heavy imports, with the same words
     info_path = root / INFO_FILE
-    if not info_path.is_file():
-        raise NdpError(f"{root} is not a LeRobot dataset (no {INFO_FILE})")
-    try:
-        info = json.loads(info_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise NdpError(f"{info_path} is not valid JSON: {err}") from None
-    if not isinstance(info, dict) or "features" not in info or "data_path" not in info:
-        raise NdpError(f"{info_path} lacks 'features'/'data_path': not a LeRobot v3.0 dataset")
     if info.get("codebase_version") != "v3.0":
         raise NdpError(f"{root} is LeRobot format {info.get('codebase_version')}, need v3.0")
     episode_files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
