@@ -26,7 +26,7 @@ def tiny_digits(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_checkpoints(tiny_digits, tmp_path_factory):
     """One 2-epoch checkpoint per digit model, trained once per test session."""
-    from ndp_il.train import TrainConfig, train
+    from ndp_il.training.loop import TrainConfig, train
 
     folder = tmp_path_factory.mktemp("checkpoints")
     config = TrainConfig(epochs=2, batch_size=10, eval_every=1)

@@ -1,7 +1,7 @@
 import pytest
 
-from ndp_il.atomic import atomic_output
-from ndp_il.errors import NdpError
+from ndp_il.core.atomic import atomic_output
+from ndp_il.core.errors import NdpError
 
 
 def written_folder(path, files):
@@ -44,7 +44,7 @@ def test_atomic_output_replaces_folder_with_overwrite(tmp_path):
 
 
 def test_overwrite_never_deletes_what_ndp_il_did_not_write(tmp_path):
-    from ndp_il.atomic import check_output
+    from ndp_il.core.atomic import check_output
 
     out = written_folder(tmp_path / "videos", {"episode_0.mp4": "v"})
     (out / "notes.txt").write_text("mine")  # the user's own file, added later
@@ -66,7 +66,7 @@ def test_overwrite_never_deletes_what_ndp_il_did_not_write(tmp_path):
 def test_a_temporary_a_late_writer_recreated_is_removed_by_the_next_write(tmp_path):
     import os
 
-    from ndp_il.atomic import OWNER_FILE
+    from ndp_il.core.atomic import OWNER_FILE
 
     out = tmp_path / "result"
     with pytest.raises(RuntimeError), atomic_output(out, kind="folder") as tmp:
@@ -84,7 +84,7 @@ def test_a_temporary_a_late_writer_recreated_is_removed_by_the_next_write(tmp_pa
 
 
 def test_overwrite_never_changes_kind_and_outputs_avoid_inputs(tmp_path):
-    from ndp_il.atomic import check_output
+    from ndp_il.core.atomic import check_output
 
     folder, file = tmp_path / "folder", tmp_path / "file.json"
     folder.mkdir()
@@ -106,7 +106,7 @@ def test_overwrite_never_changes_kind_and_outputs_avoid_inputs(tmp_path):
 
 
 def test_outputs_never_go_inside_datasets_or_checkpoints(tmp_path):
-    from ndp_il.atomic import check_output
+    from ndp_il.core.atomic import check_output
 
     dataset = tmp_path / "ds"
     (dataset / "meta").mkdir(parents=True)
@@ -122,7 +122,7 @@ def test_outputs_never_go_inside_datasets_or_checkpoints(tmp_path):
 
 
 def test_names_and_paths_too_long_are_refused(tmp_path):
-    from ndp_il.atomic import check_output
+    from ndp_il.core.atomic import check_output
 
     with pytest.raises(NdpError, match="is too long"):
         check_output(tmp_path / ("n" * 300), kind="folder")
@@ -134,7 +134,7 @@ def test_names_and_paths_too_long_are_refused(tmp_path):
 def test_read_only_file_system_is_refused(tmp_path, small_filesystem, monkeypatch):
     import os
 
-    from ndp_il.atomic import check_output
+    from ndp_il.core.atomic import check_output
 
     folder = small_filesystem(64, read_only=True)
     if folder is None:  # no mount here: report the flag a read-only mount sets
@@ -156,7 +156,7 @@ def test_stale_temporaries_of_killed_writers_are_removed(tmp_path):
     import subprocess
     import sys
 
-    from ndp_il.atomic import OWNER_FILE, remove_stale_temporaries
+    from ndp_il.core.atomic import OWNER_FILE, remove_stale_temporaries
 
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                           capture_output=True, text=True)

@@ -3,8 +3,8 @@ import sys
 
 from PIL import Image
 
-from ndp_il.atomic import MANIFEST
 from ndp_il.cli import main
+from ndp_il.core.atomic import MANIFEST
 
 
 def run_cli(*args):
@@ -98,6 +98,10 @@ def test_parser_names_match_the_registries_and_stay_torch_free():
 
     assert TASK_NAMES == TASKS
     assert set(ROBOT_MODELS) == set(models_for("robot"))
+    from ndp_il.core.inputs import KINDS as LIGHT_KINDS
+    from ndp_il.models.registry import KINDS
+
+    assert LIGHT_KINDS == KINDS
     assert tuple(KERNEL_NAMES) == tuple(KERNELS)
     check = ("import sys; from ndp_il.cli import build_parser; build_parser(); "
              "print(sorted(m for m in ('torch', 'lerobot') if m in sys.modules))")

@@ -8,10 +8,10 @@ import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from ndp_il.collect import collect
+from ndp_il.collection.collect import collect
+from ndp_il.core.errors import NdpError
 from ndp_il.data.backend import video_backend
 from ndp_il.envs.jaco_scripted import scripted_pick_action
-from ndp_il.errors import NdpError
 
 
 class ScriptedPick:
@@ -30,7 +30,7 @@ class ScriptedPick:
 @pytest.fixture
 def bind_env(monkeypatch):
     """Give ScriptedPick policies access to the env that collect() makes."""
-    import ndp_il.collect as module
+    import ndp_il.collection.collect as module
 
     policies = []
     real_make_env = module.make_env
@@ -147,7 +147,7 @@ def test_a_sigterm_mid_episode_leaves_every_completed_episode(tmp_path):
 
     script = f"""
 import os, signal, numpy as np
-from ndp_il.collect import collect
+from ndp_il.collection.collect import collect
 calls = [0]
 def policy(obs):
     calls[0] += 1
@@ -164,7 +164,7 @@ collect("pick", r"{tmp_path / 'killed'}", 10, policy, seed=0, progress=False)
 
 COLLECT_SCRIPT = """
 import numpy as np
-from ndp_il.collect import collect
+from ndp_il.collection.collect import collect
 collect("pick", {root!r}, 3, lambda obs: np.tanh(obs[:7]), seed=2, max_steps=5, flush_every=2,
         progress=False)
 """

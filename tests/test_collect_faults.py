@@ -20,11 +20,11 @@ import pyarrow.parquet as pq
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from ndp_il.collect import collect
+from ndp_il.collection.collect import collect
+from ndp_il.core.errors import NdpError
 from ndp_il.data.backend import video_backend
 from ndp_il.data.reader import read_columns, read_layout, vector_frames
 from ndp_il.data.validate import validate_dataset
-from ndp_il.errors import NdpError
 
 KEPT = re.compile(r"^writing the dataset failed \(No space left on device\); (\d+) episodes? "
                   r"kept in (.+), continue with --resume$")
@@ -221,7 +221,7 @@ def test_resume_refuses_a_damaged_dataset_in_one_line(collection, monkeypatch, d
 def test_resume_after_an_in_process_sigkill_drops_the_unfinished_file(tmp_path):
     script = f"""
 import os, signal, numpy as np
-from ndp_il.collect import collect
+from ndp_il.collection.collect import collect
 calls = [0]
 def policy(obs):
     calls[0] += 1
@@ -357,7 +357,7 @@ def test_resume_drops_video_files_an_interrupted_flush_left(tmp_path):
 
 def test_a_failed_metadata_write_keeps_the_episodes_and_resume_reconciles(tmp_path,
                                                                           monkeypatch):
-    import ndp_il.collect as module
+    import ndp_il.collection.collect as module
 
     real = module.replace_text
     calls = [0]

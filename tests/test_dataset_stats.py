@@ -11,13 +11,13 @@ import pytest
 from PIL import Image
 
 from ndp_il.cli import main
+from ndp_il.core.errors import NdpError
 from ndp_il.data.episodes import episode_feature, iter_episodes
 from ndp_il.data.fast_stats import QUANTILE_KEYS, QUANTILES, pixel_counts_stats
 from ndp_il.data.reader import read_layout
 from ndp_il.data.stats import compute_stats, image_stats_problem, recompute_stats
 from ndp_il.data.validate import check_dataset, validate_dataset
 from ndp_il.data.writer import LeRobotWriter
-from ndp_il.errors import NdpError
 
 # lerobot's quantile histogram of bool features warns that it casts them to uint8
 pytestmark = pytest.mark.filterwarnings("ignore:Converting input from bool:RuntimeWarning")

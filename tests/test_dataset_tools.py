@@ -10,12 +10,12 @@ import pytest
 from PIL import Image
 
 from ndp_il.cli.dataset import add_dataset, run_dataset
+from ndp_il.core.errors import NdpError
 from ndp_il.data.digit_dataset import write_digit_dataset
 from ndp_il.data.info import dataset_info, render_info
 from ndp_il.data.plot import dataset_figure, plot_dataset
 from ndp_il.data.validate import check_dataset, expected_arrow_type, validate_dataset
 from ndp_il.data.writer import LeRobotWriter
-from ndp_il.errors import NdpError
 
 # lerobot's quantile histogram of bool features (next.done) warns that it casts them to uint8
 pytestmark = pytest.mark.filterwarnings("ignore:Converting input from bool:RuntimeWarning")

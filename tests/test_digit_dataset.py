@@ -6,6 +6,7 @@ import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from ndp_il.core.errors import NdpError
 from ndp_il.data.backend import video_backend
 from ndp_il.data.digit_dataset import (
     DIGIT_FEATURES,
@@ -14,7 +15,6 @@ from ndp_il.data.digit_dataset import (
     write_digit_dataset,
 )
 from ndp_il.data.digits import synthesise
-from ndp_il.errors import NdpError
 
 
 def content_hash(root):

@@ -13,7 +13,7 @@ sys.path.insert(0, str(TOOL.parent))
 
 from digit_reference_predictors import reference_errors  # noqa: E402
 
-from ndp_il.errors import NdpError  # noqa: E402
+from ndp_il.core.errors import NdpError  # noqa: E402
 
 
 def test_each_predictor_uses_what_it_says():

@@ -2,8 +2,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import TASK_SPECS, TASKS, TaskSpec, make_env, register_envs, task_spec
-from ndp_il.errors import NdpError
 
 
 def test_tasks_and_specs():

@@ -4,16 +4,16 @@ import numpy as np
 import pytest
 import torch
 
-from ndp_il.checkpoint import load_model
+from ndp_il.core.errors import NdpError
 from ndp_il.data.digit_dataset import load_digit_dataset
-from ndp_il.digit_data import per_sample_px2
-from ndp_il.errors import NdpError
-from ndp_il.evaluate import (
+from ndp_il.evaluation.digits import (
     comparison_table,
     evaluate_checkpoint,
     figure_traced_digits,
     per_class_table,
 )
+from ndp_il.training.checkpoint import load_model
+from ndp_il.training.digit_data import per_sample_px2
 
 
 def test_metric_is_mean_squared_error_over_points_and_coordinates():
@@ -134,7 +134,7 @@ def test_a_checkpoint_evaluates_from_any_folder_and_names_a_missing_dataset(
 
 def test_the_comparison_figure_shows_every_class_once(tiny_digits):
     from ndp_il.data.digit_dataset import load_digit_dataset
-    from ndp_il.evaluate import figure_rows
+    from ndp_il.evaluation.digits import figure_rows
 
     labels = np.repeat(np.arange(10), 3)[::-1].copy()  # classes 9..0, three each
     rows = figure_rows(labels, 10)

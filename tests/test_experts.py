@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from ndp_il.cli.expert import add_expert, run_expert
+from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import TASK_SPECS, TASKS
-from ndp_il.errors import NdpError
 from ndp_il.experts import (
     PPO_HYPERPARAMETERS,
     SHIPPED_DIR,

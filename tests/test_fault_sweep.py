@@ -283,7 +283,7 @@ def one_line_error(capsys, argv: list[str]) -> tuple[int, list[str]]:
 @pytest.fixture(scope="module")
 def workspace(tiny_digits, tiny_checkpoints, tmp_path_factory):
     """Datasets, a checkpoint, an HDF5 file and reports that no refused command may touch."""
-    from ndp_il.collect import collect
+    from ndp_il.collection.collect import collect
     from ndp_il.data.hdf5 import export_hdf5
     from ndp_il.experts import load_expert
 
@@ -301,8 +301,8 @@ def workspace(tiny_digits, tiny_checkpoints, tmp_path_factory):
     (ws / "report.json").write_text('{"kept": true}\n')
     (ws / "picture.png").write_bytes(b"\x89PNG not really")
     collect("pick", ws / "robot", 2, load_expert("pick").act, seed=3, progress=False)
-    from ndp_il.train import train
-    from ndp_il.train_config import TrainConfig
+    from ndp_il.training.config import TrainConfig
+    from ndp_il.training.loop import train
 
     train("mlp", ws / "robot", ws / "robot_ck", TrainConfig(epochs=1), progress=False)
     (ws / "videos").mkdir()
@@ -333,7 +333,7 @@ def _damaged_copies(ws: Path) -> None:
     from test_hdf5 import with_bad_value
     from test_hdf5_faults import write_demos
 
-    from ndp_il.collect import collect
+    from ndp_il.collection.collect import collect
     from ndp_il.data.hdf5 import export_hdf5
     from ndp_il.experts import load_expert
 
@@ -478,7 +478,7 @@ def test_file_system_faults_are_one_line(capsys, workspace, small_filesystem, mo
             monkeypatch.setattr(os, "statvfs", lambda p: ReadOnly() if str(p).startswith(
                 str(fs)) else real(p))
         else:
-            import ndp_il.atomic as atomic
+            import ndp_il.core.atomic as atomic
 
             real_replace = atomic.os.replace
 
@@ -574,7 +574,7 @@ def test_a_signal_ends_eval_workers_quietly(workspace, tmp_path, signal_name):
 
 
 def test_two_writers_of_one_output_are_refused(workspace, tmp_path, capsys):
-    from ndp_il.atomic import lock_output, lock_path
+    from ndp_il.core.atomic import lock_output, lock_path
 
     out = tmp_path / "robot"
     shutil.copytree(workspace / "robot", out)

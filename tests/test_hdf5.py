@@ -11,12 +11,12 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from ndp_il.cli import main
+from ndp_il.core.errors import NdpError
 from ndp_il.data.backend import video_backend
 from ndp_il.data.digit_dataset import write_digit_dataset
 from ndp_il.data.hdf5 import export_hdf5, feature_paths, import_hdf5
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import LeRobotWriter
-from ndp_il.errors import NdpError
 
 ROBOT_FEATURES = {
     "observation.state": {"dtype": "float32", "shape": (7,), "names": [f"q{i}" for i in range(7)]},
@@ -316,7 +316,7 @@ def test_existing_outputs_are_refused_and_kept(robot, tmp_path):
 
 
 def test_collected_robot_dataset_round_trip_keeps_every_value(tmp_path):
-    from ndp_il.collect import collect
+    from ndp_il.collection.collect import collect
 
     rng = np.random.default_rng(0)
     collect("pick", tmp_path / "collected", 2, lambda obs: rng.uniform(-1, 1, 7), seed=3,
@@ -440,7 +440,7 @@ def test_non_finite_values_are_refused_on_export_and_nothing_is_written(
 
 @pytest.fixture(scope="module")
 def pick_hdf5(tmp_path_factory):
-    from ndp_il.collect import collect
+    from ndp_il.collection.collect import collect
 
     folder = tmp_path_factory.mktemp("hdf5")
     rng = np.random.default_rng(0)

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 from ndp_il.models import MODEL_REGISTRY, build_model, model_class
 from ndp_il.models.backbones import ImageEncoder
 

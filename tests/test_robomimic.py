@@ -20,11 +20,11 @@ from robomimic.config import config_factory
 from robomimic.utils.dataset import SequenceDataset
 
 from ndp_il.cli import main
+from ndp_il.core.errors import NdpError
 from ndp_il.data.digit_dataset import write_digit_dataset
 from ndp_il.data.hdf5 import export_hdf5, import_hdf5
 from ndp_il.data.writer import LeRobotWriter
 from ndp_il.envs.registry import TASK_SPECS
-from ndp_il.errors import NdpError
 
 # lerobot's quantile histogram of bool features (next.done) warns that it casts them to uint8
 pytestmark = pytest.mark.filterwarnings("ignore:Converting input from bool:RuntimeWarning")

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from ndp_il.checkpoint import load_model
 from ndp_il.cli import main
-from ndp_il.errors import NdpError
-from ndp_il.train import TrainConfig, train
+from ndp_il.core.errors import NdpError
+from ndp_il.training.checkpoint import load_model
+from ndp_il.training.loop import TrainConfig, train
 
 POLICIES = ("mlp", "ndp", "cnn-dmp")
 TINY = TrainConfig(epochs=4, batch_size=50, eval_every=1, lr=3e-3)
@@ -20,7 +20,7 @@ TINY = TrainConfig(epochs=4, batch_size=50, eval_every=1, lr=3e-3)
 @pytest.fixture(scope="session")
 def pick_demos(tmp_path_factory):
     """Six expert Pick episodes (5 train, 1 validation), collected once per session."""
-    from ndp_il.collect import collect
+    from ndp_il.collection.collect import collect
     from ndp_il.experts import load_expert
 
     root = tmp_path_factory.mktemp("robot") / "pick6"
@@ -121,7 +121,7 @@ def test_gripper_continuous_is_kept_in_the_checkpoint(pick_demos, tmp_path):
 
 @pytest.mark.parametrize("name", POLICIES)
 def test_evaluation_is_the_same_for_one_and_two_workers(pick_checkpoints, name):
-    from ndp_il.evaluate_robot import evaluate_robot_checkpoint
+    from ndp_il.evaluation.robots import evaluate_robot_checkpoint
 
     reports = [evaluate_robot_checkpoint(pick_checkpoints[name], episodes=4, seed=1000,
                                          workers=w, progress=False) for w in (1, 2)]
@@ -264,7 +264,7 @@ def test_eval_refusals_are_one_line(capsys, pick_checkpoints, argv, fragment):
 
 
 def test_wilson_interval_known_values():
-    from ndp_il.evaluate_robot import wilson_interval
+    from ndp_il.evaluation.robots import wilson_interval
 
     low, high = wilson_interval(0, 10)
     assert low == 0 and high == pytest.approx(0.2775, abs=1e-4)
@@ -282,7 +282,7 @@ def test_a_robot_checkpoint_rebuilds_without_the_dataset(pick_checkpoints, tmp_p
     policy, normalizer, config = load_model(copy)
     assert config["kind"] == "robot"
     assert torch.allclose(policy.obs_mean, torch.tensor(normalizer.stats["observation"][0]))
-    from ndp_il.evaluate_robot import evaluate_robot_checkpoint
+    from ndp_il.evaluation.robots import evaluate_robot_checkpoint
 
     bad = tmp_path / "digit_like"
     shutil.copytree(copy, bad)
@@ -297,7 +297,7 @@ def test_a_robot_checkpoint_rebuilds_without_the_dataset(pick_checkpoints, tmp_p
 def pick_video_demos(tmp_path_factory):
     """Two short expert Pick episodes with the camera stream (8 steps each: software rendering
     is slow on a CPU; docs/measurements.md)."""
-    from ndp_il.collect import collect
+    from ndp_il.collection.collect import collect
     from ndp_il.experts import load_expert
 
     root = tmp_path_factory.mktemp("robot_video") / "pick_video"
@@ -339,7 +339,7 @@ def test_a_digit_checkpoint_on_a_robot_dataset_is_one_line(capsys, tiny_checkpoi
 @pytest.mark.parametrize("name", ["cnn", "ndp"])
 def test_image_policies_resume_exactly_and_evaluate_alike_on_any_worker_count(
         pick_video_demos, tmp_path, name):
-    from ndp_il.evaluate_robot import evaluate_robot_checkpoint
+    from ndp_il.evaluation.robots import evaluate_robot_checkpoint
 
     config = TrainConfig(epochs=4, batch_size=8, lr=1e-3)
     model_config = {"k": 4} if name == "ndp" else None

@@ -29,7 +29,7 @@ def test_run_episode_stops_after_success_and_at_max_steps():
 
 
 def test_a_non_finite_action_is_refused():
-    from ndp_il.errors import NdpError
+    from ndp_il.core.errors import NdpError
 
     env = make_env("pick", seed=0)
     with pytest.raises(NdpError, match="non-finite action at step 0"):

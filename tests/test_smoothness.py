@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from ndp_il.errors import NdpError
-from ndp_il.smoothness import mean_squared_jerk, rms_jerk
+from ndp_il.core.errors import NdpError
+from ndp_il.evaluation.smoothness import mean_squared_jerk, rms_jerk
 
 
 def test_a_cubic_has_its_exact_jerk_and_a_line_none():

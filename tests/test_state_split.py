@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-import ndp_il.collect as collect_module
-from ndp_il.collect import collect
+import ndp_il.collection.collect as collect_module
+from ndp_il.collection.collect import collect
+from ndp_il.core.errors import NdpError
 from ndp_il.data.backend import video_backend
 from ndp_il.data.robot_dataset import load_robot_dataset
 from ndp_il.envs.jaco_scripted import scripted_pick_action
 from ndp_il.envs.registry import TASK_SPECS, TASKS, make_env
 from ndp_il.envs.rollout import run_episode
 from ndp_il.envs.sim_state import set_sim_state, sim_state, sim_state_names
-from ndp_il.errors import NdpError
 
 
 class ScriptedPick:

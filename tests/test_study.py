@@ -9,9 +9,16 @@ import numpy as np
 import pytest
 
 from ndp_il.cli import main
+from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import make_env
-from ndp_il.errors import NdpError
-from ndp_il.study import PAPER, StudySettings, plan_runs, summarise, table1_markdown, targets
+from ndp_il.studies.table1 import (
+    PAPER,
+    StudySettings,
+    plan_runs,
+    summarise,
+    table1_markdown,
+    targets,
+)
 
 
 def one_line_error(capsys, argv):
@@ -168,7 +175,7 @@ def test_report_collects_trains_evaluates_and_resumes_without_redoing(capsys, tm
 
 
 def test_a_failed_step_is_counted_once_with_its_reason(capsys, tmp_path):
-    from ndp_il.study import Grid, Run
+    from ndp_il.studies.table1 import Grid, Run
 
     grid, demos = tmp_path / "grid", tmp_path / "demos"
     settings = StudySettings(out=grid, demos=demos, demo_episodes=2, episodes=1, epochs=1,

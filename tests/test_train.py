@@ -4,9 +4,9 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from ndp_il.checkpoint import load_model
-from ndp_il.errors import NdpError
-from ndp_il.train import TrainConfig, train
+from ndp_il.core.errors import NdpError
+from ndp_il.training.checkpoint import load_model
+from ndp_il.training.loop import TrainConfig, train
 
 
 def test_checkpoint_folder_has_every_artefact(tiny_checkpoints):
@@ -71,7 +71,7 @@ def _files(folder):
 
 def test_a_failed_overwrite_run_leaves_the_previous_checkpoint_untouched(tiny_digits, tmp_path,
                                                                          monkeypatch):
-    import ndp_il.train as train_module
+    import ndp_il.training.loop as train_module
 
     out = tmp_path / "ck"
     train("ndp", tiny_digits, out, TrainConfig(epochs=1, batch_size=10), progress=False)
@@ -93,7 +93,7 @@ def test_a_failed_overwrite_run_leaves_the_previous_checkpoint_untouched(tiny_di
 
 
 def test_a_checkpoint_changes_only_by_whole_epochs(tiny_digits, tmp_path, monkeypatch):
-    import ndp_il.train as train_module
+    import ndp_il.training.loop as train_module
 
     out = tmp_path / "ck"
     real_plot = train_module.plot_curves
@@ -122,7 +122,7 @@ def test_a_checkpoint_changes_only_by_whole_epochs(tiny_digits, tmp_path, monkey
 
 def test_checkpoints_are_written_at_evaluations_the_end_and_by_interval(tiny_digits, tmp_path,
                                                                         monkeypatch):
-    import ndp_il.train as train_module
+    import ndp_il.training.loop as train_module
 
     written = []
     real_save = train_module.save_checkpoint

@@ -5,9 +5,9 @@ import math
 
 import pytest
 
-from ndp_il.digit_data import DigitDataModule
-from ndp_il.errors import NdpError
-from ndp_il.train import TrainConfig, epoch_lr, train
+from ndp_il.core.errors import NdpError
+from ndp_il.training.digit_data import DigitDataModule
+from ndp_il.training.loop import TrainConfig, epoch_lr, train
 
 
 def test_cosine_schedule_falls_from_lr_to_near_zero_and_constant_stays():

@@ -13,6 +13,7 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from PIL import Image
 
+from ndp_il.core.errors import NdpError
 from ndp_il.data.episodes import episode_feature, iter_episodes
 from ndp_il.data.hdf5 import export_hdf5, import_hdf5
 from ndp_il.data.info import dataset_info, render_info
@@ -22,7 +23,6 @@ from ndp_il.data.robot_dataset import load_camera_frames, resize_frames
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.video import encode_frames
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
-from ndp_il.errors import NdpError
 
 KEY = "observation.images.cam"
 SHAPE = (32, 48, 3)

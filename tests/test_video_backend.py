@@ -17,7 +17,7 @@ from ndp_il.data.backend import torchcodec_loads
 @pytest.fixture(scope="module")
 def pick_video(tmp_path_factory):
     """One 5-step Pick episode by the shipped expert, its side camera stored as video."""
-    from ndp_il.collect import collect
+    from ndp_il.collection.collect import collect
     from ndp_il.experts import load_expert
 
     out = tmp_path_factory.mktemp("video_backend") / "pick"

@@ -9,10 +9,10 @@ import torch
 from lerobot.datasets.compute_stats import get_feature_stats, sample_indices
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from ndp_il.core.errors import NdpError
 from ndp_il.data.backend import video_backend
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter, image_stats
-from ndp_il.errors import NdpError
 
 FEATURES = {
     "observation.image": {"dtype": "image", "shape": (16, 16, 3),

@@ -10,12 +10,12 @@ import pyarrow.parquet as pq
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from ndp_il.collect import collect
+from ndp_il.collection.collect import collect
+from ndp_il.core.errors import NdpError
 from ndp_il.data.backend import video_backend
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
 from ndp_il.data.writer_process import BackgroundWriter
-from ndp_il.errors import NdpError
 
 FEATURES = {
     "observation.state": {"dtype": "float32", "shape": (3,), "names": None},
@@ -100,7 +100,7 @@ def test_a_failure_in_the_worker_is_reported_at_the_next_flush(tmp_path):
 def test_sigkill_of_the_collector_loses_no_completed_episode_and_resume_continues(tmp_path):
     script = f"""
 import os, signal, numpy as np
-from ndp_il.collect import collect
+from ndp_il.collection.collect import collect
 calls = [0]
 def policy(obs):
     calls[0] += 1

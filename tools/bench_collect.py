@@ -3,7 +3,7 @@
 For a task and policy, measures (medians over ``--repeats``) the steps per second of
 
 - ``bare``: the same episodes (same seeds, same policy) stepped in a plain loop, nothing kept;
-- ``collect``: :func:`ndp_il.collect.collect` writing them to a LeRobot dataset with its
+- ``collect``: :func:`ndp_il.collection.collect.collect` writing them to a LeRobot dataset with its
   defaults (the writer in a worker process, :mod:`ndp_il.data.writer_process`, flushed every
   10 episodes), so interrupt-safe;
 - ``collect_inline``: the same with the writer in the collecting process
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-import ndp_il.collect as collect_module
+import ndp_il.collection.collect as collect_module
 from ndp_il.envs.registry import make_env, task_spec
 from ndp_il.envs.rollout import run_episode
 

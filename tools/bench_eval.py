@@ -2,7 +2,7 @@
 
 Two measurements on one task (medians over ``--repeats``):
 
-- ``ndp-il eval`` throughput (:func:`ndp_il.evaluate_robot.evaluate_robot_checkpoint`) with
+- ``ndp-il eval`` throughput (:func:`ndp_il.evaluation.robots.evaluate_robot_checkpoint`) with
   1 and with ``--workers`` processes on the same seeded episodes, and their ratio (target: 2
   workers >= 1.6x of 1 on a 2-core machine); the per-episode results must be identical;
 - the policy's own cost per environment step (``select_action`` on recorded observations, one
@@ -29,16 +29,16 @@ from pathlib import Path
 
 import torch
 
-from ndp_il.checkpoint import load_model
 from ndp_il.data.robot_dataset import load_robot_dataset
-from ndp_il.evaluate_robot import evaluate_robot_checkpoint
+from ndp_il.evaluation.robots import evaluate_robot_checkpoint
+from ndp_il.training.checkpoint import load_model
 
 
 def make_checkpoints(task: str, folder: Path) -> dict[str, Path]:
     """A 6-episode expert collection and a one-epoch ``mlp`` and ``ndp`` on it."""
-    from ndp_il.collect import collect
+    from ndp_il.collection.collect import collect
     from ndp_il.experts import load_expert
-    from ndp_il.train import TrainConfig, train
+    from ndp_il.training.loop import TrainConfig, train
 
     demos = folder / "demos"
     collect(task, demos, 6, load_expert(task).act, seed=0, progress=False)

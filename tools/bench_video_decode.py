@@ -46,7 +46,7 @@ def available_backends() -> list[str]:
 
 
 def collect_dataset(out: Path, episodes: int, seed: int) -> Path:
-    from ndp_il.collect import collect
+    from ndp_il.collection.collect import collect
     from ndp_il.experts import load_expert
 
     collect("pick", out, episodes, load_expert("pick").act, seed=seed, video=True,

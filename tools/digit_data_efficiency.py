@@ -34,8 +34,8 @@ from run_table2 import finished_epochs  # tools/ is on sys.path when a tool runs
 from tqdm.auto import tqdm
 from tune_digits import DEFAULT_SETTING
 
-from ndp_il.atomic import FOLDER, atomic_output
-from ndp_il.study import save_png, write_text
+from ndp_il.core.atomic import FOLDER, atomic_output
+from ndp_il.studies.table1 import save_png, write_text
 
 MODELS = ("ndp", "cnn", "cnn-dmp")
 SIZES = (100, 300, 1000, 3000, 10000)
@@ -88,9 +88,9 @@ def training_digits(dataset: str) -> int:
     Loading the dataset here would hold its arrays in this process for the whole study,
     beside those of every training run it starts.
     """
+    from ndp_il.core.errors import NdpError
     from ndp_il.data.digit_dataset import read_splits
     from ndp_il.data.reader import read_layout
-    from ndp_il.errors import NdpError
 
     try:
         splits = read_splits(read_layout(dataset))

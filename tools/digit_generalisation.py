@@ -51,11 +51,11 @@ def main() -> None:
     parser.add_argument("--out", default="runs/generalisation")
     args = parser.parse_args()
 
-    from ndp_il.checkpoint import load_model
     from ndp_il.data.digit_dataset import load_digit_dataset, write_digit_dataset
     from ndp_il.data.digits import DigitStyle
-    from ndp_il.evaluate import predict_split
-    from ndp_il.study import write_text
+    from ndp_il.evaluation.digits import predict_split
+    from ndp_il.studies.table1 import write_text
+    from ndp_il.training.checkpoint import load_model
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -100,7 +100,7 @@ def plot(results: dict[str, dict[str, list[float]]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ndp_il.study import save_png
+    from ndp_il.studies.table1 import save_png
 
     names = list(SETS)
     width = 0.8 / max(1, len(results))

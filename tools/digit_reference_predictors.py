@@ -23,13 +23,13 @@ import json
 import numpy as np
 import torch
 
+from ndp_il.core.errors import NdpError
 from ndp_il.data.digit_dataset import load_digit_dataset
-from ndp_il.digit_data import per_sample_px2
-from ndp_il.errors import NdpError
+from ndp_il.training.digit_data import per_sample_px2
 
 
 def px2(predicted: np.ndarray, target: np.ndarray) -> float:
-    """The models' own metric (:func:`ndp_il.digit_data.per_sample_px2`), averaged over samples."""
+    """The models' own metric (:func:`ndp_il.training.digit_data.per_sample_px2`), averaged."""
     return float(per_sample_px2(torch.from_numpy(np.ascontiguousarray(predicted)),
                                 torch.from_numpy(target)).mean())
 

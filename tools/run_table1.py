@@ -1,6 +1,6 @@
 """The robot imitation study in full: Table 1 and the studies beyond the paper, resumable.
 
-Every study is a grid of :mod:`ndp_il.study` steps (collect, train, evaluate), each skipped
+Every study is a grid of :mod:`ndp_il.studies.table1` steps (collect, train, evaluate), each skipped
 when its output exists, so a study that stops anywhere continues where it stopped:
 
 - ``table1``: ``ndp-il report`` (5 tasks x mlp / ndp / cnn-dmp x 3 training seeds, 100
@@ -42,7 +42,7 @@ import time
 from pathlib import Path
 
 from ndp_il.envs.registry import task_spec
-from ndp_il.study import (
+from ndp_il.studies.table1 import (
     COST_ORDER,
     MODEL_LABELS,
     TASKS,

@@ -39,7 +39,7 @@ import numpy as np
 from run_table2 import finished_epochs  # tools/ is on sys.path when a tool runs
 from tqdm.auto import tqdm
 
-from ndp_il.study import write_text
+from ndp_il.studies.table1 import write_text
 
 MODELS = ("ndp", "cnn", "cnn-dmp")
 DEFAULT_LR = 1e-3

@@ -2,7 +2,7 @@
 
 Each subcommand is a function ``run_<name>(args)`` plus an ``add_<name>(subparsers)`` that
 declares its options; :data:`COMMANDS` lists them. Errors in the user's input surface as
-:class:`ndp_il.errors.NdpError` (or ``ValueError``/``FileNotFoundError`` from the library) and
+:class:`ndp_il.core.errors.NdpError` (or ``ValueError``/``FileNotFoundError`` from the library) and
 become one line on stderr and exit status 2; set ``NDP_IL_DEBUG=1`` to see the traceback.
 """
 
@@ -19,7 +19,6 @@ import threading
 from collections.abc import Callable
 
 from ndp_il import __version__
-from ndp_il.atomic import FILE, FOLDER, OutputSpec, lock_output
 from ndp_il.cli.args import (
     Parser,
     add_output,
@@ -31,7 +30,8 @@ from ndp_il.cli.args import (
     iter_parsers,
     print_stdout_closed,
 )
-from ndp_il.errors import NdpError
+from ndp_il.core.atomic import FILE, FOLDER, OutputSpec, lock_output
+from ndp_il.core.errors import NdpError
 
 EXIT_USER_ERROR = 2
 # names the parser offers without importing torch (tests check them against the registries)
@@ -61,7 +61,7 @@ def add_dmp_demo(subparsers) -> argparse.ArgumentParser:
 def run_dmp_demo(args: argparse.Namespace) -> int:
     """Run ``ndp-il dmp-demo``."""
     announce(f"dmp-demo: {args.num} random DMPs -> {args.out} (loading torch)")
-    from ndp_il.dmp_demo import plot_dmp_demo
+    from ndp_il.studies.dmp_demo import plot_dmp_demo
 
     out = plot_dmp_demo(args.out, n=args.num, n_basis=args.n_basis, n_steps=args.n_steps,
                         kernel=args.kernel, seed=args.seed, overwrite=args.overwrite)
@@ -110,7 +110,7 @@ def run_synth_digits(args: argparse.Namespace) -> int:
 
 def add_train(subparsers) -> argparse.ArgumentParser:
     """Declare ``ndp-il train``."""
-    from ndp_il.train_config import TrainConfig
+    from ndp_il.training.config import TrainConfig
 
     d = TrainConfig()
     p = subparsers.add_parser("train", help="train a model by behaviour cloning",
@@ -164,7 +164,7 @@ def _json_option(text: str | None, name: str) -> dict | None:
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``ndp-il train``."""
-    from ndp_il.inputs import peek_checkpoint, peek_dataset, trained_dataset
+    from ndp_il.core.inputs import peek_checkpoint, peek_dataset, trained_dataset
 
     if args.model not in MODEL_NAMES:
         raise NdpError(f"unknown model {args.model!r}; choose one of "
@@ -178,10 +178,10 @@ def run_train(args: argparse.Namespace) -> int:
         peek_dataset("datasets/digits")
     announce(f"train {args.model}: loading torch and the dataset "
              f"{args.dataset or 'datasets/digits'}")
-    from ndp_il.checkpoint import read_checkpoint_config
     from ndp_il.models import model_class
-    from ndp_il.train import train
-    from ndp_il.train_config import TrainConfig, resume_config
+    from ndp_il.training.checkpoint import read_checkpoint_config
+    from ndp_il.training.config import TrainConfig, resume_config
+    from ndp_il.training.loop import train
 
     model_class(args.model)
     given = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
@@ -276,15 +276,15 @@ def _refuse_other_kind(args: argparse.Namespace, kind: str) -> None:
 
 def run_eval(args: argparse.Namespace) -> int:
     """Run ``ndp-il eval``."""
-    from ndp_il.inputs import peek_checkpoint, peek_dataset
+    from ndp_il.core.inputs import peek_checkpoint, peek_dataset
 
     kind = peek_checkpoint(args.checkpoint)["kind"]
     _refuse_other_kind(args, kind)
     if args.dataset is not None:
         peek_dataset(args.dataset)
     announce(f"eval: loading the {kind} checkpoint {args.checkpoint}")
-    from ndp_il.evaluate import write_json
-    from ndp_il.train import resolve_device
+    from ndp_il.evaluation.digits import write_json
+    from ndp_il.training.loop import resolve_device
 
     device = resolve_device(args.device)
     if kind == "robot":
@@ -301,8 +301,8 @@ def run_eval(args: argparse.Namespace) -> int:
 def _eval_robot(args: argparse.Namespace, device: str) -> dict:
     from pathlib import Path
 
-    from ndp_il.atomic import atomic_output
-    from ndp_il.evaluate_robot import DEFAULT_EVAL_SEED, evaluate_robot_checkpoint
+    from ndp_il.core.atomic import atomic_output
+    from ndp_il.evaluation.robots import DEFAULT_EVAL_SEED, evaluate_robot_checkpoint
 
     options = {"task": args.task, "episodes": args.episodes, "workers": args.workers,
                "device": device, "noise_scale": args.noise_scale,
@@ -337,7 +337,7 @@ def _eval_robot(args: argparse.Namespace, device: str) -> dict:
 
 
 def _eval_digits(args: argparse.Namespace, device) -> dict:
-    from ndp_il.evaluate import evaluate_checkpoint
+    from ndp_il.evaluation.digits import evaluate_checkpoint
 
     report = evaluate_checkpoint(args.checkpoint, args.dataset, trace=not args.no_trace,
                                  trace_limit=args.trace_limit or None, device=device,
@@ -377,7 +377,7 @@ def run_compare(args: argparse.Namespace) -> int:
     """Run ``ndp-il compare``."""
     from pathlib import Path
 
-    from ndp_il.inputs import peek_checkpoint, peek_dataset
+    from ndp_il.core.inputs import peek_checkpoint, peek_dataset
 
     seen: dict[str, str] = {}
     for checkpoint in args.checkpoints:
@@ -392,8 +392,8 @@ def run_compare(args: argparse.Namespace) -> int:
     if args.dataset is not None:
         peek_dataset(args.dataset)
     announce(f"compare: loading {len(args.checkpoints)} checkpoints")
-    from ndp_il.atomic import atomic_output
-    from ndp_il.evaluate import (
+    from ndp_il.core.atomic import atomic_output
+    from ndp_il.evaluation.digits import (
         comparison_table,
         evaluate_checkpoint,
         figure_traced_digits,
@@ -438,8 +438,8 @@ def add_demo(subparsers) -> argparse.ArgumentParser:
 def run_demo(args: argparse.Namespace) -> int:
     """Run ``ndp-il demo``."""
     announce(f"demo: digits end to end -> {args.out} (loading torch, lerobot and MuJoCo)")
-    from ndp_il.pipeline import run_digit_pipeline
-    from ndp_il.train import resolve_device
+    from ndp_il.studies.demo import run_digit_pipeline
+    from ndp_il.training.loop import resolve_device
 
     resolve_device(args.device)
     table = run_digit_pipeline(args.out, num=args.num, epochs=args.epochs, seed=args.seed,
@@ -511,7 +511,7 @@ def run_collect(args: argparse.Namespace) -> int:
         raise NdpError(f"cannot resume: {args.out} is not a valid dataset (meta/info.json is "
                        f"missing)")
     announce(f"collect {args.task}: loading the expert and MuJoCo")
-    from ndp_il.collect import collect
+    from ndp_il.collection.collect import collect
     from ndp_il.envs.registry import task_spec
 
     task_spec(args.task)

@@ -3,8 +3,8 @@
 One-line parse errors, checked seeds and numbers, and the one declared, guarded ``--out``.
 
 A command declares its output with :func:`add_output` (which adds ``--out`` and
-``--overwrite`` and records an :class:`~ndp_il.atomic.OutputSpec`); :func:`guard_output` runs
-:func:`ndp_il.atomic.check_output` on it before the command does any work. Light imports only:
+``--overwrite`` and records an :class:`~ndp_il.core.atomic.OutputSpec`); :func:`guard_output` runs
+:func:`ndp_il.core.atomic.check_output` on it before the command does any work. Light imports only:
 ``ndp-il --help`` must not load torch or lerobot.
 """
 
@@ -17,9 +17,9 @@ import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from ndp_il.atomic import OutputSpec, check_output
-from ndp_il.errors import NdpError
-from ndp_il.seeding import MAX_SEED
+from ndp_il.core.atomic import OutputSpec, check_output
+from ndp_il.core.errors import NdpError
+from ndp_il.core.seeding import MAX_SEED
 
 
 class Parser(argparse.ArgumentParser):
@@ -116,12 +116,12 @@ def _inputs(args: argparse.Namespace, spec: OutputSpec) -> list[str]:
 def guard_output(args: argparse.Namespace) -> list[tuple[str, str]]:
     """Resolve ``args.out`` from the command's spec and check it and the command's other outputs.
 
-    Every output is checked (:func:`~ndp_il.atomic.check_output`) before any work, and two
+    Every output is checked (:func:`~ndp_il.core.atomic.check_output`) before any work, and two
     outputs of one command may not be the same path or lie one inside the other (``eval --out
     X --video X`` would run the whole evaluation and then fail).
 
     Returns:
-        ``(path, option)`` of every output, for :func:`~ndp_il.atomic.lock_output`.
+        ``(path, option)`` of every output, for :func:`~ndp_il.core.atomic.lock_output`.
 
     Raises:
         NdpError: an output is refused.

@@ -12,7 +12,7 @@ Actions (nested subcommands), each taking ``--seed`` like every ndp-il command (
 
 A dataset is a folder of episodes (trajectories ``y`` of frames, one value per feature); the
 HDF5 files use robomimic's layout (:mod:`ndp_il.data.hdf5`). Bad input raises
-:class:`ndp_il.errors.NdpError` (one line, exit 2 through :func:`ndp_il.cli.main`).
+:class:`ndp_il.core.errors.NdpError` (one line, exit 2 through :func:`ndp_il.cli.main`).
 
 ``validate`` prints its problems (exit 1) and its warnings, one ``warning:`` line each, on
 stdout; warnings alone (image statistics that lerobot 0.4.4's writer overflowed) keep exit 0,
@@ -27,10 +27,10 @@ import argparse
 import json
 from pathlib import Path
 
-from ndp_il.atomic import FILE, FOLDER, OutputSpec
 from ndp_il.cli.args import add_output, add_seed, announce, float_in, int_in
-from ndp_il.errors import NdpError
-from ndp_il.inputs import peek_dataset
+from ndp_il.core.atomic import FILE, FOLDER, OutputSpec
+from ndp_il.core.errors import NdpError
+from ndp_il.core.inputs import peek_dataset
 
 FORMATS = ("hdf5",)
 EXIT_INVALID = 1

@@ -10,9 +10,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ndp_il.atomic import FILE, FOLDER, OutputSpec
 from ndp_il.cli.args import add_output, add_seed, announce, float_in, int_in
-from ndp_il.errors import NdpError
+from ndp_il.core.atomic import FILE, FOLDER, OutputSpec
+from ndp_il.core.errors import NdpError
 
 
 def _add_task_and_expert(parser: argparse.ArgumentParser) -> None:
@@ -132,8 +132,8 @@ def run_expert(args: argparse.Namespace) -> int:
         path = plot_training(expert.path, args.out, overwrite=args.overwrite)
         print(f"wrote {path}")
         return 0
-    from ndp_il.evaluate import write_json
-    from ndp_il.evaluate_robot import wilson_interval
+    from ndp_il.evaluation.digits import write_json
+    from ndp_il.evaluation.robots import wilson_interval
     from ndp_il.experts.ppo import evaluate_expert, load_expert
 
     if args.episodes < 1:

@@ -3,7 +3,7 @@
 Collects the demonstrations that are missing, trains and evaluates every task x model x
 training seed that has no report yet, evaluates the expert on the same seeds, records a few
 MP4s, and writes ``table1.md``, ``table1.png`` and ``results.json`` into ``--grid``
-(:mod:`ndp_il.study`). Resumable: run it again after a stop and it continues; ``--no-run``
+(:mod:`ndp_il.studies.table1`). Resumable: run it again after a stop and it continues; ``--no-run``
 only rewrites the report from what is finished. Registered in :mod:`ndp_il.cli` as
 ``COMMANDS["report"]``.
 """
@@ -14,7 +14,7 @@ import argparse
 from pathlib import Path
 
 from ndp_il.cli.args import add_seed, announce, float_in, int_in
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 
 TASK_NAMES = ("throw", "pick", "push", "soccer", "faucet")
 ROBOT_MODELS = ("mlp", "ndp", "cnn-dmp", "cnn")
@@ -69,7 +69,7 @@ def check_grid_folder(grid: str) -> None:
     It must be a writable folder, new or continued, never a dataset or checkpoint nor inside
     one.
     """
-    from ndp_il.atomic import FOLDER, check_output
+    from ndp_il.core.atomic import FOLDER, check_output
 
     if grid == "":
         raise NdpError("--grid is empty")
@@ -82,8 +82,14 @@ def check_grid_folder(grid: str) -> None:
 def run_report(args: argparse.Namespace) -> int:
     """Run ``ndp-il report``."""
     check_grid_folder(args.grid)  # before the study's imports (MuJoCo's take ~1 s)
-    from ndp_il.atomic import lock_output
-    from ndp_il.study import Grid, StudySettings, check_grid_settings, plan_runs, write_report
+    from ndp_il.core.atomic import lock_output
+    from ndp_il.studies.table1 import (
+        Grid,
+        StudySettings,
+        check_grid_settings,
+        plan_runs,
+        write_report,
+    )
 
     settings = StudySettings(out=Path(args.grid), demos=Path(args.demos),
                              demo_episodes=args.demo_episodes, demo_seed=args.seed,

@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import FOLDER, atomic_output, check_free_space, check_output
+from ndp_il.core.atomic import FOLDER, atomic_output, check_free_space, check_output
+from ndp_il.core.errors import NdpError
 from ndp_il.data.digits import IMAGE_SIZE, N_POINTS, DigitStyle, synthesise
 from ndp_il.data.reader import (
     DatasetLayout,
@@ -35,7 +36,6 @@ from ndp_il.data.reader import (
     vector_frames,
 )
 from ndp_il.data.writer import LeRobotWriter
-from ndp_il.errors import NdpError
 
 DIGIT_FPS = 100
 # upper estimate of the bytes one digit episode takes on disk (data, episode metadata with

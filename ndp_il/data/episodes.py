@@ -24,6 +24,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ndp_il.core.errors import NdpError
 from ndp_il.data.reader import (
     DatasetLayout,
     decode_image,
@@ -31,7 +32,6 @@ from ndp_il.data.reader import (
     video_location,
 )
 from ndp_il.data.video import decode_frames
-from ndp_il.errors import NdpError
 
 TASKS_FILE = "meta/tasks.parquet"
 STATS_FILE = "meta/stats.json"

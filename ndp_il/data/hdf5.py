@@ -106,7 +106,8 @@ import h5py
 import numpy as np
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import FILE, FOLDER, NO_SPACE, atomic_output
+from ndp_il.core.atomic import FILE, FOLDER, NO_SPACE, atomic_output
+from ndp_il.core.errors import NdpError
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     PROJECT_META,
@@ -118,7 +119,6 @@ from ndp_il.data.episodes import (
     read_tasks,
 )
 from ndp_il.data.reader import DatasetLayout, parse_range, read_layout
-from ndp_il.errors import NdpError
 
 if TYPE_CHECKING:
     from ndp_il.data.writer import LeRobotWriter

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ndp_il.core.errors import NdpError
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     STATS_FILE,
@@ -29,7 +30,6 @@ from ndp_il.data.reader import (
     parse_range,
     read_layout,
 )
-from ndp_il.errors import NdpError
 
 
 def _compact_stats(stats: Mapping) -> dict[str, list[float]]:

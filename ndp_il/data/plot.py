@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ndp_il.atomic import FILE, atomic_output
+from ndp_il.core.atomic import FILE, atomic_output
+from ndp_il.core.errors import NdpError
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     FLOAT_DTYPES,
@@ -31,7 +32,6 @@ from ndp_il.data.reader import (
     parse_range,
     read_layout,
 )
-from ndp_il.errors import NdpError
 
 STYLES = ("-", "--", ":", "-.")  # one line style per episode of a curve plot
 STYLE_NAMES = ("solid", "dashed", "dotted", "dash-dot")

@@ -23,9 +23,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
+from ndp_il.core.errors import NdpError
+from ndp_il.core.inputs import peek_dataset
 from ndp_il.data.video import VIDEO_COLUMNS, decode_frames
-from ndp_il.errors import NdpError
-from ndp_il.inputs import peek_dataset
 
 INFO_FILE = "meta/info.json"
 

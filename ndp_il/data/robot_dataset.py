@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ndp_il.core.errors import NdpError
 from ndp_il.data.episodes import read_project_meta, read_tasks
 from ndp_il.data.reader import check_features, read_columns, read_layout, vector_frames
-from ndp_il.errors import NdpError
 
 DIGIT_KEYS = ("observation.image", "label")
 ROBOT_KEYS = ("observation.state", "action")

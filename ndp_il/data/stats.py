@@ -41,7 +41,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from ndp_il.atomic import FOLDER, TMP_MARK, atomic_output, replace_text
+from ndp_il.core.atomic import FOLDER, TMP_MARK, atomic_output, replace_text
+from ndp_il.core.errors import NdpError
 from ndp_il.data.episodes import STATS_FILE, episode_feature, iter_episodes
 from ndp_il.data.fast_stats import (
     QUANTILE_KEYS,
@@ -57,7 +58,6 @@ from ndp_il.data.reader import (
     read_layout,
     vector_frames,
 )
-from ndp_il.errors import NdpError
 
 IMAGE_DTYPES = ("image", "video")
 NUMERIC_DTYPES = ("bool", "float16", "float32", "float64", "int8", "int16", "int32", "int64",
@@ -257,7 +257,7 @@ def recompute_stats(root: str | Path, out: str | Path | None = None, *, in_place
     Args:
         root: the dataset.
         out: folder for a copy of the dataset with the new ``meta/stats.json`` (written
-            through :func:`ndp_il.atomic.atomic_output`: a temporary sibling, then a rename).
+            through :func:`ndp_il.core.atomic.atomic_output`: a temporary sibling, then a rename).
         in_place: replace ``root/meta/stats.json`` (atomically, nothing else is touched)
             instead of writing a copy.
         overwrite: replace an existing ``out``.

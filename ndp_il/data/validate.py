@@ -20,6 +20,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ndp_il.core.errors import NdpError
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     EPISODE_COLUMNS,
@@ -37,7 +38,6 @@ from ndp_il.data.reader import (
 )
 from ndp_il.data.stats import stats_warnings
 from ndp_il.data.video import TIME_TOLERANCE_S, decode_frames, probe_video, video_columns
-from ndp_il.errors import NdpError
 
 
 class _Problems:

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 
 os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 reads it when an encoder starts
 

@@ -98,11 +98,11 @@ from lerobot.datasets.utils import (
 )
 from PIL import Image
 
-from ndp_il.atomic import describe_write_failure, replace_file, replace_text
+from ndp_il.core.atomic import describe_write_failure, replace_file, replace_text
+from ndp_il.core.errors import NdpError
 from ndp_il.data.fast_stats import vector_stats
 from ndp_il.data.reader import INFO_FILE, read_layout
 from ndp_il.data.video import check_video_feature, encode_frames, join_videos, video_duration_s
-from ndp_il.errors import NdpError
 
 DEFAULT_REPO_ID = "local/ndp-il"
 STATS_FILE = "meta/stats.json"
@@ -389,7 +389,7 @@ class LeRobotWriter:
 
         lerobot's ``LeRobotDatasetMetadata`` writes its buffered episode rows when it is
         garbage collected (and pyarrow closes an open parquet writer then): after a failed
-        write inside :func:`ndp_il.atomic.atomic_output` that came after the temporary folder
+        write inside :func:`ndp_il.core.atomic.atomic_output` that came after the temporary folder
         had been removed, and recreated it. :meth:`rollback` closes the open parquet writers
         and empties the buffer first; a problem in it does not hide the error being raised.
         """

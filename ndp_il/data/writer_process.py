@@ -32,9 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from ndp_il.atomic import describe_write_failure
+from ndp_il.core.atomic import describe_write_failure
+from ndp_il.core.errors import NdpError
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
-from ndp_il.errors import NdpError
 
 
 def fork_available() -> bool:

@@ -39,7 +39,7 @@ from typing import Any  # noqa: E402
 
 import gymnasium as gym  # noqa: E402
 
-from ndp_il.errors import NdpError  # noqa: E402
+from ndp_il.core.errors import NdpError  # noqa: E402
 
 TASKS: tuple[str, ...] = ("throw", "pick", "push", "soccer", "faucet")
 """The task names, in the order of the paper's Table 1."""

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import judge_success, make_env, task_spec
 from ndp_il.envs.sim_state import sim_state
-from ndp_il.errors import NdpError
 
 Policy = Callable[[np.ndarray], np.ndarray]
 

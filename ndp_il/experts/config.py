@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ndp_il.config import StrictConfig, option
-from ndp_il.seeding import MAX_SEED
+from ndp_il.core.config import StrictConfig, option
+from ndp_il.core.seeding import MAX_SEED
 
 ROLLOUT_STEPS = 2048
 """Environment steps per PPO rollout (all envs together), as the paper's PPO."""

@@ -58,9 +58,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ndp_il.atomic import FILE, FOLDER, atomic_output, replace_file
+from ndp_il.core.atomic import FILE, FOLDER, atomic_output, replace_file
+from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import TASKS, make_env, task_spec
-from ndp_il.errors import NdpError
 from ndp_il.experts.config import ROLLOUT_STEPS, PPOConfig
 
 SHIPPED_DIR = Path(__file__).parent / "shipped"

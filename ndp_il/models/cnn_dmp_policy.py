@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ndp_il.config import MAX_BASIS, StrictConfig, option
+from ndp_il.core.config import MAX_BASIS, StrictConfig, option
 from ndp_il.dmp import fit, rollout
 from ndp_il.dmp.basis import KERNELS
 from ndp_il.models.registry import register_model

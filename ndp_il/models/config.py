@@ -1,4 +1,4 @@
-"""The DMP part of the model configs; the checked base class is :mod:`ndp_il.config`.
+"""The DMP part of the model configs; the checked base class is :mod:`ndp_il.core.config`.
 
 DMP notation: ``n_basis`` = N basis functions, ``n_steps`` = T Euler steps, ``alpha_z``
 (``beta_z = alpha_z / 4``), ``alpha_x``, ``tau``.
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from ndp_il.config import MAX_BASIS, MAX_STEPS, StrictConfig, option
+from ndp_il.core.config import MAX_BASIS, MAX_STEPS, StrictConfig, option
 from ndp_il.dmp.basis import KERNELS
 
 __all__ = ["MAX_BASIS", "MAX_STEPS", "DMPConfig", "StrictConfig", "option"]

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ndp_il.config import StrictConfig, option
+from ndp_il.core.config import StrictConfig, option
 from ndp_il.models.registry import register_model
 from ndp_il.models.robot_base import GRIPPER_MODES, INPUTS, RobotPolicy, masked_mse
 

@@ -28,10 +28,10 @@ from dataclasses import dataclass
 
 import torch
 
-from ndp_il.config import MAX_BASIS, MAX_STEPS, StrictConfig, option
+from ndp_il.core.config import MAX_BASIS, MAX_STEPS, StrictConfig, option
+from ndp_il.core.errors import NdpError
 from ndp_il.dmp import step_rollout
 from ndp_il.dmp.basis import KERNELS
-from ndp_il.errors import NdpError
 from ndp_il.models.registry import register_model
 from ndp_il.models.robot_base import GRIPPER_MODES, INPUTS, RobotPolicy, masked_mse
 

@@ -13,7 +13,7 @@ from typing import Any
 
 from torch import nn
 
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 
 KINDS = ("digits", "robot")
 MODEL_REGISTRY: dict[str, dict[str, type[nn.Module]]] = {}

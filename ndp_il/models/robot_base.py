@@ -31,11 +31,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import task_spec
-from ndp_il.errors import NdpError
 from ndp_il.models.backbones import CAMERA_SIDE, CameraEncoder, mlp
+from ndp_il.models.normalizer import Normalizer
 from ndp_il.models.policy import Policy
-from ndp_il.normalizer import Normalizer
 
 INPUTS = ("auto", "state", "image")
 GRIPPER_MODES = ("auto", "binary", "continuous")
@@ -52,7 +52,8 @@ def frame_tensor(frame: np.ndarray) -> torch.Tensor:
 class RobotPolicy(Policy):
     """Base of the robot policies: inputs -> chunk of actions, a queue, a normaliser."""
 
-    sample_unit = "steps"  # "steps": StepChunks; "episodes": EpisodePaths (ndp_il.robot_data)
+    # "steps": StepChunks; "episodes": EpisodePaths (ndp_il.training.robot_data)
+    sample_unit = "steps"
     requires_images = False
     image_side = CAMERA_SIDE  # the data module resizes camera frames to this square
 

@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ndp_il.core.errors import NdpError
 from ndp_il.data.robot_dataset import RobotDemos, load_camera_frames, load_robot_dataset
 from ndp_il.envs.registry import TaskSpec, task_spec
-from ndp_il.errors import NdpError
-from ndp_il.normalizer import Normalizer
+from ndp_il.models.normalizer import Normalizer
 
 
 def previous_actions(actions: np.ndarray) -> np.ndarray:

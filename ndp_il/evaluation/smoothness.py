@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 
 
 def mean_squared_jerk(y: np.ndarray, fps: float) -> np.ndarray:

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ndp_il.config import StrictConfig, option
-from ndp_il.errors import NdpError
-from ndp_il.seeding import MAX_SEED
+from ndp_il.core.config import StrictConfig, option
+from ndp_il.core.errors import NdpError
+from ndp_il.core.seeding import MAX_SEED
 
 __all__ = ["RESUMABLE_CHANGES", "TrainConfig", "resume_config"]
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 from matplotlib.figure import Figure
 
-from ndp_il.atomic import FILE, atomic_output
+from ndp_il.core.atomic import FILE, atomic_output
 from ndp_il.dmp import basis_activations, forcing_basis, phase, rollout_states
 
 

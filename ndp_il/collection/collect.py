@@ -31,7 +31,7 @@ Write failures (a full disk, any ``OSError`` of the writer, in process or in the
 dataset is rolled back to its last successful flush
 (:meth:`~ndp_il.data.writer.LeRobotWriter.rollback`), ``meta/ndp_il.json`` is brought in line
 with the episodes kept (the attempts whose episodes were lost are made again by ``resume``),
-and the one-line :class:`~ndp_il.errors.NdpError` says why and how many episodes were kept; a
+and the one-line :class:`~ndp_il.core.errors.NdpError` says why and how many episodes were kept; a
 new collection that kept none is removed. ``resume`` refuses a dataset that does not pass
 :func:`~ndp_il.data.validate.validate_dataset` (naming the first problem), one with no
 episodes, and options that contradict the recorded ones.
@@ -56,13 +56,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import (
+from ndp_il.core.atomic import (
     FOLDER,
     atomic_output,
     check_output,
     describe_write_failure,
     replace_text,
 )
+from ndp_il.core.errors import NdpError
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import VIDEO_PARTS_PREFIX, DatasetWriteError, LeRobotWriter
@@ -70,7 +71,6 @@ from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import TaskSpec, make_camera_env, make_env, task_spec
 from ndp_il.envs.rollout import Episode, Policy, run_episode
 from ndp_il.envs.sim_state import sim_state_names
-from ndp_il.errors import NdpError
 
 PROJECT_META = "meta/ndp_il.json"
 IMAGE_FORMATS = {"video": "video", "png": "image"}  # --image-format -> the feature's dtype

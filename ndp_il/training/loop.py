@@ -1,7 +1,8 @@
 """Behaviour cloning: the one training loop of every model, digit or robot.
 
 The loop knows no kind of data. Its hooks come from the data module of the dataset's kind
-(:class:`ndp_il.digit_data.DigitDataModule`, :class:`ndp_il.robot_data.RobotDataModule`):
+(:class:`ndp_il.training.digit_data.DigitDataModule`,
+:class:`ndp_il.training.robot_data.RobotDataModule`):
 
 - data: ``training_data(model)`` gives the samples (``len``, ``batch(index)``);
 - targets: the same call runs ``model.prepare_targets`` (CNN-DMP's fitted DMPs);
@@ -10,7 +11,7 @@ The loop knows no kind of data. Its hooks come from the data module of the datas
 
 Epochs, seeds, progress bar, ``metrics.jsonl`` and curves are the loop's. The data order of
 epoch ``e`` depends only on ``(seed, e)``, so a resumed run continues exactly as an
-uninterrupted one; checkpoints (:mod:`ndp_il.checkpoint`) change only by whole epochs.
+uninterrupted one; checkpoints (:mod:`ndp_il.training.checkpoint`) change only by whole epochs.
 
 A checkpoint is written after every evaluated epoch, after the last epoch, and otherwise
 once ``CHECKPOINT_INTERVAL_S`` seconds have passed since the last one. Writing one after
@@ -31,8 +32,14 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from ndp_il.atomic import FOLDER, check_output
-from ndp_il.checkpoint import (
+from ndp_il.core.atomic import FOLDER, check_output
+from ndp_il.core.errors import NdpError
+from ndp_il.core.inputs import dataset_record
+from ndp_il.core.seeding import seed_everything
+from ndp_il.data.robot_dataset import dataset_kind
+from ndp_il.models import build_model, model_class
+from ndp_il.models.normalizer import Normalizer
+from ndp_il.training.checkpoint import (
     STATE_FILE,
     load_model,
     read_checkpoint_config,
@@ -40,13 +47,7 @@ from ndp_il.checkpoint import (
     read_train_state,
     save_checkpoint,
 )
-from ndp_il.data.robot_dataset import dataset_kind
-from ndp_il.errors import NdpError
-from ndp_il.inputs import dataset_record
-from ndp_il.models import build_model, model_class
-from ndp_il.normalizer import Normalizer
-from ndp_il.seeding import seed_everything
-from ndp_il.train_config import TrainConfig, resume_config
+from ndp_il.training.config import TrainConfig, resume_config
 
 __all__ = ["TrainConfig", "data_module", "plot_curves", "resolve_device", "train"]
 
@@ -78,7 +79,7 @@ def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfi
     """The data module of the dataset's kind (digits or robot); robots: the first ``episodes``."""
     kind = dataset_kind(dataset)
     if kind == "digits":
-        from ndp_il.digit_data import DigitDataModule
+        from ndp_il.training.digit_data import DigitDataModule
 
         return DigitDataModule(dataset, normalizer, eval_train_samples=config.eval_train_samples,
                                validation_fraction=config.validation_fraction,
@@ -87,7 +88,7 @@ def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfi
         raise NdpError("--validation-fraction and --train-limit are for digit datasets (a "
                        "robot run holds out a share of its episodes for the validation loss "
                        "already; collect fewer demonstrations for a smaller set)")
-    from ndp_il.robot_data import RobotDataModule
+    from ndp_il.training.robot_data import RobotDataModule
 
     return RobotDataModule(dataset, normalizer, max_episodes=episodes)
 
@@ -101,7 +102,7 @@ def _run_episodes(saved: dict, dataset: Path) -> int | None:
     if saved.get("kind") != "robot" or "train_episodes" not in saved:
         return None
     began = int(saved["train_episodes"]) + int(saved.get("val_episodes", 0))
-    from ndp_il.inputs import peek_dataset
+    from ndp_il.core.inputs import peek_dataset
 
     now = int(peek_dataset(dataset).get("total_episodes", began))
     if now < began:

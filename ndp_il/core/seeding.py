@@ -11,7 +11,7 @@ from __future__ import annotations
 import random
 from typing import TYPE_CHECKING
 
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 
 if TYPE_CHECKING:
     import torch

@@ -8,12 +8,12 @@ A checkpoint is a folder:
 - ``model.safetensors``: weights and buffers (CNN-DMP's parameter bounds, a robot policy's
   observation statistics);
 - ``normalization.json``: the general normaliser of the training split
-  (:class:`ndp_il.normalizer.Normalizer`);
+  (:class:`ndp_il.models.normalizer.Normalizer`);
 - ``train_state.pt``: optimiser state and epoch, for ``--resume``;
 - ``metrics.jsonl``: one JSON line per epoch; ``loss_curve.png``: the curves.
 
 Each epoch's checkpoint is written whole into a temporary folder and swapped in
-(:func:`ndp_il.atomic.atomic_output`): a kill or a full disk leaves the previous epoch's
+(:func:`ndp_il.core.atomic.atomic_output`): a kill or a full disk leaves the previous epoch's
 checkpoint intact, and a failed first epoch leaves no folder.
 """
 
@@ -26,11 +26,11 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
-from ndp_il.atomic import FOLDER, OutputWriteError, atomic_output, describe_write_failure
-from ndp_il.errors import NdpError
-from ndp_il.inputs import peek_checkpoint
+from ndp_il.core.atomic import FOLDER, OutputWriteError, atomic_output, describe_write_failure
+from ndp_il.core.errors import NdpError
+from ndp_il.core.inputs import peek_checkpoint
 from ndp_il.models import build_model, model_class
-from ndp_il.normalizer import Normalizer
+from ndp_il.models.normalizer import Normalizer
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"

@@ -47,8 +47,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import TASKS
-from ndp_il.errors import NdpError
 
 MODELS = ("mlp", "ndp", "cnn-dmp")
 MODEL_LABELS = {"mlp": "NN (mlp)", "ndp": "NDP", "cnn-dmp": "CNN-DMP", "cnn": "CNN",

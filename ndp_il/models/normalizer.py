@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 
 NORMALIZATION_FILE = "normalization.json"
 MIN_STD = 1e-6

@@ -3,7 +3,7 @@
 Every command that writes ``--out`` goes through :func:`check_output` (the CLI runs it before
 any work, from the command's :class:`OutputSpec`) and writes through :func:`atomic_output`
 (or :func:`replace_file` for files rewritten in place). The rules, each a one-line
-:class:`~ndp_il.errors.NdpError`:
+:class:`~ndp_il.core.errors.NdpError`:
 
 - an existing output (other than an empty folder) is refused unless ``overwrite``;
   ``overwrite`` never replaces a folder with a file or a file with a folder;
@@ -40,7 +40,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 
 FILE, FOLDER = "file", "folder"
 TMP_MARK = ".ndp-"

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 
 DEFAULT_EVAL_SEED = 1_000_000
 Z_95 = 1.959963984540054
@@ -53,8 +53,8 @@ class _Runner:
                  stop_at_success: bool = False):
         import torch
 
-        from ndp_il.checkpoint import load_model
         from ndp_il.envs.registry import make_camera_env, make_env, task_spec
+        from ndp_il.training.checkpoint import load_model
 
         torch.set_num_threads(1)
         self.policy, _, _ = load_model(checkpoint, device)
@@ -83,7 +83,7 @@ class _Runner:
             ep = run_episode(env, act, seed, success_at_any_step=self.spec.success_at_any_step,
                              render=video is not None, stop_after_success=self.stop_after)
             if video is not None:
-                from ndp_il.video import write_mp4
+                from ndp_il.evaluation.video import write_mp4
 
                 write_mp4(video, ep.images, self.spec.control_hz)
         finally:
@@ -171,7 +171,7 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
         The report: success rate, its 95 % Wilson interval, mean return, per-episode results,
         timing.
     """
-    from ndp_il.checkpoint import read_checkpoint_config
+    from ndp_il.training.checkpoint import read_checkpoint_config
 
     config = read_checkpoint_config(checkpoint)
     if config["kind"] != "robot":

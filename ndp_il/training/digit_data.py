@@ -17,9 +17,9 @@ import cv2
 import numpy as np
 import torch
 
+from ndp_il.core.errors import NdpError
 from ndp_il.data.digit_dataset import DigitArrays, load_digit_dataset
-from ndp_il.errors import NdpError
-from ndp_il.normalizer import Normalizer
+from ndp_il.models.normalizer import Normalizer
 
 POSITION = "position"
 NETWORK_IMAGE_SIDE = 28  # the input side of the reference image CNN (REFERENCE.md section 2)

@@ -8,8 +8,8 @@ on the train and test splits. The MuJoCo rollout has the planar pen robot of
 against the demonstration (same metric) and the tracking lag; with ``robot_limits`` the
 robot has realistic servo torque limits and the report gives the share of physics steps in
 which a servo saturated ("saturated %" in the table). Smoothness: the RMS jerk of the
-predictions and of the demonstrations (:mod:`ndp_il.smoothness`, px / s^3 at the dataset's
-fps).
+predictions and of the demonstrations (:mod:`ndp_il.evaluation.smoothness`, px / s^3 at
+the dataset's fps).
 """
 
 from __future__ import annotations
@@ -21,11 +21,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ndp_il.atomic import FILE, atomic_output
-from ndp_il.checkpoint import load_model
+from ndp_il.core.atomic import FILE, atomic_output
+from ndp_il.core.inputs import trained_dataset
 from ndp_il.data.digit_dataset import DIGIT_FPS, DigitArrays, load_digit_dataset
 from ndp_il.data.reader import read_layout
-from ndp_il.digit_data import per_sample_px2, predict_px, to_tensors
 from ndp_il.envs.tracer import (
     ROBOT_LIMITS_NM,
     TORQUE_LIMITS_NM,
@@ -33,8 +32,9 @@ from ndp_il.envs.tracer import (
     TracerConfig,
     traced_error_px2,
 )
-from ndp_il.inputs import trained_dataset
-from ndp_il.smoothness import rms_jerk
+from ndp_il.evaluation.smoothness import rms_jerk
+from ndp_il.training.checkpoint import load_model
+from ndp_il.training.digit_data import per_sample_px2, predict_px, to_tensors
 
 MODEL_ORDER = ("ndp", "cnn", "cnn-dmp")
 PAPER_TABLE2 = {"cnn": (10.42, 10.59), "cnn-dmp": (9.44, 8.46), "ndp": (0.70, 0.74)}
@@ -109,7 +109,7 @@ def evaluate_checkpoint(checkpoint: str | Path, dataset: str | Path | None = Non
     """Score a checkpoint on every split of a digit dataset and trace test predictions.
 
     Args:
-        checkpoint: checkpoint folder written by :func:`ndp_il.train.train`.
+        checkpoint: checkpoint folder written by :func:`ndp_il.training.loop.train`.
         dataset: digit dataset; default: the one the checkpoint was trained on.
         trace: run the MuJoCo tracer on test predictions.
         trace_limit: trace at most this many test samples (None: all).

@@ -1,15 +1,15 @@
 """The main job: digit writing end to end on a small default (synthesise, train, compare).
 
-Notation as in :mod:`ndp_il.evaluate`: errors are the paper's metric in px^2.
+Notation as in :mod:`ndp_il.evaluation.digits`: errors are the paper's metric in px^2.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from ndp_il.atomic import FOLDER, atomic_output, check_output, replace_text
+from ndp_il.core.atomic import FOLDER, atomic_output, check_output, replace_text
 from ndp_il.data.digit_dataset import write_digit_dataset
-from ndp_il.evaluate import (
+from ndp_il.evaluation.digits import (
     comparison_table,
     evaluate_checkpoint,
     figure_traced_digits,
@@ -17,7 +17,7 @@ from ndp_il.evaluate import (
     write_json,
 )
 from ndp_il.models.registry import model_class
-from ndp_il.train import TrainConfig, train
+from ndp_il.training.loop import TrainConfig, train
 
 DIGIT_MODELS = ("ndp", "cnn", "cnn-dmp")
 

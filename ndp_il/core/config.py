@@ -7,7 +7,7 @@ Every field is checked when a config is built, from JSON (``from_dict``) or in c
 (``bool`` is not an ``int``; an ``int`` is accepted for a ``float`` field; floats must be
 finite; ``X | None`` fields also take None) and the range or choices declared with
 :func:`option`. A bad value is one
-:class:`~ndp_il.errors.NdpError` line that names the option, e.g. ``NDPConfig.n_basis must be
+:class:`~ndp_il.core.errors.NdpError` line that names the option, e.g. ``NDPConfig.n_basis must be
 an integer >= 1, got -3``.
 """
 
@@ -20,7 +20,7 @@ import typing
 from collections.abc import Mapping, Sequence
 from typing import Any, TypeVar
 
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 
 C = TypeVar("C", bound="StrictConfig")
 

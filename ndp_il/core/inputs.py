@@ -4,7 +4,7 @@ A command whose dataset or checkpoint is missing or malformed should say so at o
 the 5-20 s that importing torch, lerobot and MuJoCo take. The checks here read only JSON and
 the file tree (standard library): a dataset's ``meta/info.json``, a checkpoint's
 ``config.json``. The heavy readers (:func:`ndp_il.data.reader.read_layout`,
-:func:`ndp_il.checkpoint.read_checkpoint_config`) repeat them with the same words and go
+:func:`ndp_il.training.checkpoint.read_checkpoint_config`) repeat them with the same words and go
 further (parquet footers, weights).
 
 A checkpoint records the dataset it was trained on as an absolute, resolved path, the path
@@ -21,7 +21,7 @@ import json
 import os
 from pathlib import Path
 
-from ndp_il.errors import NdpError
+from ndp_il.core.errors import NdpError
 
 INFO_FILE = "meta/info.json"
 STATS_FILE = "meta/stats.json"
