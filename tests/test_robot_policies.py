@@ -296,7 +296,7 @@ def test_a_robot_checkpoint_rebuilds_without_the_dataset(pick_checkpoints, tmp_p
 @pytest.fixture(scope="session")
 def pick_video_demos(tmp_path_factory):
     """Two short expert Pick episodes with the camera stream (8 steps each: software rendering
-    is slow on a CPU; docs/measurements.md)."""
+    is slow on a CPU; docs/benchmarks.md)."""
     from ndp_il.collection.collect import collect
     from ndp_il.experts import load_expert
 

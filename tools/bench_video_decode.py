@@ -10,7 +10,7 @@ of ``--repeats`` repeats so that machine noise hits them alike; the script print
 of milliseconds per frame and frames per second, and the speed ratio torchcodec / PyAV. It
 also checks that the backends decode the same pixels (mean absolute difference in 1/255).
 
-The project's environment does not install torchcodec (see README, "Reading video
+The project's environment does not install torchcodec (see docs/datasets.md, "Reading video
 datasets"); to measure it too, install it beside the environment and give it FFmpeg 4-8
 shared libraries, e.g. on Debian 12 (as root)::
 

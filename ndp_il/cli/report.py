@@ -15,8 +15,9 @@ from pathlib import Path
 
 from ndp_il.cli.args import add_seed, announce, float_in, int_in
 from ndp_il.core.errors import NdpError
+from ndp_il.envs.registry import TASKS
 
-TASK_NAMES = ("throw", "pick", "push", "soccer", "faucet")
+TASK_NAMES = TASKS  # the task registry's names (light: no env is imported)
 ROBOT_MODELS = ("mlp", "ndp", "cnn-dmp", "cnn")
 
 

@@ -18,7 +18,7 @@ libraries and is not installed): seek to the keyframe at or before an episode's 
 until its last, place every decoded frame by its time stamp.
 
 SVT-AV1 crashes the whole process (SIGFPE) on very narrow frames and refuses very flat ones
-(``docs/measurements.md``), so video features are refused below :data:`MIN_VIDEO_SIDE` px
+(``docs/benchmarks.md``), so video features are refused below :data:`MIN_VIDEO_SIDE` px
 on either side. SVT-AV1's banner on
 stderr is silenced (``SVT_LOG=1``, errors only) unless ``SVT_LOG`` is set.
 """

@@ -20,7 +20,7 @@ have written, built from lerobot's own pieces:
 
 Image statistics deliberately differ from lerobot 0.4.4's. Its running statistics square
 uint8 pixels in uint8 (``batch**2`` wraps around at 256), so an image's ``std`` comes out
-orders of magnitude too small (``docs/measurements.md``), and a quantile falling in the lowest
+orders of magnitude too small (``docs/benchmarks.md``), and a quantile falling in the lowest
 histogram bin comes out as that bin's lower edge ``-1e-10 / 255`` (below 0): normalising with
 those numbers would blow image inputs up.
 :func:`image_stats` takes the same frames lerobot would (``sample_indices``,

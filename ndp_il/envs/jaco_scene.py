@@ -149,7 +149,7 @@ def build_jaco_spec(with_bin: bool, timestep: float = 0.01) -> mujoco.MjSpec:
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
     # no shadow map: on machines without a GPU (software EGL) it is most of a frame's cost
-    # (docs/measurements.md), and camera policies train on these frames there
+    # (docs/benchmarks.md), and camera policies train on these frames there
     spec.visual.quality.shadowsize = 0
 
     spec.add_texture(

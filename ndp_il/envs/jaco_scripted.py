@@ -1,6 +1,6 @@
 """Scripted controllers of the Jaco tasks: state -> action, the warm-start teachers.
 
-Notation as in :mod:`ndp_il.envs.jaco`. Their measured success rates are in the README.
+Notation as in :mod:`ndp_il.envs.jaco`. Their measured success rates are in docs/robots.md.
 
 Scripted controllers. :func:`scripted_pick_action` (above the cube, open, descend, close,
 lift) and :func:`scripted_throw_action` (grasp, wind up, swing, release towards the bin) map
@@ -22,7 +22,7 @@ from ndp_il.envs.jaco_scene import HOME_Q
 
 GRASP_YAW_OFFSET: float = -0.30
 """Scripted grasps: pinch-site azimuth minus the cube face azimuth, rad, found by trials
-(``docs/measurements.md``)."""
+(``docs/benchmarks.md``)."""
 
 
 def _grasp_yaw(env: JacoEnv) -> float:

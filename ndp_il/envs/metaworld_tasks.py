@@ -265,7 +265,7 @@ class SoccerDribblePolicy:
 
     Meta-World's ``SawyerSoccerV3Policy`` pushes along the table axes and, as the ball rolls
     almost without friction, knocks it to and fro across its 5 cm alignment band (its success
-    rate and this one's are in the README). This one works on the line from
+    rate and this one's are in docs/robots.md). This one works on the line from
     the ball to the goal instead. With ``b`` the ball position ``lead`` steps ahead (from
     the ball's velocity ``v``, the difference of the two stacked frames) and ``d`` the unit
     vector from ``b`` to the goal (all in the table plane):

@@ -35,9 +35,10 @@ if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
 
 from collections.abc import Sequence  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
-from typing import Any  # noqa: E402
+from typing import TYPE_CHECKING, Any  # noqa: E402
 
-import gymnasium as gym  # noqa: E402
+if TYPE_CHECKING:  # gymnasium (0.8 s) loads with the first env: the names stay light
+    import gymnasium as gym
 
 from ndp_il.core.errors import NdpError  # noqa: E402
 
@@ -135,7 +136,7 @@ class TaskSpec:
         binary_command: Whether the absolute command (the action entry after the stepped
             ones) is an open / close switch: the Jaco finger command, which the experts and
             the scripted teachers drive to -1 or +1 (the share in the demonstrations is in
-            docs/measurements.md). Meta-World's gripper effort is left continuous.
+            docs/benchmarks.md). Meta-World's gripper effort is left continuous.
 
     An episode's success (:meth:`episode_success`) is the one predicate that expert
     evaluation, collection, the DAgger warm start and policy evaluation all use: Jaco tasks
@@ -341,6 +342,8 @@ def register_envs() -> list[str]:
     Returns:
         The gymnasium ids, in the order of :data:`TASKS`.
     """
+    import gymnasium as gym
+
     ids = []
     for name in TASKS:
         spec = TASK_SPECS[name]

@@ -34,7 +34,7 @@ from ``q(y_{i-1})`` to ``q(y_i)`` during command period ``i`` (a first-order hol
 sampled at the end of every command period, i.e. ``traced[i]`` is the pen at ``t_i = i * dt``
 after the settle, when the target has just reached ``y_i``. A PD servo lags a ramp by about
 ``kv / kp`` (15 ms with the default gains), which :attr:`TraceResult.lag_s` measures (figures
-in ``docs/measurements.md``).
+in ``docs/benchmarks.md``).
 
 Metric. :func:`traced_error_px2` is the squared error in px^2 averaged over the ``T + 1``
 points and the 2 coordinates; evaluations compare the traced path with the demonstration.

@@ -11,7 +11,7 @@ as a buffer of the model (so they travel in the checkpoint); the loss is the MSE
 scaled space. The bounds are the raw extremes by default (``bound_quantile = 0``); a positive
 ``bound_quantile`` uses quantiles instead and clips the scaled targets to [-1, 1]. The default
 ``fit_ridge = 1e-2`` trades a little fit accuracy for much smaller weights that are easier to
-regress (``docs/measurements.md``). At evaluation the DMP layer integrates the unscaled
+regress (``docs/benchmarks.md``). At evaluation the DMP layer integrates the unscaled
 prediction from the known start ``y0``.
 """
 

@@ -5,7 +5,7 @@ Notation as in :mod:`ndp_il.models.ndp_policy`. Each demonstration's commanded p
 least-squares fitted by a DMP in trajectory space (:func:`ndp_il.dmp.fit`, ``dy0 = 0`` as the
 robot starts at rest, unscaled forcing term, ridge ``fit_ridge``: small enough that the fitted
 DMPs replayed open-loop still do the task where they can, large enough to keep the weights
-bounded; docs/measurements.md); the network regresses those
+bounded; docs/benchmarks.md); the network regresses those
 ``(g, w)`` from the first observation, each output min-max scaled to [-1, 1] with the
 training targets' bounds (a buffer, so they travel in the checkpoint). At run time the policy
 plans once after ``reset()`` and plays the ``T`` actions of the inverse controller open-loop

@@ -5,7 +5,7 @@ differentiable :class:`ndp_il.dmp.DMPLayer` integrates them from the known start
 loss is the MSE of the integrated trajectory. Output scaling: ``g`` is the raw head output (in
 normalised coordinates), ``w = w_scale * head`` with ``w_scale = 1000`` as in the reference
 (``w`` is invariant to the coordinate scaling); a short sweep of ``w_scale`` backs that choice
-(``docs/measurements.md``).
+(``docs/benchmarks.md``).
 """
 
 from __future__ import annotations

@@ -36,7 +36,7 @@ from ndp_il.models.registry import register_model
 from ndp_il.models.robot_base import GRIPPER_MODES, INPUTS, RobotPolicy, masked_mse
 
 DEFAULT_K = {"throw": 5, "pick": 5, "push": 1, "soccer": 1, "faucet": 5}
-"""The default replanning interval per task (see docs/measurements.md for the validation)."""
+"""The default replanning interval per task (see docs/benchmarks.md for the validation)."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,120 @@
+"""``ndp-il train``: behaviour cloning of a registered model on a digit or robot dataset."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from ndp_il.cli.args import (
+    add_output,
+    add_seed,
+    announce,
+    float_in,
+    int_in,
+)
+from ndp_il.core.atomic import FOLDER, OutputSpec
+from ndp_il.core.errors import NdpError
+
+# names the parser offers without importing torch (a test checks them against the registry)
+MODEL_NAMES = ("ndp", "cnn", "cnn-dmp", "mlp")
+
+
+def add_train(subparsers) -> argparse.ArgumentParser:
+    """Declare ``ndp-il train``."""
+    from ndp_il.training.config import TrainConfig
+
+    d = TrainConfig()
+    p = subparsers.add_parser("train", help="train a model by behaviour cloning",
+                              description="Train by behaviour cloning: ndp | cnn | cnn-dmp on "
+                                          "a digit dataset, mlp | ndp | cnn-dmp on a robot "
+                                          "dataset from collect (the dataset's kind picks the "
+                                          "model class). With "
+                                          "--resume, options not given are the run's own; "
+                                          "given ones must match it (except --epochs and "
+                                          "--device).")
+    p.add_argument("--model", required=True, help=f"one of {', '.join(MODEL_NAMES)}")
+    p.add_argument("--dataset", default=None,
+                   help="digit or robot dataset folder (default datasets/digits, or the "
+                        "resumed run's)")
+    add_output(p, OutputSpec(FOLDER, inputs=("dataset",), resume="resume",
+                             default="checkpoints/{model}"), "checkpoint folder")
+    p.add_argument("--epochs", type=int_in(1, 1_000_000), default=None,
+                   help=f"epochs in total (default {d.epochs})")
+    p.add_argument("--batch-size", type=int_in(1, 1_000_000), default=None,
+                   help=f"default {d.batch_size}")
+    p.add_argument("--lr", type=float_in(0.0, 10.0, low_open=True), default=None,
+                   help=f"Adam step size (default {d.lr:g})")
+    p.add_argument("--lr-schedule", choices=("constant", "cosine"), default=None,
+                   help=f"step size over the epochs (default {d.lr_schedule})")
+    p.add_argument("--validation-fraction", type=float_in(0.0, 0.5), default=None,
+                   help="digits: hold out this last share of the training split as validation "
+                        "(valid px^2) and leave the test split alone (default 0)")
+    p.add_argument("--train-limit", type=int_in(0), default=None,
+                   help="digits: train on the first N training digits only (default 0 = all)")
+    p.add_argument("--eval-every", type=int_in(1), default=None,
+                   help=f"epochs between evals (default {d.eval_every})")
+    p.add_argument("--device", default=None, help="cpu or cuda (default cpu)")
+    p.add_argument("--model-config", default=None,
+                   help='JSON of model options, e.g. \'{"n_basis": 20}\'')
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    add_seed(p, default=None, help_text="random seed (default 0, or the resumed run's)")
+    return p
+
+
+def _json_option(text: str | None, name: str) -> dict | None:
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise NdpError(f"{name} is not valid JSON: {err}") from None
+    if not isinstance(value, dict):
+        raise NdpError(f"{name} must be a JSON object")
+    return value
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Run ``ndp-il train``."""
+    from ndp_il.core.inputs import peek_checkpoint, peek_dataset, trained_dataset
+
+    if args.model not in MODEL_NAMES:
+        raise NdpError(f"unknown model {args.model!r}; choose one of "
+                       f"{', '.join(sorted(MODEL_NAMES))}")
+    saved = peek_checkpoint(args.out) if args.resume else None
+    if args.dataset is not None:
+        peek_dataset(args.dataset)
+    elif saved is not None:
+        args.dataset = str(trained_dataset(saved, args.out, same_content=False))
+    else:
+        peek_dataset("datasets/digits")
+    announce(f"train {args.model}: loading torch and the dataset "
+             f"{args.dataset or 'datasets/digits'}")
+    from ndp_il.models import model_class
+    from ndp_il.training.checkpoint import read_checkpoint_config
+    from ndp_il.training.config import TrainConfig, resume_config
+    from ndp_il.training.loop import train
+
+    model_class(args.model)
+    given = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
+             "lr_schedule": args.lr_schedule, "validation_fraction": args.validation_fraction,
+             "train_limit": args.train_limit,
+             "eval_every": args.eval_every, "seed": args.seed, "device": args.device}
+    dataset = args.dataset
+    if args.resume:
+        saved = read_checkpoint_config(args.out)
+        config = resume_config(saved, given)
+        dataset = dataset or saved.get("dataset")
+    else:
+        config = TrainConfig.from_dict({k: v for k, v in given.items() if v is not None})
+    metrics = train(args.model, dataset or "datasets/digits", args.out, config,
+                    _json_option(args.model_config, "--model-config"),
+                    resume=args.resume, overwrite=args.overwrite)
+    last = metrics[-1] if metrics else {}
+    held_out = (f"test {last['test_px2']:.3f} px^2" if "test_px2" in last else
+                f"validation {last['valid_px2']:.3f} px^2" if "valid_px2" in last else
+                f"validation loss {last['val_loss']:.4g}" if "val_loss" in last else
+                "no held-out data")
+    parameters = read_checkpoint_config(args.out).get("parameters")
+    print(f"{args.model}: epoch {last.get('epoch')}, train loss {last.get('train_loss'):.4g}, "
+          f"{held_out}; {parameters} parameters; checkpoint {args.out}")
+    return 0
