@@ -7,7 +7,7 @@ export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 export HF_HUB_OFFLINE ?= 1
 
-.PHONY: env demo test lint bench clean
+.PHONY: env demo test test-fast lint bench clean
 
 env: $(STAMP)
 
@@ -20,6 +20,12 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check ndp_il tests tools
 	$(PYTHON) -m pytest -q
+
+# the one-minute tier: every module's logic, without the tests marked slow (training runs,
+# subprocess CLIs, whole-episode rollouts, the notebook); `make test` (CI) runs them all
+test-fast: $(STAMP)
+	$(VENV)/bin/ruff check ndp_il tests tools
+	$(PYTHON) -m pytest -q -m "not slow"
 
 bench: $(STAMP)
 	$(PYTHON) tools/bench_dmp.py

@@ -62,3 +62,17 @@ def test_cnn_dmp_targets_reproduce_demonstrations_and_scale_to_unit_range():
     assert torch.allclose(model.unscale(scaled), raw, rtol=1e-4, atol=1e-3)
     rebuilt = model.dmp(raw[:, 2:].view(3, 2, 30), raw[:, :2], demos[:, 0])
     assert (rebuilt - demos).abs().max() < 0.05  # the ridge fit is close, not exact
+
+
+def test_the_declared_names_are_exactly_the_registered_classes_and_stay_torch_free():
+    import subprocess
+    import sys
+
+    from ndp_il.models import DECLARED
+
+    registered = {(name, kind) for name, kinds in MODEL_REGISTRY.items() for kind in kinds}
+    assert registered == {(name, kind) for kind, names in DECLARED.items() for name in names}
+    probe = ("import sys; from ndp_il.models.registry import model_names; "
+             "print(model_names('robot'), 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True).stdout
+    assert out.split("] ")[1].strip() == "False", out

@@ -16,9 +16,10 @@ from pathlib import Path
 from ndp_il.cli.args import add_seed, announce, float_in, int_in
 from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import TASKS
+from ndp_il.models.registry import DECLARED
 
 TASK_NAMES = TASKS  # the task registry's names (light: no env is imported)
-ROBOT_MODELS = ("mlp", "ndp", "cnn-dmp", "cnn")
+ROBOT_MODELS = DECLARED["robot"]  # the model registry's robot names, read without torch
 
 
 def add_report(subparsers) -> argparse.ArgumentParser:

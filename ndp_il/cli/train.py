@@ -14,9 +14,9 @@ from ndp_il.cli.args import (
 )
 from ndp_il.core.atomic import FOLDER, OutputSpec
 from ndp_il.core.errors import NdpError
+from ndp_il.models.registry import model_names
 
-# names the parser offers without importing torch (a test checks them against the registry)
-MODEL_NAMES = ("ndp", "cnn", "cnn-dmp", "mlp")
+MODEL_NAMES = tuple(model_names())  # the registry's declared names, read without torch
 
 
 def add_train(subparsers) -> argparse.ArgumentParser:

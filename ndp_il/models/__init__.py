@@ -6,13 +6,25 @@ Digits (image -> pen trajectory): ``ndp``, ``cnn``, ``cnn-dmp``. Robots (``s -> 
 (``loss``, ``reset``, ``select_action``).
 """
 
-from ndp_il.models import cnn, cnn_dmp, cnn_dmp_policy, mlp, ndp, ndp_policy  # noqa: F401
 from ndp_il.models.registry import (
-    MODEL_REGISTRY,
+    DECLARED,
+    KINDS,
     build_model,
     model_class,
+    model_names,
     models_for,
     register_model,
 )
 
-__all__ = ["MODEL_REGISTRY", "build_model", "model_class", "models_for", "register_model"]
+__all__ = ["DECLARED", "KINDS", "MODEL_REGISTRY", "build_model", "model_class", "model_names",
+           "models_for", "register_model"]
+
+
+def __getattr__(name: str):
+    """``MODEL_REGISTRY`` with every model module imported (the package itself stays light)."""
+    if name == "MODEL_REGISTRY":
+        from ndp_il.models import registry
+
+        registry.load_models()
+        return registry.MODEL_REGISTRY
+    raise AttributeError(f"module 'ndp_il.models' has no attribute {name!r}")
