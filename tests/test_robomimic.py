@@ -385,7 +385,8 @@ def test_valid_fraction_keeps_other_splits(digits, tmp_path):
 
 def test_robomimic_validates_on_the_valid_mask(pick, tmp_path, robomimic_globals):
     path = export_hdf5(pick, tmp_path / "pick.hdf5", valid_fraction=0.3)
-    robomimic_train(robomimic_config("bc", path, tmp_path / "out", validate=True))
+    checkpoint = robomimic_train(robomimic_config("bc", path, tmp_path / "out", validate=True))
+    assert checkpoint.stat().st_size > 0  # train() raises when validation fails
 
 
 @pytest.mark.parametrize("fraction", [0.9, 1.0, 0.0, -0.5])
