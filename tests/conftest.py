@@ -65,3 +65,14 @@ def small_filesystem(tmp_path):
     yield make
     for folder in mounted:
         subprocess.run(["umount", "-l", str(folder)], capture_output=True)
+
+
+TRAINED_FIXTURES = {"tiny_checkpoints", "pick_checkpoints", "tiny_expert", "workspace"}
+"""Fixtures that train a model or a PPO expert: a test using one is in the slow tier."""
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark every test that uses a trained fixture as slow (left out of `make test-fast`)."""
+    for item in items:
+        if TRAINED_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)

@@ -1,6 +1,7 @@
 import subprocess
 import sys
 
+import pytest
 from PIL import Image
 
 from ndp_il.cli import main
@@ -18,6 +19,7 @@ def test_help_lists_subcommands():
     assert "dmp-demo" in out.stdout
 
 
+@pytest.mark.slow
 def test_dmp_demo_writes_a_png_and_refuses_to_overwrite(tmp_path):
     out = tmp_path / "demo.png"
     assert main(["dmp-demo", "--out", str(out), "--num", "3", "--seed", "1"]) == 0
@@ -31,6 +33,7 @@ def test_dmp_demo_writes_a_png_and_refuses_to_overwrite(tmp_path):
     assert out.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_dmp_demo_is_reproducible(tmp_path):
     a, b = tmp_path / "a.png", tmp_path / "b.png"
     main(["dmp-demo", "--out", str(a), "--seed", "7"])
@@ -55,6 +58,7 @@ def assert_one_line_error(result, fragment):
     assert "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 def test_digit_commands_reject_bad_input_in_one_line(tmp_path, tiny_digits, tiny_checkpoints):
     assert_one_line_error(run_cli("train", "--model", "bogus", "--dataset", str(tiny_digits),
                                   "--out", str(tmp_path / "c")), "unknown model 'bogus'")
@@ -70,6 +74,7 @@ def test_digit_commands_reject_bad_input_in_one_line(tmp_path, tiny_digits, tiny
     assert not (tmp_path / "c").exists()
 
 
+@pytest.mark.slow
 def test_eval_and_compare_from_the_command_line(tmp_path, tiny_digits, tiny_checkpoints):
     report = tmp_path / "report.json"
     result = run_cli("eval", "--checkpoint", str(tiny_checkpoints["ndp"]), "--dataset",

@@ -67,6 +67,7 @@ def test_collect_writes_a_lerobot_dataset_of_the_rollouts(tmp_path, bind_env):
     assert meta["episode_seeds"] == [7, 8] and meta["next_attempt"] == 2
 
 
+@pytest.mark.slow
 def test_interrupted_collection_loads_and_resumes_to_the_same_dataset(tmp_path, bind_env):
     full_policy, broken, again = ScriptedPick(), ScriptedPick(fail_on_call=50 * 2 + 10), \
         ScriptedPick()
@@ -127,6 +128,7 @@ def test_collect_refuses_bad_requests(tmp_path):
         collect("pick", tmp_path / "d", 1, lambda obs: np.zeros(7), resume=True, progress=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("image_format", "dtype"), [(None, "video"), ("png", "image")])
 def test_collect_with_video_records_camera_frames(tmp_path, image_format, dtype):
     summary = collect("pick", tmp_path / "v", 1, lambda obs: np.zeros(7), seed=0, video=True,
@@ -141,6 +143,7 @@ def test_collect_with_video_records_camera_frames(tmp_path, image_format, dtype)
     assert frame.shape[0] == 3 and frame.shape[1] > 32 and float(frame.std()) > 0
 
 
+@pytest.mark.slow
 def test_a_sigterm_mid_episode_leaves_every_completed_episode(tmp_path):
     import subprocess
     import sys
@@ -170,6 +173,7 @@ collect("pick", {root!r}, 3, lambda obs: np.tanh(obs[:7]), seed=2, max_steps=5, 
 """
 
 
+@pytest.mark.slow
 def test_the_same_seed_gives_the_same_bytes_in_another_process(tmp_path):
     """Every file, stats.json included (lerobot's aggregate_stats iterates a set)."""
     here, there = tmp_path / "here", tmp_path / "there"
@@ -201,6 +205,7 @@ def test_a_resumed_summary_counts_the_whole_dataset_and_this_run_apart(tmp_path,
     assert meta["attempts_succeeded"] == 3 and meta["next_attempt"] == 4
 
 
+@pytest.mark.slow
 def test_the_cli_passes_image_format_and_refuses_unknown_ones_in_one_line(tmp_path):
     out = tmp_path / "png"
     command = [sys.executable, "-m", "ndp_il.cli", "collect", "--task", "pick", "--episodes",

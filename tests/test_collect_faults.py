@@ -103,6 +103,7 @@ def seeds_of(root):
     return json.loads((root / "meta/ndp_il.json").read_text())["episode_seeds"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("background", [True, False], ids=["worker", "in-process"])
 def test_a_full_disk_keeps_the_flushed_episodes_and_resume_completes(tmp_path, small_disk,
                                                                      background):
@@ -152,6 +153,7 @@ def test_nothing_kept_on_a_full_disk_leaves_no_dataset(small_disk, background):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_full_disk_with_video_keeps_loadable_episodes(small_disk):
     disk = small_disk(640, data_writes=3)
     out = disk.path / "ds"
@@ -218,6 +220,7 @@ def test_resume_refuses_a_damaged_dataset_in_one_line(collection, monkeypatch, d
     assert "\n" not in str(caught.value) and str(caught.value).startswith("cannot resume")
 
 
+@pytest.mark.slow
 def test_resume_after_an_in_process_sigkill_drops_the_unfinished_file(tmp_path):
     script = f"""
 import os, signal, numpy as np
@@ -264,6 +267,7 @@ def test_resume_refuses_contradicting_options(collection, options, message):
     assert read_layout(collection).num_episodes == 3
 
 
+@pytest.mark.slow
 def test_resume_takes_the_recorded_options_and_accepts_equal_ones(collection):
     summary = collect("pick", collection, 4, policy, resume=True, progress=False,
                       stop_after_success=-1)
@@ -299,6 +303,7 @@ def test_a_meta_world_camera_is_checked_against_the_model(tmp_path):
                 progress=False)
 
 
+@pytest.mark.slow
 def test_the_camera_is_recorded_and_kept_on_resume(tmp_path):
     out = tmp_path / "v"
     collect("pick", out, 1, policy, video=True, camera="front", max_steps=2, progress=False)
@@ -311,6 +316,7 @@ def test_the_camera_is_recorded_and_kept_on_resume(tmp_path):
     assert read_layout(out).num_episodes == 2
 
 
+@pytest.mark.slow
 def test_the_image_format_is_recorded_and_kept_on_resume(tmp_path):
     out = tmp_path / "png"
     collect("pick", out, 1, policy, video=True, image_format="png", max_steps=2,
@@ -341,6 +347,7 @@ def test_the_image_format_is_recorded_and_kept_on_resume(tmp_path):
     assert validate_dataset(legacy) == []
 
 
+@pytest.mark.slow
 def test_resume_drops_video_files_an_interrupted_flush_left(tmp_path):
     out = tmp_path / "v"
     collect("pick", out, 1, policy, video=True, max_steps=3, progress=False)
@@ -355,6 +362,7 @@ def test_resume_drops_video_files_an_interrupted_flush_left(tmp_path):
     assert len(ds) == 6 and float(ds[5]["observation.images.side"].std()) > 0
 
 
+@pytest.mark.slow
 def test_a_failed_metadata_write_keeps_the_episodes_and_resume_reconciles(tmp_path,
                                                                           monkeypatch):
     import ndp_il.collection.collect as module
@@ -386,6 +394,7 @@ def tree_bytes(root):
             if p.is_file()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("background", [True, False], ids=["worker", "in-process"])
 def test_an_overwrite_that_fills_the_disk_keeps_the_old_dataset(small_disk, background):
     disk = small_disk(256, data_writes=2)

@@ -282,6 +282,7 @@ def test_info_summarises_the_dataset(digits, robot, capsys):
     assert summary["features"]["next.done"]["dtype"] == "bool"
 
 
+@pytest.mark.slow
 def test_plots_are_sensible_pngs(digits, robot, tmp_path):
     digits_png = plot_dataset(digits, tmp_path / "digits.png", episodes="0:8")
     image = Image.open(digits_png)
@@ -298,6 +299,7 @@ def test_plots_are_sensible_pngs(digits, robot, tmp_path):
     assert not (tmp_path / "other.png").exists()
 
 
+@pytest.mark.slow
 def test_a_camera_plot_has_the_curves_and_the_whole_task(camera, tmp_path):
     figure = dataset_figure(camera, "0,1")
     axes = figure.get_axes()

@@ -59,6 +59,7 @@ def test_bulk_reader_equals_lerobot_per_frame_reads(tiny_digits):
     np.testing.assert_array_equal(splits["train"].label, np.arange(30) % 10)
 
 
+@pytest.mark.slow
 def test_same_seed_same_dataset_and_other_seed_differs(tmp_path):
     a = write_digit_dataset(tmp_path / "a", num=12, seed=5, progress=False)
     b = write_digit_dataset(tmp_path / "b", num=12, seed=5, progress=False)
@@ -108,6 +109,7 @@ def test_broken_datasets_give_clear_errors(tmp_path, tiny_digits, damage):
         load_digit_dataset(root)
 
 
+@pytest.mark.slow
 def test_a_sigkilled_synthesis_leaves_a_temporary_that_the_next_run_removes(tmp_path):
     import signal
     import subprocess
@@ -130,6 +132,7 @@ def test_a_sigkilled_synthesis_leaves_a_temporary_that_the_next_run_removes(tmp_
     assert sorted(p.name for p in tmp_path.iterdir()) == ["digits"]
 
 
+@pytest.mark.slow
 def test_synth_digits_style_options_are_recorded_and_bad_ones_refused(tmp_path):
     import json
     import subprocess

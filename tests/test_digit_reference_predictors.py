@@ -29,6 +29,7 @@ def test_each_predictor_uses_what_it_says():
         reference_errors(train, labels, test, np.array([0, 2]))
 
 
+@pytest.mark.slow
 def test_tool_on_a_dataset_and_on_a_missing_one(tiny_digits, tmp_path):
     done = subprocess.run([sys.executable, str(TOOL), "--dataset", str(tiny_digits), "--json"],
                           capture_output=True, text=True)

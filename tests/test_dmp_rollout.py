@@ -17,6 +17,7 @@ def relative_error(a, b):
     return ((a - b).abs().max() / b.abs().max().clamp_min(1e-30)).item()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("b,d,n,t",
                          [(5, 2, 30, 300), (3, 7, 10, 50), (2, 1, 1, 7), (4, 3, 64, 120)])
@@ -47,6 +48,7 @@ def test_non_default_constants_agree():
                           rollout(w, g, y0, dy0, method="reference", **kw)) < 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["reference", "fast"])
 def test_gradcheck(method):
     w, g, y0, dy0 = (t.requires_grad_(True) for t in random_dmp_inputs(2, 2, 5, weight_scale=3))
@@ -57,6 +59,7 @@ def test_gradcheck(method):
     assert torch.autograd.gradcheck(fn, (w, g, y0, dy0))
 
 
+@pytest.mark.slow
 def test_gradcheck_through_learned_alpha():
     w, g, y0, dy0 = (t.requires_grad_(True) for t in random_dmp_inputs(2, 2, 5, weight_scale=3))
     alpha = torch.tensor([[20.0], [10.0]], dtype=torch.float64, requires_grad=True)
@@ -93,6 +96,7 @@ def test_phase_matches_closed_form():
     assert torch.allclose(x, (1 - 1 / 300) ** torch.arange(301, dtype=torch.float64))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["reference", "fast"])
 def test_zero_weights_converge_to_goal(method):
     _, g, y0, dy0 = random_dmp_inputs(6, 2, 1)
@@ -125,6 +129,7 @@ def test_step_rollout_subsamples_the_first_segment():
         step_rollout(w, g, y0, dy0, m=5, k=6)
 
 
+@pytest.mark.slow
 def test_step_rollout_replanning_reaches_the_goal():
     _, g, y, dy = random_dmp_inputs(2, 2, 1)
     w = torch.zeros(2, 2, 5, dtype=torch.float64)

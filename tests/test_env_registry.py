@@ -36,6 +36,7 @@ def test_register_envs_is_idempotent():
         assert env_id in gym.registry
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["pick", "throw", "faucet"])
 def test_make_env_matches_spec_and_seed(name):
     spec = task_spec(name)

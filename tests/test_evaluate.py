@@ -42,6 +42,7 @@ def test_evaluate_reports_overall_per_class_and_mujoco_tracing(tiny_checkpoints,
     assert mujoco["traced_vs_prediction_px2"] < 0.5 * report["test"]["px2"] + 1.0
 
 
+@pytest.mark.slow
 def test_comparison_table_and_figure(tiny_checkpoints, tiny_digits, tmp_path):
     reports = [evaluate_checkpoint(path, tiny_digits, trace_limit=2)
                for path in tiny_checkpoints.values()]
@@ -58,6 +59,7 @@ def test_comparison_table_and_figure(tiny_checkpoints, tiny_digits, tmp_path):
     assert Image.open(png).size[0] > Image.open(png).size[1] > 200
 
 
+@pytest.mark.slow
 def test_robot_limits_are_reported_with_how_often_they_saturate(tiny_checkpoints, tiny_digits):
     plain = evaluate_checkpoint(tiny_checkpoints["cnn"], tiny_digits, trace_limit=3)
     limited = evaluate_checkpoint(tiny_checkpoints["cnn"], tiny_digits, trace_limit=3,
@@ -97,6 +99,7 @@ def test_split_loading_is_consistent(tiny_digits):
     assert splits["test"].episode_index.tolist() == list(range(30, 40))
 
 
+@pytest.mark.slow
 def test_a_checkpoint_evaluates_from_any_folder_and_names_a_missing_dataset(
         tiny_digits, tmp_path, monkeypatch, capsys):
     import json

@@ -67,6 +67,7 @@ def _actor_and_critic(out) -> tuple[dict, dict]:
     return actor, critic
 
 
+@pytest.mark.slow
 def test_critic_warmup_trains_the_critic_only(tmp_path) -> None:
     common = {"seed": 3, "n_envs": 1, "n_steps": 128, "warm_start": "none", "eval_episodes": 0}
     train_expert("pick", tmp_path / "start", PPOConfig(steps=0, **common), progress=False)
@@ -88,6 +89,7 @@ def test_critic_warmup_trains_the_critic_only(tmp_path) -> None:
         PPOConfig(steps=0, learning_rate=-1.0, **common)
 
 
+@pytest.mark.slow
 def test_selection_keeps_the_best_validated_policy_and_load_uses_it(tmp_path) -> None:
     out = tmp_path / "sel"
     card = train_expert("pick", out, PPOConfig(steps=256, seed=2, n_envs=1, n_steps=128,
@@ -119,6 +121,7 @@ def tiny_expert(tmp_path_factory) -> object:
     return out, card
 
 
+@pytest.mark.slow
 def test_train_writes_checkpoint_and_resume_continues(tiny_expert) -> None:
     out, card = tiny_expert
     for name in ("model.zip", "vecnormalize.pkl", "card.json", "metrics.jsonl", "state.json"):
@@ -233,6 +236,7 @@ def test_shipped_pick_expert_succeeds() -> None:
         assert result["success_rate"] >= 2 / 3
 
 
+@pytest.mark.slow
 def test_a_failed_overwrite_puts_the_previous_expert_back(tiny_expert, tmp_path, monkeypatch):
     import shutil
 

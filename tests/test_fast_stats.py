@@ -24,6 +24,7 @@ def random_feature(rng, kind):
     return np.full((n, d), 3.5, np.float32)  # constant
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["float32", "float64", "int64", "bool", "index", "timestamp",
                                   "constant"])
 def test_vector_stats_are_bit_identical_to_lerobot(kind):

@@ -358,6 +358,7 @@ def _damaged_copies(ws: Path) -> None:
     export_hdf5(ws / "robot", ws / "robot.hdf5")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case,path,status,fragment", VALIDATE_CASES,
                          ids=[c[0] for c in VALIDATE_CASES])
 def test_validate_reports_what_is_on_disk(capsys, workspace, case, path, status, fragment):
@@ -370,6 +371,7 @@ def test_validate_reports_what_is_on_disk(capsys, workspace, case, path, status,
     assert tree_hash(workspace) == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case,command,fragment", CASES, ids=[c[0] for c in CASES])
 def test_sweep_case(capsys, workspace, case, command, fragment):
     ws = str(workspace)
@@ -432,6 +434,7 @@ def test_every_out_goes_through_the_guarded_output_path(capsys, workspace):
     assert tree_hash(workspace) == before
 
 
+@pytest.mark.slow
 def test_a_closed_stdout_is_one_line(workspace):
     read_end, write_end = os.pipe()
     os.close(read_end)  # like `| head -1` having exited
@@ -461,6 +464,7 @@ FS_CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind,command,fragment", FS_CASES,
                          ids=[f"{c[0]}-{'-'.join(c[1].split()[:2])}" for c in FS_CASES])
 def test_file_system_faults_are_one_line(capsys, workspace, small_filesystem, monkeypatch,
@@ -521,6 +525,7 @@ def _stderr_lines(text: str) -> list[str]:
             if line.strip() and "%|" not in line]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signal_name", ["SIGINT", "SIGKILL"])
 def test_a_stopped_collect_overwrite_keeps_the_old_dataset(workspace, tmp_path, signal_name):
     import signal
@@ -550,6 +555,7 @@ def test_a_stopped_collect_overwrite_keeps_the_old_dataset(workspace, tmp_path, 
         assert json.loads((out / "meta/ndp_il.json").read_text())["episode_seeds"] == [9]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signal_name", ["SIGTERM", "SIGKILL"])
 def test_a_signal_ends_eval_workers_quietly(workspace, tmp_path, signal_name):
     import signal
@@ -573,6 +579,7 @@ def test_a_signal_ends_eval_workers_quietly(workspace, tmp_path, signal_name):
         assert process.returncode == -signal.SIGKILL
 
 
+@pytest.mark.slow
 def test_two_writers_of_one_output_are_refused(workspace, tmp_path, capsys):
     from ndp_il.core.atomic import lock_output, lock_path
 
@@ -613,6 +620,7 @@ def test_a_folder_named_like_the_task_is_not_taken_for_the_expert(workspace, tmp
     assert meta["policy"] == "shipped" and meta["episode_seeds"] == [0]
 
 
+@pytest.mark.slow
 def test_missing_inputs_are_reported_before_torch_loads(workspace):
     probe = ("import sys; from ndp_il.cli import main; code = main(sys.argv[1:]); "
              "print('torch' in sys.modules, 'lerobot' in sys.modules, code)")

@@ -82,6 +82,7 @@ def assert_same_dataset(a_root, b_root):
         assert pq.read_table(a_root / name).equals(pq.read_table(b_root / name)), name
 
 
+@pytest.mark.slow
 def test_digits_round_trip_keeps_every_value(digits, tmp_path):
     h5_file = export_hdf5(digits, tmp_path / "digits.hdf5")
     back = import_hdf5(h5_file, tmp_path / "back")
@@ -133,6 +134,7 @@ def test_digits_file_has_the_robomimic_layout(digits, tmp_path):
         assert [n.decode() for n in f["mask/test"][()]] == ["demo_4", "demo_5"]
 
 
+@pytest.mark.slow
 def test_robot_round_trip_keeps_every_value(robot, tmp_path):
     h5_file = export_hdf5(robot, tmp_path / "robot.hdf5")
     with h5py.File(h5_file) as f:
@@ -246,6 +248,7 @@ def test_foreign_robomimic_file_is_mapped_to_lerobot_features(tmp_path):
     assert validate_dataset(root) == []
 
 
+@pytest.mark.slow
 def test_foreign_options_and_non_contiguous_masks(tmp_path):
     names = [f"demo_{i}" for i in range(11)]
     write_robomimic(tmp_path / "lift.hdf5", train=names[::2], valid=names[1::2])
@@ -315,6 +318,7 @@ def test_existing_outputs_are_refused_and_kept(robot, tmp_path):
     assert not (tmp_path / "x.hdf5").exists()
 
 
+@pytest.mark.slow
 def test_collected_robot_dataset_round_trip_keeps_every_value(tmp_path):
     from ndp_il.collection.collect import collect
 
@@ -457,6 +461,7 @@ def refused_task(path, out, task):
     return str(err.value)
 
 
+@pytest.mark.slow
 def test_an_export_imports_only_as_its_recorded_task(pick_hdf5, tmp_path):
     message = refused_task(pick_hdf5, tmp_path / "push", "push")
     assert message == f"{pick_hdf5}'s env metadata names task pick (ndp_il/Pick-v0), not push; " \
@@ -475,6 +480,7 @@ def test_the_digits_export_names_no_robot_task(digits, tmp_path):
                  "--task", "pick"]) == 2
 
 
+@pytest.mark.slow
 def test_a_foreign_file_is_refused_as_one_of_our_tasks(tmp_path):
     write_robomimic(tmp_path / "lift.hdf5")
     for ours in ("pick", "ndp_il/Push-v0", "Pick up the cube and hold it up"):

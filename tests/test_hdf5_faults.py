@@ -66,6 +66,7 @@ def tree(root):
     return digest.hexdigest()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", list(MESSAGES))
 def test_a_refused_import_leaves_no_temporaries(tmp_path, capsys, damage):
     source = write_demos(tmp_path / "in.hdf5", damage)

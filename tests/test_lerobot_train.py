@@ -7,6 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # every test here trains, rolls out or runs a subprocess
+
 LEROBOT_TRAIN = Path(sys.executable).parent / "lerobot-train"
 
 

@@ -38,6 +38,7 @@ def test_spaces(push):
     np.testing.assert_allclose(obs[36:39], push.unwrapped._target_pos, atol=1e-6)  # goal shown
 
 
+@pytest.mark.slow
 def test_a_new_goal_every_episode_and_seeds_repeat_them():
     a = make_metaworld_env("push", seed=5)
     b = make_metaworld_env("push", seed=5)
@@ -71,6 +72,7 @@ def test_max_steps_truncates():
     assert env.step(np.zeros(4, dtype=np.float32))[3] is False
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["push", "soccer", "faucet"])
 def test_scripted_policy_succeeds(task):
     env = make_metaworld_env(task, seed=0)
@@ -84,6 +86,7 @@ def test_scripted_policy_succeeds(task):
     assert wins >= 4
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", sorted(METAWORLD_TASKS))
 def test_zero_policy_fails(task):
     env = make_metaworld_env(task, seed=2, max_steps=40)
@@ -110,6 +113,7 @@ def test_soccer_dribble_policy_rejects_unknown_parameters():
         SoccerDribblePolicy(speed=1.0)
 
 
+@pytest.mark.slow
 def test_soccer_dribble_misses_when_pushing_away_from_the_goal():
     env = make_metaworld_env("soccer", seed=0)
     policy = SoccerDribblePolicy()
@@ -128,6 +132,7 @@ def test_unknown_task():
         scripted_policy("reach")
 
 
+@pytest.mark.slow
 def test_render_corner_camera_upright():
     env = make_metaworld_env("faucet", seed=0, render_mode="rgb_array", width=64, height=48)
     env.reset()

@@ -4,6 +4,9 @@ import sys
 from pathlib import Path
 
 import nbformat
+import pytest
+
+pytestmark = pytest.mark.slow  # every test here trains, rolls out or runs a subprocess
 
 REPO = Path(__file__).parent.parent
 NOTEBOOK = REPO / "notebooks" / "traced_digits.ipynb"

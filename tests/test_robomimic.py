@@ -191,6 +191,7 @@ def masks(path):
 
 
 # -------------------------------------------------------------------- 5. next_obs, train.py
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["bc", "iql"])
 def test_robomimic_trains_on_an_exported_collection(pick_hdf5, tmp_path, algo,
                                                     robomimic_globals):
@@ -204,6 +205,7 @@ def test_robomimic_trains_on_an_exported_collection(pick_hdf5, tmp_path, algo,
     assert action.shape == (7,) and np.all(np.abs(action) <= 1)
 
 
+@pytest.mark.slow
 def test_robomimic_trains_image_bc_on_a_camera_export(pick_camera_hdf5, tmp_path, capsys,
                                                       robomimic_globals):
     with h5py.File(pick_camera_hdf5) as f:
@@ -362,6 +364,7 @@ def test_only_non_empty_masks_are_written(pick_hdf5, digits, tmp_path):
         "train": ["demo_0", "demo_1", "demo_2"], "valid": ["demo_3"], "test": ["demo_3"]}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("fraction", "valid"), [(0.3, 1), (0.34, 2), (0.5, 2)])
 def test_valid_fraction_holds_out_the_last_demos(pick, tmp_path, fraction, valid):
     path = tmp_path / "pick.hdf5"
@@ -406,6 +409,7 @@ def get_dataset_info(path):
                            "--dataset", str(path)], capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_get_dataset_info_accepts_digits_and_the_scale_gives_the_raw_actions(digits, tmp_path):
     path = export_hdf5(digits, tmp_path / "digits.hdf5")
     result = get_dataset_info(path)

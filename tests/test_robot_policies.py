@@ -46,6 +46,7 @@ def one_line_error(capsys, argv):
     return code, [line for line in err.splitlines() if line.strip() and "%|" not in line]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", POLICIES)
 def test_training_lowers_the_loss(pick_checkpoints, name):
     metrics = [json.loads(line) for line in
@@ -58,6 +59,7 @@ def test_training_lowers_the_loss(pick_checkpoints, name):
     assert config["demo_seeds"] == [0, 6]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", POLICIES)
 def test_resume_is_exact(pick_demos, pick_checkpoints, tmp_path, name):
     model_config = {"k": 5} if name == "ndp" else None
@@ -119,6 +121,7 @@ def test_gripper_continuous_is_kept_in_the_checkpoint(pick_demos, tmp_path):
     assert policy.config.gripper == "continuous" and not policy.binary_command
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", POLICIES)
 def test_evaluation_is_the_same_for_one_and_two_workers(pick_checkpoints, name):
     from ndp_il.evaluation.robots import evaluate_robot_checkpoint
@@ -219,6 +222,7 @@ BAD_CONFIGS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model,config,fragment", BAD_CONFIGS,
                          ids=[f"{m}-{next(iter(c))}" for m, c, _ in BAD_CONFIGS])
 def test_bad_policy_config_is_one_line(capsys, tmp_path, pick_demos, model, config, fragment):
@@ -230,6 +234,7 @@ def test_bad_policy_config_is_one_line(capsys, tmp_path, pick_demos, model, conf
     assert not (tmp_path / "ck").exists()
 
 
+@pytest.mark.slow
 def test_eval_cli_reports_success_with_an_interval_and_videos(capsys, tmp_path,
                                                              pick_checkpoints):
     import av
@@ -306,6 +311,7 @@ def pick_video_demos(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["cnn", "ndp"])
 def test_image_policies_train_on_camera_frames(pick_video_demos, tmp_path, name):
     from ndp_il.envs.registry import make_camera_env
@@ -336,6 +342,7 @@ def test_a_digit_checkpoint_on_a_robot_dataset_is_one_line(capsys, tiny_checkpoi
     assert code == 2 and len(lines) == 1 and "is not a digit-writing dataset" in lines[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["cnn", "ndp"])
 def test_image_policies_resume_exactly_and_evaluate_alike_on_any_worker_count(
         pick_video_demos, tmp_path, name):

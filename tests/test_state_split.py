@@ -97,6 +97,7 @@ def test_sim_state_holds_qpos_and_qvel_of_each_frame(tmp_path, scripted):
         set_sim_state(env, np.zeros(3))
 
 
+@pytest.mark.slow
 def test_a_dataset_collected_before_the_split_still_loads_and_resumes(tmp_path, scripted,
                                                                        monkeypatch):
     real_features = collect_module.robot_features

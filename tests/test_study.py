@@ -43,6 +43,7 @@ def _start_positions(task: str, noise_scale: float, n: int = 60) -> np.ndarray:
     return np.asarray(rows)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["throw", "pick", "push"])
 def test_noise_scale_two_doubles_every_start_range(task):
     base, hard = _start_positions(task, 1.0), _start_positions(task, 2.0)
@@ -134,6 +135,7 @@ def _mtimes(folder: Path) -> dict[str, float]:
             and p.name not in ("results.json",)}
 
 
+@pytest.mark.slow
 def test_report_collects_trains_evaluates_and_resumes_without_redoing(capsys, tmp_path,
                                                                       monkeypatch):
     grid, demos = tmp_path / "grid", tmp_path / "demos"
@@ -174,6 +176,7 @@ def test_report_collects_trains_evaluates_and_resumes_without_redoing(capsys, tm
     assert (grid / "pick" / "expert.eval.json").is_file()
 
 
+@pytest.mark.slow
 def test_a_failed_step_is_counted_once_with_its_reason(capsys, tmp_path):
     from ndp_il.studies.table1 import Grid, Run
 

@@ -26,6 +26,7 @@ def test_checkpoint_folder_has_every_artefact(tiny_checkpoints):
     assert "bounds" in cnn_dmp_weights  # the parameter scaling travels with the weights
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_cpu_losses(tiny_digits, tmp_path):
     config = TrainConfig(epochs=2, batch_size=10, eval_every=2, seed=4)
     a = train("ndp", tiny_digits, tmp_path / "a", config, progress=False)
@@ -36,6 +37,7 @@ def test_same_seed_gives_identical_cpu_losses(tiny_digits, tmp_path):
     assert [m["train_loss"] for m in a] != [m["train_loss"] for m in c]
 
 
+@pytest.mark.slow
 def test_resume_continues_exactly_like_an_uninterrupted_run(tiny_digits, tmp_path):
     full = train("cnn", tiny_digits, tmp_path / "full",
                  TrainConfig(epochs=3, batch_size=10, eval_every=1), progress=False)
@@ -69,6 +71,7 @@ def _files(folder):
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
 
 
+@pytest.mark.slow
 def test_a_failed_overwrite_run_leaves_the_previous_checkpoint_untouched(tiny_digits, tmp_path,
                                                                          monkeypatch):
     import ndp_il.training.loop as train_module
@@ -92,6 +95,7 @@ def test_a_failed_overwrite_run_leaves_the_previous_checkpoint_untouched(tiny_di
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ck"]  # no temporary left
 
 
+@pytest.mark.slow
 def test_a_checkpoint_changes_only_by_whole_epochs(tiny_digits, tmp_path, monkeypatch):
     import ndp_il.training.loop as train_module
 
@@ -120,6 +124,7 @@ def test_a_checkpoint_changes_only_by_whole_epochs(tiny_digits, tmp_path, monkey
         [m["train_loss"] for m in full], rel=1e-6)
 
 
+@pytest.mark.slow
 def test_checkpoints_are_written_at_evaluations_the_end_and_by_interval(tiny_digits, tmp_path,
                                                                         monkeypatch):
     import ndp_il.training.loop as train_module

@@ -8,7 +8,11 @@ is evaluated with a warning that its evaluation seeds could not be checked.
 import json
 import shutil
 
+import pytest
+
 from ndp_il.cli import main
+
+pytestmark = pytest.mark.slow  # every test here trains, rolls out or runs a subprocess
 
 
 def test_a_resumed_run_keeps_its_split_when_the_dataset_grew(tmp_path, capsys):

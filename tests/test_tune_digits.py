@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 TOOL = Path(__file__).resolve().parents[1] / "tools" / "tune_digits.py"
 sys.path.insert(0, str(TOOL.parent))
 
@@ -23,6 +25,7 @@ def test_every_model_gets_the_same_budget_with_its_defaults_first():
     assert set(draw_settings("cnn-dmp", 3, 0)[1]["model_config"]) == {"fit_ridge"}
 
 
+@pytest.mark.slow
 def test_tuning_chooses_on_validation_and_reports_on_test(tiny_digits, tmp_path):
     out = tmp_path / "tune"
     command = [sys.executable, str(TOOL), "--dataset", str(tiny_digits), "--out", str(out),

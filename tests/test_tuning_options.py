@@ -20,6 +20,7 @@ def test_cosine_schedule_falls_from_lr_to_near_zero_and_constant_stays():
         TrainConfig(lr_schedule="step")
 
 
+@pytest.mark.slow
 def test_a_cosine_run_resumes_exactly_and_differs_from_a_constant_one(tiny_digits, tmp_path):
     def config(epochs, schedule="cosine"):
         return TrainConfig(epochs=epochs, batch_size=10, eval_every=1, lr_schedule=schedule)
@@ -38,6 +39,7 @@ def test_a_cosine_run_resumes_exactly_and_differs_from_a_constant_one(tiny_digit
         [m["train_loss"] for m in full], rel=1e-6)
 
 
+@pytest.mark.slow
 def test_validation_is_carved_from_the_training_split_and_test_is_left_alone(tiny_digits,
                                                                              tmp_path):
     data = DigitDataModule(tiny_digits, validation_fraction=0.2)
@@ -63,6 +65,7 @@ def test_train_limit_trains_on_the_first_digits_of_the_training_split(tiny_digit
         DigitDataModule(tiny_digits, train_limit=31)
 
 
+@pytest.mark.slow
 def test_the_digit_data_efficiency_tool_keeps_the_gradient_steps(tiny_digits, tmp_path):
     import json
     import subprocess
@@ -82,6 +85,7 @@ def test_the_digit_data_efficiency_tool_keeps_the_gradient_steps(tiny_digits, tm
     assert (out / "data_efficiency.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_the_digit_data_efficiency_tool_trains_tuned_settings_and_reuses_full_runs(
         tiny_digits, tmp_path):
     import json

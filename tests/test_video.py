@@ -86,6 +86,7 @@ def test_encode_frames_writes_the_bytes_of_lerobots_encoder(tmp_path):
     assert (tmp_path / "ours.mp4").read_bytes() == (tmp_path / "lerobot.mp4").read_bytes()
 
 
+@pytest.mark.slow
 def test_video_dataset_matches_the_stock_lerobot_writer(tmp_path):
     episodes = make_episodes()
     stock = LeRobotDataset.create("local/ndp-il", fps=FPS, features=FEATURES,
@@ -184,6 +185,7 @@ def test_an_action_chunk_with_the_camera_frame_loads_at_episode_ends(tmp_path):
     assert error < 3.0
 
 
+@pytest.mark.slow
 def test_resuming_a_video_dataset_gives_the_same_dataset(tmp_path):
     episodes = make_episodes()
     once = write(tmp_path / "once", episodes)
@@ -261,6 +263,7 @@ def test_validate_names_missing_and_stray_video_files(tmp_path):
     assert any("file-001.mp4" in p and "cannot read video" in p for p in validate_dataset(root))
 
 
+@pytest.mark.slow
 def test_info_plot_and_hdf5_read_video_features(tmp_path):
     episodes = make_episodes((6, 4))
     root = write(tmp_path / "ds", episodes)

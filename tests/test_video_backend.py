@@ -37,6 +37,7 @@ def test_lerobots_default_video_backend_is_one_that_loads():
     assert DatasetConfig(repo_id="local/x").video_backend == default  # lerobot-train's default
 
 
+@pytest.mark.slow
 def test_lerobot_dataset_with_default_arguments_reads_a_video_frame(pick_video):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

@@ -76,6 +76,7 @@ def assert_same_items(a, b):
                 assert x[key] == y[key], (i, key)
 
 
+@pytest.mark.slow
 def test_writer_matches_the_stock_lerobot_writer(tmp_path):
     episodes = make_episodes()
     stock = LeRobotDataset.create("local/ndp-il", fps=10, features=FEATURES,
@@ -179,6 +180,7 @@ def test_flush_leaves_a_loadable_dataset_and_writing_continues(tmp_path):
     assert torch.equal(full[30]["action"], torch.from_numpy(episodes[2]["action"][-1]))
 
 
+@pytest.mark.slow
 def test_open_continues_a_dataset_with_identical_stats(tmp_path):
     episodes = make_episodes()
     with LeRobotWriter.create(tmp_path / "once", fps=10, features=FEATURES) as writer:
@@ -282,6 +284,7 @@ class FailingWrites:
         monkeypatch.setattr(pq.ParquetWriter, "write_table", write_table)
 
 
+@pytest.mark.slow
 def test_a_failed_write_rolls_back_to_the_last_flush_and_writing_can_go_on(tmp_path,
                                                                            monkeypatch):
     episodes = make_episodes(lengths=(10, 12, 9, 8))

@@ -97,6 +97,7 @@ def test_a_failure_in_the_worker_is_reported_at_the_next_flush(tmp_path):
         sink.finalize()
 
 
+@pytest.mark.slow
 def test_sigkill_of_the_collector_loses_no_completed_episode_and_resume_continues(tmp_path):
     script = f"""
 import os, signal, numpy as np
@@ -139,6 +140,7 @@ def test_a_queued_flush_reports_a_failure_later(tmp_path):
         sink.finalize()
 
 
+@pytest.mark.slow
 def test_resume_redoes_episodes_the_record_claimed_but_the_data_lacks(tmp_path):
     def policy(obs):
         return np.zeros(7, np.float32)
