@@ -49,7 +49,9 @@ import shutil
 import signal
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -442,6 +444,103 @@ def _is_empty(folder: Path) -> bool:
     return folder.is_dir() and not any(folder.iterdir())
 
 
+@dataclass
+class _Setup:
+    """What the collection loop needs, from a new or a resumed dataset."""
+
+    writer: LeRobotWriter
+    env: Any
+    features: dict[str, dict]
+    meta: dict
+    image_name: str | None
+    seed: int
+    only_success: bool
+    max_steps: int
+    stop_after_success: int | None
+
+
+def _open_resumed(task: str, out: Path, video: bool, camera: str | None,
+                  image_format: str | None, given: dict) -> _Setup:
+    """Reopen a collection: its recorded options (given ones must match), files repaired."""
+    spec = task_spec(task)
+    if not out.exists():
+        raise NdpError(f"cannot resume: {out} does not exist")
+    meta = _read_meta(out)
+    if meta.get("task") != task:
+        raise NdpError(f"{out} holds task {meta.get('task')!r}, not {task!r}")
+    settled = _settle(given, meta)
+    _drop_unfinished_files(out)
+    _check_resumable(out)
+    features = read_layout(out).features
+    camera_key = next((k for k in features if k.startswith(CAMERA_PREFIX)), None)
+    if bool(camera_key) != video:
+        raise NdpError(f"{out} was collected {'with' if camera_key else 'without'} video")
+    image_name = camera_key.removeprefix(CAMERA_PREFIX) if camera_key else None
+    recorded_camera = meta.get("camera", image_name)
+    if camera is not None and camera != recorded_camera:
+        raise NdpError(f"--camera {camera} contradicts the collection being resumed "
+                       f"(camera {recorded_camera})")
+    recorded_format = _recorded_image_format(features, camera_key)
+    if image_format is not None and image_format != recorded_format:
+        raise NdpError(f"--image-format {image_format} contradicts the collection being "
+                       f"resumed (image_format {recorded_format})")
+    seed = int(settled["seed"])
+    writer = LeRobotWriter.open(out)
+    _reconcile_meta(out, meta, writer.meta.total_episodes)
+    if video:
+        env, camera = make_camera_env(task, seed, recorded_camera, legacy="camera" not in meta)
+    else:
+        env, camera = make_env(task, seed=seed), None
+    meta.setdefault("camera", camera)
+    meta.setdefault("image_format", recorded_format)
+    return _Setup(writer, env, features, meta, image_name, seed,
+                  bool(settled["only_success"]), int(settled["max_steps"] or spec.max_steps),
+                  settled["stop_after_success"])
+
+
+def _create_new(task: str, out: Path, video: bool, camera: str | None,
+                image_format: str | None, given: dict, overwrite: bool, policy_name: str,
+                replacing: Path | None) -> _Setup:
+    """Start a collection: the defaults of options not given, the features, an empty dataset."""
+    spec = task_spec(task)
+    seed = 0 if given["seed"] is None else given["seed"]
+    only_success = bool(given["only_success"])
+    max_steps = given["max_steps"] or spec.max_steps
+    stop_after_success = given["stop_after_success"]
+    if stop_after_success is None:
+        stop_after_success = 10 if spec.family == "metaworld" else None
+    check_output(out, overwrite=overwrite, kind=FOLDER)
+    if video:
+        env, camera = make_camera_env(task, seed, camera)
+        env.reset(seed=seed)
+        image_shape = env.render().shape
+        image_format = image_format or "video"
+    else:
+        env, image_shape = make_env(task, seed=seed), None
+    features = robot_features(spec, sim_state_names(env), camera, image_shape,
+                              image_format or "video")
+    meta = {"kind": "robot", "task": task, "description": spec.description, "seed": seed,
+            "policy": policy_name, "only_success": only_success, "max_steps": max_steps,
+            "stop_after_success": stop_after_success, "camera": camera,
+            "image_format": image_format, "next_attempt": 0,
+            "episode_seeds": [], "attempts_succeeded": 0}
+    try:
+        if out.exists():  # an empty folder (a non-empty one is replaced by collect())
+            out.rmdir()
+        writer = LeRobotWriter.create(out, fps=int(spec.control_hz), features=features,
+                                      robot_type=spec.family, repo_id=f"local/{out.name}")
+        writer.flush()
+        replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
+    except (OSError, DatasetWriteError) as err:
+        env.close()
+        shutil.rmtree(out, ignore_errors=True)
+        reason = (err.reason if isinstance(err, DatasetWriteError)
+                  else describe_write_failure(err))
+        raise NdpError(_failure_message(reason, 0, out, True, None, replacing)) from None
+    return _Setup(writer, env, features, meta, camera, seed, only_success, max_steps,
+                  stop_after_success)
+
+
 def _collect(task: str, out: Path, episodes: int, policy: Policy | None, *,
              seed: int | None, video: bool, camera: str | None, image_format: str | None,
              only_success: bool | None, max_steps: int | None,
@@ -468,74 +567,13 @@ def _collect(task: str, out: Path, episodes: int, policy: Policy | None, *,
              "stop_after_success": stop_after_success}
 
     if resume:
-        if not out.exists():
-            raise NdpError(f"cannot resume: {out} does not exist")
-        meta = _read_meta(out)
-        if meta.get("task") != task:
-            raise NdpError(f"{out} holds task {meta.get('task')!r}, not {task!r}")
-        settled = _settle(given, meta)
-        _drop_unfinished_files(out)
-        _check_resumable(out)
-        features = read_layout(out).features
-        camera_key = next((k for k in features if k.startswith(CAMERA_PREFIX)), None)
-        if bool(camera_key) != video:
-            raise NdpError(f"{out} was collected {'with' if camera_key else 'without'} video")
-        image_name = camera_key.removeprefix(CAMERA_PREFIX) if camera_key else None
-        recorded_camera = meta.get("camera", image_name)
-        if camera is not None and camera != recorded_camera:
-            raise NdpError(f"--camera {camera} contradicts the collection being resumed "
-                           f"(camera {recorded_camera})")
-        recorded_format = _recorded_image_format(features, camera_key)
-        if image_format is not None and image_format != recorded_format:
-            raise NdpError(f"--image-format {image_format} contradicts the collection being "
-                           f"resumed (image_format {recorded_format})")
-        seed, only_success = int(settled["seed"]), bool(settled["only_success"])
-        max_steps = int(settled["max_steps"] or spec.max_steps)
-        stop_after_success = settled["stop_after_success"]
-        writer = LeRobotWriter.open(out)
-        _reconcile_meta(out, meta, writer.meta.total_episodes)
-        if video:
-            env, camera = make_camera_env(task, seed, recorded_camera,
-                                          legacy="camera" not in meta)
-        else:
-            env, camera = make_env(task, seed=seed), None
-        meta.setdefault("camera", camera)
-        meta.setdefault("image_format", recorded_format)
+        setup = _open_resumed(task, out, video, camera, image_format, given)
     else:
-        seed = 0 if seed is None else seed
-        only_success = bool(only_success)
-        max_steps = max_steps or spec.max_steps
-        if stop_after_success is None:
-            stop_after_success = 10 if spec.family == "metaworld" else None
-        check_output(out, overwrite=overwrite, kind=FOLDER)
-        if video:
-            env, camera = make_camera_env(task, seed, camera)
-            env.reset(seed=seed)
-            image_shape = env.render().shape
-            image_format = image_format or "video"
-        else:
-            env, image_shape = make_env(task, seed=seed), None
-        image_name = camera
-        features = robot_features(spec, sim_state_names(env), camera, image_shape,
-                                  image_format or "video")
-        meta = {"kind": "robot", "task": task, "description": spec.description, "seed": seed,
-                "policy": policy_name, "only_success": only_success, "max_steps": max_steps,
-                "stop_after_success": stop_after_success, "camera": camera,
-                "image_format": image_format, "next_attempt": 0,
-                "episode_seeds": [], "attempts_succeeded": 0}
-        try:
-            if out.exists():  # an empty folder (a non-empty one is replaced by collect())
-                out.rmdir()
-            writer = LeRobotWriter.create(out, fps=int(spec.control_hz), features=features,
-                                          robot_type=spec.family, repo_id=f"local/{out.name}")
-            writer.flush()
-            replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
-        except (OSError, DatasetWriteError) as err:
-            env.close()
-            shutil.rmtree(out, ignore_errors=True)
-            reason = (err.reason if isinstance(err, DatasetWriteError)
-                      else describe_write_failure(err))
-            raise NdpError(_failure_message(reason, 0, out, True, None, replacing)) from None
+        setup = _create_new(task, out, video, camera, image_format, given, overwrite,
+                            policy_name, replacing)
+    writer, env, features, meta = setup.writer, setup.env, setup.features, setup.meta
+    image_name, seed, only_success = setup.image_name, setup.seed, setup.only_success
+    max_steps, stop_after_success = setup.max_steps, setup.stop_after_success
 
     done = done_before = writer.meta.total_episodes
     frames_before = writer.meta.total_frames
