@@ -130,3 +130,23 @@ def test_every_option_with_a_default_states_it_in_its_help():
             if "default" not in (action.help or ""):
                 missing.append(f"{' '.join(path)} {action.option_strings[0]}")
     assert missing == []
+
+
+@pytest.mark.slow
+def test_a_failed_demo_overwrite_keeps_the_old_demo(tmp_path, monkeypatch):
+    import ndp_il.studies.demo as demo
+
+    out = tmp_path / "demo"
+    with demo.atomic_output(out, kind="folder") as tmp:  # an earlier demo (with its manifest)
+        tmp.mkdir()
+        (tmp / "table.md").write_text("old table\n")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def crash(*args, **kwargs):
+        raise RuntimeError("training crashed")
+
+    monkeypatch.setattr(demo, "train", crash)  # after the new digits are written
+    with pytest.raises(RuntimeError, match="training crashed"):
+        demo.run_digit_pipeline(out, num=20, epochs=1, overwrite=True, progress=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]  # no temporary left

@@ -12,8 +12,8 @@ from ndp_il.cli.args import (
 )
 from ndp_il.core.atomic import FILE, OutputSpec
 
-KERNEL_NAMES = ("gaussian", "linear", "multiquadric", "inverse_quadric", "inverse_multiquadric")
 # names the parser offers without importing torch (a test checks them against ndp_il.dmp)
+KERNEL_NAMES = ("gaussian", "linear", "multiquadric", "inverse_quadric", "inverse_multiquadric")
 # dmp-demo draws every path: beyond these the picture is unreadable and the memory large
 DEMO_MAX_DMPS, DEMO_MAX_STEPS, DEMO_MAX_BASIS = 100, 20_000, 1_000
 

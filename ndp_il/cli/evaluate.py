@@ -22,6 +22,7 @@ ROBOT_EVAL_OPTIONS = {"task": "--task", "episodes": "--episodes", "workers": "--
 DIGIT_EVAL_OPTIONS = {"dataset": "--dataset", "no_trace": "--no-trace",
                       "trace_limit": "--trace-limit"}
 EVAL_DEFAULTS = {"episodes": 100, "video_episodes": 3, "noise_scale": 1.0, "trace_limit": 500}
+"""The defaults of the kind-specific options (None in the parser, so that a given one shows)."""
 
 
 def add_eval(subparsers) -> argparse.ArgumentParser:
@@ -44,20 +45,23 @@ def add_eval(subparsers) -> argparse.ArgumentParser:
                "write the report as JSON here")
     p.add_argument("--no-trace", action="store_true", help="digits: skip the MuJoCo rollouts")
     p.add_argument("--trace-limit", type=int_in(0), default=None,
-                   help="digits: test digits traced (0 = all; default 500)")
+                   help=f"digits: test digits traced (0 = all; default "
+                        f"{EVAL_DEFAULTS['trace_limit']})")
     p.add_argument("--task", default=None, help="robots: the task (must be the checkpoint's)")
     p.add_argument("--episodes", type=int_in(1, 100_000), default=None,
-                   help="robots: evaluation episodes (default 100)")
+                   help=f"robots: evaluation episodes (default {EVAL_DEFAULTS['episodes']})")
     p.add_argument("--workers", type=int_in(1, 256), default=None,
                    help="robots: parallel processes (default: the number of cores)")
     p.add_argument("--video", default=None,
                    help="robots: folder to write MP4s of the first --video-episodes episodes "
                         "(--overwrite replaces only a folder ndp-il wrote)")
     p.add_argument("--video-episodes", type=int_in(1, 1000), default=None,
-                   help="robots: episodes recorded with --video (default 3)")
+                   help=f"robots: episodes recorded with --video (default "
+                        f"{EVAL_DEFAULTS['video_episodes']})")
     p.add_argument("--noise-scale", type=float_in(0.0, 100.0), default=None,
                    help="robots: scale of the start-position noise (cube, bin, object and "
-                        "goal ranges; default 1; 2: the robustness study's harder starts)")
+                        f"goal ranges; default {EVAL_DEFAULTS['noise_scale']:g}; 2: the robustness "
+                        f"study's harder starts)")
     p.add_argument("--stop-at-success", action="store_true",
                    help="robots: end Meta-World episodes at their first success (the "
                         "success rate is unchanged; returns then stop there)")

@@ -71,14 +71,16 @@ def check_grid_folder(grid: str) -> None:
     It must be a writable folder, new or continued, never a dataset or checkpoint nor inside
     one.
     """
-    from ndp_il.core.atomic import FOLDER, check_output
+    from ndp_il.core.atomic import FOLDER, check_output, is_dataset_or_checkpoint
 
     if grid == "":
         raise NdpError("--grid is empty")
     path = Path(grid)
     check_output(path, kind=FOLDER, resume=path.exists(), option="--grid")
-    if (path / "meta" / "info.json").is_file() or (path / "model.safetensors").is_file():
-        raise NdpError(f"--grid {grid} is a dataset or checkpoint; a grid is a folder of its own")
+    what = is_dataset_or_checkpoint(path)
+    if what:
+        raise NdpError(f"--grid {grid} is a dataset or checkpoint (a {what}); a grid is a "
+                       f"folder of its own")
 
 
 def run_report(args: argparse.Namespace) -> int:

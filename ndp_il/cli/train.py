@@ -14,9 +14,10 @@ from ndp_il.cli.args import (
 )
 from ndp_il.core.atomic import FOLDER, OutputSpec
 from ndp_il.core.errors import NdpError
-from ndp_il.models.registry import model_names
+from ndp_il.models.registry import check_model_name, model_names
 
 MODEL_NAMES = tuple(model_names())  # the registry's declared names, read without torch
+DEFAULT_DATASET = "datasets/digits"
 
 
 def add_train(subparsers) -> argparse.ArgumentParser:
@@ -34,8 +35,8 @@ def add_train(subparsers) -> argparse.ArgumentParser:
                                           "--device).")
     p.add_argument("--model", required=True, help=f"one of {', '.join(MODEL_NAMES)}")
     p.add_argument("--dataset", default=None,
-                   help="digit or robot dataset folder (default datasets/digits, or the "
-                        "resumed run's)")
+                   help=f"digit or robot dataset folder (default {DEFAULT_DATASET}, or the "
+                        f"resumed run's)")
     add_output(p, OutputSpec(FOLDER, inputs=("dataset",), resume="resume",
                              default="checkpoints/{model}"), "checkpoint folder")
     p.add_argument("--epochs", type=int_in(1, 1_000_000), default=None,
@@ -77,36 +78,26 @@ def run_train(args: argparse.Namespace) -> int:
     """Run ``ndp-il train``."""
     from ndp_il.core.inputs import peek_checkpoint, peek_dataset, trained_dataset
 
-    if args.model not in MODEL_NAMES:
-        raise NdpError(f"unknown model {args.model!r}; choose one of "
-                       f"{', '.join(sorted(MODEL_NAMES))}")
+    check_model_name(args.model)
     saved = peek_checkpoint(args.out) if args.resume else None
-    if args.dataset is not None:
-        peek_dataset(args.dataset)
-    elif saved is not None:
-        args.dataset = str(trained_dataset(saved, args.out, same_content=False))
-    else:
-        peek_dataset("datasets/digits")
-    announce(f"train {args.model}: loading torch and the dataset "
-             f"{args.dataset or 'datasets/digits'}")
-    from ndp_il.models import model_class
+    if args.dataset is None:
+        args.dataset = (str(trained_dataset(saved, args.out, same_content=False))
+                        if saved is not None else DEFAULT_DATASET)
+    peek_dataset(args.dataset)
+    announce(f"train {args.model}: loading torch and the dataset {args.dataset}")
     from ndp_il.training.checkpoint import read_checkpoint_config
     from ndp_il.training.config import TrainConfig, resume_config
     from ndp_il.training.loop import train
 
-    model_class(args.model)
     given = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
              "lr_schedule": args.lr_schedule, "validation_fraction": args.validation_fraction,
              "train_limit": args.train_limit,
              "eval_every": args.eval_every, "seed": args.seed, "device": args.device}
-    dataset = args.dataset
-    if args.resume:
-        saved = read_checkpoint_config(args.out)
+    if saved is not None:
         config = resume_config(saved, given)
-        dataset = dataset or saved.get("dataset")
     else:
         config = TrainConfig.from_dict({k: v for k, v in given.items() if v is not None})
-    metrics = train(args.model, dataset or "datasets/digits", args.out, config,
+    metrics = train(args.model, args.dataset, args.out, config,
                     _json_option(args.model_config, "--model-config"),
                     resume=args.resume, overwrite=args.overwrite)
     last = metrics[-1] if metrics else {}

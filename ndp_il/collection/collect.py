@@ -431,8 +431,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = N
         return _collect(task, out, episodes, policy, resume=resume, overwrite=overwrite,
                         **options)
     task_spec(task)
-    check_output(out, overwrite=True, kind=FOLDER)
-    try:
+    try:  # atomic_output checks the output before anything is collected
         with atomic_output(out, overwrite=True, kind=FOLDER) as tmp:
             return _collect(task, tmp, episodes, policy, replacing=out, **options)
     except KeyboardInterrupt:

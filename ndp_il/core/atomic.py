@@ -109,7 +109,8 @@ def _limit(path: Path, name: str, fallback: int) -> int:
         return fallback
 
 
-def _is_dataset_or_checkpoint(folder: Path) -> str | None:
+def is_dataset_or_checkpoint(folder: Path) -> str | None:
+    """``"LeRobot dataset"``, ``"ndp-il checkpoint"``, or None for any other folder."""
     if (folder / "meta" / "info.json").is_file():
         return "LeRobot dataset"
     if (folder / "config.json").is_file() and (folder / "model.safetensors").is_file():
@@ -122,9 +123,14 @@ def _files_under(folder: Path) -> list[str]:
                   if not p.is_dir() or p.is_symlink())
 
 
+def _replaced_whole(folder: Path) -> bool:
+    """A dataset, a checkpoint or an expert folder: ``overwrite`` replaces it as a whole."""
+    return bool(is_dataset_or_checkpoint(folder)) or (folder / "card.json").is_file()
+
+
 def write_manifest(folder: Path) -> None:
     """Record the files of a plain folder output (not a dataset or checkpoint) in it."""
-    if _is_dataset_or_checkpoint(folder) or (folder / "card.json").is_file():
+    if _replaced_whole(folder):
         return
     files = [f for f in _files_under(folder) if f != MANIFEST]
     (folder / MANIFEST).write_text(json.dumps({"written_by": "ndp-il", "files": files},
@@ -137,7 +143,7 @@ def foreign_files(folder: Path) -> list[str]:
     Datasets, checkpoints and expert folders are replaced whole; any other folder only when
     its :data:`MANIFEST` lists every file in it.
     """
-    if _is_dataset_or_checkpoint(folder) or (folder / "card.json").is_file():
+    if _replaced_whole(folder):
         return []
     present = [f for f in _files_under(folder) if f != MANIFEST]
     try:
@@ -223,7 +229,7 @@ def check_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str 
         if resolved in source.parents:
             raise NdpError(f"{option} {out} contains the input {given}; refusing to replace it")
     for parent in resolved.parents:
-        what = _is_dataset_or_checkpoint(parent) if parent.is_dir() else None
+        what = is_dataset_or_checkpoint(parent) if parent.is_dir() else None
         if what:
             raise NdpError(f"{option} {out} is inside the {what} {parent}; refusing to write "
                            f"into it")

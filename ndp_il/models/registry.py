@@ -37,6 +37,12 @@ def model_names(kind: str | None = None) -> list[str]:
     return sorted({name for k in kinds for name in DECLARED[k]})
 
 
+def check_model_name(name: str) -> None:
+    """Refuse (one line) a name no model declares, without importing torch."""
+    if name not in model_names():
+        raise NdpError(f"unknown model {name!r}; choose one of {', '.join(model_names())}")
+
+
 def load_models() -> None:
     """Import every model module of this package (each registers its classes); idempotent."""
     import ndp_il.models as package
@@ -77,8 +83,7 @@ def model_class(name: str, kind: str | None = None) -> type[nn.Module]:
         NdpError: for an unknown name, or a model that cannot use a ``kind`` dataset (one line
             naming the models that can).
     """
-    if name not in model_names():
-        raise NdpError(f"unknown model {name!r}; choose one of {', '.join(model_names())}")
+    check_model_name(name)
     load_models()
     kinds = MODEL_REGISTRY[name]
     if kind is None:

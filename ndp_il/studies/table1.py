@@ -165,10 +165,12 @@ class _SkippedError(NdpError):
 
 
 SETTINGS_FILE = "grid.json"
-RESULT_SETTINGS = ("demos", "demo_episodes", "demo_seed", "episodes", "eval_seed", "epochs",
-                   "batch_size")
-"""The settings a grid's results depend on: recorded in ``grid.json`` by its first run and
-required of every later one (other values would label old figures with new settings)."""
+RESULT_SETTINGS = {"demos": "--demos", "demo_episodes": "--demo-episodes", "demo_seed": "--seed",
+                   "episodes": "--episodes", "eval_seed": "--eval-seed", "epochs": "--epochs",
+                   "batch_size": "--batch-size"}
+"""The settings a grid's results depend on, with their ``ndp-il report`` options: recorded in
+``grid.json`` by its first run and required of every later one (other values would label old
+figures with new settings)."""
 
 
 def check_grid_settings(settings: StudySettings, record: bool) -> None:
@@ -196,9 +198,8 @@ def check_grid_settings(settings: StudySettings, record: bool) -> None:
         except ValueError:
             recorded = None
     if recorded is not None:
-        for key in RESULT_SETTINGS:
+        for key, option in RESULT_SETTINGS.items():
             if key in recorded and recorded[key] != given[key]:
-                option = "--" + key.replace("_", "-").replace("demo-seed", "seed")
                 raise NdpError(f"{option} {given[key]} contradicts the grid {out} (its results "
                                f"are for {key} {recorded[key]}, see {SETTINGS_FILE}): repeat its "
                                f"settings, or start a new --grid")

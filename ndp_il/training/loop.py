@@ -34,7 +34,7 @@ from tqdm.auto import tqdm
 
 from ndp_il.core.atomic import FOLDER, check_output
 from ndp_il.core.errors import NdpError
-from ndp_il.core.inputs import dataset_record
+from ndp_il.core.inputs import dataset_record, peek_dataset
 from ndp_il.core.seeding import seed_everything
 from ndp_il.data.robot_dataset import dataset_kind
 from ndp_il.models import build_model, model_class
@@ -102,8 +102,6 @@ def _run_episodes(saved: dict, dataset: Path) -> int | None:
     if saved.get("kind") != "robot" or "train_episodes" not in saved:
         return None
     began = int(saved["train_episodes"]) + int(saved.get("val_episodes", 0))
-    from ndp_il.core.inputs import peek_dataset
-
     now = int(peek_dataset(dataset).get("total_episodes", began))
     if now < began:
         raise NdpError(f"cannot resume: {dataset} holds {now} episodes, fewer than the {began} "
