@@ -187,3 +187,33 @@ def test_a_full_disk_in_the_worker_rolls_back_and_says_how_many_episodes_were_ke
     assert ds.num_episodes == 2 and ds.num_frames == 20 + 23
     assert json.loads((root / "meta/stats.json").read_text())["action"]["count"] == [43]
     assert sorted(p.name for p in (root / "data/chunk-000").iterdir()) == ["file-000.parquet"]
+
+
+def test_a_ctrl_c_during_a_blocked_send_neither_cuts_the_message_nor_hangs_the_finish(tmp_path):
+    """The worker is stopped so the send of a large episode blocks on a full pipe; Ctrl-C comes
+    in the middle of it. The episode is still sent whole, the interrupt follows, and the
+    finish (run in a thread so that a hang fails the test) writes the dataset."""
+    import signal
+    import threading
+
+    base = LeRobotWriter.create(tmp_path / "ds", fps=20, features=FEATURES)
+    base.flush()
+    sink = BackgroundWriter(base)
+    rng = np.random.default_rng(0)
+    length = 40_000  # far more than a pipe holds
+    frames = {"observation.state": rng.normal(size=(length, 3)).astype(np.float32),
+              "action": rng.normal(size=(length, 2)).astype(np.float32),
+              "next.success": np.zeros((length, 1), dtype=bool)}
+    worker = sink._process.pid
+    os.kill(worker, signal.SIGSTOP)
+    threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()
+    threading.Timer(1.5, os.kill, (worker, signal.SIGCONT)).start()
+    with pytest.raises(KeyboardInterrupt):
+        sink.add_episode(frames, "t")
+    assert sink.total_episodes == 1
+    finish = threading.Thread(target=sink.finalize, daemon=True)
+    finish.start()
+    finish.join(timeout=60)
+    assert not finish.is_alive(), "finalize hangs: the worker got half a message"
+    ds = LeRobotDataset("local/x", root=tmp_path / "ds", video_backend=video_backend())
+    assert ds.num_episodes == 1 and ds.num_frames == length

@@ -66,6 +66,7 @@ from ndp_il.core.atomic import (
     replace_text,
 )
 from ndp_il.core.errors import NdpError
+from ndp_il.core.signals import signals_deferred
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import VIDEO_PARTS_PREFIX, DatasetWriteError, LeRobotWriter
@@ -620,12 +621,13 @@ def _collect(task: str, out: Path, episodes: int, policy: Policy | None, *,
             meta["attempts_succeeded"] = int(meta.get("attempts_succeeded", 0)) + episode.success
             if only_success and not episode.success:
                 continue
-            sink.add_episode(episode_frames(episode, spec, features, image_name),
-                             spec.description)
-            meta["episode_seeds"].append(episode.seed)
-            frames += len(episode.actions)
-            done += 1
-            pending += 1
+            with signals_deferred():  # in the dataset and in the record, or in neither
+                sink.add_episode(episode_frames(episode, spec, features, image_name),
+                                 spec.description)
+                meta["episode_seeds"].append(episode.seed)
+                frames += len(episode.actions)
+                done += 1
+                pending += 1
             if pending >= flush_every:
                 if isinstance(sink, BackgroundWriter):
                     sink.flush(wait=False)  # queued: the worker flushes in order

@@ -16,7 +16,10 @@ write error in the worker (a full disk, say) rolls the dataset back to its last 
 flush (:meth:`~ndp_il.data.writer.LeRobotWriter.rollback`) and is reported by the next call
 of the caller (at the latest :meth:`BackgroundWriter.finalize`) as a
 :class:`~ndp_il.data.writer.DatasetWriteError` that says how many episodes were kept; the
-episodes sent after it are not written.
+episodes sent after it are not written. Every message crosses the pipe whole: a stop signal
+that arrives while one is sent or read is held back until it is through
+(:func:`~ndp_il.core.signals.signals_deferred`), since half a message would leave the worker
+waiting for the rest and the caller waiting for the worker.
 
 Notation: an episode is a mapping of feature name -> array with frames along axis 0, as for
 :meth:`LeRobotWriter.add_episode`.
@@ -34,6 +37,7 @@ import numpy as np
 
 from ndp_il.core.atomic import describe_write_failure
 from ndp_il.core.errors import NdpError
+from ndp_il.core.signals import signals_deferred
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
 
 
@@ -140,19 +144,33 @@ class BackgroundWriter:
         return DatasetWriteError(reason, None, self.root)
 
     def _send(self, message: tuple[Any, ...]) -> None:
+        """Send one whole message: a stop signal waits until it is sent (or the send failed)."""
         if self._closed:
             raise NdpError("the background writer is closed")
         try:
-            self._conn.send(message)
+            with signals_deferred():  # half a message would leave the worker waiting for ever
+                self._conn.send(message)
         except (BrokenPipeError, OSError):
             raise self._died() from None
+
+    def _wait_for_reply(self) -> None:
+        """Wait (a stop signal can interrupt) until a reply is there or the worker ended."""
+        while not self._conn.poll(1.0):
+            if not self._process.is_alive():
+                return  # recv then raises EOFError, or reads what the worker sent last
+
+    def _recv(self) -> Any:
+        """Read one whole reply (a stop signal waits until it is read)."""
+        with signals_deferred():
+            return self._conn.recv()
 
     def _take_reply(self, block: bool) -> bool:
         """Read one flush/close reply (waiting if ``block``); raise the worker's error."""
         if not block and not self._conn.poll():
             return False
         try:
-            error = self._conn.recv()
+            self._wait_for_reply()
+            error = self._recv()
         except (EOFError, OSError):
             raise self._died() from None
         self._pending -= 1
@@ -170,9 +188,10 @@ class BackgroundWriter:
         self._validator.check_episode(frames)
         while self._pending and self._take_reply(block=False):
             pass
-        self._send(("episode", dict(frames), task))
-        self.total_episodes += 1
-        return self.total_episodes - 1
+        with signals_deferred():  # sent and counted, or neither
+            self._send(("episode", dict(frames), task))
+            self.total_episodes += 1
+            return self.total_episodes - 1
 
     def flush(self, wait: bool = True) -> None:
         """Have the worker flush after the episodes sent so far (the dataset is then loadable).
@@ -201,10 +220,12 @@ class BackgroundWriter:
         error = None
         died = False
         try:
-            self._conn.send(("close",))
+            with signals_deferred():
+                self._conn.send(("close",))
             self._pending += 1
             while self._pending and error is None:
-                error = self._conn.recv()
+                self._wait_for_reply()
+                error = self._recv()
                 self._pending -= 1
         except (BrokenPipeError, EOFError, OSError):
             error = None
