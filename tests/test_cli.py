@@ -97,11 +97,14 @@ def test_parser_names_match_the_registries_and_stay_torch_free():
     from ndp_il.models import MODEL_REGISTRY
 
     assert set(MODEL_NAMES) == set(MODEL_REGISTRY)
-    from ndp_il.cli.report import ROBOT_MODELS, TASK_NAMES
-    from ndp_il.envs.registry import TASKS
+    from ndp_il.cli import build_parser
+    from ndp_il.cli.report import ROBOT_MODELS
+    from ndp_il.envs.registry import TASKS, task_names
     from ndp_il.models.registry import models_for
 
-    assert TASK_NAMES == TASKS
+    report = build_parser()._subparsers._group_actions[0].choices["report"]
+    tasks = next(a for a in report._actions if a.dest == "tasks")
+    assert tuple(tasks.choices) == task_names() and tuple(tasks.default) == TASKS
     assert set(ROBOT_MODELS) == set(models_for("robot"))
     from ndp_il.core.inputs import KINDS as LIGHT_KINDS
     from ndp_il.models.registry import KINDS

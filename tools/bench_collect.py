@@ -53,7 +53,7 @@ def bare_rate(task: str, policy, episodes: int, seed: int, env_box: list) -> flo
     env = make_env(task, seed=seed)
     env_box[0] = env
     spec = task_spec(task)
-    stop = 10 if spec.family == "metaworld" else None
+    stop = spec.stop_after_success
     start, steps = time.perf_counter(), 0
     for i in range(episodes):
         episode = run_episode(env, policy, seed + i, max_steps=spec.max_steps,

@@ -13,7 +13,7 @@ when its output exists, so a study that stops anywhere continues where it stoppe
 - ``k-sweep``: NDP with replanning horizon k in {1, 5, 10, 25, T} (T = the episode length)
   on *validation* seeds (30 episodes from 500000, disjoint from demonstrations and
   evaluation); the k with the highest validation success (ties: the smaller k) is the task's
-  default (``ndp_il.models.ndp_policy.DEFAULT_K``), so evaluation seeds never choose it;
+  default (``TaskSpec.default_k`` in ``ndp_il.envs.registry``), so evaluation seeds never choose it;
 - ``robustness``: the table1 NN and NDP checkpoints and the expert on a harder start
   distribution, twice the cube / bin / object / goal position noise (``--noise-scale 2``).
 

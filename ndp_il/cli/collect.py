@@ -12,7 +12,7 @@ from ndp_il.cli.args import (
 )
 from ndp_il.core.atomic import FOLDER, OutputSpec
 from ndp_il.core.errors import NdpError
-from ndp_il.envs.registry import TASKS
+from ndp_il.envs.registry import task_names
 
 
 def add_collect(subparsers) -> argparse.ArgumentParser:
@@ -20,7 +20,7 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("collect", help="collect expert demonstrations into a dataset",
                               description="Roll out the shipped (or a given) PPO expert of a "
                                           "task and write a LeRobot v3.0 dataset.")
-    p.add_argument("--task", required=True, help=" | ".join(TASKS))
+    p.add_argument("--task", required=True, help=" | ".join(task_names()))
     p.add_argument("--episodes", type=int_in(1), default=100,
                    help="episodes the dataset should hold (default 100)")
     add_output(p, OutputSpec(FOLDER, inputs=("expert",), resume="resume",

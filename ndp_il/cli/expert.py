@@ -13,11 +13,11 @@ from pathlib import Path
 from ndp_il.cli.args import add_output, add_seed, announce, float_in, int_in
 from ndp_il.core.atomic import FILE, FOLDER, OutputSpec
 from ndp_il.core.errors import NdpError
-from ndp_il.envs.registry import TASKS
+from ndp_il.envs.registry import task_names
 
 
 def _add_task_and_expert(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", required=True, help=" | ".join(TASKS))
+    parser.add_argument("--task", required=True, help=" | ".join(task_names()))
     parser.add_argument("--expert", default=None,
                         help="expert folder (default: the shipped expert of --task)")
 
@@ -33,14 +33,14 @@ def add_expert(subparsers) -> argparse.ArgumentParser:
     """
     p = subparsers.add_parser("expert", help="train or evaluate a PPO expert of a robot task",
                               description="PPO experts (stable-baselines3, the paper's settings) "
-                                          f"of {', '.join(TASKS)}.")
+                                          f"of {', '.join(task_names())}.")
     actions = p.add_subparsers(dest="expert_action", metavar="{train,eval,plot}")
     actions.required = True
     t = actions.add_parser("train", help="train (or resume) a PPO expert",
                            description="Behaviour-clone the scripted controller (warm start), "
                                        "then fine-tune with PPO; checkpoints, metrics.jsonl "
                                        "and card.json go to --out.")
-    t.add_argument("--task", required=True, help=" | ".join(TASKS))
+    t.add_argument("--task", required=True, help=" | ".join(task_names()))
     t.add_argument("--steps", type=int_in(1), default=1_000_000, help="PPO env steps in total")
     add_seed(t)
     add_output(t, OutputSpec(FOLDER, resume="resume", default="outputs/experts/{task}"),

@@ -15,10 +15,9 @@ from pathlib import Path
 
 from ndp_il.cli.args import add_seed, announce, float_in, int_in
 from ndp_il.core.errors import NdpError
-from ndp_il.envs.registry import TASKS
+from ndp_il.envs.registry import TASKS, task_names
 from ndp_il.models.registry import DECLARED
 
-TASK_NAMES = TASKS  # the task registry's names (light: no env is imported)
 ROBOT_MODELS = DECLARED["robot"]  # the model registry's robot names, read without torch
 
 
@@ -34,7 +33,8 @@ def add_report(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--grid", required=True,
                    help="folder of the study: created, or continued where it stopped (a "
                         "working folder, so not an --out that must not exist)")
-    p.add_argument("--tasks", nargs="+", default=list(TASK_NAMES), choices=TASK_NAMES)
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=task_names(),
+                   help="tasks (default: the paper's five)")
     p.add_argument("--models", nargs="+", default=["mlp", "ndp", "cnn-dmp"],
                    choices=ROBOT_MODELS)
     p.add_argument("--train-seeds", type=int_in(0, 2**31 - 1), nargs="+", default=[0, 1, 2])

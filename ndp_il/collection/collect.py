@@ -508,7 +508,7 @@ def _create_new(task: str, out: Path, video: bool, camera: str | None,
     max_steps = given["max_steps"] or spec.max_steps
     stop_after_success = given["stop_after_success"]
     if stop_after_success is None:
-        stop_after_success = 10 if spec.family == "metaworld" else None
+        stop_after_success = spec.stop_after_success
     check_output(out, overwrite=overwrite, kind=FOLDER)
     if video:
         env, camera = make_camera_env(task, seed, camera)

@@ -345,7 +345,7 @@ def _robomimic_env(info: Mapping, project: Mapping | None, tasks: list[str]) -> 
     if any(k.startswith("observation.images.") for k in info.get("features", {})):
         kwargs["render_mode"] = "rgb_array"
         if isinstance(project.get("camera"), str):
-            kwargs["camera" if spec.family == "jaco" else "camera_name"] = project["camera"]
+            kwargs[spec.camera_option] = project["camera"]
     return {"env_name": spec.env_id, "type": GYM_ENV_TYPE, "env_kwargs": kwargs}
 
 

@@ -1,4 +1,4 @@
-"""The five robot tasks by name: specs, a factory and gymnasium registration.
+"""The robot tasks by name: one spec each, a factory and gymnasium registration.
 
 Notation (as in the NDP paper): ``s`` observation, ``a`` action, ``y`` the robot state a DMP
 acts on (Jaco: the joint targets ``q*`` and the finger command; Meta-World: the hand's mocap
@@ -28,22 +28,26 @@ imported when an env is made.
 from __future__ import annotations
 
 import os
+import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
-from collections.abc import Sequence  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
 from typing import TYPE_CHECKING, Any  # noqa: E402
 
 if TYPE_CHECKING:  # gymnasium (0.8 s) loads with the first env: the names stay light
     import gymnasium as gym
+    import numpy as np
 
 from ndp_il.core.errors import NdpError  # noqa: E402
 
 TASKS: tuple[str, ...] = ("throw", "pick", "push", "soccer", "faucet")
-"""The task names, in the order of the paper's Table 1."""
+"""The paper's five tasks, in the order of its Table 1 (:func:`task_names` adds registered
+ones)."""
 
 
 @dataclass(frozen=True)
@@ -117,75 +121,108 @@ class DMPState:
         return torch.cat([stepped, actions[..., self.n_delta:]], dim=-1)
 
 
-@dataclass(frozen=True)
+PaperFigures = tuple[tuple[float, float], tuple[float, float]]
+"""Table 1 of the paper for a task: ``((NN mean, sd), (NDP mean, sd))`` success rates."""
+
+EnvFactory = Callable[..., "gym.Env"]
+"""``make(seed=, render_mode=, noise_scale=, **kwargs) -> env`` (see :func:`make_env`)."""
+
+Teacher = Callable[["gym.Env", "np.ndarray"], "np.ndarray"]
+"""A scripted controller: ``teacher(env, s) -> a`` for the env (after ``reset``) in state ``s``."""
+
+
+@dataclass(frozen=True, kw_only=True)
 class TaskSpec:
-    """What a trainer or a dataset writer needs to know about a task.
+    """Everything ndp-il knows about a task, in one place.
+
+    A new task is one :class:`TaskSpec` (:func:`register_task`, or an entry of
+    :data:`TASK_SPECS`) plus its expert; collection, training, evaluation, the report and the
+    command-line help read it from here.
 
     Attributes:
-        name: Short name (one of :data:`TASKS`).
+        name: Short name (the ``--task`` value).
         env_id: Registered gymnasium id.
-        family: ``"jaco"`` (our MuJoCo tasks) or ``"metaworld"``.
+        family: The robot type written to datasets (``"jaco"``, ``"metaworld"``, ...).
+        make: Builds the env (imported only when called; see :data:`EnvFactory`).
         max_steps: Episode length in control steps (truncation).
         control_hz: Control (action) rate, Hz.
         description: Task text for LeRobot datasets (``task`` column).
         obs_dim: Length of the float32 observation ``s``.
         act_dim: Length of the action ``a`` (in ``[-1, 1]``).
         y: The DMP state of the task and its inverse controller (:class:`DMPState`).
+        observation_names: A name for every entry of ``s`` (LeRobot's feature ``names``).
+        action_names: A name for every entry of ``a``.
         environment_index: The entries of ``s`` that describe objects and goals rather than
             the robot (an image policy gets the robot's entries only and must see the rest).
+        success_at_any_step: The success rule: any step's ``is_success`` (Meta-World, as its
+            own evaluation) or the last step's (Jaco: the cube must end in the bin or up).
+            Such an env also reports ``info["success_once"]`` (success so far).
         binary_command: Whether the absolute command (the action entry after the stepped
             ones) is an open / close switch: the Jaco finger command, which the experts and
             the scripted teachers drive to -1 or +1 (the share in the demonstrations is in
             docs/benchmarks.md). Meta-World's gripper effort is left continuous.
+        default_k: NDP's replanning interval when none is given (chosen on validation
+            seeds, docs/benchmarks.md).
+        stop_after_success: Collection ends an episode this many steps after its first
+            success (None: episodes run to ``max_steps``).
+        teacher: Builds the task's scripted controller (:data:`Teacher`), used to warm-start
+            its PPO expert; None when the task has none.
+        warm_episodes: Teacher episodes of that warm start.
+        camera_option: The keyword of :attr:`make` (and attribute of the unwrapped env)
+            naming the camera it renders from.
+        paper: The paper's Table 1 figures (:data:`PaperFigures`); None for a task that is
+            not in the paper.
+        expert_dir: The folder of the task's expert (None: the one shipped in
+            ``ndp_il/experts/shipped/<name>``).
 
     An episode's success (:meth:`episode_success`) is the one predicate that expert
-    evaluation, collection, the DAgger warm start and policy evaluation all use: Jaco tasks
-    judge ``is_success`` at the last step (the cube must end in the bin or up), Meta-World
-    tasks at any step (as Meta-World's own evaluation).
+    evaluation, collection, the DAgger warm start and policy evaluation all use.
     """
 
     name: str
     env_id: str
     family: str
+    make: EnvFactory
     max_steps: int
     control_hz: float
     description: str
     obs_dim: int
     act_dim: int
     y: DMPState
+    observation_names: tuple[str, ...]
+    action_names: tuple[str, ...]
     environment_index: tuple[int, ...] = ()
+    success_at_any_step: bool = False
+    binary_command: bool = False
+    default_k: int = 1
+    stop_after_success: int | None = None
+    teacher: Callable[[], Teacher] | None = None
+    warm_episodes: int = 20
+    camera_option: str = "camera"
+    paper: PaperFigures | None = None
+    expert_dir: Path | None = None
 
-    @property
-    def binary_command(self) -> bool:  # noqa: D102 - documented in the class docstring
-        return self.family == "jaco"
-
-    @property
-    def action_names(self) -> tuple[str, ...]:
-        """A name for every entry of ``a``: the stepped targets, then the absolute command."""
-        if self.family == "jaco":
-            return (*_numbered("arm_target_step", 6), "finger_command")
-        return (*(f"hand_target_step_{axis}" for axis in "xyz"), "gripper_effort")
-
-    @property
-    def observation_names(self) -> tuple[str, ...]:
-        """A name for every entry of ``s`` (LeRobot's feature ``names``), in order."""
-        names = _JACO_NAMES if self.family == "jaco" else _METAWORLD_NAMES
-        if self.name == "throw":
-            names = (*names, "bin_minus_cube_x", "bin_minus_cube_y", "bin_minus_cube_z")
-        if len(names) != self.obs_dim:  # a spec and its name table disagree: a bug
-            raise AssertionError(f"{self.name}: {len(names)} names for {self.obs_dim} entries")
-        return names
+    def __post_init__(self) -> None:
+        problems = []
+        if len(self.observation_names) != self.obs_dim:
+            problems.append(f"{len(self.observation_names)} observation names for "
+                            f"obs_dim {self.obs_dim}")
+        if len(self.action_names) != self.act_dim:
+            problems.append(f"{len(self.action_names)} action names for act_dim {self.act_dim}")
+        if self.y.dim != self.act_dim:
+            problems.append(f"y has {self.y.dim} entries for act_dim {self.act_dim}")
+        if any(not 0 <= i < self.obs_dim for i in self.environment_index):
+            problems.append("environment_index outside s")
+        if self.default_k < 1:
+            problems.append(f"default_k {self.default_k} < 1")
+        if problems:
+            raise NdpError(f"task spec {self.name!r}: " + "; ".join(problems))
 
     @property
     def robot_index(self) -> tuple[int, ...]:
         """The entries of ``s`` about the robot itself (proprioception and the episode time)."""
         hidden = set(self.environment_index)
         return tuple(i for i in range(self.obs_dim) if i not in hidden)
-
-    @property
-    def success_at_any_step(self) -> bool:
-        """Meta-World: success at any step; Jaco: at the last step."""
-        return self.family == "metaworld"
 
     def episode_success(self, step_successes: Sequence[bool]) -> bool:
         """Whether an episode with these per-step ``is_success`` flags succeeded."""
@@ -218,33 +255,124 @@ _METAWORLD_FRAME = (*_xyz("hand"), "gripper_distance", *_xyz("obj0"), *_numbered
 _METAWORLD_NAMES = (*_METAWORLD_FRAME, *(f"prev_{name}" for name in _METAWORLD_FRAME),
                     *_xyz("goal"))
 
+def _jaco_factory(task: str) -> EnvFactory:
+    def make(**kwargs: Any) -> gym.Env:
+        from ndp_il.envs.jaco import JacoPickEnv, JacoThrowEnv
+
+        return (JacoThrowEnv if task == "throw" else JacoPickEnv)(**kwargs)
+
+    return make
+
+
+def _jaco_teacher(task: str) -> Callable[[], Teacher]:
+    def build() -> Teacher:
+        from ndp_il.envs.jaco_scripted import scripted_pick_action, scripted_throw_action
+
+        script = scripted_throw_action if task == "throw" else scripted_pick_action
+        return lambda env, s: script(env)
+
+    return build
+
+
+def _metaworld_factory(task: str) -> EnvFactory:
+    def make(**kwargs: Any) -> gym.Env:
+        from ndp_il.envs.metaworld_tasks import make_metaworld_env
+
+        return make_metaworld_env(task, **kwargs)
+
+    return make
+
+
+def _metaworld_teacher(task: str) -> Callable[[], Teacher]:
+    def build() -> Teacher:
+        from ndp_il.envs.metaworld_tasks import scripted_policy
+
+        policy = scripted_policy(task)
+        return lambda env, s: policy.get_action(s)
+
+    return build
+
+
+def _jaco(name: str, description: str, obs_dim: int, y: DMPState,
+          environment_index: tuple[int, ...], paper: PaperFigures,
+          extra_names: tuple[str, ...] = ()) -> TaskSpec:
+    return TaskSpec(
+        name=name, env_id=f"ndp_il/{name.capitalize()}-v0", family="jaco",
+        make=_jaco_factory(name), max_steps=50, control_hz=20.0, description=description,
+        obs_dim=obs_dim, act_dim=7, y=y, observation_names=(*_JACO_NAMES, *extra_names),
+        action_names=(*_numbered("arm_target_step", 6), "finger_command"),
+        environment_index=environment_index, success_at_any_step=False, binary_command=True,
+        default_k=5, stop_after_success=None, teacher=_jaco_teacher(name), warm_episodes=40,
+        camera_option="camera", paper=paper)
+
+
 _HAND = DMPState(0, 3, 0.01, None)  # Meta-World: hand xyz, mocap steps of 1 cm per unit
 # Meta-World s: hand 0:3, gripper 3, objects 4:18, the previous frame's 18:36 (hand 18:21,
 # gripper 21, objects 22:36), goal 36:39
 _OBJECTS = (*range(4, 18), *range(22, 36), *range(36, 39))
 
+
+def _metaworld(name: str, description: str, default_k: int, paper: PaperFigures) -> TaskSpec:
+    return TaskSpec(
+        name=name, env_id=f"ndp_il/{name.capitalize()}-v0", family="metaworld",
+        make=_metaworld_factory(name), max_steps=500, control_hz=80.0, description=description,
+        obs_dim=39, act_dim=4, y=_HAND, observation_names=_METAWORLD_NAMES,
+        action_names=(*(f"hand_target_step_{axis}" for axis in "xyz"), "gripper_effort"),
+        environment_index=_OBJECTS, success_at_any_step=True, binary_command=False,
+        default_k=default_k, stop_after_success=10, teacher=_metaworld_teacher(name),
+        warm_episodes=20, camera_option="camera_name", paper=paper)
+
+
 TASK_SPECS: dict[str, TaskSpec] = {
-    "throw": TaskSpec("throw", "ndp_il/Throw-v0", "jaco", 50, 20.0,
-                      "throw the cube into the bin", 35, 7, DMPState(18, 6, 0.2, 24),
-                      (28, 29, 30, 32, 33, 34)),
-    "pick": TaskSpec("pick", "ndp_il/Pick-v0", "jaco", 50, 20.0,
-                     "pick up the cube and hold it up", 32, 7, DMPState(18, 6, 0.1, 24),
-                     (28, 29, 30)),
-    "push": TaskSpec("push", "ndp_il/Push-v0", "metaworld", 500, 80.0,
-                     "push the puck to the goal", 39, 4, _HAND, _OBJECTS),
-    "soccer": TaskSpec("soccer", "ndp_il/Soccer-v0", "metaworld", 500, 80.0,
-                       "push the ball into the goal", 39, 4, _HAND, _OBJECTS),
-    "faucet": TaskSpec("faucet", "ndp_il/Faucet-v0", "metaworld", 500, 80.0,
-                       "turn the faucet handle to open it", 39, 4, _HAND, _OBJECTS),
+    "throw": _jaco("throw", "throw the cube into the bin", 35, DMPState(18, 6, 0.2, 24),
+                   (28, 29, 30, 32, 33, 34), ((0.528, 0.262), (0.642, 0.246)),
+                   ("bin_minus_cube_x", "bin_minus_cube_y", "bin_minus_cube_z")),
+    "pick": _jaco("pick", "pick up the cube and hold it up", 32, DMPState(18, 6, 0.1, 24),
+                  (28, 29, 30), ((0.672, 0.074), (0.408, 0.058))),
+    "push": _metaworld("push", "push the puck to the goal", 1,
+                       ((0.002, 0.004), (0.208, 0.049))),
+    "soccer": _metaworld("soccer", "push the ball into the goal", 1,
+                         ((0.885, 0.016), (0.890, 0.010))),
+    "faucet": _metaworld("faucet", "turn the faucet handle to open it", 5,
+                         ((0.532, 0.231), (0.790, 0.059))),
 }
-"""One :class:`TaskSpec` per task name."""
+"""One :class:`TaskSpec` per task name: the paper's five, then any :func:`register_task` added."""
+
+
+def task_names() -> tuple[str, ...]:
+    """Every task name, the paper's five first (the ``--task`` choices)."""
+    return tuple(TASK_SPECS)
+
+
+def register_task(spec: TaskSpec) -> None:
+    """Add ``spec`` to the registry (and to gymnasium's, when that is loaded).
+
+    Raises:
+        NdpError: If a task of that name, or that gymnasium id, is registered already.
+    """
+    if spec.name in TASK_SPECS or any(s.env_id == spec.env_id for s in TASK_SPECS.values()):
+        raise NdpError(f"task {spec.name!r} ({spec.env_id}) is registered already")
+    TASK_SPECS[spec.name] = spec
+    if "gymnasium" in sys.modules:
+        register_envs()
+
+
+def unregister_task(name: str) -> None:
+    """Remove a task added by :func:`register_task` (the paper's five stay)."""
+    if name in TASKS:
+        raise NdpError(f"task {name!r} is one of the paper's and cannot be removed")
+    spec = TASK_SPECS.pop(name, None)
+    if spec is not None and "gymnasium" in sys.modules:
+        import gymnasium as gym
+
+        gym.registry.pop(spec.env_id, None)
 
 
 def task_spec(task: str) -> TaskSpec:
     """The spec of ``task``.
 
     Args:
-        task: One of :data:`TASKS`.
+        task: One of :func:`task_names`.
 
     Returns:
         Its :class:`TaskSpec`.
@@ -255,7 +383,7 @@ def task_spec(task: str) -> TaskSpec:
     try:
         return TASK_SPECS[task]
     except (KeyError, TypeError):
-        raise NdpError(f"unknown task {task!r}; choose from {', '.join(TASKS)}") from None
+        raise NdpError(f"unknown task {task!r}; choose from {', '.join(task_names())}") from None
 
 
 def make_env(
@@ -284,26 +412,17 @@ def make_env(
     kwargs["noise_scale"] = float(noise_scale)
     if not 0 <= kwargs["noise_scale"] < float("inf"):
         raise NdpError(f"noise scale must be a finite number >= 0, got {noise_scale!r}")
-    if spec.family == "jaco":
-        from ndp_il.envs.jaco import JacoPickEnv, JacoThrowEnv
-
-        cls = JacoThrowEnv if task == "throw" else JacoPickEnv
-        env: gym.Env = cls(render_mode=render_mode, seed=seed, **kwargs)
-    else:
-        from ndp_il.envs.metaworld_tasks import make_metaworld_env
-
-        env = make_metaworld_env(task, seed=seed, render_mode=render_mode, **kwargs)
+    env = spec.make(seed=seed, render_mode=render_mode, **kwargs)
     if seed is not None:
         env.action_space.seed(int(seed))
     return env
 
 
-def camera_names(env, family: str) -> tuple[list[str], str]:
+def camera_names(env, task: str) -> tuple[list[str], str]:
     """The camera names of ``env``'s MuJoCo model and the one it renders with."""
     base = env.unwrapped
     names = [base.model.camera(i).name for i in range(base.model.ncam)]
-    current = base.camera if family == "jaco" else base.camera_name
-    return names, current
+    return names, getattr(base, task_spec(task).camera_option)
 
 
 def make_camera_env(task: str, seed: int, camera: str | None, *, legacy: bool = False,
@@ -318,17 +437,15 @@ def make_camera_env(task: str, seed: int, camera: str | None, *, legacy: bool = 
             recorded (``main``), which rendered from the default camera: use that one.
         noise_scale: as :func:`make_env`.
     """
-    family = task_spec(task).family
     env = make_env(task, seed=seed, render_mode="rgb_array", noise_scale=noise_scale)
-    names, current = camera_names(env, family)
+    names, current = camera_names(env, task)
     if camera is None or camera == current or (legacy and camera not in names):
         return env, current
     env.close()
     if camera not in names:
         raise NdpError(f"unknown camera {camera!r}; choose one of {', '.join(names)}")
-    kwargs = {"camera": camera} if family == "jaco" else {"camera_name": camera}
     return make_env(task, seed=seed, render_mode="rgb_array", noise_scale=noise_scale,
-                    **kwargs), camera
+                    **{task_spec(task).camera_option: camera}), camera
 
 
 def _entry_point(task: str, **kwargs: Any) -> gym.Env:
@@ -337,15 +454,15 @@ def _entry_point(task: str, **kwargs: Any) -> gym.Env:
 
 
 def register_envs() -> list[str]:
-    """Register the five tasks with gymnasium (idempotent).
+    """Register every task with gymnasium (idempotent).
 
     Returns:
-        The gymnasium ids, in the order of :data:`TASKS`.
+        The gymnasium ids, in the order of :func:`task_names`.
     """
     import gymnasium as gym
 
     ids = []
-    for name in TASKS:
+    for name in task_names():
         spec = TASK_SPECS[name]
         if spec.env_id not in gym.registry:
             gym.register(id=spec.env_id, entry_point=_entry_point, kwargs={"task": name})

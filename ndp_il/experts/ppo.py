@@ -60,7 +60,7 @@ from torch import nn
 
 from ndp_il.core.atomic import FILE, FOLDER, atomic_output, replace_file
 from ndp_il.core.errors import NdpError
-from ndp_il.envs.registry import TASKS, make_env, task_spec
+from ndp_il.envs.registry import make_env, task_names, task_spec
 from ndp_il.experts.config import ROLLOUT_STEPS, PPOConfig
 
 SHIPPED_DIR = Path(__file__).parent / "shipped"
@@ -142,7 +142,7 @@ def episode_success(task: str, info: dict[str, Any]) -> bool:
     Meta-World's ``success_once`` carries the any-step rule of
     :meth:`ndp_il.envs.registry.TaskSpec.episode_success` into it.
     """
-    if task_spec(task).family == "metaworld":
+    if task_spec(task).success_at_any_step:
         return bool(info.get("success_once", info.get("is_success", False)))
     return bool(info.get("is_success", False))
 
@@ -300,7 +300,7 @@ def train_expert(
     """Train (or continue training) a PPO expert for ``task`` into ``out_dir``.
 
     Args:
-        task: One of :data:`ndp_il.envs.registry.TASKS`.
+        task: One of :func:`ndp_il.envs.registry.task_names`.
         out_dir: Expert folder (created; see the module docstring for its files).
         config: The run's options (:class:`~ndp_il.experts.config.PPOConfig`, checked when
             built; default: all defaults).
@@ -401,7 +401,7 @@ def train_expert(
                 log = print if progress else None
                 warm_episodes = config.warm_episodes
                 if warm_episodes is None:
-                    warm_episodes = 40 if spec.family == "jaco" else 20
+                    warm_episodes = spec.warm_episodes
                 summary = behaviour_clone(model, vecnorm, task, episodes=warm_episodes,
                                           rounds=config.warm_rounds, seed=config.seed + 100_000,
                                           noise=config.warm_noise, epochs=config.warm_epochs,
@@ -592,13 +592,15 @@ class Expert:
 
 
 def resolve_expert_dir(task_or_dir: str | os.PathLike) -> Path:
-    """A task name (a ``str``) -> its shipped folder; a ``Path`` or any other name is a folder.
+    """A task name (a ``str``) -> its expert folder; a ``Path`` or any other name is a folder.
 
-    A folder of the current directory named like a task is never taken for the task's expert
-    (a grid holds ``pick/``): pass it as a ``Path`` (the CLI's ``--expert``) to load it.
+    A task's expert folder is its spec's :attr:`~ndp_il.envs.registry.TaskSpec.expert_dir`,
+    by default the shipped one. A folder of the current directory named like a task is never
+    taken for the task's expert (a grid holds ``pick/``): pass it as a ``Path`` (the CLI's
+    ``--expert``) to load it.
     """
-    if isinstance(task_or_dir, str) and task_or_dir in TASKS:
-        return SHIPPED_DIR / task_or_dir
+    if isinstance(task_or_dir, str) and task_or_dir in task_names():
+        return task_spec(task_or_dir).expert_dir or SHIPPED_DIR / task_or_dir
     return Path(task_or_dir)
 
 
@@ -621,7 +623,7 @@ def load_expert(task_or_dir: str | os.PathLike, task: str | None = None) -> Expe
     from stable_baselines3 import PPO
 
     path = resolve_expert_dir(task_or_dir)
-    if task is None and isinstance(task_or_dir, str) and task_or_dir in TASKS:
+    if task is None and isinstance(task_or_dir, str) and task_or_dir in task_names():
         task = task_or_dir
     if task is not None:
         task_spec(task)

@@ -37,7 +37,8 @@ import torch
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from torch import nn
 
-from ndp_il.envs.registry import make_env, task_spec
+from ndp_il.core.errors import NdpError
+from ndp_il.envs.registry import Teacher, make_env, task_spec
 from ndp_il.envs.rollout import run_episode
 
 
@@ -52,36 +53,28 @@ class FrozenRunningMeanStd(RunningMeanStd):
         """Ignore new data."""
 
 
-Teacher = Callable[[gym.Env, np.ndarray], np.ndarray]
-
-
 def scripted_teacher(task: str) -> Teacher:
     """The scripted controller of ``task`` as ``teacher(env, s) -> a*`` (clipped to [-1, 1]).
 
     Args:
-        task: One of the registry's task names.
+        task: A task whose spec has a :attr:`~ndp_il.envs.registry.TaskSpec.teacher`.
 
     Returns:
         A function of the env (after ``reset``) and its current observation.
+
+    Raises:
+        NdpError: If the task has no scripted teacher.
     """
     spec = task_spec(task)
-    if spec.family == "jaco":
-        from ndp_il.envs.jaco_scripted import scripted_pick_action, scripted_throw_action
+    if spec.teacher is None:
+        raise NdpError(f"task {task!r} has no scripted teacher; warm-start its expert another "
+                       "way (--warm-start none)")
+    script = spec.teacher()
 
-        script = scripted_throw_action if task == "throw" else scripted_pick_action
+    def teacher(env: gym.Env, obs: np.ndarray) -> np.ndarray:
+        return np.clip(script(env, obs), -1.0, 1.0).astype(np.float32)
 
-        def teacher(env: gym.Env, obs: np.ndarray) -> np.ndarray:
-            return np.clip(script(env), -1.0, 1.0).astype(np.float32)
-
-        return teacher
-    from ndp_il.envs.metaworld_tasks import scripted_policy
-
-    policy = scripted_policy(task)
-
-    def mw_teacher(env: gym.Env, obs: np.ndarray) -> np.ndarray:
-        return np.clip(policy.get_action(obs), -1.0, 1.0).astype(np.float32)
-
-    return mw_teacher
+    return teacher
 
 
 def collect_labelled(

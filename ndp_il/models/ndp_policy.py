@@ -17,7 +17,8 @@ Decisions:
   (a segment moves at most ``k`` units), and the forcing term is not multiplied by
   ``(g - y0)`` (``scale_forcing=False``), which would vanish on segments whose start and goal
   nearly coincide (a hold, a grasp).
-- ``k = None`` takes the task's default (:data:`DEFAULT_K`, chosen on validation seeds);
+- ``k = None`` takes the task's default (:attr:`~ndp_il.envs.registry.TaskSpec.default_k`,
+  chosen on validation seeds);
   ``m = None`` takes ``7 k`` (the paper's RL setting: k = 5 with 35 integration steps).
 """
 
@@ -32,11 +33,9 @@ from ndp_il.core.config import MAX_BASIS, MAX_STEPS, StrictConfig, option
 from ndp_il.core.errors import NdpError
 from ndp_il.dmp import step_rollout
 from ndp_il.dmp.basis import KERNELS
+from ndp_il.envs.registry import task_spec
 from ndp_il.models.registry import register_model
 from ndp_il.models.robot_base import GRIPPER_MODES, INPUTS, RobotPolicy, masked_mse
-
-DEFAULT_K = {"throw": 5, "pick": 5, "push": 1, "soccer": 1, "faucet": 5}
-"""The default replanning interval per task (see docs/benchmarks.md for the validation)."""
 
 
 @dataclass(frozen=True)
@@ -64,7 +63,7 @@ class NDPPolicy(RobotPolicy):
     config_class = NDPPolicyConfig
 
     def __init__(self, config: NDPPolicyConfig, task: str, normalizer=None, camera=None):
-        k = config.k or DEFAULT_K[task]
+        k = config.k or task_spec(task).default_k
         m = config.m or min(7 * k, MAX_STEPS)
         if m < k:
             raise NdpError(f"NDPPolicyConfig.m must be >= k (one target per integration step "

@@ -48,15 +48,14 @@ from pathlib import Path
 from typing import Any
 
 from ndp_il.core.errors import NdpError
-from ndp_il.envs.registry import TASKS
+from ndp_il.envs.registry import TASK_SPECS, TASKS, task_names, task_spec
 
 MODELS = ("mlp", "ndp", "cnn-dmp")
 MODEL_LABELS = {"mlp": "NN (mlp)", "ndp": "NDP", "cnn-dmp": "CNN-DMP", "cnn": "CNN",
                 "expert": "expert"}
-PAPER = {"throw": ((0.528, 0.262), (0.642, 0.246)), "pick": ((0.672, 0.074), (0.408, 0.058)),
-         "push": ((0.002, 0.004), (0.208, 0.049)), "soccer": ((0.885, 0.016), (0.890, 0.010)),
-         "faucet": ((0.532, 0.231), (0.790, 0.059))}
-"""The paper's Table 1: per task ``((NN mean, std), (NDP mean, std))`` over its seeds."""
+PAPER = {task: TASK_SPECS[task].paper for task in TASKS}
+"""The paper's Table 1: per task ``((NN mean, std), (NDP mean, std))`` over its seeds (from
+each :attr:`~ndp_il.envs.registry.TaskSpec.paper`)."""
 COST_ORDER = ("push", "soccer", "faucet", "throw", "pick")
 """Tasks from the slowest to evaluate (500-step Meta-World episodes) to the fastest: the grid
 starts the long runs first, so that the two job slots finish together."""
@@ -394,7 +393,8 @@ def summarise(rows: list[dict], key: str = "model") -> dict[str, dict[str, dict]
 def targets(summary: dict, experts: dict[str, float]) -> dict[str, Any]:
     """The issue's three targets on the seed means (NDP vs the paper's NDP, NN, the expert).
 
-    A target is ``None`` (not decided) until all five tasks have their figures.
+    A target is ``None`` (not decided) until all five tasks have their figures; tasks that
+    are not in the paper do not count.
     """
     tasks = [t for t in TASKS if t in summary]
     complete = all("ndp" in summary[t] and "mlp" in summary[t] and t in experts for t in tasks)
@@ -421,7 +421,7 @@ def table1_markdown(rows: list[dict], experts: dict[str, float], settings: Study
                     models: list[str]) -> str:
     """``table1.md``: mean +- std over seeds per task and model, the expert, the paper."""
     summary = summarise(rows)
-    tasks = [t for t in TASKS if t in summary]
+    tasks = [t for t in task_names() if t in summary]
     seeds = sorted({r["seed"] for r in rows})
     lines = [f"# Table 1: behaviour cloning success rate "
              f"(noise scale {settings.noise_scale:g})" if settings.noise_scale != 1.0 else
@@ -436,10 +436,13 @@ def table1_markdown(rows: list[dict], experts: dict[str, float], settings: Study
              "|---|---:|" + "---:|" * (len(models) + 2)]
     for task in tasks:
         expert = f"{experts[task]:.2f}" if task in experts else "-"
-        (nn, nn_sd), (ndp, ndp_sd) = PAPER[task]
+        paper = task_spec(task).paper
+        paper_cells = ("- | -" if paper is None else
+                       f"{paper[0][0]:.3f} +- {paper[0][1]:.3f} | "
+                       f"{paper[1][0]:.3f} +- {paper[1][1]:.3f}")
         lines.append(f"| {task} | {expert} | " +
                      " | ".join(_cell(summary[task].get(m)) for m in models) +
-                     f" | {nn:.3f} +- {nn_sd:.3f} | {ndp:.3f} +- {ndp_sd:.3f} |")
+                     f" | {paper_cells} |")
     if "ndp" in models and "mlp" in models and settings.noise_scale == 1.0:
         checked = targets(summary, experts)
         lines += ["", "Targets (seed means):"]
@@ -458,7 +461,7 @@ def plot_bars(summary: dict, groups: list[str], path: Path, title: str,
     import numpy as np
     from matplotlib.figure import Figure
 
-    tasks = [t for t in TASKS if t in summary]
+    tasks = [t for t in task_names() if t in summary]
     fig = Figure(figsize=(2.2 + 1.8 * len(tasks), 3.8))
     ax = fig.subplots()
     width = 0.8 / max(1, len(groups))
@@ -478,8 +481,9 @@ def plot_bars(summary: dict, groups: list[str], path: Path, title: str,
                                                        ("ndp", "D", "paper NDP"))):
             j = groups.index(model) if model in groups else index
             offset = (j - (len(groups) - 1) / 2) * width  # on our bar of the same model
-            ax.scatter(x + offset, [PAPER[t][index][0] for t in tasks], marker=marker,
-                       facecolors="none", edgecolors="k", label=name, zorder=4)
+            shown = [i for i, t in enumerate(tasks) if task_spec(t).paper is not None]
+            ax.scatter(x[shown] + offset, [task_spec(tasks[i]).paper[index][0] for i in shown],
+                       marker=marker, facecolors="none", edgecolors="k", label=name, zorder=4)
     ax.set_xticks(x, tasks)
     ax.set(ylabel="success rate", ylim=(0, 1.1), title=title)
     ax.legend(fontsize=7, ncol=8, loc="upper center", bbox_to_anchor=(0.5, -0.1))
@@ -543,7 +547,8 @@ def write_report(settings: StudySettings, runs: list[Run], models: list[str]) ->
     results = {"settings": {k: str(v) if isinstance(v, Path) else v
                             for k, v in vars(settings).items()},
                "runs": rows, "experts": experts, "summary": summary,
-               "paper": {t: {"nn": PAPER[t][0], "ndp": PAPER[t][1]} for t in tasks},
+               "paper": {t: {"nn": PAPER[t][0], "ndp": PAPER[t][1]} for t in tasks
+                         if t in PAPER},
                "missing": [f"{r.task}/{r.name}" for r in missing]}
     if "ndp" in models and "mlp" in models:
         results["targets"] = targets(summary, experts)
