@@ -240,7 +240,7 @@ def test_shipped_pick_expert_succeeds() -> None:
 def test_a_failed_overwrite_puts_the_previous_expert_back(tiny_expert, tmp_path, monkeypatch):
     import shutil
 
-    import ndp_il.experts.ppo as ppo
+    import ndp_il.experts.training as ppo
 
     out, _ = tiny_expert
     copy = tmp_path / "pick"

@@ -137,7 +137,7 @@ def test_existing_outputs_are_refused(capsys, tiny_digits, tiny_checkpoints, tmp
 
 
 def test_collect_and_expert_commands(capsys, tmp_path):
-    from ndp_il.experts.ppo import load_expert  # noqa: F401  (the shipped experts exist)
+    from ndp_il.experts.card import load_expert  # noqa: F401  (the shipped experts exist)
 
     assert_one_line_error(capsys, "unknown task", "expert", "eval", "--task", "juggle")
     pick = "ndp_il/experts/shipped/pick"

@@ -112,7 +112,7 @@ def run_expert(args: argparse.Namespace) -> int:
     announce(f"expert {args.expert_action} {args.task}: loading Stable-Baselines3 and MuJoCo")
     if args.expert_action == "train":
         from ndp_il.experts.config import PPOConfig
-        from ndp_il.experts.ppo import train_expert
+        from ndp_il.experts.training import train_expert
 
         out = Path(args.out)
         names = ("steps", "seed", "n_envs", "warm_start", "warm_episodes", "warm_rounds",
@@ -127,7 +127,8 @@ def run_expert(args: argparse.Namespace) -> int:
         print(f"wrote {out} ({card['steps']} steps, {card['wall_time_s']:.0f} s){tail}")
         return 0
     if args.expert_action == "plot":
-        from ndp_il.experts.ppo import load_expert, plot_training
+        from ndp_il.experts.card import load_expert
+        from ndp_il.experts.plots import plot_training
 
         expert = load_expert(Path(args.expert) if args.expert else args.task, task=args.task)
         path = plot_training(expert.path, args.out, overwrite=args.overwrite)
@@ -135,7 +136,7 @@ def run_expert(args: argparse.Namespace) -> int:
         return 0
     from ndp_il.evaluation.digits import write_json
     from ndp_il.evaluation.robots import wilson_interval
-    from ndp_il.experts.ppo import evaluate_expert, load_expert
+    from ndp_il.experts.card import evaluate_expert, load_expert
 
     if args.episodes < 1:
         raise NdpError(f"--episodes must be at least 1, got {args.episodes}")

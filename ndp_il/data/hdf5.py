@@ -112,6 +112,7 @@ from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     PROJECT_META,
     STATS_FILE,
+    Episode,
     episode_feature,
     feature_frames,
     iter_episodes,
@@ -389,8 +390,40 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
             (robomimic cannot train on it); nothing is written then.
     """
     layout = read_layout(dataset_root)
-    features = layout.features
-    user = {k: ft for k, ft in features.items() if k not in DEFAULT_KEYS}
+    plan = _export_plan(layout, _exportable_features(layout), valid_fraction)
+    out = Path(out_file)
+    with atomic_output(out, overwrite=overwrite, kind=FILE, inputs=[dataset_root]) as tmp:
+        try:
+            handle = h5py.File(tmp, "w", libver=LIBVER)
+        except OSError as err:
+            raise NdpError(f"cannot create {out}: {err}") from None
+        with handle as h5, tqdm(total=layout.num_episodes, desc="exporting episodes",
+                                unit="episode", disable=not progress) as bar:
+            data = h5.create_group("data")
+            total, episode_tasks = _write_episodes(data, plan, tmp, out, bar)
+            _finish_export(h5, data, plan, total, episode_tasks)
+    return out
+
+
+@dataclass
+class _Export:
+    """What the episodes of one export share: where features go, the masks, the actions."""
+
+    layout: DatasetLayout
+    user: dict[str, dict]  # the user features (no DEFAULT_KEYS)
+    paths: dict[str, str]  # feature -> dataset path in a demo
+    splits: dict
+    masks: dict[str, range]
+    tasks: list[str]
+    project: dict | None
+    scaling: tuple[np.ndarray, np.ndarray] | None  # (offset, scale) when there is an action
+    normalised: bool  # actions differ from the raw action (which goes to RAW_ACTIONS)
+    obs_paths: list[str]
+
+
+def _exportable_features(layout: DatasetLayout) -> dict[str, dict]:
+    """The user features, refused when one cannot go to HDF5 or episode_index has gaps."""
+    user = {k: ft for k, ft in layout.features.items() if k not in DEFAULT_KEYS}
     unsupported = [k for k, ft in user.items() if ft["dtype"] == "string"
                    or (ft["dtype"] not in ("image", "video") and len(ft["shape"]) != 1)]
     if unsupported:
@@ -400,9 +433,14 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
     if not np.array_equal(indices, np.arange(layout.num_episodes)):
         raise NdpError(f"{layout.root}: episode_index is not 0..{layout.num_episodes - 1}; "
                        f"run 'ndp-il dataset validate'")
+    return user
+
+
+def _export_plan(layout: DatasetLayout, user: dict[str, dict],
+                 valid_fraction: float | None) -> _Export:
+    """The file's layout: feature paths, masks, tasks and the action normalisation."""
     paths = feature_paths(user)
-    info = layout.info
-    splits = dict(info.get("splits") or {})
+    splits = dict(layout.info.get("splits") or {})
     masks = _split_masks(splits, layout.num_episodes, valid_fraction)
     tasks = read_tasks(layout.root)
     project = read_project_meta(layout.root)
@@ -412,92 +450,113 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
     if normalised:
         paths["action"] = RAW_ACTIONS
     obs_paths = [path for path in paths.values() if path.startswith("obs/")]
-    out = Path(out_file)
+    return _Export(layout=layout, user=user, paths=paths, splits=splits, masks=masks,
+                   tasks=tasks, project=project, scaling=scaling, normalised=normalised,
+                   obs_paths=obs_paths)
+
+
+def _write_episodes(data: h5py.Group, plan: _Export, tmp: Path, out: Path,
+                    bar: tqdm) -> tuple[int, list[list[str]]]:
+    """Write every episode as ``data/demo_<i>``; ``(total frames, the tasks per episode)``."""
+    layout, user, paths = plan.layout, plan.user, plan.paths
     total = 0
     episode_tasks = []
-    with atomic_output(out, overwrite=overwrite, kind=FILE, inputs=[dataset_root]) as tmp:
-        try:
-            handle = h5py.File(tmp, "w", libver=LIBVER)
-        except OSError as err:
-            raise NdpError(f"cannot create {out}: {err}") from None
-        with handle as h5, tqdm(total=layout.num_episodes, desc="exporting episodes",
-                                unit="episode", disable=not progress) as bar:
-            data = h5.create_group("data")
-            largest = 0
-            for episode in iter_episodes(layout, [*user, "task_index"]):
-                n = episode.length
-                frames = {key: episode_feature(layout, episode, key) for key in user}
-                for key, values in frames.items():
-                    if user[key]["dtype"] not in ("image", "video"):
-                        _refuse_non_finite(values, key, layout.root, episode.episode_index)
-                demo = data.create_group(f"demo_{episode.episode_index}")
-                largest = max(largest, sum(v.nbytes for v in frames.values()) + sum(
-                    frames[k].nbytes for k, path in paths.items() if path in obs_paths))
-                ensure_free_space(tmp, out, SPACE_RESERVE + 2 * largest)
-                for key, values in frames.items():
-                    path = paths[key]
-                    stored = _store_array(values, user[key], path)
-                    image = user[key]["dtype"] in ("image", "video")
-                    _write_dataset(demo, path, stored, image=image, lerobot=key)
-                    if path in obs_paths and np.array_equal(stored[1:], stored[:-1]):
-                        demo["next_" + path] = demo[path]  # constant (a digit's image): a link
-                    elif path in obs_paths:
-                        _write_dataset(demo, "next_" + path, _next_frames(stored), image=image)
-                if scaling is not None:  # checked even where kept as they are
-                    actions = _normalised_actions(frames["action"], *scaling,
-                                                  f"{layout.root}: episode "
-                                                  f"{episode.episode_index}")
-                    if normalised:
-                        _write_dataset(demo, "actions", actions)
-                if "actions" not in demo:  # robomimic readers expect the key
-                    _write_dataset(demo, "actions", np.zeros((n, 0), np.float32))
-                if "rewards" not in demo:
-                    _write_dataset(demo, "rewards", np.zeros(n, np.float32))
-                if "dones" not in demo:
-                    dones = np.zeros(n, np.uint8)
-                    dones[-1] = 1
-                    _write_dataset(demo, "dones", dones)
-                per_frame = episode.table["task_index"].to_numpy() \
-                    if "task_index" in episode.table.column_names else None
-                demo.attrs["num_samples"] = n
-                demo.attrs["episode_index"] = episode.episode_index
-                demo.attrs["task"] = episode.tasks[0] if episode.tasks else ""
-                if len(episode.tasks) > 1 and per_frame is not None:
-                    local = {tasks[t]: i for i, t in enumerate(np.unique(per_frame))}
-                    names = list(local)
-                    demo.attrs["tasks"] = json.dumps(names)
-                    _write_dataset(demo, "task_index", np.array(
-                        [local[tasks[t]] for t in per_frame], dtype=np.uint32))
-                episode_tasks.append(episode.tasks)
-                total += n
-                bar.update(1)
-            env_args = {
-                **_robomimic_env(info, project, tasks),
-                "lerobot": {
-                    "format": FORMAT,
-                    "fps": info.get("fps"),
-                    "robot_type": info.get("robot_type"),
-                    "codebase_version": info.get("codebase_version"),
-                    "chunks_size": info.get("chunks_size"),
-                    "data_files_size_in_mb": info.get("data_files_size_in_mb"),
-                    "video_files_size_in_mb": info.get("video_files_size_in_mb"),
-                    "features": features,
-                    "feature_paths": paths,
-                    "tasks": tasks,
-                    "episode_tasks": episode_tasks,
-                    "splits": splits,
-                    "ndp_il_meta": project,
-                },
-            }
-            data.attrs["total"] = total
-            data.attrs["env_args"] = json.dumps(env_args)
-            data.attrs["lerobot_feature_paths"] = json.dumps(paths)
-            if scaling is not None:
-                data.attrs["action_offset"], data.attrs["action_scale"] = scaling
-            mask = h5.create_group("mask")
-            for name, span in masks.items():
-                mask.create_dataset(name, data=_demo_names(span))
-    return out
+    largest = 0
+    for episode in iter_episodes(layout, [*user, "task_index"]):
+        frames = {key: episode_feature(layout, episode, key) for key in user}
+        for key, values in frames.items():
+            if user[key]["dtype"] not in ("image", "video"):
+                _refuse_non_finite(values, key, layout.root, episode.episode_index)
+        demo = data.create_group(f"demo_{episode.episode_index}")
+        largest = max(largest, sum(v.nbytes for v in frames.values()) + sum(
+            frames[k].nbytes for k, path in paths.items() if path in plan.obs_paths))
+        ensure_free_space(tmp, out, SPACE_RESERVE + 2 * largest)
+        _write_frames(demo, plan, frames)
+        _write_actions(demo, plan, frames, episode.length, episode.episode_index)
+        _write_episode_attrs(demo, plan, episode)
+        episode_tasks.append(episode.tasks)
+        total += episode.length
+        bar.update(1)
+    return total, episode_tasks
+
+
+def _write_frames(demo: h5py.Group, plan: _Export, frames: dict[str, np.ndarray]) -> None:
+    """Write each feature of an episode at its path, and ``next_obs`` beside ``obs``."""
+    for key, values in frames.items():
+        path = plan.paths[key]
+        stored = _store_array(values, plan.user[key], path)
+        image = plan.user[key]["dtype"] in ("image", "video")
+        _write_dataset(demo, path, stored, image=image, lerobot=key)
+        if path in plan.obs_paths and np.array_equal(stored[1:], stored[:-1]):
+            demo["next_" + path] = demo[path]  # constant (a digit's image): a link
+        elif path in plan.obs_paths:
+            _write_dataset(demo, "next_" + path, _next_frames(stored), image=image)
+
+
+def _write_actions(demo: h5py.Group, plan: _Export, frames: dict[str, np.ndarray], n: int,
+                   episode_index: int) -> None:
+    """Write the normalised ``actions`` and the ``actions``/``rewards``/``dones`` defaults."""
+    if plan.scaling is not None:  # checked even where kept as they are
+        actions = _normalised_actions(frames["action"], *plan.scaling,
+                                      f"{plan.layout.root}: episode {episode_index}")
+        if plan.normalised:
+            _write_dataset(demo, "actions", actions)
+    if "actions" not in demo:  # robomimic readers expect the key
+        _write_dataset(demo, "actions", np.zeros((n, 0), np.float32))
+    if "rewards" not in demo:
+        _write_dataset(demo, "rewards", np.zeros(n, np.float32))
+    if "dones" not in demo:
+        dones = np.zeros(n, np.uint8)
+        dones[-1] = 1
+        _write_dataset(demo, "dones", dones)
+
+
+def _write_episode_attrs(demo: h5py.Group, plan: _Export, episode: Episode) -> None:
+    """A demo's attributes, and its ``task_index`` when the task changes within it."""
+    tasks = plan.tasks
+    per_frame = episode.table["task_index"].to_numpy() \
+        if "task_index" in episode.table.column_names else None
+    demo.attrs["num_samples"] = episode.length
+    demo.attrs["episode_index"] = episode.episode_index
+    demo.attrs["task"] = episode.tasks[0] if episode.tasks else ""
+    if len(episode.tasks) > 1 and per_frame is not None:
+        local = {tasks[t]: i for i, t in enumerate(np.unique(per_frame))}
+        names = list(local)
+        demo.attrs["tasks"] = json.dumps(names)
+        _write_dataset(demo, "task_index", np.array(
+            [local[tasks[t]] for t in per_frame], dtype=np.uint32))
+
+
+def _finish_export(h5: h5py.File, data: h5py.Group, plan: _Export, total: int,
+                   episode_tasks: list[list[str]]) -> None:
+    """Write the ``data`` attributes (``env_args``, feature paths, action scaling), ``mask``."""
+    info = plan.layout.info
+    env_args = {
+        **_robomimic_env(info, plan.project, plan.tasks),
+        "lerobot": {
+            "format": FORMAT,
+            "fps": info.get("fps"),
+            "robot_type": info.get("robot_type"),
+            "codebase_version": info.get("codebase_version"),
+            "chunks_size": info.get("chunks_size"),
+            "data_files_size_in_mb": info.get("data_files_size_in_mb"),
+            "video_files_size_in_mb": info.get("video_files_size_in_mb"),
+            "features": plan.layout.features,
+            "feature_paths": plan.paths,
+            "tasks": plan.tasks,
+            "episode_tasks": episode_tasks,
+            "splits": plan.splits,
+            "ndp_il_meta": plan.project,
+        },
+    }
+    data.attrs["total"] = total
+    data.attrs["env_args"] = json.dumps(env_args)
+    data.attrs["lerobot_feature_paths"] = json.dumps(plan.paths)
+    if plan.scaling is not None:
+        data.attrs["action_offset"], data.attrs["action_scale"] = plan.scaling
+    mask = h5.create_group("mask")
+    for name, span in plan.masks.items():
+        mask.create_dataset(name, data=_demo_names(span))
 
 
 # -------------------------------------------------------------------------------- import
@@ -834,56 +893,81 @@ def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
             arrays are missing, empty, differ in length or layout, NaN/inf values, or a
             ``task`` that the file's env metadata contradicts.
     """
-    from ndp_il.data.writer import LeRobotWriter
-
     path = Path(file)
     if fps is not None and fps <= 0:
         raise NdpError(f"--fps must be positive, got {fps}")
     out = Path(out_root)
     with _open_hdf5(path) as h5:
-        data = h5.get("data")
-        if not isinstance(data, h5py.Group):
-            raise NdpError(f"{path} has no 'data' group: not a robomimic-style HDF5 file")
-        demos = _demos(data, path)
-        env_args = _env_args(data, path)
-        lerobot = env_args.get("lerobot")
-        own = isinstance(lerobot, dict) and lerobot.get("format") == FORMAT \
-            and "lerobot_feature_paths" in data.attrs
-        _check_task(path, task, env_args, own)
-        masks: dict[str, list[int]] = {}
-        if own:
-            plan = _own_plan(lerobot, fps)
-        else:
-            plan = _foreign_plan(data[demos[0]], env_args, path, fps, task)
-            plan.splits, masks = _foreign_splits(h5, demos, path)
-        for name in demos:  # every layout problem before the writer exists
-            _demo_items(data[name], plan, path)
+        data, demos, env_args, own = _import_source(h5, path, task)
+        plan, masks = _import_plan(h5, data, demos, env_args, own, path, fps, task)
         with atomic_output(out, overwrite=overwrite, kind=FOLDER, inputs=[path]) as tmp:
-            writer = LeRobotWriter.create(tmp, fps=plan.fps, features=plan.features,
-                                          robot_type=plan.robot_type, repo_id=f"local/{out.name}")
-            try:
-                _write_demos(writer, data, demos, plan, path, own, progress)
-            except BaseException:
-                writer.abandon()  # nothing may write into tmp once atomic_output removes it
-                raise
-            meta = plan.project_meta
-            if not own:
-                meta = {"kind": "hdf5_import", "source": str(path), "layout": "robomimic",
-                        "env_args": env_args, "feature_sources": plan.sources,
-                        "task": plan.task, "fps": plan.fps}
-                if plan.flattened:
-                    meta["flattened_shapes"] = plan.flattened
-                if plan.skipped:
-                    meta["skipped"] = plan.skipped
-                if masks:
-                    meta["masks"] = masks
-                    if plan.splits is None:
-                        meta["note"] = ("mask/train and mask/valid are not contiguous demo "
-                                        "ranges: info.json keeps the default split; the masks "
-                                        "above list episode indices")
+            _write_import(tmp, out, data, demos, plan, path, own, progress)
+            meta = plan.project_meta if own else _foreign_meta(plan, path, env_args, masks)
             if meta is not None:
                 (tmp / PROJECT_META).write_text(json.dumps(meta, indent=2))
     return out
+
+
+def _import_source(h5: h5py.File, path: Path,
+                   task: str | None) -> tuple[h5py.Group, list[str], dict, bool]:
+    """``(data group, demo names, env_args, whether the file is our export)``, ``task`` checked."""
+    data = h5.get("data")
+    if not isinstance(data, h5py.Group):
+        raise NdpError(f"{path} has no 'data' group: not a robomimic-style HDF5 file")
+    demos = _demos(data, path)
+    env_args = _env_args(data, path)
+    lerobot = env_args.get("lerobot")
+    own = isinstance(lerobot, dict) and lerobot.get("format") == FORMAT \
+        and "lerobot_feature_paths" in data.attrs
+    _check_task(path, task, env_args, own)
+    return data, demos, env_args, own
+
+
+def _import_plan(h5: h5py.File, data: h5py.Group, demos: list[str], env_args: dict, own: bool,
+                 path: Path, fps: int | None,
+                 task: str | None) -> tuple[_Plan, dict[str, list[int]]]:
+    """``(plan, the foreign file's masks)``, every demo's layout checked against the plan."""
+    masks: dict[str, list[int]] = {}
+    if own:
+        plan = _own_plan(env_args["lerobot"], fps)
+    else:
+        plan = _foreign_plan(data[demos[0]], env_args, path, fps, task)
+        plan.splits, masks = _foreign_splits(h5, demos, path)
+    for name in demos:  # every layout problem before the writer exists
+        _demo_items(data[name], plan, path)
+    return plan, masks
+
+
+def _write_import(tmp: Path, out: Path, data: h5py.Group, demos: list[str], plan: _Plan,
+                  path: Path, own: bool, progress: bool) -> None:
+    """Write the dataset into ``tmp``; a failure stops the writer before ``tmp`` goes."""
+    from ndp_il.data.writer import LeRobotWriter
+
+    writer = LeRobotWriter.create(tmp, fps=plan.fps, features=plan.features,
+                                  robot_type=plan.robot_type, repo_id=f"local/{out.name}")
+    try:
+        _write_demos(writer, data, demos, plan, path, own, progress)
+    except BaseException:
+        writer.abandon()  # nothing may write into tmp once atomic_output removes it
+        raise
+
+
+def _foreign_meta(plan: _Plan, path: Path, env_args: dict, masks: dict[str, list[int]]) -> dict:
+    """The ``meta/ndp_il.json`` of an imported foreign file: its source and mapping."""
+    meta = {"kind": "hdf5_import", "source": str(path), "layout": "robomimic",
+            "env_args": env_args, "feature_sources": plan.sources,
+            "task": plan.task, "fps": plan.fps}
+    if plan.flattened:
+        meta["flattened_shapes"] = plan.flattened
+    if plan.skipped:
+        meta["skipped"] = plan.skipped
+    if masks:
+        meta["masks"] = masks
+        if plan.splits is None:
+            meta["note"] = ("mask/train and mask/valid are not contiguous demo "
+                            "ranges: info.json keeps the default split; the masks "
+                            "above list episode indices")
+    return meta
 
 
 def _write_demos(writer: LeRobotWriter, data: h5py.Group, demos: list[str], plan: _Plan,

@@ -19,7 +19,7 @@ ROLLOUT_STEPS = 2048
 
 @dataclass(frozen=True)
 class PPOConfig(StrictConfig):
-    """Options of :func:`ndp_il.experts.ppo.train_expert`.
+    """Options of :func:`ndp_il.experts.training.train_expert`.
 
     Attributes:
         steps: PPO environment steps in total (after the warm start); a resumed run trains
