@@ -49,8 +49,8 @@ def add_expert(subparsers) -> argparse.ArgumentParser:
     t.add_argument("--warm-start", default="scripted", choices=("scripted", "none"))
     t.add_argument("--n-envs", type=int_in(1, 64), default=2, help="parallel environments")
     t.add_argument("--warm-episodes", type=int_in(1), default=None,
-                   help="scripted/DAgger episodes per warm-start round (default 40 Jaco, 20 "
-                        "Meta-World)")
+                   help="scripted/DAgger episodes per warm-start round (default: the task's "
+                        "warm_episodes; 40 Jaco, 20 Meta-World)")
     t.add_argument("--warm-rounds", type=int_in(0), default=4, help="warm-start (DAgger) rounds")
     t.add_argument("--warm-noise", type=float_in(0.0), default=0.1,
                    help="action noise std of the scripted demos of round 0 (DART)")

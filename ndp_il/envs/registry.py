@@ -339,8 +339,57 @@ TASK_SPECS: dict[str, TaskSpec] = {
 """One :class:`TaskSpec` per task name: the paper's five, then any :func:`register_task` added."""
 
 
+TASK_ENTRY_POINTS = "ndp_il.tasks"
+"""The entry-point group of task plugins: each entry is a :class:`TaskSpec` (or a function
+returning one) in an installed distribution, for example in its ``pyproject.toml``::
+
+    [project.entry-points."ndp_il.tasks"]
+    reach = "my_tasks.reach:SPEC"
+
+Plugins are loaded the first time a task is looked up, in every process (the report's and
+the evaluation's workers too), so a new task needs no edit of ndp-il."""
+
+_plugins_loaded = False
+
+
+def load_task_plugins() -> list[str]:
+    """Register the tasks of the :data:`TASK_ENTRY_POINTS` plugins (once per process).
+
+    Returns:
+        The names registered by this call (empty after the first).
+
+    Raises:
+        NdpError: A plugin that does not load or does not give a :class:`TaskSpec` (one line
+            naming it).
+    """
+    global _plugins_loaded
+    if _plugins_loaded:
+        return []
+    _plugins_loaded = True
+    from importlib.metadata import entry_points
+
+    added = []
+    for entry in sorted(entry_points(group=TASK_ENTRY_POINTS), key=lambda e: e.name):
+        try:
+            spec = entry.load()
+            if callable(spec) and not isinstance(spec, TaskSpec):
+                spec = spec()
+        except Exception as err:  # noqa: BLE001 - a plugin's failure, named in one line
+            raise NdpError(f"task plugin {entry.name!r} ({entry.value}) failed to load: "
+                           f"{type(err).__name__}: {err}") from None
+        if not isinstance(spec, TaskSpec):
+            raise NdpError(f"task plugin {entry.name!r} ({entry.value}) gives a "
+                           f"{type(spec).__name__}, not a TaskSpec")
+        if spec.name in TASK_SPECS and TASK_SPECS[spec.name] == spec:
+            continue  # registered by hand already
+        register_task(spec)
+        added.append(spec.name)
+    return added
+
+
 def task_names() -> tuple[str, ...]:
-    """Every task name, the paper's five first (the ``--task`` choices)."""
+    """Every task name, the paper's five first, then the plugins' (the ``--task`` choices)."""
+    load_task_plugins()
     return tuple(TASK_SPECS)
 
 
@@ -380,6 +429,8 @@ def task_spec(task: str) -> TaskSpec:
     Raises:
         NdpError: For an unknown name (one line listing the choices).
     """
+    if task not in TASKS:
+        load_task_plugins()
     try:
         return TASK_SPECS[task]
     except (KeyError, TypeError):
