@@ -501,9 +501,18 @@ def test_file_system_faults_are_one_line(capsys, workspace, small_filesystem, mo
 
 
 # --- signals, concurrent writers and the working folder ----------------------------------
+def _default_sigint() -> None:
+    """In the child: Ctrl-C as in a terminal, even when the test runner ignores SIGINT (a
+    background job, a pytest-xdist worker), so that Python turns it into KeyboardInterrupt."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _cli_process(*args: str, cwd=None) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "ndp_il.cli", *args], cwd=cwd,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
 
 
 def _wait_for_temporary(parent: Path, name: str, process: subprocess.Popen,

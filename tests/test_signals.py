@@ -7,6 +7,14 @@ import pytest
 from ndp_il.core.signals import signals_deferred
 
 
+@pytest.fixture(autouse=True)
+def ctrl_c_raises():
+    """Ctrl-C as in a terminal, even where the test runner ignores SIGINT (xdist workers)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 def test_a_ctrl_c_inside_the_block_is_raised_when_it_ends():
     reached_end = False
     with pytest.raises(KeyboardInterrupt):

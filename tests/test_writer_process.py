@@ -208,8 +208,12 @@ def test_a_ctrl_c_during_a_blocked_send_neither_cuts_the_message_nor_hangs_the_f
     os.kill(worker, signal.SIGSTOP)
     threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()
     threading.Timer(1.5, os.kill, (worker, signal.SIGCONT)).start()
-    with pytest.raises(KeyboardInterrupt):
-        sink.add_episode(frames, "t")
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            sink.add_episode(frames, "t")
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert sink.total_episodes == 1
     finish = threading.Thread(target=sink.finalize, daemon=True)
     finish.start()
