@@ -17,9 +17,13 @@ $(STAMP): pyproject.toml uv.lock tools/bootstrap_env.sh
 demo: $(STAMP)
 	$(VENV)/bin/ndp-il demo --out outputs/demo --overwrite
 
+# the whole suite (CI) on TEST_JOBS processes (pytest-xdist; whole files per process, so a
+# file's fixtures are built once), each with one OpenMP/torch thread so that the processes do
+# not oversubscribe the cores
+TEST_JOBS ?= 2
 test: $(STAMP)
 	$(VENV)/bin/ruff check ndp_il tests tools
-	$(PYTHON) -m pytest -q
+	OMP_NUM_THREADS=1 $(PYTHON) -m pytest -q -n $(TEST_JOBS) --dist loadfile
 
 # the one-minute tier: every module's logic, without the tests marked slow (training runs,
 # subprocess CLIs, whole-episode rollouts, the notebook); `make test` (CI) runs them all

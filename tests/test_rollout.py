@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from ndp_il.envs.registry import TASKS, judge_success, make_env, task_spec
-from ndp_il.envs.rollout import evaluate_policy, run_episode
+from ndp_il.envs.rollout import run_episode
+from ndp_il.envs.runner import evaluate_policy
 
 
 def test_success_is_judged_at_the_last_step_for_jaco_and_any_step_for_metaworld():

@@ -80,6 +80,8 @@ def add_expert(subparsers) -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int_in(1), default=100)
     add_seed(e, default=10_000, help_text="seed of episode 0 (default 10000)")
     e.add_argument("--progress", action="store_true", help="show a progress bar")
+    e.add_argument("--workers", type=int_in(1, 256), default=1,
+                   help="parallel processes (the same per-episode results for any count)")
     e.add_argument("--noise-scale", type=float_in(0.0, 100.0), default=1.0,
                    help="scale of the start-position noise (2: the robustness study's harder "
                         "start distribution)")
@@ -142,7 +144,8 @@ def run_expert(args: argparse.Namespace) -> int:
         raise NdpError(f"--episodes must be at least 1, got {args.episodes}")
     expert = load_expert(Path(args.expert) if args.expert else args.task, task=args.task)
     result = evaluate_expert(expert, args.task, episodes=args.episodes, seed=args.seed,
-                             progress=args.progress, noise_scale=args.noise_scale)
+                             progress=args.progress, noise_scale=args.noise_scale,
+                             workers=args.workers)
     successes = sum(e["success"] for e in result["per_episode"])
     result = {"model": "expert", "task": args.task, "expert": str(expert.path),
               "seed": args.seed, "success_ci95": list(wilson_interval(successes, args.episodes)),

@@ -4,7 +4,8 @@ Notation: observation ``s``, action ``a`` (float32, in ``[-1, 1]``), reward ``r`
 ``i`` of an evaluation resets with seed ``seed + i``. Success is the task spec's predicate
 (:meth:`ndp_il.envs.registry.TaskSpec.episode_success`). Expert evaluation, ``collect``, the
 DAgger warm start and behaviour-cloning evaluation all run episodes through
-:func:`run_episode`, so every policy is scored exactly like the experts.
+:func:`run_episode`, so every policy is scored exactly like the experts; scored runs of many
+seeds go through :func:`ndp_il.envs.runner.run_episodes`.
 """
 
 from __future__ import annotations
@@ -12,12 +13,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from ndp_il.core.errors import NdpError
-from ndp_il.envs.registry import judge_success, make_env, task_spec
+from ndp_il.envs.registry import judge_success
 from ndp_il.envs.sim_state import sim_state
 
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -100,49 +100,3 @@ def run_episode(env, policy: Policy, seed: int, *, success_at_any_step: bool,
                 and step - 1 - first_success >= stop_after_success:
             break
     return episode
-
-
-def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
-                    progress: bool = False,
-                    reset: Callable[[], Any] | None = None,
-                    noise_scale: float = 1.0) -> dict[str, Any]:
-    """Success rate and mean return of ``policy`` over seeded episodes of ``task``.
-
-    Args:
-        task: A task name.
-        policy: ``s -> a``.
-        episodes: Number of episodes; episode ``i`` resets with ``seed + i``.
-        seed: Seed of episode 0.
-        progress: Show a progress bar.
-        reset: Called before every episode (a policy's ``reset()``, which clears an action
-            queue).
-        noise_scale: Scale of the start-position noise (see :func:`make_env`).
-
-    Returns:
-        ``{"success_rate", "mean_return", "episodes", "per_episode": [{"seed", "success",
-        "return", "steps"}, ...]}``.
-    """
-    spec = task_spec(task)
-    if episodes < 1:
-        raise NdpError(f"episodes must be >= 1, got {episodes}")
-    env = make_env(task, seed=seed, noise_scale=noise_scale)
-    per_episode = []
-    indices: Any = range(episodes)
-    if progress:
-        from tqdm.auto import tqdm
-
-        indices = tqdm(indices, desc=f"eval {task}", unit="ep")
-    try:
-        for i in indices:
-            if reset is not None:
-                reset()
-            episode = run_episode(env, policy, seed + i,
-                                  success_at_any_step=spec.success_at_any_step)
-            per_episode.append({"seed": seed + i, "success": bool(episode.success),
-                                "return": episode.total_reward, "steps": len(episode)})
-    finally:
-        env.close()
-    return {"success_rate": float(np.mean([e["success"] for e in per_episode])),
-            "mean_return": float(np.mean([e["return"] for e in per_episode])),
-            "episodes": episodes, "noise_scale": float(noise_scale),
-            "per_episode": per_episode}

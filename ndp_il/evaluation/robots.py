@@ -6,28 +6,25 @@ checkpoint's demonstration seeds are refused). Success is the task spec's predic
 :func:`ndp_il.envs.rollout.run_episode`, exactly as the experts are scored. The 95 % interval
 is Wilson's score interval, which stays inside [0, 1] and is sensible at 0 or n successes.
 
-Parallelism: ``workers`` processes (one torch thread each) each build the policy and an env
-once and run whole episodes. They are forked where the platform can, as torch's DataLoader
-does, so a caller's script needs no ``__main__`` guard; but spawned when they render (camera
-policies, ``--video``), because an EGL context of the caller does not survive a fork (the
-child's renderer hangs), so a script that renders in parallel needs the guard. Results are put
-back in episode order. Every episode depends only on its seed (the policy is ``reset()`` and
-the env ``reset(seed)``), and evaluation always runs torch with one thread, so any worker count
-gives the same per-episode results.
+Episodes run through the one episode runner (:func:`ndp_il.envs.runner.run_episodes`, which
+the experts' evaluation uses too), the checkpoint given to it as a :class:`CheckpointSource`:
+``workers`` processes each load the policy and build an env once; every episode depends only
+on its seed, so any worker count gives the same per-episode results, in seed order.
 """
 
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ndp_il.core.errors import NdpError
+from ndp_il.envs.runner import ActingPolicy, RunOptions, run_episodes
 
 DEFAULT_EVAL_SEED = 1_000_000
 Z_95 = 1.959963984540054
@@ -46,87 +43,28 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
     return low, high
 
 
-class _Runner:
-    """One process's policy and env (built once), running episodes by seed."""
+@dataclass(frozen=True)
+class CheckpointSource:
+    """A robot checkpoint as a :class:`~ndp_il.envs.runner.PolicySource` (picklable).
 
-    def __init__(self, checkpoint: str, task: str, device: str, noise_scale: float = 1.0,
-                 stop_at_success: bool = False):
-        import torch
+    Attributes:
+        checkpoint: The checkpoint folder.
+        task: Its task.
+        device: Torch device of the policy.
+        camera: The camera stream it reads (``observation.images.`` stripped; None: states).
+    """
 
-        from ndp_il.envs.registry import make_camera_env, make_env, task_spec
+    checkpoint: str
+    task: str
+    device: str = "cpu"
+    camera: str | None = None
+
+    def build(self, env) -> ActingPolicy:
+        """Load the policy (once per process) and bind it to ``env``."""
         from ndp_il.training.checkpoint import load_model
 
-        torch.set_num_threads(1)
-        self.policy, _, _ = load_model(checkpoint, device)
-        self.spec = task_spec(task)
-        self.task = task
-        self.noise_scale = noise_scale
-        self.stop_after = 0 if stop_at_success else None
-        if self.policy.uses_images:  # render the camera the policy was trained on
-            camera = str(self.policy.camera).removeprefix("observation.images.")
-            self.env, _ = make_camera_env(task, None, camera, noise_scale=noise_scale)
-        else:
-            self.env = make_env(task, noise_scale=noise_scale)
-        self.act = self.policy.env_policy(self.env)
-
-    def episode(self, seed: int, video: str | None = None) -> dict[str, Any]:
-        from ndp_il.envs.rollout import run_episode
-
-        env, act = self.env, self.act
-        separate = video is not None and not self.policy.uses_images
-        if separate:
-            from ndp_il.envs.registry import make_camera_env
-
-            env, _ = make_camera_env(self.task, seed, None, noise_scale=self.noise_scale)
-        self.policy.reset()
-        try:
-            ep = run_episode(env, act, seed, success_at_any_step=self.spec.success_at_any_step,
-                             render=video is not None, stop_after_success=self.stop_after)
-            if video is not None:
-                from ndp_il.evaluation.video import write_mp4
-
-                write_mp4(video, ep.images, self.spec.control_hz)
-        finally:
-            if separate:
-                env.close()
-        return {"seed": seed, "success": bool(ep.success), "return": ep.total_reward,
-                "steps": len(ep)}
-
-
-_RUNNER: _Runner | None = None
-
-
-def _end_with_parent(parent: int) -> None:
-    """Make a worker end quietly with its parent (Linux ``PR_SET_PDEATHSIG``).
-
-    The parent handles Ctrl-C and SIGTERM (it stops the pool); a worker ignores SIGINT, dies
-    silently on SIGTERM (the pool's terminate), and gets SIGTERM when the parent dies, even by
-    SIGKILL, instead of printing a BrokenPipeError traceback when it next reports a result.
-    """
-    import ctypes
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    try:
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
-    except (OSError, AttributeError):  # not Linux: the pool's own clean-up only
-        pass
-    if os.getppid() != parent:  # the parent died before the request took effect
-        os._exit(1)
-
-
-def _init_worker(checkpoint: str, task: str, device: str, noise_scale: float,
-                 stop_at_success: bool, parent: int) -> None:
-    global _RUNNER
-    _end_with_parent(parent)
-    _RUNNER = _Runner(checkpoint, task, device, noise_scale, stop_at_success)
-
-
-def _run_one(job: tuple[int, str | None]) -> dict[str, Any]:
-    assert _RUNNER is not None
-    return _RUNNER.episode(*job)
+        policy, _, _ = load_model(self.checkpoint, self.device)
+        return ActingPolicy(policy.env_policy(env), policy.reset)
 
 
 def check_seeds(seed: int, episodes: int, demo_seeds) -> None:
@@ -189,42 +127,23 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
     stop_at_success = bool(stop_at_success and task_spec(trained_on).success_at_any_step)
     workers = min(episodes, workers or os.cpu_count() or 1)
     seeds = [seed + i for i in range(episodes)]
-    recorded = set(seeds[:video_episodes]) if video_dir is not None else set()
-    jobs = [(s, str(Path(video_dir) / f"episode_{s}.mp4") if s in recorded else None)
-            for s in seeds]
+    videos = {s: str(Path(video_dir) / f"episode_{s}.mp4") for s in seeds[:video_episodes]} \
+        if video_dir is not None else {}
+    camera = config.get("camera")
+    source = CheckpointSource(str(checkpoint), trained_on, device,
+                              None if camera is None else
+                              str(camera).removeprefix("observation.images."))
+    options = RunOptions(noise_scale=noise_scale,
+                         stop_after_success=0 if stop_at_success else None)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=episodes, desc=f"eval {config['model']} on {trained_on}", unit="ep")
     began = time.perf_counter()
-    results: list[dict] = []
     try:
-        if workers == 1:
-            import torch
-
-            threads = torch.get_num_threads()
-            runner = _Runner(str(checkpoint), trained_on, device, noise_scale, stop_at_success)
-            try:
-                for job in jobs:
-                    results.append(runner.episode(*job))
-                    if bar is not None:
-                        bar.update(1)
-            finally:
-                runner.env.close()
-                torch.set_num_threads(threads)
-        else:
-            renders = video_dir is not None or config.get("camera") is not None
-            method = "fork" if "fork" in multiprocessing.get_all_start_methods() and \
-                not renders else "spawn"
-            context = multiprocessing.get_context(method)
-            with context.Pool(workers, initializer=_init_worker,
-                              initargs=(str(checkpoint), trained_on, device,
-                                        noise_scale, stop_at_success, os.getpid())) as pool:
-                for result in pool.imap(_run_one, jobs, chunksize=1):
-                    results.append(result)
-                    if bar is not None:
-                        bar.update(1)
+        results = run_episodes(source, seeds, workers=workers, options=options, videos=videos,
+                               on_result=None if bar is None else lambda _: bar.update(1))
     finally:
         if bar is not None:
             bar.close()
@@ -242,6 +161,6 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
         "success_rate": successes / episodes, "success_ci95": [low, high],
         "mean_return": float(np.mean([r["return"] for r in results])),
         "workers": workers, "wall_s": wall, "episodes_per_minute": 60.0 * episodes / wall,
-        "videos": sorted(Path(j[1]).name for j in jobs if j[1] is not None),
+        "videos": sorted(Path(v).name for v in videos.values()),
         "per_episode": results,
     }

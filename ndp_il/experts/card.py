@@ -182,7 +182,7 @@ def load_expert(task_or_dir: str | os.PathLike, task: str | None = None) -> Expe
 
 def evaluate_expert(
     expert: Expert, task: str, episodes: int = 100, seed: int = 0, progress: bool = False,
-    noise_scale: float = 1.0,
+    noise_scale: float = 1.0, workers: int = 1,
 ) -> dict[str, Any]:
     """Success rate and mean return of ``expert`` over seeded episodes.
 
@@ -196,22 +196,22 @@ def evaluate_expert(
         seed: Seed of episode 0.
         progress: Show a tqdm bar.
         noise_scale: Scale of the start-position noise (2: the robustness study's).
+        workers: Processes (forked; the per-episode results are the same for any count).
 
     Returns:
         ``{"success_rate", "mean_return", "episodes", "per_episode"}`` from
-        :func:`ndp_il.envs.rollout.evaluate_policy` (the one episode loop).
+        :func:`ndp_il.envs.runner.evaluate_policy` (the one episode runner).
 
     Raises:
         NdpError: If ``task`` is not the expert's task, or ``episodes < 1``.
     """
-    from ndp_il.envs.rollout import evaluate_policy
+    from ndp_il.envs.runner import evaluate_policy
 
     task_spec(task)
     if expert.task != task:
         raise NdpError(f"expert is for task {expert.task!r}, not {task!r}")
-    result = evaluate_policy(task, expert.act, episodes, seed, progress=progress,
-                             noise_scale=noise_scale)
-    return result
+    return evaluate_policy(task, expert.act, episodes, seed, progress=progress,
+                           noise_scale=noise_scale, workers=workers)
 
 
 # ------------------------------------------------------------------------------- checkpoints

@@ -1,0 +1,278 @@
+"""The one episode runner: ``run_episodes(source, seeds, workers) -> results``.
+
+Every scored rollout goes through here: a PPO expert's evaluation, a behaviour-cloned
+checkpoint's (``ndp-il eval``, the report), a scripted controller's. Episode ``i`` resets with
+its seed ``seeds[i]`` and the policy's ``reset()`` (an NDP clears its action queue), so an
+episode depends only on its seed; torch runs with one thread in the runner, so any worker
+count gives the same per-episode results, which come back in seed order.
+
+A :class:`PolicySource` says how to build the policy in a process (``build(env)``), which
+task it acts in and whether it needs camera frames; it is picklable when it is to run in
+worker processes (a checkpoint's path, an expert's folder, a task's scripted teacher), while
+:class:`LoadedPolicy` wraps a policy that is already in memory (one process only).
+
+Workers are forked where the platform can, as torch's DataLoader does, so a caller's script
+needs no ``__main__`` guard; but spawned when they render (camera policies, videos), because
+an EGL context of the caller does not survive a fork (the child's renderer hangs), so a script
+that renders in parallel needs the guard. A worker ignores Ctrl-C (its parent stops the pool)
+and ends with its parent, even after SIGKILL.
+
+Notation: ``s`` observation, ``a`` action; a result is ``{"seed", "success", "return",
+"steps"}`` with success by the task spec's predicate (:func:`ndp_il.envs.rollout.run_episode`).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from ndp_il.core.errors import NdpError
+from ndp_il.envs.registry import make_camera_env, make_env, task_spec
+from ndp_il.envs.rollout import Policy, run_episode
+
+
+@dataclass
+class ActingPolicy:
+    """A policy built for one env: ``act(s) -> a`` and ``reset()`` before each episode."""
+
+    act: Policy
+    reset: Callable[[], Any] = lambda: None
+
+
+class PolicySource(Protocol):
+    """How to build a policy in a process (picklable for worker processes).
+
+    Attributes:
+        task: The task it acts in.
+        camera: The camera whose frames it reads (None: a state policy).
+    """
+
+    task: str
+    camera: str | None
+
+    def build(self, env) -> ActingPolicy:
+        """The policy for ``env`` (built once per process)."""
+
+
+@dataclass
+class LoadedPolicy:
+    """A policy already in memory (runs in this process only: ``workers=1``)."""
+
+    task: str
+    act: Policy
+    reset: Callable[[], Any] = lambda: None
+    camera: str | None = None
+
+    def build(self, env) -> ActingPolicy:  # noqa: D102 - the protocol's
+        return ActingPolicy(self.act, self.reset)
+
+
+@dataclass(frozen=True)
+class ScriptedSource:
+    """The task's scripted controller (:attr:`~ndp_il.envs.registry.TaskSpec.teacher`)."""
+
+    task: str
+    camera: str | None = None
+
+    def build(self, env) -> ActingPolicy:  # noqa: D102 - the protocol's
+        import numpy as np
+
+        spec = task_spec(self.task)
+        if spec.teacher is None:
+            raise NdpError(f"task {self.task!r} has no scripted controller")
+        script = spec.teacher()
+        base = env.unwrapped
+        return ActingPolicy(lambda s: np.clip(script(base, s), -1.0, 1.0))
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How the episodes run (the same in every process).
+
+    Attributes:
+        noise_scale: Scale of the start-position noise (1: the task; 2: the robustness
+            study's harder start distribution).
+        stop_after_success: End an episode this many steps after its first success (None: to
+            the end).
+    """
+
+    noise_scale: float = 1.0
+    stop_after_success: int | None = None
+
+
+class _EpisodeRunner:
+    """One process's policy and env (built once), running episodes by seed."""
+
+    def __init__(self, source: PolicySource, options: RunOptions) -> None:
+        import torch
+
+        torch.set_num_threads(1)
+        self.source, self.options = source, options
+        self.spec = task_spec(source.task)
+        if source.camera is not None:  # render the camera the policy was trained on
+            self.env, _ = make_camera_env(source.task, None, source.camera,
+                                          noise_scale=options.noise_scale)
+        else:
+            self.env = make_env(source.task, noise_scale=options.noise_scale)
+        self.policy = source.build(self.env)
+
+    def episode(self, seed: int, video: str | None = None) -> dict[str, Any]:
+        env = self.env
+        separate = video is not None and self.source.camera is None
+        if separate:  # a state policy's video: a rendering env of its own
+            env, _ = make_camera_env(self.source.task, seed, None,
+                                     noise_scale=self.options.noise_scale)
+        self.policy.reset()
+        try:
+            ep = run_episode(env, self.policy.act, seed,
+                             success_at_any_step=self.spec.success_at_any_step,
+                             render=video is not None,
+                             stop_after_success=self.options.stop_after_success)
+            if video is not None:
+                from ndp_il.envs.video import write_mp4
+
+                write_mp4(video, ep.images, self.spec.control_hz)
+        finally:
+            if separate:
+                env.close()
+        return {"seed": seed, "success": bool(ep.success), "return": ep.total_reward,
+                "steps": len(ep)}
+
+    def close(self) -> None:
+        self.env.close()
+
+
+_RUNNER: _EpisodeRunner | None = None
+
+
+def _end_with_parent(parent: int) -> None:
+    """Make a worker end quietly with its parent (Linux ``PR_SET_PDEATHSIG``).
+
+    The parent handles Ctrl-C and SIGTERM (it stops the pool); a worker ignores SIGINT, dies
+    silently on SIGTERM (the pool's terminate), and gets SIGTERM when the parent dies, even by
+    SIGKILL, instead of printing a BrokenPipeError traceback when it next reports a result.
+    """
+    import ctypes
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+    except (OSError, AttributeError):  # not Linux: the pool's own clean-up only
+        pass
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
+def _init_worker(source: PolicySource, options: RunOptions, parent: int) -> None:
+    global _RUNNER
+    _end_with_parent(parent)
+    _RUNNER = _EpisodeRunner(source, options)
+
+
+def _run_one(job: tuple[int, str | None]) -> dict[str, Any]:
+    assert _RUNNER is not None
+    return _RUNNER.episode(*job)
+
+
+def run_episodes(source: PolicySource, seeds: Sequence[int], *, workers: int = 1,
+                 options: RunOptions | None = None, videos: dict[int, str] | None = None,
+                 on_result: Callable[[dict[str, Any]], None] | None = None,
+                 ) -> list[dict[str, Any]]:
+    """Run one episode per seed of ``source``'s policy; the results in seed order.
+
+    Args:
+        source: The policy (see :class:`PolicySource`).
+        seeds: Reset seeds, one episode each.
+        workers: Processes (1: this one; more needs a picklable source).
+        options: Noise scale and early stop (default: the task as it is).
+        videos: MP4 paths of the episodes to record, by seed.
+        on_result: Called with each result as it arrives (a progress bar).
+
+    Returns:
+        ``[{"seed", "success", "return", "steps"}, ...]`` in the order of ``seeds``.
+
+    Raises:
+        NdpError: No seeds, or a non-finite action.
+    """
+    if len(seeds) == 0:
+        raise NdpError("no episodes to run (give at least one seed)")
+    options = options or RunOptions()
+    videos = videos or {}
+    jobs = [(int(s), videos.get(int(s))) for s in seeds]
+    workers = max(1, min(int(workers), len(jobs)))
+    results: list[dict[str, Any]] = []
+    if workers == 1:
+        import torch
+
+        threads = torch.get_num_threads()
+        runner = _EpisodeRunner(source, options)
+        try:
+            for job in jobs:
+                results.append(runner.episode(*job))
+                if on_result is not None:
+                    on_result(results[-1])
+        finally:
+            runner.close()
+            torch.set_num_threads(threads)
+        return results
+    renders = bool(videos) or source.camera is not None
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() and not renders \
+        else "spawn"
+    context = multiprocessing.get_context(method)
+    with context.Pool(workers, initializer=_init_worker,
+                      initargs=(source, options, os.getpid())) as pool:
+        for result in pool.imap(_run_one, jobs, chunksize=1):
+            results.append(result)
+            if on_result is not None:
+                on_result(result)
+    return results
+
+
+def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
+                    progress: bool = False, reset: Callable[[], Any] | None = None,
+                    noise_scale: float = 1.0, workers: int = 1) -> dict[str, Any]:
+    """Success rate and mean return of an in-memory ``policy`` over seeded episodes.
+
+    Args:
+        task: A task name.
+        policy: ``s -> a``.
+        episodes: Number of episodes; episode ``i`` resets with ``seed + i``.
+        seed: Seed of episode 0.
+        progress: Show a progress bar.
+        reset: Called before every episode (a policy's ``reset()``, which clears an action
+            queue).
+        noise_scale: Scale of the start-position noise (see :func:`make_env`).
+        workers: Processes (forked: the policy is inherited, not pickled).
+
+    Returns:
+        ``{"success_rate", "mean_return", "episodes", "noise_scale", "per_episode": [{"seed",
+        "success", "return", "steps"}, ...]}``.
+    """
+    task_spec(task)
+    if episodes < 1:
+        raise NdpError(f"episodes must be >= 1, got {episodes}")
+    if workers > 1 and "fork" not in multiprocessing.get_all_start_methods():
+        workers = 1  # an in-memory policy reaches workers only by a fork
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=episodes, desc=f"eval {task}", unit="ep")
+    source = LoadedPolicy(task, policy, reset or (lambda: None))
+    try:
+        per_episode = run_episodes(source, [seed + i for i in range(episodes)], workers=workers,
+                                   options=RunOptions(noise_scale=float(noise_scale)),
+                                   on_result=None if bar is None else lambda _: bar.update(1))
+    finally:
+        if bar is not None:
+            bar.close()
+    return {"success_rate": sum(e["success"] for e in per_episode) / episodes,
+            "mean_return": sum(e["return"] for e in per_episode) / episodes,
+            "episodes": episodes, "noise_scale": float(noise_scale),
+            "per_episode": per_episode}

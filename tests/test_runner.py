@@ -1,0 +1,49 @@
+import numpy as np
+import pytest
+
+from ndp_il.core.errors import NdpError
+from ndp_il.envs.runner import LoadedPolicy, RunOptions, ScriptedSource, run_episodes
+
+
+@pytest.mark.slow
+def test_any_worker_count_gives_the_same_results_in_seed_order():
+    seeds = [7, 5, 6]
+    serial = run_episodes(ScriptedSource("pick"), seeds, workers=1)
+    parallel = run_episodes(ScriptedSource("pick"), seeds, workers=2)
+    assert [r["seed"] for r in serial] == seeds
+    assert serial == parallel
+    assert all(r["success"] for r in serial)  # the scripted pick lifts every cube
+    assert {r["steps"] for r in serial} == {50}
+
+
+@pytest.mark.slow
+def test_the_policy_is_reset_before_every_episode_and_options_apply():
+    resets = []
+    zero = np.zeros(4, dtype=np.float32)
+    results = run_episodes(LoadedPolicy("push", lambda s: zero, lambda: resets.append(1)),
+                           [1, 2], options=RunOptions(stop_after_success=0))
+    assert len(resets) == 2 and [r["seed"] for r in results] == [1, 2]
+    assert all(r["steps"] == 500 and not r["success"] for r in results)  # never succeeds
+
+
+@pytest.mark.slow
+def test_a_worker_s_error_reaches_the_caller_as_one_line():
+    nan = np.full(7, np.nan, dtype=np.float32)
+    with pytest.raises(NdpError, match="non-finite action at step 0"):
+        run_episodes(LoadedPolicy("pick", lambda s: nan), [1, 2], workers=2)
+
+
+def test_no_seeds_is_refused():
+    with pytest.raises(NdpError, match="no episodes to run"):
+        run_episodes(ScriptedSource("pick"), [])
+
+
+@pytest.mark.slow
+def test_expert_evaluation_runs_through_the_runner_on_any_worker_count():
+    from ndp_il.experts import evaluate_expert, load_expert
+
+    expert = load_expert("pick")
+    one = evaluate_expert(expert, "pick", episodes=3, seed=20_000)
+    two = evaluate_expert(expert, "pick", episodes=3, seed=20_000, workers=2)
+    assert one == two and one["episodes"] == 3
+    assert [e["seed"] for e in one["per_episode"]] == [20_000, 20_001, 20_002]
