@@ -72,7 +72,7 @@ from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import VIDEO_PARTS_PREFIX, DatasetWriteError, LeRobotWriter
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import TaskSpec, make_camera_env, make_env, task_spec
-from ndp_il.envs.rollout import Episode, Policy, run_episode
+from ndp_il.envs.rollout import ActFn, Episode, run_episode
 from ndp_il.envs.sim_state import sim_state_names
 
 PROJECT_META = "meta/ndp_il.json"
@@ -364,7 +364,7 @@ def _failure_message(reason: str, kept: int, out: Path, removed: bool,
     return message
 
 
-def collect(task: str, out: str | Path, episodes: int, policy: Policy | None = None, *,
+def collect(task: str, out: str | Path, episodes: int, policy: ActFn | None = None, *,
             seed: int | None = None, video: bool = False, camera: str | None = None,
             image_format: str | None = None, only_success: bool | None = None,
             max_steps: int | None = None,
@@ -541,7 +541,7 @@ def _create_new(task: str, out: Path, video: bool, camera: str | None,
                   stop_after_success)
 
 
-def _collect(task: str, out: Path, episodes: int, policy: Policy | None, *,
+def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
              seed: int | None, video: bool, camera: str | None, image_format: str | None,
              only_success: bool | None, max_steps: int | None,
              stop_after_success: int | None, flush_every: int, max_attempts: int | None,

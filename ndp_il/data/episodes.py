@@ -88,7 +88,7 @@ def read_project_meta(root: str | Path) -> dict | None:
 
 
 @dataclass(frozen=True)
-class Episode:
+class StoredEpisode:
     """One episode as read by :func:`iter_episodes`.
 
     Attributes:
@@ -143,7 +143,7 @@ class _FileRows:
 
 
 def iter_episodes(layout: DatasetLayout, columns: Sequence[str],
-                  episodes: Sequence[int] | None = None) -> Iterator[Episode]:
+                  episodes: Sequence[int] | None = None) -> Iterator[StoredEpisode]:
     """Yield episodes one at a time with the given data columns (plus ``index``).
 
     Only the row groups holding an episode are read (one per episode in datasets written by
@@ -157,7 +157,7 @@ def iter_episodes(layout: DatasetLayout, columns: Sequence[str],
         episodes: positions in the episode table to read, in the order given (default: all).
 
     Yields:
-        :class:`Episode` records.
+        :class:`StoredEpisode` records.
 
     Raises:
         NdpError: when a data file is unreadable, lacks a column, or its ``index`` column does
@@ -192,8 +192,8 @@ def iter_episodes(layout: DatasetLayout, columns: Sequence[str],
         if len(index) != b - a or not np.array_equal(index, np.arange(a, b)):
             raise NdpError(f"{layout.root}: episode {int(ep_index[position])} frames do not "
                            f"have the indices {a}..{b - 1} the episode table gives")
-        yield Episode(position, int(ep_index[position]), a, b - a, list(tasks[position] or []),
-                      rows)
+        yield StoredEpisode(position, int(ep_index[position]), a, b - a,
+                            list(tasks[position] or []), rows)
 
 
 def decode_images(column: pa.ChunkedArray | pa.Array, shape: Sequence[int] | None = None,
@@ -247,7 +247,7 @@ def feature_frames(column: pa.ChunkedArray, feature: Mapping) -> np.ndarray:
     return values.reshape(len(values), *shape)
 
 
-def episode_feature(layout: DatasetLayout, episode: Episode, key: str,
+def episode_feature(layout: DatasetLayout, episode: StoredEpisode, key: str,
                     count: int | None = None) -> np.ndarray:
     """Feature ``key`` of ``episode`` as ``(n, *shape)`` numpy frames (the first ``count``).
 

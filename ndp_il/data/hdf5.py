@@ -112,7 +112,7 @@ from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     PROJECT_META,
     STATS_FILE,
-    Episode,
+    StoredEpisode,
     episode_feature,
     feature_frames,
     iter_episodes,
@@ -511,7 +511,7 @@ def _write_actions(demo: h5py.Group, plan: _Export, frames: dict[str, np.ndarray
         _write_dataset(demo, "dones", dones)
 
 
-def _write_episode_attrs(demo: h5py.Group, plan: _Export, episode: Episode) -> None:
+def _write_episode_attrs(demo: h5py.Group, plan: _Export, episode: StoredEpisode) -> None:
     """A demo's attributes, and its ``task_index`` when the task changes within it."""
     tasks = plan.tasks
     per_frame = episode.table["task_index"].to_numpy() \

@@ -22,7 +22,7 @@ from ndp_il.core.errors import NdpError
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     FLOAT_DTYPES,
-    Episode,
+    StoredEpisode,
     episode_feature,
     feature_frames,
     iter_episodes,
@@ -136,7 +136,7 @@ def _plot_images(figure, layout: DatasetLayout, key: str, episodes: list[int]) -
 
 
 def _plot_curves(figure, layout: DatasetLayout, keys: list[str], episodes: list[int],
-                 data: Mapping[int, Episode]) -> list:
+                 data: Mapping[int, StoredEpisode]) -> list:
     """One subplot of ``figure`` (a figure or subfigure) per feature of ``keys``; the axes."""
     from matplotlib.ticker import MaxNLocator
 
@@ -163,7 +163,7 @@ def _plot_curves(figure, layout: DatasetLayout, keys: list[str], episodes: list[
     return list(axes)
 
 
-def _episodes_text(data: Mapping[int, Episode], episodes: list[int]) -> str:
+def _episodes_text(data: Mapping[int, StoredEpisode], episodes: list[int]) -> str:
     return ", ".join(f"{data[p].episode_index} ({STYLE_NAMES[i % len(STYLES)]})"
                      for i, p in enumerate(episodes))
 

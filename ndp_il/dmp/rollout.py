@@ -25,7 +25,7 @@ Two implementations behind :func:`rollout` / :func:`rollout_states`:
 - ``fast``: with ``alpha_z, beta_z, tau, dt`` fixed the rollout is linear in the features
   ``u = (y0, dy0, g, (g - y0) * w_1, ..., (g - y0) * w_N)``. The impulse response of every
   feature (:func:`impulse_responses`, float64, cached) turns the whole trajectory into one
-  matrix product ``u @ K.T`` (:func:`superpose`).
+  matrix product ``u @ H.T`` (:func:`superpose`).
 """
 
 from __future__ import annotations
@@ -154,8 +154,8 @@ def impulse_responses(n_steps: int, n_basis: int, *, alpha_z: float = 25.0, beta
                       dtype: torch.dtype = torch.float64, device=None) -> torch.Tensor:
     """Response of ``(y, dy, ddy)`` to each feature of ``u``, shape ``(3, T + 1, N + 3)``.
 
-    ``K[0] @ u`` is the position trajectory of one DMP with features
-    ``u = (y0, dy0, g, (g - y0) * w)``; ``K[1]`` and ``K[2]`` give velocities and accelerations.
+    ``H[0] @ u`` is the position trajectory of one DMP with features
+    ``u = (y0, dy0, g, (g - y0) * w)``; ``H[1]`` and ``H[2]`` give velocities and accelerations.
     Computed once per configuration in float64 (by the same Euler recursion, applied to the unit
     vectors of feature space) and cached per dtype and device. Entries smaller than
     ``tiny / eps`` of ``dtype`` (the decayed tails of early responses; the responses peak at 1)
@@ -197,7 +197,7 @@ def features(w, g, y0, dy0, scale_forcing: bool = True):
 class _Superpose(torch.autograd.Function):
     """``features(w, g, y0, dy0) @ responses.T`` as one autograd node with a hand-written backward.
 
-    With the chain rule through ``u``: ``dL/du = dL/dy @ K``, then ``dL/dw = dL/dv (g - y0)``,
+    With the chain rule through ``u``: ``dL/du = dL/dy @ H``, then ``dL/dw = dL/dv (g - y0)``,
     ``dL/dg = dL/du_g + sum_i dL/dv_i w_i``, ``dL/dy0 = dL/du_y0 - sum_i dL/dv_i w_i``,
     ``dL/ddy0 = dL/du_dy0``. One node instead of seven keeps the closed form near the cost of a
     bare matrix product for small batches. The backward is itself made of differentiable ops.

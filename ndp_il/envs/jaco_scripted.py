@@ -45,11 +45,11 @@ PICK_SCRIPT: dict[str, Any] = {"above": 8, "descend": 8, "close": 8, "lift_rate"
 step, the lift height and the hover height above the cube centre, m."""
 
 
-def _grasp_action(jaco: JacoEnv, k: int, p: dict[str, Any]) -> np.ndarray:
-    """Grasp phases shared by the scripted controllers, by step ``k``.
+def _grasp_action(jaco: JacoEnv, t: int, p: dict[str, Any]) -> np.ndarray:
+    """Grasp phases shared by the scripted controllers, by step ``t``.
 
-    ``k < above``: pinch site ``hover`` above the cube's start centre, fingers open;
-    ``k < above + descend``: down to the cube centre height + ``grasp_dz``; afterwards: stay and
+    ``t < above``: pinch site ``hover`` above the cube's start centre, fingers open;
+    ``t < above + descend``: down to the cube centre height + ``grasp_dz``; afterwards: stay and
     close the fingers.
     """
     above, descend = p["above"], p["descend"]
@@ -58,11 +58,11 @@ def _grasp_action(jaco: JacoEnv, k: int, p: dict[str, Any]) -> np.ndarray:
         mem["cube0"] = jaco.cube_pos
         mem["yaw"] = _grasp_yaw(jaco)
     cube0 = mem["cube0"]
-    if k < above:
+    if t < above:
         pos, finger = cube0 + [0.0, 0.0, p["hover"]], -1.0
     else:
-        pos, finger = cube0 + [0.0, 0.0, p["grasp_dz"]], (-1.0 if k < above + descend else 1.0)
-    if k <= above + descend or "q_grasp" not in mem:
+        pos, finger = cube0 + [0.0, 0.0, p["grasp_dz"]], (-1.0 if t < above + descend else 1.0)
+    if t <= above + descend or "q_grasp" not in mem:
         mem["q_grasp"] = jaco.solve_ik(pos, mem["yaw"], q_init=mem.get("q_grasp"))
     return jaco.action_towards(mem["q_grasp"], finger)
 
@@ -70,7 +70,7 @@ def _grasp_action(jaco: JacoEnv, k: int, p: dict[str, Any]) -> np.ndarray:
 def scripted_pick_action(env: gym.Env, params: dict[str, Any] | None = None) -> np.ndarray:
     """A scripted Pick controller: above the cube, open, descend, close, lift.
 
-    Phases by step ``k`` (lengths in :data:`PICK_SCRIPT`): pinch site 6 cm above the cube
+    Phases by step ``t`` (lengths in :data:`PICK_SCRIPT`): pinch site 6 cm above the cube
     centre with the fingers open, down to 5 mm below the cube centre (``grasp_dz``; the
     knuckles then rest on the cube's top face), close, then lift along a vertical
     line at 2 cm per step (0.4 m/s) up to 0.3 m. The hand azimuth squares the finger closing
@@ -85,13 +85,13 @@ def scripted_pick_action(env: gym.Env, params: dict[str, Any] | None = None) -> 
     """
     jaco = env.unwrapped
     p = {**PICK_SCRIPT, **(params or {})}
-    k = jaco.step_count
+    t = jaco.step_count
     t_lift = p["above"] + p["descend"] + p["close"]
-    if k < t_lift:
-        return _grasp_action(jaco, k, p)
+    if t < t_lift:
+        return _grasp_action(jaco, t, p)
     mem = jaco.script_memory
     cube0 = mem["cube0"]
-    lift = min(p["lift_to"], cube0[2] + p["grasp_dz"] + p["lift_rate"] * (k - t_lift + 1))
+    lift = min(p["lift_to"], cube0[2] + p["grasp_dz"] + p["lift_rate"] * (t - t_lift + 1))
     mem["q_lift"] = jaco.solve_ik(
         np.array([cube0[0], cube0[1], lift]), mem["yaw"], q_init=mem.get("q_lift", mem["q_grasp"])
     )
@@ -138,10 +138,10 @@ def scripted_throw_action(env: gym.Env, params: dict[str, Any] | None = None) ->
     """
     jaco = env.unwrapped
     p = {**THROW_SCRIPT, **(params or {})}
-    k = jaco.step_count
+    t = jaco.step_count
     t_windup = p["above"] + p["descend"] + p["close"]
-    if k < t_windup:
-        return _grasp_action(jaco, k, p)
+    if t < t_windup:
+        return _grasp_action(jaco, t, p)
     mem = jaco.script_memory
     if "q_windup" not in mem:
         windup = mem["q_grasp"] + np.asarray(p["windup"], dtype=np.float64)
@@ -150,9 +150,9 @@ def scripted_throw_action(env: gym.Env, params: dict[str, Any] | None = None) ->
         mem["q_windup"] = windup
     t_swing = t_windup + p["windup_steps"]
     t_release = t_swing + p["release"]
-    if k < t_swing:
+    if t < t_swing:
         return jaco.action_towards(mem["q_windup"], 1.0)
-    finger = 1.0 if k < t_release else -1.0
-    if k < t_release + p["follow"]:
+    finger = 1.0 if t < t_release else -1.0
+    if t < t_release + p["follow"]:
         return np.append(np.asarray(p["swing"], dtype=np.float64), finger).astype(np.float32)
     return np.append(np.zeros(6), finger).astype(np.float32)

@@ -20,7 +20,9 @@ from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import judge_success
 from ndp_il.envs.sim_state import sim_state
 
-Policy = Callable[[np.ndarray], np.ndarray]
+ActFn = Callable[[np.ndarray], np.ndarray]
+"""A policy as a function of the observation: ``a = act(s)`` (models build one with
+``env_policy``; :class:`ndp_il.models.policy.Policy` is the trainable model)."""
 
 
 @dataclass
@@ -54,7 +56,7 @@ class Episode:
         return len(self.actions)
 
 
-def run_episode(env, policy: Policy, seed: int, *, success_at_any_step: bool,
+def run_episode(env, policy: ActFn, seed: int, *, success_at_any_step: bool,
                 max_steps: int | None = None, stop_after_success: int | None = None,
                 render: bool = False, record_sim_state: bool = False) -> Episode:
     """Run one episode of ``policy`` in ``env`` from ``reset(seed=seed)``.

@@ -31,14 +31,14 @@ from typing import Any, Protocol
 
 from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import make_camera_env, make_env, task_spec
-from ndp_il.envs.rollout import Policy, run_episode
+from ndp_il.envs.rollout import ActFn, run_episode
 
 
 @dataclass
 class ActingPolicy:
     """A policy built for one env: ``act(s) -> a`` and ``reset()`` before each episode."""
 
-    act: Policy
+    act: ActFn
     reset: Callable[[], Any] = lambda: None
 
 
@@ -62,7 +62,7 @@ class LoadedPolicy:
     """A policy already in memory (runs in this process only: ``workers=1``)."""
 
     task: str
-    act: Policy
+    act: ActFn
     reset: Callable[[], Any] = lambda: None
     camera: str | None = None
 
@@ -234,7 +234,7 @@ def run_episodes(source: PolicySource, seeds: Sequence[int], *, workers: int = 1
     return results
 
 
-def evaluate_policy(task: str, policy: Policy, episodes: int, seed: int, *,
+def evaluate_policy(task: str, policy: ActFn, episodes: int, seed: int, *,
                     progress: bool = False, reset: Callable[[], Any] | None = None,
                     noise_scale: float = 1.0, workers: int = 1) -> dict[str, Any]:
     """Success rate and mean return of an in-memory ``policy`` over seeded episodes.

@@ -245,12 +245,12 @@ def estimate_lag_s(traced_px: np.ndarray, commanded_px: np.ndarray, times_s: np.
     for c in range(2):
         shifted = np.interp(query, times_s, commanded_px[:, c])
         cost += np.mean((traced_px[None, :, c] - shifted) ** 2, axis=1)
-    k = int(np.argmin(cost))
-    lag = shifts[k]
-    if 0 < k < len(shifts) - 1:
-        curvature = cost[k - 1] - 2 * cost[k] + cost[k + 1]
+    best = int(np.argmin(cost))
+    lag = shifts[best]
+    if 0 < best < len(shifts) - 1:
+        curvature = cost[best - 1] - 2 * cost[best] + cost[best + 1]
         if curvature > 0:
-            lag += 0.5 * (cost[k - 1] - cost[k + 1]) / curvature * resolution_s
+            lag += 0.5 * (cost[best - 1] - cost[best + 1]) / curvature * resolution_s
     return float(np.clip(lag, 0.0, max_lag_s))
 
 
