@@ -550,16 +550,8 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
              replacing: Path | None = None) -> dict:
     """:func:`collect` into ``out`` (``replacing``: the dataset ``out`` will replace)."""
     spec = task_spec(task)
-    if episodes < 1:
-        raise NdpError(f"--episodes must be at least 1, got {episodes}")
-    if policy is None:
-        raise NdpError("no policy given")
-    if resume and overwrite:
-        raise NdpError("--resume and --overwrite contradict each other")
-    _check_options(spec, seed, max_steps, stop_after_success)
-    if camera is not None and not video:
-        raise NdpError(f"--camera {camera} needs --video")
-    _check_image_format(image_format, video)
+    _check_request(spec, episodes, policy, seed, video, camera, image_format, max_steps,
+                   stop_after_success, resume, overwrite)
     out = Path(out)
     if stop_after_success == -1:
         stop_after_success = None
@@ -594,23 +586,14 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
         except OSError as err:
             raise _MetaWriteError(describe_write_failure(err)) from err
 
-    previous_handler = signal.getsignal(signal.SIGTERM)
-
-    def on_sigterm(signum, frame):  # a kill stops like Ctrl-C: the finally below flushes
-        raise KeyboardInterrupt
-
     failure: DatasetWriteError | None = None  # the first write failure: it says why
     kept: int | None = None  # episodes on disk after it (None: not known yet)
     writer_failed = False  # the sink failed (and rolled back): an in-process one has no more
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, on_sigterm)
+    restore_sigterm = _sigterm_as_ctrl_c()
     try:
         while done < episodes:
             if attempt >= max_attempts:
-                kept_old = f"; the existing {replacing} is kept" if replacing else ""
-                raise NdpError(f"gave up after {attempt} attempts: {done} of {episodes} "
-                               f"episodes collected (success rate too low for "
-                               f"--only-success){kept_old}")
+                raise NdpError(_gave_up(attempt, done, episodes, replacing))
             episode = run_episode(env, policy, seed + attempt, max_steps=max_steps,
                                       stop_after_success=stop_after_success, render=video,
                                       record_sim_state="sim_state" in features,
@@ -642,16 +625,10 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
     except _MetaWriteError as err:  # the dataset itself is intact
         failure = DatasetWriteError(err.reason, None, out)
     finally:
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGTERM, previous_handler)
+        restore_sigterm()
         bar.close()
         try:
-            try:
-                if not writer_failed or isinstance(sink, BackgroundWriter):
-                    sink.finalize()  # (the worker has to be stopped even after a failure)
-            except DatasetWriteError as err:
-                failure = failure or err
-                kept = err.kept if kept is None else kept
+            failure, kept = _finalize_sink(sink, writer_failed, failure, kept)
             if failure is None:
                 try:
                     write_meta()
@@ -660,18 +637,7 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
         finally:
             env.close()
         if failure is not None:
-            if kept is None:  # unknown (the writer process died): as the files say
-                _drop_unfinished_files(out)
-                kept = _episodes_in(out)
-            removed = kept == 0 and not resume
-            if removed:  # nothing collected: leave no empty dataset behind
-                shutil.rmtree(out, ignore_errors=True)
-            else:
-                with contextlib.suppress(NdpError, OSError):  # resume reconciles otherwise
-                    _reconcile_meta(out, meta, kept, rewind=True)
-                    replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
-            failure_text = _failure_message(failure.reason, kept, out, removed,
-                                            failure.rollback_problem, replacing)
+            failure_text = _after_failure(out, meta, failure, kept, resume, replacing)
         elif done == 0 and not resume:  # nothing collected: leave no empty dataset behind
             shutil.rmtree(out, ignore_errors=True)
     if failure is not None:
@@ -684,6 +650,73 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
             "new_episodes": done - done_before, "new_frames": frames,
             "new_attempts": attempts_now, "new_success_rate": successes / max(attempts_now, 1),
             "seconds": seconds, "steps_per_s": frames / seconds if seconds else 0.0}
+
+
+def _check_request(spec: TaskSpec, episodes: int, policy: ActFn | None, seed: int | None,
+                   video: bool, camera: str | None, image_format: str | None,
+                   max_steps: int | None, stop_after_success: int | None, resume: bool,
+                   overwrite: bool) -> None:
+    """Refuse contradictory or out-of-range options before anything is opened."""
+    if episodes < 1:
+        raise NdpError(f"--episodes must be at least 1, got {episodes}")
+    if policy is None:
+        raise NdpError("no policy given")
+    if resume and overwrite:
+        raise NdpError("--resume and --overwrite contradict each other")
+    _check_options(spec, seed, max_steps, stop_after_success)
+    if camera is not None and not video:
+        raise NdpError(f"--camera {camera} needs --video")
+    _check_image_format(image_format, video)
+
+
+def _sigterm_as_ctrl_c():
+    """Make SIGTERM stop collection like Ctrl-C (what was collected is flushed); the undo."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def on_sigterm(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_sigterm)
+    return lambda: signal.signal(signal.SIGTERM, previous)
+
+
+def _gave_up(attempt: int, done: int, episodes: int, replacing: Path | None) -> str:
+    """The message of an ``--only-success`` collection that ran out of attempts."""
+    kept_old = f"; the existing {replacing} is kept" if replacing else ""
+    return (f"gave up after {attempt} attempts: {done} of {episodes} episodes collected "
+            f"(success rate too low for --only-success){kept_old}")
+
+
+def _finalize_sink(sink: LeRobotWriter | BackgroundWriter, writer_failed: bool,
+                   failure: DatasetWriteError | None, kept: int | None,
+                   ) -> tuple[DatasetWriteError | None, int | None]:
+    """Finish the writer (a worker is stopped even after a failure); the first failure."""
+    try:
+        if not writer_failed or isinstance(sink, BackgroundWriter):
+            sink.finalize()
+    except DatasetWriteError as err:
+        failure = failure or err
+        kept = err.kept if kept is None else kept
+    return failure, kept
+
+
+def _after_failure(out: Path, meta: dict, failure: DatasetWriteError, kept: int | None,
+                   resume: bool, replacing: Path | None) -> str:
+    """Leave ``out`` as its last good flush (or remove it when it holds nothing); the message."""
+    if kept is None:  # unknown (the writer process died): as the files say
+        _drop_unfinished_files(out)
+        kept = _episodes_in(out)
+    removed = kept == 0 and not resume
+    if removed:  # nothing collected: leave no empty dataset behind
+        shutil.rmtree(out, ignore_errors=True)
+    else:
+        with contextlib.suppress(NdpError, OSError):  # resume reconciles otherwise
+            _reconcile_meta(out, meta, kept, rewind=True)
+            replace_text(out / PROJECT_META, json.dumps(meta, indent=2))
+    return _failure_message(failure.reason, kept, out, removed, failure.rollback_problem,
+                            replacing)
 
 
 class _MetaWriteError(Exception):
