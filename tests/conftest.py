@@ -37,6 +37,18 @@ def tiny_checkpoints(tiny_digits, tmp_path_factory):
     return paths
 
 
+@pytest.fixture(scope="session")
+def pick_demos(tmp_path_factory):
+    """The tiny Pick dataset: six expert episodes (5 train, 1 validation), collected once per
+    test session (copy it before changing it)."""
+    from ndp_il.collection.collect import collect
+    from ndp_il.experts import load_expert
+
+    root = tmp_path_factory.mktemp("robot") / "pick6"
+    collect("pick", root, 6, load_expert("pick").act, seed=0, progress=False)
+    return root
+
+
 @pytest.fixture
 def small_filesystem(tmp_path):
     """``make(size_kb, read_only=False)`` -> a folder on a real tmpfs of that size, or None

@@ -18,17 +18,6 @@ TINY = TrainConfig(epochs=4, batch_size=50, eval_every=1, lr=3e-3)
 
 
 @pytest.fixture(scope="session")
-def pick_demos(tmp_path_factory):
-    """Six expert Pick episodes (5 train, 1 validation), collected once per session."""
-    from ndp_il.collection.collect import collect
-    from ndp_il.experts import load_expert
-
-    root = tmp_path_factory.mktemp("robot") / "pick6"
-    collect("pick", root, 6, load_expert("pick").act, seed=0, progress=False)
-    return root
-
-
-@pytest.fixture(scope="session")
 def pick_checkpoints(pick_demos, tmp_path_factory):
     """One 4-epoch checkpoint per robot policy."""
     folder = tmp_path_factory.mktemp("robot_checkpoints")

@@ -35,11 +35,10 @@ def test_a_resumed_run_keeps_its_split_when_the_dataset_grew(tmp_path, capsys):
     assert (resumed["train_episodes"], resumed["val_episodes"]) == (3, 1)
 
 
-def test_a_checkpoint_without_demonstration_seeds_is_evaluated_with_a_warning(tmp_path,
-                                                                              capsys):
+def test_a_checkpoint_without_demonstration_seeds_is_evaluated_with_a_warning(
+        tmp_path, capsys, pick_demos):
     data, ck = tmp_path / "pick", tmp_path / "ck"
-    assert main(["collect", "--task", "pick", "--episodes", "2", "--max-steps", "10",
-                 "--out", str(data)]) == 0
+    shutil.copytree(pick_demos, data)
     assert main(["train", "--model", "mlp", "--dataset", str(data), "--out", str(ck),
                  "--epochs", "1"]) == 0
     unknown = tmp_path / "unknown"
