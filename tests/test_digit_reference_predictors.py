@@ -1,7 +1,6 @@
 """tools/digit_reference_predictors.py: the image-free floors a digit model must beat."""
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -11,7 +10,7 @@ import pytest
 TOOL = Path(__file__).resolve().parents[1] / "tools" / "digit_reference_predictors.py"
 sys.path.insert(0, str(TOOL.parent))
 
-from digit_reference_predictors import reference_errors  # noqa: E402
+from digit_reference_predictors import main, reference_errors  # noqa: E402
 
 from ndp_il.core.errors import NdpError  # noqa: E402
 
@@ -30,13 +29,15 @@ def test_each_predictor_uses_what_it_says():
 
 
 @pytest.mark.slow
-def test_tool_on_a_dataset_and_on_a_missing_one(tiny_digits, tmp_path):
-    done = subprocess.run([sys.executable, str(TOOL), "--dataset", str(tiny_digits), "--json"],
-                          capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr[-2000:]
-    errors = json.loads(done.stdout)
+def test_tool_on_a_dataset_and_on_a_missing_one(tiny_digits, tmp_path, capsys):
+    # The tool's main in this process: a subprocess would import the dataset libraries again
+    # (tens of seconds on a slow machine).
+    main(["--dataset", str(tiny_digits), "--json"])
+    errors = json.loads(capsys.readouterr().out)
     assert errors["class mean from y0"] < errors["class mean"] < errors["mean trajectory"]
-    bad = subprocess.run([sys.executable, str(TOOL), "--dataset", str(tmp_path / "none")],
-                         capture_output=True, text=True)
-    assert bad.returncode != 0 and bad.stderr.strip().startswith("error:")
-    assert len(bad.stderr.strip().splitlines()) == 1
+    # a missing dataset: a SystemExit with one line, what the script prints to stderr (exit
+    # status 1, no traceback)
+    with pytest.raises(SystemExit) as bad:
+        main(["--dataset", str(tmp_path / "none")])
+    assert isinstance(bad.value.code, str) and bad.value.code.strip().startswith("error:")
+    assert len(bad.value.code.strip().splitlines()) == 1

@@ -1,7 +1,6 @@
 """tools/tune_digits.py: trials on validation only, the choice, final runs, resumable."""
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -10,7 +9,7 @@ import pytest
 TOOL = Path(__file__).resolve().parents[1] / "tools" / "tune_digits.py"
 sys.path.insert(0, str(TOOL.parent))
 
-from tune_digits import draw_settings  # noqa: E402
+from tune_digits import draw_settings, main  # noqa: E402
 
 
 def test_every_model_gets_the_same_budget_with_its_defaults_first():
@@ -27,14 +26,17 @@ def test_every_model_gets_the_same_budget_with_its_defaults_first():
 
 @pytest.mark.slow
 def test_tuning_chooses_on_validation_and_reports_on_test(tiny_digits, tmp_path):
+    # In this process (the tool's main, and each ndp-il train / compare through
+    # --in-process): a subprocess would import torch and the dataset libraries again per run.
+    # The subprocess path of the runs is exercised by test_tuning_options.py.
     out = tmp_path / "tune"
-    command = [sys.executable, str(TOOL), "--dataset", str(tiny_digits), "--out", str(out),
-               "--models", "cnn", "--trials", "2", "--seeds", "0", "--epochs", "1",
-               "--eval-every", "1", "--validation-fraction", "0.2", "--trace-limit", "2"]
-    done = subprocess.run(command, capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr[-2000:]
+    command = ["--dataset", str(tiny_digits), "--out", str(out), "--models", "cnn",
+               "--trials", "2", "--seeds", "0", "--epochs", "1", "--eval-every", "1",
+               "--validation-fraction", "0.2", "--trace-limit", "2", "--in-process"]
+    main(command)
     report = json.loads((out / "tuning.json").read_text())
     scores = [t["valid_px2"] for t in report["trials"]["cnn"]]
+    assert len(scores) == 2 and None not in scores and scores[0] != scores[1]
     assert report["chosen"]["cnn"]["trial"] == scores.index(min(scores))
     for i in range(2):  # tuning never saw the test split
         metrics = (out / "trials" / "cnn" / f"trial{i}" / "metrics.jsonl").read_text()
@@ -47,6 +49,5 @@ def test_tuning_chooses_on_validation_and_reports_on_test(tiny_digits, tmp_path)
     limited = json.loads((out / "compare_robot_limits" / "reports.json").read_text())
     assert all(r["test_mujoco"]["robot_limits"] for r in limited["reports"])
     before = (out / "final" / "cnn-seed0" / "model.safetensors").stat().st_mtime_ns
-    again = subprocess.run(command, capture_output=True, text=True)
-    assert again.returncode == 0
+    main(command)  # resumes: every run is finished, none is trained again
     assert (out / "final" / "cnn-seed0" / "model.safetensors").stat().st_mtime_ns == before

@@ -65,21 +65,35 @@ def test_train_limit_trains_on_the_first_digits_of_the_training_split(tiny_digit
         DigitDataModule(tiny_digits, train_limit=31)
 
 
-@pytest.mark.slow
-def test_the_digit_data_efficiency_tool_keeps_the_gradient_steps(tiny_digits, tmp_path):
-    import json
-    import subprocess
+def efficiency_tool():
+    """tools/digit_data_efficiency.py's main, to run in this process.
+
+    A subprocess of the tool, or of each ndp-il train it starts, would import torch and the
+    dataset libraries again (tens of seconds on a slow machine); ``--in-process`` runs the
+    trainings in this process. One run below keeps a subprocess per training, the default.
+    """
     import sys
     from pathlib import Path
 
-    tool = Path(__file__).resolve().parents[1] / "tools" / "digit_data_efficiency.py"
+    tools = str(Path(__file__).resolve().parents[1] / "tools")
+    if tools not in sys.path:
+        sys.path.insert(0, tools)
+    from digit_data_efficiency import main
+
+    return main
+
+
+@pytest.mark.slow
+def test_the_digit_data_efficiency_tool_keeps_the_gradient_steps(tiny_digits, tmp_path):
+    import json
+
     out = tmp_path / "eff"
-    done = subprocess.run([sys.executable, str(tool), "--dataset", str(tiny_digits), "--out",
-                           str(out), "--models", "cnn", "--sizes", "10", "30", "--seeds", "0",
-                           "--epochs", "1"], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr[-2000:]
+    efficiency_tool()(["--dataset", str(tiny_digits), "--out", str(out), "--models", "cnn",
+                       "--sizes", "10", "30", "--seeds", "0", "--epochs", "1", "--in-process"])
     small = json.loads((out / "n10" / "cnn-seed0" / "config.json").read_text())
     assert small["epoch"] == 3 and small["train_config"]["train_limit"] == 10  # 30 / 10 x 1
+    full = json.loads((out / "n30" / "cnn-seed0" / "config.json").read_text())
+    assert full["epoch"] == 1
     report = json.loads((out / "data_efficiency.json").read_text())
     assert set(report["test_px2"]["cnn"]) == {"10", "30"}
     assert (out / "data_efficiency.png").stat().st_size > 0
@@ -89,38 +103,40 @@ def test_the_digit_data_efficiency_tool_keeps_the_gradient_steps(tiny_digits, tm
 def test_the_digit_data_efficiency_tool_trains_tuned_settings_and_reuses_full_runs(
         tiny_digits, tmp_path):
     import json
-    import subprocess
-    import sys
-    from pathlib import Path
 
-    tool = Path(__file__).resolve().parents[1] / "tools" / "digit_data_efficiency.py"
+    tool = efficiency_tool()
     tuning = tmp_path / "tuning.json"
     tuning.write_text(json.dumps({"chosen": {"cnn": {
         "trial": 1, "lr": 2e-3, "lr_schedule": "cosine", "model_config": {}}}}))
 
     def run(out, *extra):
-        return subprocess.run([sys.executable, str(tool), "--dataset", str(tiny_digits),
-                               "--out", str(out), "--models", "cnn", "--seeds", "0",
-                               "--epochs", "1", *extra], capture_output=True, text=True)
+        tool(["--dataset", str(tiny_digits), "--out", str(out), "--models", "cnn", "--seeds",
+              "0", "--epochs", "1", *extra])
 
-    first = run(tmp_path / "a", "--sizes", "30", "--tuning", str(tuning))
-    assert first.returncode == 0, first.stderr[-2000:]
+    run(tmp_path / "a", "--sizes", "30", "--tuning", str(tuning), "--in-process")
     full = tmp_path / "a" / "n30" / "cnn-seed0"
-    second = run(tmp_path / "b", "--sizes", "10", "30", "--tuning", str(tuning),
-                 "--reuse-full", str(full.parent))
-    assert second.returncode == 0, second.stderr[-2000:]
+    # the default: each training an ndp-il subprocess (here the one n10 run; n30 is copied)
+    run(tmp_path / "b", "--sizes", "10", "30", "--tuning", str(tuning), "--reuse-full",
+        str(full.parent))
     copied = tmp_path / "b" / "n30" / "cnn-seed0"
     assert (copied / "model.safetensors").read_bytes() == (full / "model.safetensors").read_bytes()
     small = json.loads((tmp_path / "b" / "n10" / "cnn-seed0" / "config.json").read_text())
     assert small["train_config"]["lr"] == 2e-3
     assert small["train_config"]["lr_schedule"] == "cosine"
+    assert (tmp_path / "b" / "n10" / "cnn-seed0.log").stat().st_size > 0  # its output
     report = json.loads((tmp_path / "b" / "data_efficiency.json").read_text())
     assert report["settings"]["cnn"]["lr"] == 2e-3
 
-    # A full run trained with another setting is refused, in one line, before anything is copied.
-    wrong = run(tmp_path / "c", "--sizes", "30", "--reuse-full", str(full.parent))
-    assert wrong.returncode != 0 and "Traceback" not in wrong.stderr
-    assert "lr 0.002 (wanted 0.001)" in wrong.stderr.strip().splitlines()[-1]
+    # A full run trained with another setting is refused, in one line (a SystemExit with a
+    # message: what the script prints as its last stderr line, with no traceback), before
+    # anything is copied.
+    with pytest.raises(SystemExit) as wrong:
+        run(tmp_path / "c", "--sizes", "30", "--reuse-full", str(full.parent), "--in-process")
+    message = wrong.value.code
+    assert isinstance(message, str) and len(message.splitlines()) == 1  # exit status 1
+    assert "lr 0.002 (wanted 0.001)" in message
     assert not (tmp_path / "c" / "n30" / "cnn-seed0").exists()
-    bad = run(tmp_path / "d", "--sizes", "30", "--tuning", str(tmp_path / "missing.json"))
-    assert bad.returncode != 0 and "not a tune_digits tuning.json" in bad.stderr
+    with pytest.raises(SystemExit) as bad:
+        run(tmp_path / "d", "--sizes", "30", "--tuning", str(tmp_path / "missing.json"),
+            "--in-process")
+    assert isinstance(bad.value.code, str) and "not a tune_digits tuning.json" in bad.value.code

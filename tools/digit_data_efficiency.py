@@ -14,6 +14,10 @@ compare tuned models. A run on the whole training split is then exactly one of t
 protocol's final runs; ``--reuse-full runs/tune_digits/final`` copies those (after checking
 that their model, seed, epochs and setting match) instead of training them again.
 
+Each run is a ``python -m ndp_il.cli train`` subprocess (``--jobs`` at a time);
+``--in-process`` runs them one at a time in this process instead (no interpreter start-up per
+run), for a small study or a test.
+
     python tools/digit_data_efficiency.py --dataset datasets/digits --out runs/digit_efficiency \
         --tuning runs/tune_digits/tuning.json --reuse-full runs/tune_digits/final
 """
@@ -22,17 +26,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
-import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 from run_table2 import finished_epochs  # tools/ is on sys.path when a tool runs
 from tqdm.auto import tqdm
-from tune_digits import DEFAULT_SETTING
+from tune_digits import DEFAULT_SETTING, run_ndp_il
 
 from ndp_il.core.atomic import FOLDER, atomic_output
 from ndp_il.studies.table1 import save_png, write_text
@@ -116,19 +117,17 @@ def run_one(model: str, size: int, seed: int, args: argparse.Namespace, n_train:
         with atomic_output(out, overwrite=True, kind=FOLDER, inputs=[source]) as tmp:
             shutil.copytree(source, tmp)
         return out
-    command = [sys.executable, "-m", "ndp_il.cli", "train", "--model", model, "--dataset",
-               args.dataset, "--out", str(out), "--seed", str(seed), "--epochs", str(epochs),
-               "--train-limit", str(size), "--eval-every", str(max(1, epochs // 5)),
-               "--lr", repr(setting["lr"]), "--lr-schedule", setting["lr_schedule"]]
+    command = ["train", "--model", model, "--dataset", args.dataset, "--out", str(out),
+               "--seed", str(seed), "--epochs", str(epochs), "--train-limit", str(size),
+               "--eval-every", str(max(1, epochs // 5)), "--lr", repr(setting["lr"]),
+               "--lr-schedule", setting["lr_schedule"]]
     if setting["model_config"]:
         command += ["--model-config", json.dumps(setting["model_config"])]
     command.append("--resume" if done else "--overwrite")
     out.parent.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    with open(out.parent / f"{out.name}.log", "a") as log:
-        result = subprocess.run(command, env=env, stdout=log, stderr=subprocess.STDOUT)
-    if result.returncode != 0:
-        raise SystemExit(f"{' '.join(command)} failed (exit {result.returncode})")
+    status = run_ndp_il(command, args.in_process, out.parent / f"{out.name}.log")
+    if status != 0:
+        raise SystemExit(f"ndp-il {' '.join(command)} failed (exit {status})")
     return out
 
 
@@ -146,7 +145,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--epochs", type=int, default=71,
                         help="epochs of a run on the whole training split (71)")
-    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--jobs", type=int, default=2,
+                        help="runs at a time, a subprocess each (2)")
+    parser.add_argument("--in-process", action="store_true",
+                        help="run every ndp-il train in this process, one at a time, instead "
+                             "of a subprocess each: no interpreter start-up per run (for small "
+                             "studies and tests; --jobs is then unused)")
     parser.add_argument("--tuning", default=None,
                         help="tune_digits tuning.json: train each model with its chosen setting")
     parser.add_argument("--reuse-full", default=None,
@@ -160,12 +164,17 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"sizes {too_big} exceed the {n_train} training digits")
     # Seed by seed, so that a study stopped part-way already has whole curves for its first seeds.
     runs = [(m, n, s) for s in args.seeds for n in sorted(args.sizes) for m in args.models]
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
-            tqdm(total=len(runs), desc="digit data efficiency", unit="run") as bar:
-        futures = [pool.submit(run_one, *run, args, n_train, settings[run[0]]) for run in runs]
-        for future in futures:
-            future.result()
-            bar.update(1)
+    if args.in_process:  # one at a time, in the main thread (ndp-il sets signal handlers)
+        for run in tqdm(runs, desc="digit data efficiency", unit="run"):
+            run_one(*run, args, n_train, settings[run[0]])
+    else:
+        with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
+                tqdm(total=len(runs), desc="digit data efficiency", unit="run") as bar:
+            futures = [pool.submit(run_one, *run, args, n_train, settings[run[0]])
+                       for run in runs]
+            for future in futures:
+                future.result()
+                bar.update(1)
 
     results = {m: {n: [test_px2(Path(args.out) / f"n{n}" / f"{m}-seed{s}") for s in args.seeds]
                    for n in args.sizes} for m in args.models}

@@ -16,7 +16,11 @@
 3. **Final runs.** The chosen setting retrained on the whole training split with each of
    ``--seeds``, then ``ndp-il compare`` on the test split: the tuned Table 2.
 
-Every run resumes (a finished one is skipped), so the study can span sessions. Outputs in
+Every run resumes (a finished one is skipped), so the study can span sessions. Each run is a
+``python -m ndp_il.cli`` subprocess (``--jobs`` at a time); ``--in-process`` runs them one at a
+time in this process instead, which spares each run the start-up of a new interpreter
+(importing torch and the dataset libraries: tens of seconds on a slow machine), worth it for a
+small study or a test. Outputs in
 ``--out``: ``trials/<model>/trial<i>``, ``final/<model>-seed<s>``, ``compare/`` and
 ``compare_robot_limits/`` (the same final checkpoints traced by the servo-limited robot),
 ``tuning.md`` / ``tuning.json`` (every trial's setting and validation px^2, the choices).
@@ -27,6 +31,7 @@ Every run resumes (a finished one is skipped), so the study can span sessions. O
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -69,31 +74,55 @@ def last_metric(folder: Path, key: str) -> float | None:
     return float(values[-1]) if values else None
 
 
+def run_ndp_il(arguments: list[str], in_process: bool, log: Path | None = None) -> int:
+    """``ndp-il ARGUMENTS``; its exit status.
+
+    Its stdout and stderr are appended to ``log``, or (``log`` None) its stdout is dropped and
+    its stderr left alone. A subprocess with one BLAS/OpenMP thread (so that ``--jobs`` runs
+    share the cores), or, with ``in_process``, :func:`ndp_il.cli.main` called here (the caller
+    runs those one at a time, in the main thread).
+    """
+    with contextlib.ExitStack() as stack:
+        stream = (stack.enter_context(open(log, "a")) if log is not None
+                  else stack.enter_context(open(os.devnull, "w")))
+        if not in_process:
+            env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+            stderr = subprocess.STDOUT if log is not None else None
+            return subprocess.run([sys.executable, "-m", "ndp_il.cli", *arguments], env=env,
+                                  stdout=stream, stderr=stderr).returncode
+        from ndp_il.cli import main as ndp_il_main
+
+        stack.enter_context(contextlib.redirect_stdout(stream))
+        if log is not None:
+            stack.enter_context(contextlib.redirect_stderr(stream))
+        return ndp_il_main(arguments)
+
+
 def train_run(model: str, setting: dict, out: Path, seed: int, validation: bool,
               args: argparse.Namespace) -> Path:
     """Train (or resume, or skip) one run; its log goes next to it."""
     if finished_epochs(out) >= args.epochs:
         return out
-    command = [sys.executable, "-m", "ndp_il.cli", "train", "--model", model, "--dataset",
-               args.dataset, "--out", str(out), "--seed", str(seed), "--epochs",
-               str(args.epochs), "--eval-every", str(args.eval_every), "--lr",
-               repr(setting["lr"]), "--lr-schedule", setting["lr_schedule"]]
+    command = ["train", "--model", model, "--dataset", args.dataset, "--out", str(out),
+               "--seed", str(seed), "--epochs", str(args.epochs), "--eval-every",
+               str(args.eval_every), "--lr", repr(setting["lr"]), "--lr-schedule",
+               setting["lr_schedule"]]
     if validation:
         command += ["--validation-fraction", str(args.validation_fraction)]
     if setting["model_config"]:
         command += ["--model-config", json.dumps(setting["model_config"])]
     command.append("--resume" if finished_epochs(out) > 0 else "--overwrite")
     out.parent.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    with open(out.parent / f"{out.name}.log", "a") as log:
-        result = subprocess.run(command, env=env, stdout=log, stderr=subprocess.STDOUT)
-    if result.returncode != 0:
-        raise SystemExit(f"{' '.join(command)} failed (exit {result.returncode}); see "
-                         f"{out.parent / (out.name + '.log')}")
+    log = out.parent / f"{out.name}.log"
+    status = run_ndp_il(command, args.in_process, log)
+    if status != 0:
+        raise SystemExit(f"ndp-il {' '.join(command)} failed (exit {status}); see {log}")
     return out
 
 
 def run_all(jobs: list, args: argparse.Namespace, desc: str) -> list[Path]:
+    if args.in_process:  # one at a time, in the main thread (ndp-il sets signal handlers)
+        return [train_run(*job, args) for job in tqdm(jobs, desc=desc, unit="run")]
     with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
             tqdm(total=len(jobs), desc=desc, unit="run") as bar:
         futures = [pool.submit(train_run, *job, args) for job in jobs]
@@ -122,7 +151,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--epochs", type=int, default=71)
     parser.add_argument("--eval-every", type=int, default=10)
     parser.add_argument("--validation-fraction", type=float, default=0.1)
-    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--jobs", type=int, default=2,
+                        help="runs at a time, a subprocess each (2)")
+    parser.add_argument("--in-process", action="store_true",
+                        help="run every ndp-il train / compare in this process, one at a time, "
+                             "instead of a subprocess each: no interpreter start-up per run "
+                             "(for small studies and tests; --jobs is then unused)")
     parser.add_argument("--trace-limit", type=int, default=500)
     args = parser.parse_args(argv)
     if args.trials < 1:
@@ -147,10 +181,12 @@ def main(argv: list[str] | None = None) -> None:
                   for s in args.seeds for m in args.models]
     checkpoints = run_all(final_jobs, args, "final runs")
     for folder, extra in (("compare", []), ("compare_robot_limits", ["--robot-limits"])):
-        subprocess.run([sys.executable, "-m", "ndp_il.cli", "compare", "--checkpoints",
-                        *map(str, checkpoints), "--dataset", args.dataset, "--out",
-                        str(out / folder), "--trace-limit", str(args.trace_limit),
-                        "--overwrite", *extra], check=True, stdout=subprocess.DEVNULL)
+        command = ["compare", "--checkpoints", *map(str, checkpoints), "--dataset",
+                   args.dataset, "--out", str(out / folder), "--trace-limit",
+                   str(args.trace_limit), "--overwrite", *extra]
+        status = run_ndp_il(command, args.in_process)
+        if status != 0:
+            raise SystemExit(f"ndp-il {' '.join(command)} failed (exit {status})")
 
     lines = ["| model | trial | setting | validation px^2 | chosen |", "|---|---:|---|---:|---|"]
     for model in args.models:
