@@ -35,7 +35,6 @@ from ndp_il.data.reader import (
     read_layout,
     vector_frames,
 )
-from ndp_il.data.writer import LeRobotWriter
 
 DIGIT_FPS = 100
 # upper estimate of the bytes one digit episode takes on disk (data, episode metadata with
@@ -102,6 +101,8 @@ def write_digit_dataset(out: str | Path, *, num: int = 12_000, seed: int = 0,
     out = Path(out)
     check_output(out, overwrite=overwrite, kind=FOLDER)
     check_free_space(out, num * BYTES_PER_DIGIT, f"--num {num}")
+    from ndp_il.data.writer import LeRobotWriter  # lerobot (~10 s to import): writing only
+
     with atomic_output(out, overwrite=overwrite, kind=FOLDER) as tmp:
         writer = LeRobotWriter.create(tmp, fps=DIGIT_FPS, features=DIGIT_FEATURES,
                                       robot_type="pen_tracer", repo_id=f"local/{out.name}")
