@@ -54,8 +54,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from ndp_il.core.atomic import (
@@ -69,7 +67,11 @@ from ndp_il.core.errors import NdpError
 from ndp_il.core.signals import signals_deferred
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
 from ndp_il.data.validate import validate_dataset
-from ndp_il.data.writer import VIDEO_PARTS_PREFIX, DatasetWriteError, LeRobotWriter
+from ndp_il.data.writer import (
+    DatasetWriteError,
+    LeRobotWriter,
+    drop_unfinished_files,
+)
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import TaskSpec, make_camera_env, make_env, task_spec
 from ndp_il.envs.rollout import ActFn, Episode, run_episode
@@ -227,71 +229,6 @@ def _read_meta(root: Path) -> dict:
     if not isinstance(meta, dict) or missing:
         raise NdpError(f"{path} lacks {missing}: not written by `ndp-il collect`")
     return meta
-
-
-def _drop_unfinished_files(root: Path) -> list[Path]:
-    """Remove the files an interrupted write left after the dataset's last flush.
-
-    ``info.json`` is written last at a flush: data, episode-metadata and video files beyond
-    the episodes it counts (a process killed while writing in-process, or mid-flush) are
-    removed, so that the dataset is the one of that flush, and so are the writer's folders of
-    episode videos waiting to be joined. Nothing is removed when the files before that point
-    do not add up (:func:`validate_dataset` then names the problem).
-
-    Returns:
-        The removed files.
-    """
-    try:
-        info = json.loads((root / INFO_FILE).read_text())
-        total, data_path = int(info["total_episodes"]), str(info["data_path"])
-        video_keys = [k for k, ft in info["features"].items() if ft["dtype"] == "video"]
-        video_path = str(info["video_path"]) if video_keys else ""
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return []
-    parts = sorted(root.glob(f"{VIDEO_PARTS_PREFIX}*"))
-    for folder in parts:
-        shutil.rmtree(folder, ignore_errors=True)
-    episode_files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
-    rows, kept = 0, []
-    for path in episode_files:
-        if rows >= total:
-            break
-        try:
-            rows += pq.read_metadata(path).num_rows
-        except (pa.ArrowException, OSError):
-            return parts
-        kept.append(path)
-    if rows != total:
-        return parts
-    referenced = set()
-    videos: dict[str, set[Path]] = {key: set() for key in video_keys}
-    for path in kept:
-        try:
-            table = pq.read_table(path, columns=["data/chunk_index", "data/file_index", *(
-                f"videos/{key}/{name}" for key in video_keys
-                for name in ("chunk_index", "file_index"))])
-            referenced |= {root / data_path.format(chunk_index=int(c), file_index=int(f))
-                           for c, f in zip(table["data/chunk_index"].to_pylist(),
-                                           table["data/file_index"].to_pylist(), strict=True)}
-            for key in video_keys:
-                videos[key] |= {root / video_path.format(video_key=key, chunk_index=int(c),
-                                                         file_index=int(f))
-                                for c, f in zip(table[f"videos/{key}/chunk_index"].to_pylist(),
-                                                table[f"videos/{key}/file_index"].to_pylist(),
-                                                strict=True)}
-        except (pa.ArrowException, OSError, KeyError, ValueError):
-            return parts
-    last = max(referenced, default=None)
-    data_files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
-    leftovers = episode_files[len(kept):] + [
-        p for p in data_files if p not in referenced and (last is None or p > last)]
-    for key, used in videos.items():  # video files after the last one the episodes use
-        last_video = max(used, default=None)
-        leftovers += [p for p in sorted((root / "videos" / key).glob("chunk-*/file-*.mp4"))
-                      if p not in used and (last_video is None or p > last_video)]
-    for path in leftovers:
-        path.unlink()
-    return parts + leftovers
 
 
 def _check_resumable(out: Path) -> None:
@@ -469,7 +406,7 @@ def _open_resumed(task: str, out: Path, video: bool, camera: str | None,
     if meta.get("task") != task:
         raise NdpError(f"{out} holds task {meta.get('task')!r}, not {task!r}")
     settled = _settle(given, meta)
-    _drop_unfinished_files(out)
+    drop_unfinished_files(out)
     _check_resumable(out)
     features = read_layout(out).features
     camera_key = next((k for k in features if k.startswith(CAMERA_PREFIX)), None)
@@ -706,7 +643,7 @@ def _after_failure(out: Path, meta: dict, failure: DatasetWriteError, kept: int 
                    resume: bool, replacing: Path | None) -> str:
     """Leave ``out`` as its last good flush (or remove it when it holds nothing); the message."""
     if kept is None:  # unknown (the writer process died): as the files say
-        _drop_unfinished_files(out)
+        drop_unfinished_files(out)
         kept = _episodes_in(out)
     removed = kept == 0 and not resume
     if removed:  # nothing collected: leave no empty dataset behind

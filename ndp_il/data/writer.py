@@ -727,3 +727,69 @@ class LeRobotWriter:
 
     def __exit__(self, *exc) -> None:
         self.finalize()
+
+
+def drop_unfinished_files(root: Path) -> list[Path]:
+    """Remove the files an interrupted write left after the dataset's last flush.
+
+    ``info.json`` is written last at a flush: data, episode-metadata and video files beyond
+    the episodes it counts (a process killed while writing in-process, or mid-flush) are
+    removed, so that the dataset is the one of that flush, and so are the writer's folders of
+    episode videos waiting to be joined. Nothing is removed when the files before that point
+    do not add up (:func:`ndp_il.data.validate.validate_dataset` then names the problem).
+    Collection calls it before resuming and after a failed write.
+
+    Returns:
+        The removed files.
+    """
+    try:
+        info = json.loads((root / INFO_FILE).read_text())
+        total, data_path = int(info["total_episodes"]), str(info["data_path"])
+        video_keys = [k for k, ft in info["features"].items() if ft["dtype"] == "video"]
+        video_path = str(info["video_path"]) if video_keys else ""
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return []
+    parts = sorted(root.glob(f"{VIDEO_PARTS_PREFIX}*"))
+    for folder in parts:
+        shutil.rmtree(folder, ignore_errors=True)
+    episode_files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    rows, kept = 0, []
+    for path in episode_files:
+        if rows >= total:
+            break
+        try:
+            rows += pq.read_metadata(path).num_rows
+        except (pa.ArrowException, OSError):
+            return parts
+        kept.append(path)
+    if rows != total:
+        return parts
+    referenced = set()
+    videos: dict[str, set[Path]] = {key: set() for key in video_keys}
+    for path in kept:
+        try:
+            table = pq.read_table(path, columns=["data/chunk_index", "data/file_index", *(
+                f"videos/{key}/{name}" for key in video_keys
+                for name in ("chunk_index", "file_index"))])
+            referenced |= {root / data_path.format(chunk_index=int(c), file_index=int(f))
+                           for c, f in zip(table["data/chunk_index"].to_pylist(),
+                                           table["data/file_index"].to_pylist(), strict=True)}
+            for key in video_keys:
+                videos[key] |= {root / video_path.format(video_key=key, chunk_index=int(c),
+                                                         file_index=int(f))
+                                for c, f in zip(table[f"videos/{key}/chunk_index"].to_pylist(),
+                                                table[f"videos/{key}/file_index"].to_pylist(),
+                                                strict=True)}
+        except (pa.ArrowException, OSError, KeyError, ValueError):
+            return parts
+    last = max(referenced, default=None)
+    data_files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
+    leftovers = episode_files[len(kept):] + [
+        p for p in data_files if p not in referenced and (last is None or p > last)]
+    for key, used in videos.items():  # video files after the last one the episodes use
+        last_video = max(used, default=None)
+        leftovers += [p for p in sorted((root / "videos" / key).glob("chunk-*/file-*.mp4"))
+                      if p not in used and (last_video is None or p > last_video)]
+    for path in leftovers:
+        path.unlink()
+    return parts + leftovers
