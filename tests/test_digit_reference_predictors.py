@@ -1,18 +1,13 @@
-"""tools/digit_reference_predictors.py: the image-free floors a digit model must beat."""
+"""ndp_il.studies.digit_reference (tools/digit_reference_predictors.py): the image-free floors
+a digit model must beat."""
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-TOOL = Path(__file__).resolve().parents[1] / "tools" / "digit_reference_predictors.py"
-sys.path.insert(0, str(TOOL.parent))
-
-from digit_reference_predictors import main, reference_errors  # noqa: E402
-
-from ndp_il.core.errors import NdpError  # noqa: E402
+from ndp_il.core.errors import NdpError
+from ndp_il.studies.digit_reference import main, reference_errors
 
 
 def test_each_predictor_uses_what_it_says():

@@ -1,15 +1,11 @@
-"""tools/tune_digits.py: trials on validation only, the choice, final runs, resumable."""
+"""ndp_il.studies.digit_tuning (tools/tune_digits.py): trials on validation only, the choice,
+final runs, resumable."""
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-TOOL = Path(__file__).resolve().parents[1] / "tools" / "tune_digits.py"
-sys.path.insert(0, str(TOOL.parent))
-
-from tune_digits import draw_settings, main  # noqa: E402
+from ndp_il.studies.digit_tuning import draw_settings, main
 
 
 def test_every_model_gets_the_same_budget_with_its_defaults_first():
@@ -26,7 +22,7 @@ def test_every_model_gets_the_same_budget_with_its_defaults_first():
 
 @pytest.mark.slow
 def test_tuning_chooses_on_validation_and_reports_on_test(tiny_digits, tmp_path):
-    # In this process (the tool's main, and each ndp-il train / compare through
+    # In this process (the study's main, and each ndp-il train / compare through
     # --in-process): a subprocess would import torch and the dataset libraries again per run.
     # The subprocess path of the runs is exercised by test_tuning_options.py.
     out = tmp_path / "tune"

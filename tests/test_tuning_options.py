@@ -66,19 +66,14 @@ def test_train_limit_trains_on_the_first_digits_of_the_training_split(tiny_digit
 
 
 def efficiency_tool():
-    """tools/digit_data_efficiency.py's main, to run in this process.
+    """The main of ndp_il.studies.digit_data_efficiency (tools/digit_data_efficiency.py), to
+    run in this process.
 
     A subprocess of the tool, or of each ndp-il train it starts, would import torch and the
     dataset libraries again (tens of seconds on a slow machine); ``--in-process`` runs the
     trainings in this process. One run below keeps a subprocess per training, the default.
     """
-    import sys
-    from pathlib import Path
-
-    tools = str(Path(__file__).resolve().parents[1] / "tools")
-    if tools not in sys.path:
-        sys.path.insert(0, tools)
-    from digit_data_efficiency import main
+    from ndp_il.studies.digit_data_efficiency import main
 
     return main
 

@@ -1,82 +1,13 @@
-"""Reproduce the paper's Table 2 / Figure 4 on our synthetic digits: 3 models x N seeds.
+"""The paper's Table 2 / Figure 4 on the synthetic digits: 3 models x N seeds, resumable.
 
-Trains ``ndp``, ``cnn`` and ``cnn-dmp`` with the same budget (default: the paper's 71 epochs,
-batch 100) for each seed, ``--jobs`` runs at a time with one torch thread each, resuming any
-unfinished run (so the whole study can span sessions), then runs ``ndp-il compare`` over all
-checkpoints.
-
-Usage::
+The study, its protocol and notation: :mod:`ndp_il.studies.table2` (``--help`` for the
+options).
 
     python tools/run_table2.py --dataset datasets/digits --out checkpoints/table2 \
         [--seeds 0 1 2] [--epochs 71] [--jobs 2] [--device cpu]
 """
 
-from __future__ import annotations
-
-import argparse
-import json
-import os
-import subprocess
-import sys
-import time
-from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
-
-MODELS = ("ndp", "cnn", "cnn-dmp")
-
-
-def finished_epochs(folder: Path) -> int:
-    config = folder / "config.json"
-    if not config.is_file():
-        return 0
-    return int(json.loads(config.read_text()).get("epoch", 0))
-
-
-def run_one(model: str, seed: int, args: argparse.Namespace) -> tuple[str, float]:
-    out = Path(args.out) / f"{model}-seed{seed}"
-    done = finished_epochs(out)
-    if done >= args.epochs:
-        return f"{out}: already at epoch {done}", 0.0
-    command = [sys.executable, "-m", "ndp_il.cli", "train", "--model", model, "--dataset",
-               args.dataset, "--out", str(out), "--seed", str(seed), "--epochs",
-               str(args.epochs), "--device", args.device, "--eval-every", str(args.eval_every)]
-    command.append("--resume" if done > 0 else "--overwrite")
-    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
-    began = time.perf_counter()
-    log = open(Path(args.out) / f"{model}-seed{seed}.log", "a")  # noqa: SIM115
-    result = subprocess.run(command, env=env, stdout=log, stderr=subprocess.STDOUT)
-    log.close()
-    if result.returncode != 0:
-        raise RuntimeError(f"{' '.join(command)} failed with {result.returncode}")
-    return f"{out}: trained to epoch {args.epochs}", time.perf_counter() - began
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", default="datasets/digits")
-    parser.add_argument("--out", default="checkpoints/table2")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--models", nargs="+", default=list(MODELS))
-    parser.add_argument("--epochs", type=int, default=71)
-    parser.add_argument("--eval-every", type=int, default=10)
-    parser.add_argument("--jobs", type=int, default=2, help="runs in parallel")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads per run")
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--trace-limit", type=int, default=2000)
-    args = parser.parse_args(argv)
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-
-    runs = [(model, seed) for seed in args.seeds for model in args.models]
-    began = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        for message, seconds in pool.map(lambda run: run_one(*run, args), runs):
-            print(f"{message} ({seconds / 60:.1f} min)", flush=True)
-    print(f"all runs done in {(time.perf_counter() - began) / 60:.1f} min", flush=True)
-    checkpoints = [str(Path(args.out) / f"{m}-seed{s}") for m, s in runs]
-    subprocess.run([sys.executable, "-m", "ndp_il.cli", "compare", "--checkpoints", *checkpoints,
-                    "--dataset", args.dataset, "--out", str(Path(args.out) / "compare"),
-                    "--trace-limit", str(args.trace_limit), "--overwrite"], check=True)
-
+from ndp_il.studies.table2 import main
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
