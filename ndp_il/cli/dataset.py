@@ -8,7 +8,7 @@ Actions (nested subcommands), each taking ``--seed`` like every ndp-il command (
     ndp-il dataset stats PATH --recompute (--out NEW [--overwrite] | --in-place)
     ndp-il dataset plot PATH --out FILE.png [--episodes 0,3,5 | 0:8] [--overwrite]
     ndp-il dataset export PATH --format hdf5 --out FILE.hdf5 [--valid-fraction F] [--overwrite]
-    ndp-il dataset import FILE.hdf5 --out PATH [--overwrite] [--fps N] [--task T]
+    ndp-il dataset import FILE.hdf5 --out PATH [--overwrite] [--fps N] [--task TASK]
 
 A dataset is a folder of episodes (trajectories ``y`` of frames, one value per feature); the
 HDF5 files use robomimic's layout (:mod:`ndp_il.data.hdf5`). Bad input raises

@@ -870,7 +870,7 @@ def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
     gymnasium id ``ndp_il/Pick-v0`` and its description) or else ``env_name`` (the digits'
     ``pen_tracer``); other files name ``env_args["env_name"]`` (robosuite's ``Lift``, or one of
     our gymnasium ids). The comparison ignores case. A ``task`` that does not match is refused
-    (one line, "FILE's env metadata names task X, not T") when the file is one of our exports
+    (one line, "FILE's env metadata names task X, not TASK") when the file is one of our exports
     (whose episodes keep their recorded tasks: ``task`` would silently do nothing) or when
     ``task`` names one of our tasks (a name, id or description): the file would be taken for
     data of a task it is not. Otherwise (a foreign file, a free-text ``task``, or a file

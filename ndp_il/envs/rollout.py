@@ -65,7 +65,8 @@ def run_episode(env, policy: ActFn, seed: int, *, success_at_any_step: bool,
         env: A gymnasium env of the tasks registry.
         policy: Maps an observation to an action (reshaped to the action space, float32).
         seed: Reset seed.
-        success_at_any_step: The task's success rule (:attr:`TaskSpec.success_at_any_step`).
+        success_at_any_step: The task's success rule
+            (:attr:`ndp_il.envs.registry.TaskSpec.success_at_any_step`).
         max_steps: At most this many steps (None: until the env ends the episode).
         stop_after_success: End the episode this many steps after the first success (None:
             run to the end).

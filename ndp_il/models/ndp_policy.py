@@ -5,7 +5,7 @@ action units, ``du`` its velocity per control step. At a replan the DMP restarts
 robot's ``(u, du)`` (Algorithm 1: ``y0 = u``, ``dy0 = du k / tau``, ``x = 1``),
 :func:`ndp_il.dmp.step_rollout` integrates ``m`` Euler steps over ``tau`` (= ``k`` control steps)
 and sub-samples ``k`` targets ``u_1 .. u_k``; the task's inverse controller
-(:meth:`DMPState.actions`) turns them into the next ``k`` actions.
+(:meth:`ndp_il.envs.registry.DMPState.actions`) turns them into the next ``k`` actions.
 
 Decisions:
 

@@ -3,7 +3,8 @@
 A model is a checked config dataclass (``config_class``) plus an ``nn.Module`` with
 
 - ``loss(batch) -> (loss, logs)``: the training objective on a batch of the model's data
-  module (:mod:`ndp_il.data.modules`), ``logs`` a dict of floats;
+  module (:mod:`ndp_il.training.digit_data`, :mod:`ndp_il.training.robot_data`), ``logs`` a
+  dict of floats;
 - ``reset()``: forget the state of an episode (a robot policy's action queue);
 - ``select_action(observation) -> action``: what to do now, with no gradient. A digit model's
   "action" is the whole pen trajectory ``y (B, T + 1, 2)`` of one DMP (k = T); a robot policy's

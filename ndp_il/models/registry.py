@@ -3,7 +3,7 @@
 A name may have one class per kind of dataset (``digits``: image -> pen trajectory;
 ``robot``: observation ``s`` -> action ``a``), so ``--model ndp`` trains the image NDP on a digit
 dataset and the replanning NDP policy on a collected robot dataset. Which kind a dataset is
-comes from its features (:func:`ndp_il.data.kind.dataset_kind`).
+comes from its features (:func:`ndp_il.data.robot_dataset.dataset_kind`).
 """
 
 from __future__ import annotations

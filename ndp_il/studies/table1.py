@@ -8,7 +8,7 @@ expert, and disjoint from the demonstrations' seeds, which evaluation checks).
 Steps, each skipped when its output exists, so a grid that stops anywhere (a killed session)
 continues where it stopped and a finished run is never redone:
 
-1. demonstrations ``<demos>/<task>``: ``ndp-il collect --task T --episodes 100 --seed 0
+1. demonstrations ``<demos>/<task>``: ``ndp-il collect --task TASK --episodes 100 --seed 0
    --only-success``. Failed expert episodes are dropped: behaviour cloning copies what it is
    shown, and a failed throw or push is not a behaviour to copy; the dataset's card keeps the
    attempts and the expert's success rate on them;
