@@ -158,7 +158,7 @@ def test_a_plugin_task_is_found_by_name_and_listed_after_the_paper_tasks(toy_plu
     env.close()
 
 
-def test_a_broken_plugin_is_one_line_naming_it(tmp_path, monkeypatch):
+def test_a_broken_plugin_is_one_line_naming_it(tmp_path, monkeypatch, capsys):
     folder = tmp_path / "broken"
     _install_plugin(folder, body="raise RuntimeError('no such robot')\n")
     monkeypatch.syspath_prepend(str(folder))
@@ -166,6 +166,10 @@ def test_a_broken_plugin_is_one_line_naming_it(tmp_path, monkeypatch):
     with pytest.raises(NdpError, match=r"task plugin 'toy' \(ndp_il_toy_reach:SPEC\) failed "
                                        r"to load: RuntimeError: no such robot"):
         registry.task_spec("toy")
+    monkeypatch.setattr(registry, "_plugins_loaded", False)
+    assert main(["collect", "--help"]) == 2  # the parser lists the tasks: one line, no trace
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ndp-il: error: task plugin 'toy'"), lines
     import sys
 
     sys.modules.pop("ndp_il_toy_reach", None)

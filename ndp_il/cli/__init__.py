@@ -109,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
     except BrokenPipeError:
         return print_stdout_closed()
+    except NdpError as err:  # a task plugin that does not load: the parser lists the tasks
+        print(f"ndp-il: error: {_one_line(err)}", file=sys.stderr)
+        return 2
     except SystemExit as done:  # --help, --version, or a one-line argument error
         return done.code if isinstance(done.code, int) else 2
     in_main_thread = threading.current_thread() is threading.main_thread()
