@@ -202,3 +202,59 @@ def test_report_refusals_are_one_line(capsys, tmp_path):
     code, lines = one_line_error(capsys, ["report", "--grid", str(tmp_path / "g"),
                                           "--tasks", "juggle"])
     assert code == 2 and len(lines) == 1 and "juggle" in lines[0]
+
+
+@pytest.mark.slow
+def test_a_plan_runs_line_by_line_and_the_report_collects_it(capsys, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    grid, demos, plan = tmp_path / "grid", tmp_path / "demos", tmp_path / "plan"
+    argv = ["report", "--grid", str(grid), "--demos", str(demos), "--tasks", "pick",
+            "--models", "mlp", "--train-seeds", "0", "1", "--demo-episodes", "2",
+            "--episodes", "1", "--epochs", "1", "--videos", "0"]
+    assert main([*argv, "--plan", str(plan)]) == 0
+    assert "stage 1 1 lines" in capsys.readouterr().out
+    stages = [(plan / f"stage{i}.txt").read_text().splitlines() for i in (1, 2, 3)]
+    assert [len(s) for s in stages] == [1, 2, 1]
+    assert not (grid / "pick").exists() and not demos.exists()  # nothing was run
+
+    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
+    for number, lines in enumerate(stages, start=1):  # as the job arrays would, one by one
+        for n in range(1, len(lines) + 1):
+            done = subprocess.run(["bash", str(plan / "run_line.sh"),
+                                   str(plan / f"stage{number}.txt"), str(n)], env=env,
+                                  capture_output=True, text=True)
+            assert done.returncode == 0, (number, n, done.stdout[-2000:], done.stderr[-2000:])
+    results = json.loads((grid / "results.json").read_text())
+    assert sorted(r["name"] for r in results["runs"]) == ["mlp-seed0", "mlp-seed1"]
+    assert "(n=2)" in (grid / "table1.md").read_text()
+    before = _mtimes(grid)
+    rerun = subprocess.run(["bash", str(plan / "run_line.sh"), str(plan / "stage2.txt"), "1"],
+                           env=env, capture_output=True, text=True)
+    assert rerun.returncode == 0 and _mtimes(grid) == before  # a finished line does nothing
+
+    calls = tmp_path / "sbatch.log"  # slurm.sh with a stand-in sbatch that logs its arguments
+    fake = tmp_path / "sbatch"
+    fake.write_text(f'#!/usr/bin/env bash\necho "$@" >> {calls}\necho 4$(wc -l < {calls})\n')
+    fake.chmod(0o755)
+    assert subprocess.run(["bash", str(plan / "slurm.sh")], env={**env, "SBATCH": str(fake)},
+                          capture_output=True).returncode == 0
+    submitted = calls.read_text().splitlines()
+    assert submitted[0].startswith("--parsable --array=1-1 ") and "stage1.txt" in submitted[0]
+    assert "--array=1-2 --dependency=afterok:41 " in submitted[1]
+    assert submitted[2].startswith("--dependency=afterany:42 ") and "stage3.txt 1" in submitted[2]
+
+
+def test_plan_refusals_are_one_line(capsys, tmp_path):
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "x.txt").write_text("mine")
+    base = ["report", "--grid", str(tmp_path / "g"), "--tasks", "pick"]
+    code, lines = one_line_error(capsys, [*base, "--plan", str(tmp_path / "p"), "--no-run"])
+    assert code == 2 and len(lines) == 1 and "contradicts --no-run" in lines[0]
+    code, lines = one_line_error(capsys, [*base, "--plan", str(tmp_path / "taken")])
+    assert code == 2 and len(lines) == 1 and "exists: give a new folder" in lines[0]
+    assert (tmp_path / "taken" / "x.txt").read_text() == "mine"
+    code, lines = one_line_error(capsys, [*base, "--plan", ""])
+    assert code == 2 and len(lines) == 1

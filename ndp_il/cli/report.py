@@ -62,6 +62,10 @@ def add_report(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-run", action="store_true",
                    help="only write the report from the finished runs")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--plan", default=None, metavar="DIR",
+                   help="run nothing: write the grid into DIR as independent shell lines in "
+                        "three stages (stage1.txt, stage2.txt, stage3.txt), a line runner and "
+                        "a SLURM job-array submitter (slurm.sh); a new folder")
     return p
 
 
@@ -106,6 +110,8 @@ def run_report(args: argparse.Namespace) -> int:
         raise NdpError(f"--eval-seed {args.eval_seed} is too close to the demonstration "
                        f"seeds from --seed {args.seed}: evaluation must use unseen starts")
     out = Path(args.grid)
+    if args.plan is not None:
+        return _write_plan(args, settings)
     check_grid_settings(settings, record=not args.no_run)
     runs = plan_runs(args.tasks, args.models, args.train_seeds)
     if not args.no_run:
@@ -120,4 +126,41 @@ def run_report(args: argparse.Namespace) -> int:
     missing = results["missing"]
     print(f"wrote {out / (stem + '.md')}, {out / (stem + '.png')} and the results JSON"
           + (f"; {len(missing)} runs not finished yet" if missing else ""))
+    return 0
+
+
+def _report_args(args: argparse.Namespace) -> list[str]:
+    """The options of this ``ndp-il report`` (without ``--plan``), for the plan's stage 3."""
+    listed = {"--tasks": args.tasks, "--models": args.models, "--train-seeds": args.train_seeds}
+    single = {"--grid": args.grid, "--demos": args.demos, "--demo-episodes": args.demo_episodes,
+              "--seed": args.seed, "--episodes": args.episodes, "--eval-seed": args.eval_seed,
+              "--epochs": args.epochs, "--batch-size": args.batch_size, "--jobs": args.jobs,
+              "--videos": args.videos, "--noise-scale": f"{args.noise_scale:g}"}
+    words = [w for option, values in listed.items() for w in (option, *map(str, values))]
+    words += [w for option, value in single.items() for w in (option, str(value))]
+    if args.stop_at_success:
+        words.append("--stop-at-success")
+    return [*words, "--no-progress"]
+
+
+def _write_plan(args: argparse.Namespace, settings) -> int:
+    """``--plan DIR``: the grid as stage files for a batch system; nothing is run."""
+    from ndp_il.core.atomic import FOLDER, atomic_output, check_output
+    from ndp_il.studies.table1 import check_grid_settings, plan_runs, plan_stages, write_plan
+
+    if args.no_run:
+        raise NdpError("--plan writes the commands of a run: it contradicts --no-run")
+    plan = Path(args.plan)
+    if plan.exists() or plan.is_symlink():
+        raise NdpError(f"--plan {plan} exists: give a new folder (a plan is written whole)")
+    check_output(plan, kind=FOLDER, option="--plan")
+    check_grid_settings(settings, record=True)  # every machine's steps then agree with it
+    runs = plan_runs(args.tasks, args.models, args.train_seeds)
+    with atomic_output(plan, kind=FOLDER) as tmp:
+        tmp.mkdir()
+        write_plan(settings, runs, _report_args(args), tmp, plan)
+    stage1, stage2, _ = plan_stages(settings, runs, _report_args(args))
+    print(f"wrote {plan}: stage 1 {len(stage1)} lines (demonstrations, expert scores), stage 2 "
+          f"{len(stage2)} lines (training runs), stage 3 the report; submit with "
+          f"{plan / 'slurm.sh'}, or run each line with {plan / 'run_line.sh'} FILE N")
     return 0

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import subprocess
 import sys
 import threading
@@ -207,6 +208,40 @@ def check_grid_settings(settings: StudySettings, record: bool) -> None:
         write_text(path, json.dumps(given, indent=2) + "\n")
 
 
+def collect_command(s: StudySettings, task: str) -> list[str]:
+    """``ndp-il`` arguments collecting ``task``'s demonstrations into ``<demos>/<task>``."""
+    return ["collect", "--task", task, "--episodes", str(s.demo_episodes), "--seed",
+            str(s.demo_seed), "--only-success", "--out", str(Path(s.demos) / task)]
+
+
+def expert_command(s: StudySettings, task: str) -> list[str]:
+    """``ndp-il`` arguments scoring the task's expert on the evaluation seeds."""
+    return ["expert", "eval", "--task", task, "--episodes", str(s.episodes), "--seed",
+            str(s.eval_seed), "--noise-scale", f"{s.noise_scale:g}", "--out",
+            str(Path(s.out) / task / f"expert{s.suffix}")]
+
+
+def train_command(s: StudySettings, run: Run, resume: bool = False) -> list[str]:
+    """``ndp-il`` arguments training ``run`` (a new run, or ``resume`` an unfinished one)."""
+    command = ["train", "--model", run.model, "--dataset", str(Path(s.demos) / run.task),
+               "--out", str(Path(s.out) / run.task / run.name), "--seed", str(run.seed),
+               "--epochs", str(s.epochs)]
+    if resume:
+        return [*command, "--resume"]
+    command += ["--overwrite", "--batch-size", str(s.batch_size)]
+    if run.model_config:
+        command += ["--model-config", json.dumps(run.model_config)]
+    return command
+
+
+def eval_command(s: StudySettings, run: Run) -> list[str]:
+    """``ndp-il`` arguments evaluating ``run``'s checkpoint into its report."""
+    folder = Path(s.out) / run.task / run.name
+    return ["eval", "--checkpoint", str(folder), "--episodes", str(s.episodes), "--seed",
+            str(s.eval_seed), "--workers", "1", "--noise-scale", f"{s.noise_scale:g}",
+            "--out", str(folder.parent / f"{run.name}{s.suffix}")]
+
+
 class Grid:
     """Runs the steps of a study (module docstring), each at most once per output."""
 
@@ -225,9 +260,7 @@ class Grid:
         path = Path(self.s.demos) / task
         with self._lock(f"collect:{task}"):
             if not (path / "meta" / "info.json").is_file():
-                _cli(["collect", "--task", task, "--episodes", str(self.s.demo_episodes),
-                      "--seed", str(self.s.demo_seed), "--only-success", "--out", str(path)],
-                     Path(self.s.out) / task / "collect.log")
+                _cli(collect_command(self.s, task), Path(self.s.out) / task / "collect.log")
             self._check_demos(path)
         return path
 
@@ -250,9 +283,7 @@ class Grid:
         """The shipped expert's report on the evaluation seeds."""
         report = Path(self.s.out) / task / f"expert{self.s.suffix}"
         if not report.is_file():
-            _cli(["expert", "eval", "--task", task, "--episodes", str(self.s.episodes),
-                  "--seed", str(self.s.eval_seed), "--noise-scale", f"{self.s.noise_scale:g}",
-                  "--out", str(report)], report.with_suffix("").with_suffix(".log"))
+            _cli(expert_command(self.s, task), report.with_suffix("").with_suffix(".log"))
         return json.loads(report.read_text())
 
     def train(self, run: Run) -> Path:
@@ -262,16 +293,8 @@ class Grid:
         done = int(json.loads(config.read_text()).get("epoch", 0)) if config.is_file() else 0
         if done >= self.s.epochs:
             return folder
-        dataset = self.dataset(run.task)
-        command = ["train", "--model", run.model, "--dataset", str(dataset), "--out",
-                   str(folder), "--seed", str(run.seed), "--epochs", str(self.s.epochs)]
-        if done == 0:
-            command += ["--overwrite", "--batch-size", str(self.s.batch_size)]
-            if run.model_config:
-                command += ["--model-config", json.dumps(run.model_config)]
-        else:
-            command.append("--resume")
-        _cli(command, folder.with_suffix(".log"))
+        self.dataset(run.task)
+        _cli(train_command(self.s, run, resume=done > 0), folder.with_suffix(".log"))
         return folder
 
     def evaluate(self, run: Run) -> dict:
@@ -292,9 +315,7 @@ class Grid:
 
     def _train_and_eval(self, run: Run, folder: Path, report: Path) -> None:
         self.train(run)
-        _cli(["eval", "--checkpoint", str(folder), "--episodes", str(self.s.episodes),
-              "--seed", str(self.s.eval_seed), "--workers", "1", "--noise-scale",
-              f"{self.s.noise_scale:g}", "--out", str(report)], folder.with_suffix(".log"))
+        _cli(eval_command(self.s, run), folder.with_suffix(".log"))
 
     def video(self, run: Run) -> Path | None:
         """MP4s of the first ``videos`` evaluation episodes of ``run`` (None: none asked)."""
@@ -554,3 +575,77 @@ def write_report(settings: StudySettings, runs: list[Run], models: list[str]) ->
         results["targets"] = targets(summary, experts)
     write_text(out / f"{stem.replace('table1', 'results')}.json", json.dumps(results, indent=2))
     return results
+
+
+PLAN_FILES = ("stage1.txt", "stage2.txt", "stage3.txt", "run_line.sh", "slurm.sh")
+"""What :func:`write_plan` writes: three stage files, a line runner and a SLURM submitter."""
+
+_RUN_LINE = """#!/usr/bin/env bash
+# run_line.sh STAGE_FILE [N]: run line N of a stage file (default: $SLURM_ARRAY_TASK_ID).
+set -euo pipefail
+line=$(sed -n "${2:-$SLURM_ARRAY_TASK_ID}p" "$1")
+[ -n "$line" ] || { echo "run_line.sh: no line ${2:-$SLURM_ARRAY_TASK_ID} in $1" >&2; exit 2; }
+exec bash -c "$line"
+"""
+
+_SLURM = """#!/usr/bin/env bash
+# Submit the grid's plan as SLURM job arrays: stage 1 (demonstrations and the expert's scores,
+# one job per task), stage 2 (one job per training run, after stage 1 succeeded), stage 3 (the
+# report, after stage 2 ended). Add your sbatch options (partition, time, CPUs) to SBATCH.
+set -euo pipefail
+plan={plan}
+SBATCH=${{SBATCH:-sbatch}}
+one=$($SBATCH --parsable --array=1-{n1} "$plan/run_line.sh" "$plan/stage1.txt")
+two=$($SBATCH --parsable --array=1-{n2} --dependency=afterok:$one \\
+      "$plan/run_line.sh" "$plan/stage2.txt")
+$SBATCH --dependency=afterany:$two "$plan/run_line.sh" "$plan/stage3.txt" 1
+"""
+
+
+def _shell(args: list[str], log: Path) -> str:
+    """One ``ndp-il`` command as a shell line, its output appended to ``log``."""
+    return f"{shlex.join(['ndp-il', *args])} >> {shlex.quote(str(log))} 2>&1"
+
+
+def plan_stages(s: StudySettings, runs: list[Run], report_args: list[str],
+                ) -> tuple[list[str], list[str], list[str]]:
+    """The grid as independent shell lines, in three stages that run one after the other.
+
+    Stage 1 has a line per task (collect the demonstrations, score the expert), stage 2 a line
+    per run (train, evaluate); within a stage every line runs on its own, on any machine that
+    shares the grid and demonstrations folders. A line whose output exists does nothing, so a
+    stage can be rerun. Stage 3 is ``ndp-il report`` with ``report_args``: it finds the
+    finished runs, does what is missing (the videos) and writes the tables.
+    """
+    out, q = Path(s.out), shlex.quote
+    stage1 = []
+    for task in dict.fromkeys(r.task for r in runs):
+        info = Path(s.demos) / task / "meta" / "info.json"
+        expert = out / task / f"expert{s.suffix}"
+        collect = _shell(collect_command(s, task), out / task / "collect.log")
+        score = _shell(expert_command(s, task), expert.with_suffix("").with_suffix(".log"))
+        stage1.append(f"mkdir -p {q(str(out / task))} && ([ -f {q(str(info))} ] || {collect}) "
+                      f"&& ([ -f {q(str(expert))} ] || {score})")
+    stage2 = []
+    for run in runs:
+        folder = out / run.task / run.name
+        report = folder.parent / f"{run.name}{s.suffix}"
+        log = folder.with_suffix(".log")
+        stage2.append(f"[ -f {q(str(report))} ] || ({_shell(train_command(s, run), log)} && "
+                      f"{_shell(eval_command(s, run), log)})")
+    return stage1, stage2, [shlex.join(["ndp-il", "report", *report_args])]
+
+
+def write_plan(s: StudySettings, runs: list[Run], report_args: list[str], folder: Path,
+               final: Path) -> None:
+    """Write :data:`PLAN_FILES` into ``folder``, the temporary folder that becomes ``final``."""
+    stages = plan_stages(s, runs, report_args)
+    for name, lines in zip(PLAN_FILES[:3], stages, strict=True):
+        (folder / name).write_text("\n".join(lines) + "\n")
+    final = final.resolve()
+    scripts = {"run_line.sh": _RUN_LINE,
+               "slurm.sh": _SLURM.format(plan=shlex.quote(str(final)), n1=len(stages[0]),
+                                         n2=len(stages[1]))}
+    for name, text in scripts.items():
+        (folder / name).write_text(text)
+        (folder / name).chmod(0o755)
