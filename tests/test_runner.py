@@ -17,13 +17,21 @@ def test_any_worker_count_gives_the_same_results_in_seed_order():
 
 
 @pytest.mark.slow
-def test_the_policy_is_reset_before_every_episode_and_options_apply():
+def test_the_policy_is_reset_before_every_episode():
     resets = []
-    zero = np.zeros(4, dtype=np.float32)
-    results = run_episodes(LoadedPolicy("push", lambda s: zero, lambda: resets.append(1)),
-                           [1, 2], options=RunOptions(stop_after_success=0))
+    zero = np.zeros(7, dtype=np.float32)
+    results = run_episodes(LoadedPolicy("pick", lambda s: zero, lambda: resets.append(1)),
+                           [1, 2])
     assert len(resets) == 2 and [r["seed"] for r in results] == [1, 2]
-    assert all(r["steps"] == 500 and not r["success"] for r in results)  # never succeeds
+    assert all(r["steps"] == 50 and not r["success"] for r in results)  # never lifts
+
+
+@pytest.mark.slow
+def test_the_run_options_reach_every_episode():
+    early = run_episodes(ScriptedSource("push"), [3], options=RunOptions(stop_after_success=0))
+    full = run_episodes(ScriptedSource("push"), [3])
+    assert early[0]["success"] and full[0]["success"]
+    assert early[0]["steps"] < full[0]["steps"] == 500  # ended at the first success
 
 
 @pytest.mark.slow

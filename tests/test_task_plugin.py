@@ -184,8 +184,7 @@ def test_a_spec_whose_names_do_not_fit_its_sizes_is_refused():
 
 
 @pytest.mark.slow
-def test_expert_collect_train_eval_and_report_accept_a_plugin_task(toy_plugin, tmp_path,
-                                                                   capsys):
+def test_expert_collect_train_eval_and_report_accept_a_plugin_task(toy_plugin, tmp_path):
     expert = toy_plugin / "toy-expert"  # where the spec says its expert lives
     assert main(["expert", "train", "--task", "toy", "--out", str(expert), "--steps", "2048",
                  "--n-envs", "1", "--warm-rounds", "2", "--eval-episodes", "0",

@@ -13,9 +13,7 @@ import argparse
 import contextlib
 import errno
 import os
-import signal
 import sys
-import threading
 from collections.abc import Callable
 
 from ndp_il import __version__
@@ -36,6 +34,7 @@ from ndp_il.cli.dmp_demo import KERNEL_NAMES
 from ndp_il.cli.train import MODEL_NAMES
 from ndp_il.core.atomic import lock_output
 from ndp_il.core.errors import NdpError
+from ndp_il.core.signals import sigterm_as_ctrl_c
 
 __all__ = ["COMMANDS", "KERNEL_NAMES", "MODEL_NAMES", "build_parser", "main"]
 EXIT_USER_ERROR = 2
@@ -114,12 +113,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except SystemExit as done:  # --help, --version, or a one-line argument error
         return done.code if isinstance(done.code, int) else 2
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.getsignal(signal.SIGTERM) if in_main_thread else None
     try:
         with contextlib.ExitStack() as held:
-            if in_main_thread:  # a kill stops like Ctrl-C: outputs clean up, one line
-                signal.signal(signal.SIGTERM, _stop_on_sigterm)
+            held.enter_context(sigterm_as_ctrl_c())  # a kill stops like Ctrl-C: one line
             for path, option in guard_output(args):
                 held.enter_context(lock_output(path, option))
             status = int(args.run(args) or 0)
@@ -140,10 +136,3 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"ndp-il {args.command}: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_USER_ERROR
-    finally:
-        if in_main_thread:
-            signal.signal(signal.SIGTERM, previous)
-
-
-def _stop_on_sigterm(signum, frame) -> None:
-    raise KeyboardInterrupt("stopped by SIGTERM")

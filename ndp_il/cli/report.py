@@ -146,7 +146,7 @@ def _report_args(args: argparse.Namespace) -> list[str]:
 def _write_plan(args: argparse.Namespace, settings) -> int:
     """``--plan DIR``: the grid as stage files for a batch system; nothing is run."""
     from ndp_il.core.atomic import FOLDER, atomic_output, check_output
-    from ndp_il.studies.table1 import check_grid_settings, plan_runs, plan_stages, write_plan
+    from ndp_il.studies.table1 import check_grid_settings, plan_runs, write_plan
 
     if args.no_run:
         raise NdpError("--plan writes the commands of a run: it contradicts --no-run")
@@ -158,8 +158,7 @@ def _write_plan(args: argparse.Namespace, settings) -> int:
     runs = plan_runs(args.tasks, args.models, args.train_seeds)
     with atomic_output(plan, kind=FOLDER) as tmp:
         tmp.mkdir()
-        write_plan(settings, runs, _report_args(args), tmp, plan)
-    stage1, stage2, _ = plan_stages(settings, runs, _report_args(args))
+        stage1, stage2, _ = write_plan(settings, runs, _report_args(args), tmp, plan)
     print(f"wrote {plan}: stage 1 {len(stage1)} lines (demonstrations, expert scores), stage 2 "
           f"{len(stage2)} lines (training runs), stage 3 the report; submit with "
           f"{plan / 'slurm.sh'}, or run each line with {plan / 'run_line.sh'} FILE N")

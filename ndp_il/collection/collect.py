@@ -46,8 +46,6 @@ from __future__ import annotations
 import contextlib
 import json
 import shutil
-import signal
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,7 +62,7 @@ from ndp_il.core.atomic import (
     replace_text,
 )
 from ndp_il.core.errors import NdpError
-from ndp_il.core.signals import signals_deferred
+from ndp_il.core.signals import signals_deferred, sigterm_as_ctrl_c
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import (
@@ -526,7 +524,8 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
     failure: DatasetWriteError | None = None  # the first write failure: it says why
     kept: int | None = None  # episodes on disk after it (None: not known yet)
     writer_failed = False  # the sink failed (and rolled back): an in-process one has no more
-    restore_sigterm = _sigterm_as_ctrl_c()
+    sigterm = contextlib.ExitStack()  # a kill stops like Ctrl-C: the finally below flushes
+    sigterm.enter_context(sigterm_as_ctrl_c())
     try:
         while done < episodes:
             if attempt >= max_attempts:
@@ -562,7 +561,7 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
     except _MetaWriteError as err:  # the dataset itself is intact
         failure = DatasetWriteError(err.reason, None, out)
     finally:
-        restore_sigterm()
+        sigterm.close()
         bar.close()
         try:
             failure, kept = _finalize_sink(sink, writer_failed, failure, kept)
@@ -604,19 +603,6 @@ def _check_request(spec: TaskSpec, episodes: int, policy: ActFn | None, seed: in
     if camera is not None and not video:
         raise NdpError(f"--camera {camera} needs --video")
     _check_image_format(image_format, video)
-
-
-def _sigterm_as_ctrl_c():
-    """Make SIGTERM stop collection like Ctrl-C (what was collected is flushed); the undo."""
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-    previous = signal.getsignal(signal.SIGTERM)
-
-    def on_sigterm(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, on_sigterm)
-    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 def _gave_up(attempt: int, done: int, episodes: int, replacing: Path | None) -> str:

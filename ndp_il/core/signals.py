@@ -1,4 +1,4 @@
-"""Stop signals held back for the length of a step that must not be cut in two.
+"""Stop signals: held back for a step that must not be cut in two, and a kill as a Ctrl-C.
 
 A Ctrl-C (SIGINT) or a kill (SIGTERM, which the command line maps to Ctrl-C) raises
 ``KeyboardInterrupt`` between any two Python bytecodes. Most work can stop anywhere: outputs
@@ -52,3 +52,24 @@ def signals_deferred() -> Iterator[None]:
             signal.signal(signum, handler)
         for signum in received:  # handled now by what was in place before the block
             signal.raise_signal(signum)
+
+
+def _stop_on_sigterm(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt("stopped by SIGTERM")
+
+
+@contextlib.contextmanager
+def sigterm_as_ctrl_c() -> Iterator[None]:
+    """Within the block a kill (SIGTERM) stops like Ctrl-C (``KeyboardInterrupt``).
+
+    So outputs clean up as after a Ctrl-C; the previous handler is put back after. Outside the
+    main thread the block runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

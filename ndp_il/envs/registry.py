@@ -417,6 +417,26 @@ def unregister_task(name: str) -> None:
         gym.registry.pop(spec.env_id, None)
 
 
+def scripted_teacher(task: str) -> Teacher:
+    """The scripted controller of ``task`` as ``teacher(env, s) -> a*`` (float32, in [-1, 1]).
+
+    Raises:
+        NdpError: If the task's spec has no :attr:`TaskSpec.teacher`.
+    """
+    import numpy as np
+
+    spec = task_spec(task)
+    if spec.teacher is None:
+        raise NdpError(f"task {task!r} has no scripted teacher (its expert trains with "
+                       "--warm-start none)")
+    script = spec.teacher()
+
+    def teacher(env: gym.Env, s: np.ndarray) -> np.ndarray:
+        return np.clip(script(env, s), -1.0, 1.0).astype(np.float32)
+
+    return teacher
+
+
 def task_spec(task: str) -> TaskSpec:
     """The spec of ``task``.
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from ndp_il.core.errors import NdpError
-from ndp_il.envs.registry import make_camera_env, make_env, task_spec
+from ndp_il.envs.registry import make_camera_env, make_env, scripted_teacher, task_spec
 from ndp_il.envs.rollout import ActFn, run_episode
 
 
@@ -78,14 +78,8 @@ class ScriptedSource:
     camera: str | None = None
 
     def build(self, env) -> ActingPolicy:  # noqa: D102 - the protocol's
-        import numpy as np
-
-        spec = task_spec(self.task)
-        if spec.teacher is None:
-            raise NdpError(f"task {self.task!r} has no scripted controller")
-        script = spec.teacher()
-        base = env.unwrapped
-        return ActingPolicy(lambda s: np.clip(script(base, s), -1.0, 1.0))
+        teacher = scripted_teacher(self.task)
+        return ActingPolicy(lambda s: teacher(env, s))
 
 
 @dataclass(frozen=True)

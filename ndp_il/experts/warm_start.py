@@ -31,14 +31,12 @@ import copy
 from collections.abc import Callable
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from torch import nn
 
-from ndp_il.core.errors import NdpError
-from ndp_il.envs.registry import Teacher, make_env, task_spec
+from ndp_il.envs.registry import Teacher, make_env, scripted_teacher, task_spec
 from ndp_il.envs.rollout import run_episode
 
 
@@ -51,30 +49,6 @@ class FrozenRunningMeanStd(RunningMeanStd):
 
     def update(self, arr: np.ndarray) -> None:
         """Ignore new data."""
-
-
-def scripted_teacher(task: str) -> Teacher:
-    """The scripted controller of ``task`` as ``teacher(env, s) -> a*`` (clipped to [-1, 1]).
-
-    Args:
-        task: A task whose spec has a :attr:`~ndp_il.envs.registry.TaskSpec.teacher`.
-
-    Returns:
-        A function of the env (after ``reset``) and its current observation.
-
-    Raises:
-        NdpError: If the task has no scripted teacher.
-    """
-    spec = task_spec(task)
-    if spec.teacher is None:
-        raise NdpError(f"task {task!r} has no scripted teacher; warm-start its expert another "
-                       "way (--warm-start none)")
-    script = spec.teacher()
-
-    def teacher(env: gym.Env, obs: np.ndarray) -> np.ndarray:
-        return np.clip(script(env, obs), -1.0, 1.0).astype(np.float32)
-
-    return teacher
 
 
 def collect_labelled(

@@ -34,14 +34,12 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from ndp_il.core.atomic import FOLDER, atomic_output
-from ndp_il.studies.digit_tuning import DEFAULT_SETTING, run_ndp_il
+from ndp_il.studies.digit_tuning import DEFAULT_SETTING, add_run_options, run_each, run_ndp_il
 from ndp_il.studies.table1 import save_png, write_text
 from ndp_il.studies.table2 import finished_epochs
 
@@ -155,12 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--epochs", type=int, default=71,
                         help="epochs of a run on the whole training split (71)")
-    parser.add_argument("--jobs", type=int, default=2,
-                        help="runs at a time, a subprocess each (2)")
-    parser.add_argument("--in-process", action="store_true",
-                        help="run every ndp-il train in this process, one at a time, instead "
-                             "of a subprocess each: no interpreter start-up per run (for small "
-                             "studies and tests; --jobs is then unused)")
+    add_run_options(parser, "train")
     parser.add_argument("--tuning", default=None,
                         help="tune_digits tuning.json: train each model with its chosen setting")
     parser.add_argument("--reuse-full", default=None,
@@ -174,17 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"sizes {too_big} exceed the {n_train} training digits")
     # Seed by seed, so that a study stopped part-way already has whole curves for its first seeds.
     runs = [(m, n, s) for s in args.seeds for n in sorted(args.sizes) for m in args.models]
-    if args.in_process:  # one at a time, in the main thread (ndp-il sets signal handlers)
-        for run in tqdm(runs, desc="digit data efficiency", unit="run"):
-            run_one(*run, args, n_train, settings[run[0]])
-    else:
-        with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
-                tqdm(total=len(runs), desc="digit data efficiency", unit="run") as bar:
-            futures = [pool.submit(run_one, *run, args, n_train, settings[run[0]])
-                       for run in runs]
-            for future in futures:
-                future.result()
-                bar.update(1)
+    run_each(run_one, [(*run, args, n_train, settings[run[0]]) for run in runs], args,
+             "digit data efficiency")
 
     results = {m: {n: [test_px2(Path(args.out) / f"n{n}" / f"{m}-seed{s}") for s in args.seeds]
                    for n in args.sizes} for m in args.models}

@@ -129,18 +129,37 @@ def train_run(model: str, setting: dict, out: Path, seed: int, validation: bool,
     return out
 
 
-def run_all(jobs: list, args: argparse.Namespace, desc: str) -> list[Path]:
-    """:func:`train_run` each job, ``--jobs`` at a time (or one at a time in process)."""
-    if args.in_process:  # one at a time, in the main thread (ndp-il sets signal handlers)
-        return [train_run(*job, args) for job in tqdm(jobs, desc=desc, unit="run")]
+def add_run_options(parser: argparse.ArgumentParser, commands: str) -> None:
+    """``--jobs`` and ``--in-process``: how a study runs its ``ndp-il COMMANDS``."""
+    parser.add_argument("--jobs", type=int, default=2,
+                        help="runs at a time, a subprocess each (2)")
+    parser.add_argument("--in-process", action="store_true",
+                        help=f"run every ndp-il {commands} in this process, one at a time, "
+                             "instead of a subprocess each: no interpreter start-up per run "
+                             "(for small studies and tests; --jobs is then unused)")
+
+
+def run_each(function, jobs: list[tuple], args: argparse.Namespace, desc: str) -> list:
+    """``function(*job)`` for each job; the results in job order.
+
+    ``--jobs`` at a time in threads (each runs its subprocess), or one at a time in the main
+    thread with ``--in-process`` (ndp-il sets signal handlers).
+    """
+    if args.in_process:
+        return [function(*job) for job in tqdm(jobs, desc=desc, unit="run")]
     with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
             tqdm(total=len(jobs), desc=desc, unit="run") as bar:
-        futures = [pool.submit(train_run, *job, args) for job in jobs]
-        paths = []
+        futures = [pool.submit(function, *job) for job in jobs]
+        results = []
         for future in futures:
-            paths.append(future.result())
+            results.append(future.result())
             bar.update(1)
-    return paths
+    return results
+
+
+def run_all(jobs: list, args: argparse.Namespace, desc: str) -> list[Path]:
+    """:func:`train_run` each job (:func:`run_each`)."""
+    return run_each(train_run, [(*job, args) for job in jobs], args, desc)
 
 
 def describe(setting: dict) -> str:
@@ -163,12 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--epochs", type=int, default=71)
     parser.add_argument("--eval-every", type=int, default=10)
     parser.add_argument("--validation-fraction", type=float, default=0.1)
-    parser.add_argument("--jobs", type=int, default=2,
-                        help="runs at a time, a subprocess each (2)")
-    parser.add_argument("--in-process", action="store_true",
-                        help="run every ndp-il train / compare in this process, one at a time, "
-                             "instead of a subprocess each: no interpreter start-up per run "
-                             "(for small studies and tests; --jobs is then unused)")
+    add_run_options(parser, "train / compare")
     parser.add_argument("--trace-limit", type=int, default=500)
     args = parser.parse_args(argv)
     if args.trials < 1:

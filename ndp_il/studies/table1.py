@@ -637,8 +637,12 @@ def plan_stages(s: StudySettings, runs: list[Run], report_args: list[str],
 
 
 def write_plan(s: StudySettings, runs: list[Run], report_args: list[str], folder: Path,
-               final: Path) -> None:
-    """Write :data:`PLAN_FILES` into ``folder``, the temporary folder that becomes ``final``."""
+               final: Path) -> tuple[list[str], list[str], list[str]]:
+    """Write :data:`PLAN_FILES` into ``folder`` (the temporary folder that becomes ``final``).
+
+    Returns:
+        The three stages (:func:`plan_stages`).
+    """
     stages = plan_stages(s, runs, report_args)
     for name, lines in zip(PLAN_FILES[:3], stages, strict=True):
         (folder / name).write_text("\n".join(lines) + "\n")
@@ -649,3 +653,4 @@ def write_plan(s: StudySettings, runs: list[Run], report_args: list[str], folder
     for name, text in scripts.items():
         (folder / name).write_text(text)
         (folder / name).chmod(0o755)
+    return stages
