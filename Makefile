@@ -11,7 +11,7 @@ export HF_HUB_OFFLINE ?= 1
 
 env: $(STAMP)
 
-$(STAMP): pyproject.toml uv.lock tools/bootstrap_env.sh
+$(STAMP): pyproject.toml uv.lock tools/bootstrap_env.sh ndp_il/lerobot/distribution/pyproject.toml
 	tools/bootstrap_env.sh
 
 demo: $(STAMP)

@@ -79,6 +79,80 @@ def small_filesystem(tmp_path):
         subprocess.run(["umount", "-l", str(folder)], capture_output=True)
 
 
+def write_lerobot_dataset(root, episodes, *, fps=10, camera=None, task="reach the target",
+                          action_names=None):
+    """Write ``episodes`` (dicts of per-frame arrays) with lerobot's own LeRobotDataset writer.
+
+    No ndp-il metadata: the dataset ndp-il did not write. Keys: ``state`` (n, S), optional
+    ``environment`` (n, E), ``action`` (n, A), optional ``image`` (n, H, W, 3) uint8 stored as
+    the image feature ``observation.images.<camera>``.
+    """
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    first = episodes[0]
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (first["state"].shape[1],),
+                              "names": None},
+        "action": {"dtype": "float32", "shape": (first["action"].shape[1],),
+                   "names": action_names},
+    }
+    if "environment" in first:
+        features["observation.environment_state"] = {
+            "dtype": "float32", "shape": (first["environment"].shape[1],), "names": None}
+    if camera is not None:
+        features[f"observation.images.{camera}"] = {
+            "dtype": "image", "shape": first["image"].shape[1:],
+            "names": ["height", "width", "channels"]}
+    dataset = LeRobotDataset.create("local/foreign", fps, features=features, root=root,
+                                    use_videos=False, image_writer_threads=0)
+    for episode in episodes:
+        for t in range(len(episode["action"])):
+            frame = {"observation.state": episode["state"][t], "action": episode["action"][t],
+                     "task": task}
+            if "environment" in episode:
+                frame["observation.environment_state"] = episode["environment"][t]
+            if camera is not None:
+                frame[f"observation.images.{camera}"] = episode["image"][t]
+            dataset.add_frame(frame)
+        dataset.save_episode()
+    dataset.finalize()
+    return root
+
+
+def reach_episodes(n_episodes, n_frames=30, seed=0, image_side=None):
+    """A point reaching a goal: ``s`` its position, the goal is the environment state, and the
+    action the next absolute position target ``p + 0.3 (g - p)`` (a smooth, learnable law)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n_episodes):
+        p, g = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3)
+        states, actions = [], []
+        for _ in range(n_frames):
+            target = p + 0.3 * (g - p)
+            states.append(p.copy())
+            actions.append(target)
+            p = target
+        episode = {"state": np.float32(states), "action": np.float32(actions),
+                   "environment": np.float32(np.tile(g, (n_frames, 1)))}
+        if image_side is not None:  # the goal drawn as a bright square
+            image = np.zeros((n_frames, image_side, image_side, 3), dtype=np.uint8)
+            x, y = ((g[:2] + 1) / 2 * (image_side - 4)).astype(int)
+            image[:, y:y + 4, x:x + 4] = 255
+            episode["image"] = image
+        out.append(episode)
+    return out
+
+
+@pytest.fixture(scope="session")
+def foreign_reach(tmp_path_factory):
+    """A LeRobot dataset ndp-il did not write (lerobot's writer): 8 reach episodes of 30 frames,
+    observation.state (3), observation.environment_state (3), absolute actions (3)."""
+    root = tmp_path_factory.mktemp("foreign") / "reach"
+    return write_lerobot_dataset(root, reach_episodes(8))
+
+
 TRAINED_FIXTURES = {"tiny_checkpoints", "pick_checkpoints", "tiny_expert", "workspace"}
 """Fixtures that train a model or a PPO expert: a test using one is in the slow tier."""
 

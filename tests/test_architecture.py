@@ -10,7 +10,7 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "ndp_il"
 STAGES = ["core", "dmp", "envs", "data", "models", "experts", "collection", "training",
-          "evaluation", "studies", "cli"]
+          "evaluation", "lerobot", "studies", "cli"]
 """From the ground floor up (ARCHITECTURE.md draws the same order)."""
 
 

@@ -47,7 +47,9 @@ def add_eval(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--trace-limit", type=int_in(0), default=None,
                    help=f"digits: test digits traced (0 = all; default "
                         f"{EVAL_DEFAULTS['trace_limit']})")
-    p.add_argument("--task", default=None, help="robots: the task (must be the checkpoint's)")
+    p.add_argument("--task", default=None,
+                   help="robots: the task (must be the checkpoint's; required for a policy "
+                        "trained on a dataset of no task, e.g. any LeRobot dataset)")
     p.add_argument("--episodes", type=int_in(1, 100_000), default=None,
                    help=f"robots: evaluation episodes (default {EVAL_DEFAULTS['episodes']})")
     p.add_argument("--workers", type=int_in(1, 256), default=None,

@@ -56,15 +56,29 @@ def add_train(subparsers) -> argparse.ArgumentParser:
                    help=f"epochs between evals (default {d.eval_every})")
     p.add_argument("--device", default=None, help="cpu or cuda (default cpu)")
     p.add_argument("--model-config", default=None,
-                   help='JSON of model options, e.g. \'{"n_basis": 20}\'')
+                   help='model options as JSON or key=value pairs, e.g. \'{"n_basis": 20}\' '
+                        'or y=action,k=5 (robots: y=task|action|auto, the DMP state: '
+                        'docs/lerobot.md)')
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     add_seed(p, default=None, help_text="random seed (default 0, or the resumed run's)")
     return p
 
 
 def _json_option(text: str | None, name: str) -> dict | None:
+    """A JSON object, or ``key=value[,key=value]`` (each value read as JSON, else a string)."""
     if text is None:
         return None
+    if not text.lstrip().startswith("{") and "=" in text:
+        value = {}
+        for item in text.split(","):
+            key, sep, raw = item.partition("=")
+            if not sep or not key.strip():
+                raise NdpError(f"{name}: {item!r} is not key=value")
+            try:
+                value[key.strip()] = json.loads(raw)
+            except json.JSONDecodeError:
+                value[key.strip()] = raw.strip()
+        return value
     try:
         value = json.loads(text)
     except json.JSONDecodeError as err:

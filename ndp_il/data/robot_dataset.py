@@ -6,9 +6,13 @@ policies expect (``observation.state`` = the robot's entries ``s[robot_index]``,
 ``observation.environment_state`` = the objects and goals ``s[environment_index]``) or, in
 datasets collected before that, whole in ``observation.state``; both read back as ``s``.
 The task comes from ``meta/ndp_il.json`` (written by ``ndp-il collect``), or else from the
-episodes' task text matched against the task specs (a dataset imported from HDF5, say). The
-demonstration seeds are every reset seed the collection tried (kept or not), so that
-evaluation can refuse overlapping seeds.
+episodes' task text matched against the task specs (a dataset imported from HDF5, say). A
+dataset of none of the tasks (one written by LeRobot's own ``LeRobotDataset`` writer, say) is
+read from its features alone: ``s`` = ``observation.state`` followed by
+``observation.environment_state`` when present (float32 or float64 vectors), the task is None
+and :attr:`RobotDemos.layout` describes the sizes a policy is built for
+(:func:`ndp_il.envs.policy_spec.feature_policy_spec`). The demonstration seeds are every reset
+seed the collection tried (kept or not), so that evaluation can refuse overlapping seeds.
 """
 
 from __future__ import annotations
@@ -28,16 +32,12 @@ ENVIRONMENT_KEY = "observation.environment_state"
 
 
 def dataset_kind(root: str | Path) -> str:
-    """``"digits"`` or ``"robot"``, from ``meta/ndp_il.json`` or else the features.
+    """``"digits"`` or ``"robot"``, from the features (any LeRobot dataset, ours or not).
 
     Raises:
         NdpError: when ``root`` is not a LeRobot dataset or holds neither kind.
     """
-    layout = read_layout(root)
-    meta = read_project_meta(root) or {}
-    if meta.get("kind") in ("digits", "robot"):
-        return str(meta["kind"])
-    features = layout.features
+    features = read_layout(root).features
     if all(k in features for k in DIGIT_KEYS):
         return "digits"
     if all(k in features for k in ROBOT_KEYS):
@@ -51,7 +51,7 @@ class RobotDemos:
     """The episodes of a collected dataset, as numpy arrays.
 
     Attributes:
-        task: the task name.
+        task: the task name, or None for a dataset of no task (see :attr:`layout`).
         states: per episode ``(n_e, obs_dim)`` float32 observations ``s``.
         actions: per episode ``(n_e, act_dim)`` float32 actions ``a``.
         seeds: per episode its reset seed (-1 when the dataset does not record it).
@@ -59,6 +59,9 @@ class RobotDemos:
         camera: the camera stream's feature key, or None (state only).
         images: per episode ``(n_e, side, side, 3)`` uint8 frames of the camera, resized, when
             they were asked for (else None).
+        layout: the sizes of the data: ``state_dim`` (``observation.state``),
+            ``environment_dim`` (``observation.environment_state``, 0 without), ``act_dim``,
+            ``max_steps`` (the longest episode) and ``action_names`` (the feature's names).
     """
 
     task: str
@@ -68,6 +71,7 @@ class RobotDemos:
     demo_seeds: tuple[int, int] | None
     camera: str | None = None
     images: list[np.ndarray] | None = None
+    layout: dict | None = None
 
     def __len__(self) -> int:
         return len(self.states)
@@ -78,21 +82,32 @@ class RobotDemos:
         images = None if self.images is None else [self.images[i] for i in index]
         return RobotDemos(self.task, [self.states[i] for i in index],
                           [self.actions[i] for i in index], self.seeds[index], self.demo_seeds,
-                          self.camera, images)
+                          self.camera, images, self.layout)
 
 
 
-def _task_of(root: Path, meta: dict) -> str:
-    from ndp_il.envs.registry import TASK_SPECS
+def _task_of(root: Path, meta: dict) -> str | None:
+    """The dataset's task: its ``meta/ndp_il.json`` task, else a matching task text, else None."""
+    from ndp_il.envs.registry import TASK_SPECS, task_spec
 
-    if meta.get("task") in TASK_SPECS:
+    if "task" in meta:
+        task_spec(str(meta["task"]))  # a task that is not registered (a missing plugin) fails
         return str(meta["task"])
     texts = set(read_tasks(root))
     for name, spec in TASK_SPECS.items():
         if spec.description in texts:
             return name
-    raise NdpError(f"{root}: cannot tell which task the episodes are from (no meta/ndp_il.json "
-                   f"task and no known task text)")
+    return None
+
+
+def _vector_feature(layout, name: str) -> tuple[str, int]:
+    """``(dtype, length)`` of a float vector feature, or :class:`NdpError` naming the problem."""
+    feature = layout.features[name]
+    shape = tuple(feature.get("shape", ()))
+    if feature.get("dtype") not in ("float32", "float64") or len(shape) != 1 or shape[0] < 1:
+        raise NdpError(f"{layout.root}: {name!r} must be a float32 or float64 vector, it is "
+                       f"{feature.get('dtype')} of shape {shape}")
+    return str(feature["dtype"]), int(shape[0])
 
 
 def resize_frames(frames: np.ndarray, side: int) -> np.ndarray:
@@ -137,23 +152,32 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
     With ``image_side`` the camera frames are decoded too, resized to that square.
 
     Raises:
-        NdpError: when ``root`` is not a readable robot dataset of a known task, its shapes do
-            not match the task, or it holds NaN / inf.
+        NdpError: when ``root`` is not a readable robot dataset, its shapes do not match its
+            task (or are not float vectors), it names a task that is not registered, or it
+            holds NaN / inf.
     """
-    from ndp_il.envs.registry import TASK_SPECS
+    from ndp_il.envs.registry import task_spec
 
     root = Path(root)
     layout = read_layout(root)
     meta = read_project_meta(root) or {}
     task = _task_of(root, meta)
-    spec = TASK_SPECS[task]
     split = ENVIRONMENT_KEY in layout.features
-    expected = {"observation.state": ("float32", (len(spec.robot_index) if split
-                                                  else spec.obs_dim,)),
-                "action": ("float32", (spec.act_dim,))}
-    if split:
-        expected[ENVIRONMENT_KEY] = ("float32", (len(spec.environment_index),))
-    check_features(layout, expected, f"a {task} dataset")
+    if task is not None:
+        spec = task_spec(task)
+        expected = {"observation.state": ("float32", (len(spec.robot_index) if split
+                                                      else spec.obs_dim,)),
+                    "action": ("float32", (spec.act_dim,))}
+        if split:
+            expected[ENVIRONMENT_KEY] = ("float32", (len(spec.environment_index),))
+        check_features(layout, expected, f"a {task} dataset")
+    else:  # a dataset of no task: the sizes are the features'
+        missing = [key for key in ROBOT_KEYS if key not in layout.features]
+        if missing:
+            raise NdpError(f"{root} is not a robot dataset: missing "
+                           f"{', '.join(repr(k) for k in missing)}")
+        expected = {key: _vector_feature(layout, key)
+                    for key in (*ROBOT_KEYS, *([ENVIRONMENT_KEY] if split else []))}
     names = list(expected)
     has_seed = "episode_seed" in layout.features
     columns = read_columns(layout, names + (["episode_seed"] if has_seed else []))
@@ -163,10 +187,12 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
             raise NdpError(f"{root}: {name} contains NaN or inf")
     actions = values["action"]
     states = values["observation.state"]
-    if split:  # s = the robot's entries and the environment's, back in the env's order
+    if split and task is not None:  # s = the robot's and environment's entries, env order
         states = np.empty((len(actions), spec.obs_dim), dtype=np.float32)
         states[:, list(spec.robot_index)] = values["observation.state"]
         states[:, list(spec.environment_index)] = values[ENVIRONMENT_KEY]
+    elif split:  # no task: s = [observation.state, observation.environment_state]
+        states = np.concatenate([states, values[ENVIRONMENT_KEY]], axis=1)
     bounds = layout.episode_bounds()
     if max_episodes is not None:
         bounds = bounds[:max_episodes]
@@ -183,5 +209,13 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
     images = None
     if image_side is not None:
         images = load_camera_frames(root, image_side, max_episodes=max_episodes)
+    names = layout.features["action"].get("names")
+    if isinstance(names, dict):  # LeRobot also writes {"axes": [...]} / {"motors": [...]}
+        names = next(iter(names.values()), None)
+    data_layout = {"state_dim": int(values["observation.state"].shape[1]),
+                   "environment_dim": int(values[ENVIRONMENT_KEY].shape[1]) if split else 0,
+                   "act_dim": int(actions.shape[1]),
+                   "max_steps": int((bounds[:, 1] - bounds[:, 0]).max()),
+                   "action_names": [str(n) for n in names] if isinstance(names, list) else []}
     return RobotDemos(task, [states[a:b] for a, b in bounds], [actions[a:b] for a, b in bounds],
-                      seeds, demo_seeds, camera, images)
+                      seeds, demo_seeds, camera, images, data_layout)

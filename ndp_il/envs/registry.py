@@ -54,13 +54,15 @@ ones)."""
 class DMPState:
     """What ``y`` is in a task, and the inverse controller from ``y`` targets to actions.
 
-    Both task families move a position target by bounded steps: ``a[:n_delta]`` changes
-    ``n_delta`` coordinates of a target by ``step * a`` (Jaco: the servo targets ``q*`` by
-    ``max_delta`` rad; Meta-World: the mocap target by 0.01 m), and ``a[n_delta]`` is an
-    absolute command (Jaco: the finger closure; Meta-World: the gripper effort). Policies work
-    in *action units* ``u``: ``u = y / step`` for the stepped coordinates, the command itself
-    for the absolute one, so the inverse controller is exact and task-independent:
-    ``a_j[:n_delta] = u_j - u_{j-1}`` and ``a_j[n_delta] = u_j[n_delta]``.
+    ``y`` has ``n_delta`` *stepped* coordinates followed by ``n_absolute`` *absolute* ones.
+    ``a[:n_delta]`` changes ``n_delta`` coordinates of a target by ``step * a`` (Jaco: the servo
+    targets ``q*`` by ``max_delta`` rad; Meta-World: the mocap target by 0.01 m); the entries
+    after them are absolute commands (Jaco: the finger closure; Meta-World: the gripper
+    effort; a LeRobot dataset's absolute joint or end-effector targets: every entry, see
+    :meth:`absolute`). Policies work in *action units* ``u``: ``u = y / step`` for the stepped
+    coordinates, the command itself for an absolute one, so the inverse controller is exact
+    and task-independent: ``a_j[:n_delta] = u_j - u_{j-1}`` and ``a_j[n_delta:] =
+    u_j[n_delta:]``.
 
     Attributes:
         y_start: ``s[y_start : y_start + n_delta]`` is the stepped part of ``y``. Jaco: ``q*``
@@ -69,35 +71,61 @@ class DMPState:
             differences, the offset does not change them).
         n_delta: Stepped coordinates (``a[:n_delta]``).
         step: One action unit of a stepped coordinate (rad or m).
-        command_in_s: Index of ``s`` holding the current absolute command (Jaco: ``s[24]``),
-            or None when ``s`` does not show it (Meta-World): then it is the previous action's
-            ``a[n_delta]`` (0 before the first action).
+        command_in_s: Index of ``s`` where the current absolute commands start (Jaco:
+            ``s[24]``), or None when ``s`` does not show them (Meta-World, LeRobot data): then
+            they are the previous action's ``a[n_delta:]``.
+        n_absolute: Absolute entries (``a[n_delta:]``): 1 in the paper's tasks.
+        absolute_velocity: Start the absolute entries with their velocity, the previous
+            action minus the one before (``du = a_{t-1} - a_{t-2}``, 0 until two actions are
+            known), instead of at rest. True for ``y = a`` (a smooth absolute target); False
+            for the paper's tasks, whose command is a switch.
     """
 
     y_start: int
     n_delta: int
     step: float
     command_in_s: int | None
+    n_absolute: int = 1
+    absolute_velocity: bool = False
+
+    @classmethod
+    def absolute(cls, act_dim: int) -> DMPState:
+        """``y = a``: every action entry an absolute target, the inverse controller the identity.
+
+        The assumption of LeRobot data (joint or end-effector targets, not steps): the DMP
+        starts at the previous action with its velocity.
+        """
+        return cls(y_start=0, n_delta=0, step=1.0, command_in_s=None, n_absolute=act_dim,
+                   absolute_velocity=True)
 
     @property
     def dim(self) -> int:
         """Length of ``y`` (= the action length)."""
-        return self.n_delta + 1
+        return self.n_delta + self.n_absolute
 
-    def start(self, s, previous_action):
-        """``(u, du)`` in action units from ``s (B, obs)`` and ``a_{t-1} (B, act)`` (torch).
+    def start(self, s, previous_action, action_before=None):
+        """``(u, du)`` in action units from ``s (B, obs)``, ``a_{t-1}`` and ``a_{t-2} (B, act)``.
 
         ``du`` is the velocity in action units per control step: the previous action's steps
-        (the target moved by exactly that much), 0 for the absolute command.
+        (the target moved by exactly that much); for the absolute entries 0, or with
+        :attr:`absolute_velocity` ``a_{t-1} - a_{t-2}`` (``action_before`` is then required).
+        Torch tensors.
         """
         import torch
 
-        stepped = s[:, self.y_start:self.y_start + self.n_delta] / self.step
+        n, m = self.n_delta, self.n_absolute
+        stepped = s[:, self.y_start:self.y_start + n] / self.step
         if self.command_in_s is None:
-            command = previous_action[:, self.n_delta:self.n_delta + 1]
+            command = previous_action[:, n:n + m]
         else:
-            command = s[:, self.command_in_s:self.command_in_s + 1]
-        du = torch.cat([previous_action[:, :self.n_delta], torch.zeros_like(command)], dim=1)
+            command = s[:, self.command_in_s:self.command_in_s + m]
+        if self.absolute_velocity:
+            if action_before is None:
+                raise ValueError("DMPState.start: absolute_velocity needs the action before")
+            moving = previous_action[:, n:n + m] - action_before[:, n:n + m]
+        else:
+            moving = torch.zeros_like(command)
+        du = torch.cat([previous_action[:, :n], moving], dim=1)
         return torch.cat([stepped, command], dim=1), du
 
     def actions(self, u0, path):
@@ -107,6 +135,8 @@ class DMPState:
         """
         import torch
 
+        if self.n_delta == 0:
+            return path
         previous = torch.cat([u0[:, None, :self.n_delta], path[:, :-1, :self.n_delta]], dim=1)
         return torch.cat([path[..., :self.n_delta] - previous, path[..., self.n_delta:]], dim=-1)
 
@@ -117,6 +147,8 @@ class DMPState:
         """
         import torch
 
+        if self.n_delta == 0:
+            return actions
         stepped = u0[:, None, :self.n_delta] + torch.cumsum(actions[..., :self.n_delta], dim=1)
         return torch.cat([stepped, actions[..., self.n_delta:]], dim=-1)
 

@@ -58,13 +58,56 @@ class CheckpointSource:
     task: str
     device: str = "cpu"
     camera: str | None = None
+    observation_order: tuple[int, ...] | None = None
 
     def build(self, env) -> ActingPolicy:
         """Load the policy (once per process) and bind it to ``env``."""
         from ndp_il.training.checkpoint import load_model
 
         policy, _, _ = load_model(self.checkpoint, self.device)
-        return ActingPolicy(policy.env_policy(env), policy.reset)
+        return ActingPolicy(reordered(policy.env_policy(env), self.observation_order),
+                            policy.reset)
+
+
+def reordered(act, order: tuple[int, ...] | None):
+    """``act`` fed ``s[order]`` (a policy of no task sees ``[observation.state, environment]``)."""
+    if order is None:
+        return act
+    index = np.asarray(order)
+    return lambda s: act(np.asarray(s)[index])
+
+
+def task_observation_order(layout: dict, task: str) -> tuple[int, ...] | None:
+    """How ``task``'s ``s`` maps onto a policy trained on data of no task, or a one-line refusal.
+
+    A dataset of the task stores ``s`` whole in ``observation.state``, or split into the
+    robot's entries (``observation.state``) and the environment's
+    (``observation.environment_state``); a policy of no task saw their concatenation.
+
+    Args:
+        layout: The checkpoint's data layout (``state_dim``, ``environment_dim``, ``act_dim``).
+        task: The task to evaluate in.
+
+    Returns:
+        The index of ``s`` in the policy's order (None: ``s`` as it is).
+
+    Raises:
+        NdpError: When the sizes match neither layout of the task's data.
+    """
+    from ndp_il.envs.registry import task_spec
+
+    spec = task_spec(task)
+    sizes = tuple(int(layout.get(key, -1)) for key in ("state_dim", "environment_dim",
+                                                         "act_dim"))
+    split = (len(spec.robot_index), len(spec.environment_index), spec.act_dim)
+    if spec.environment_index and sizes == split:
+        return (*spec.robot_index, *spec.environment_index)
+    if sizes == (spec.obs_dim, 0, spec.act_dim):
+        return None
+    raise NdpError(f"the checkpoint's features do not match {task}: it was trained on "
+                   f"observation.state {sizes[0]}, environment_state {sizes[1]}, action "
+                   f"{sizes[2]}; {task} has {split[0]}, {split[1]}, {split[2]} (or "
+                   f"{spec.obs_dim}, 0, {spec.act_dim})")
 
 
 def check_seeds(seed: int, episodes: int, demo_seeds) -> None:
@@ -88,7 +131,8 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
 
     Args:
         checkpoint: a robot checkpoint folder.
-        task: must be the checkpoint's task when given.
+        task: must be the checkpoint's task when given; required for a checkpoint trained on
+            data of no task, whose features must then match the task's.
         episodes: number of episodes (seeds ``seed .. seed + episodes - 1``).
         seed: seed of episode 0.
         workers: processes (None: the machine's cores, at most ``episodes``).
@@ -114,8 +158,14 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
     config = read_checkpoint_config(checkpoint)
     if config["kind"] != "robot":
         raise NdpError(f"{checkpoint} is a {config['kind']} checkpoint, not a robot policy")
-    trained_on = config["task"]
-    if task is not None and task != trained_on:
+    trained_on, order = config["task"], None
+    if trained_on is None:  # trained on data of no task: the task is named and must fit
+        if task is None:
+            raise NdpError(f"{checkpoint} was trained on a dataset of no task: name the task "
+                           f"to evaluate it in (--task)")
+        order = task_observation_order(config.get("layout") or {}, task)
+        trained_on = task
+    elif task is not None and task != trained_on:
         raise NdpError(f"--task {task} contradicts the checkpoint, a policy for {trained_on} "
                        f"(observations and actions differ between tasks)")
     if episodes < 1:
@@ -132,7 +182,7 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
     camera = config.get("camera")
     source = CheckpointSource(str(checkpoint), trained_on, device,
                               None if camera is None else
-                              str(camera).removeprefix("observation.images."))
+                              str(camera).removeprefix("observation.images."), order)
     options = RunOptions(noise_scale=noise_scale,
                          stop_after_success=0 if stop_at_success else None)
     bar = None

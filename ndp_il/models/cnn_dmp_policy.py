@@ -22,7 +22,7 @@ from ndp_il.core.config import MAX_BASIS, StrictConfig, option
 from ndp_il.dmp import fit, rollout
 from ndp_il.dmp.basis import KERNELS
 from ndp_il.models.registry import register_model
-from ndp_il.models.robot_base import GRIPPER_MODES, RobotPolicy
+from ndp_il.models.robot_base import GRIPPER_MODES, Y_CHOICES, RobotPolicy
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,7 @@ class CNNDMPPolicyConfig(StrictConfig):
     kernel: str = option("gaussian", choices=KERNELS)
     fit_ridge: float = option(1e-8, low=0.0)
     gripper: str = option("auto", choices=GRIPPER_MODES)
+    y: str = option("auto", choices=Y_CHOICES)
 
 
 @register_model("cnn-dmp", "robot")
@@ -47,8 +48,9 @@ class CNNDMPPolicy(RobotPolicy):
     config_class = CNNDMPPolicyConfig
     sample_unit = "episodes"
 
-    def __init__(self, config: CNNDMPPolicyConfig, task: str, normalizer=None, camera=None):
-        super().__init__(config, task, normalizer, camera)
+    def __init__(self, config: CNNDMPPolicyConfig, task: str | None = None, normalizer=None,
+                 camera=None, *, spec=None, layout=None):
+        super().__init__(config, task, normalizer, camera, spec=spec, layout=layout)
         dim = self.spec.y.dim
         self.size = dim * (1 + config.n_basis)
         self.net = self.trunk(self.size)
@@ -90,7 +92,7 @@ class CNNDMPPolicy(RobotPolicy):
 
     def predict_chunk(self, inputs):  # noqa: D102
         c, dim = self.config, self.spec.y.dim
-        u0, _ = self.spec.y.start(inputs["state"], inputs["previous_action"])
+        u0, _ = self.dmp_start(inputs)
         params = self.unscale(self.net(self.features(inputs)))
         g, w = params[:, :dim], params[:, dim:].view(len(u0), dim, c.n_basis)
         zeros = torch.zeros_like(u0)

@@ -6,7 +6,8 @@ Trained by behaviour cloning with the mean squared error on ``a_t``; it replans 
 (k = 1). Its trunk has the same shape as NDP's (``layers`` x ``hidden`` ReLU), which is what
 "roughly the same capacity" means here; only the output layer differs (``act_dim`` outputs
 against NDP's ``dim * (N + 1)``); ``ndp-il train`` prints the parameter count and the
-checkpoint's ``config.json`` records it.
+checkpoint's ``config.json`` records it. With ``y = action`` (data of no task) it predicts the
+normalised action (:meth:`~ndp_il.models.robot_base.RobotPolicy.to_units`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,13 @@ from dataclasses import dataclass
 
 from ndp_il.core.config import StrictConfig, option
 from ndp_il.models.registry import register_model
-from ndp_il.models.robot_base import GRIPPER_MODES, INPUTS, RobotPolicy, masked_mse
+from ndp_il.models.robot_base import (
+    GRIPPER_MODES,
+    INPUTS,
+    Y_CHOICES,
+    RobotPolicy,
+    masked_mse,
+)
 
 
 @dataclass(frozen=True)
@@ -26,6 +33,7 @@ class MLPConfig(StrictConfig):
     layers: int = option(2, low=1, high=16)
     inputs: str = option("state", choices=INPUTS)
     gripper: str = option("auto", choices=GRIPPER_MODES)
+    y: str = option("auto", choices=Y_CHOICES)
 
 
 @register_model("mlp", "robot")
@@ -34,8 +42,9 @@ class MLPPolicy(RobotPolicy):
 
     config_class = MLPConfig
 
-    def __init__(self, config: MLPConfig, task: str, normalizer=None, camera=None):
-        super().__init__(config, task, normalizer, camera)
+    def __init__(self, config: MLPConfig, task: str | None = None, normalizer=None, camera=None,
+                 *, spec=None, layout=None):
+        super().__init__(config, task, normalizer, camera, spec=spec, layout=layout)
         self.net = self.trunk(self.spec.act_dim)
 
     @property
@@ -48,7 +57,7 @@ class MLPPolicy(RobotPolicy):
     def loss(self, batch):
         """MSE of ``a_t``."""
         prediction = self.predict_chunk(batch)
-        loss = masked_mse(prediction, batch["actions"][:, :1], batch["mask"][:, :1])
+        loss = masked_mse(prediction, self.to_units(batch["actions"][:, :1]), batch["mask"][:, :1])
         return loss, {"action_mse": float(loss.detach())}
 
 
@@ -59,6 +68,7 @@ class CNNPolicyConfig(StrictConfig):
     hidden: int = option(256, low=1, high=4096)
     layers: int = option(2, low=1, high=16)
     gripper: str = option("auto", choices=GRIPPER_MODES)
+    y: str = option("auto", choices=Y_CHOICES)
 
 
 @register_model("cnn", "robot")

@@ -18,7 +18,9 @@ Decisions:
   ``(g - y0)`` (``scale_forcing=False``), which would vanish on segments whose start and goal
   nearly coincide (a hold, a grasp).
 - ``k = None`` takes the task's default (:attr:`~ndp_il.envs.registry.TaskSpec.default_k`,
-  chosen on validation seeds);
+  chosen on validation seeds; 5 for data of no task);
+- ``y``: the task's DMP state, or ``y = a`` for any LeRobot dataset
+  (:mod:`ndp_il.envs.policy_spec`): then the targets and the loss are in normalised actions;
   ``m = None`` takes ``7 k`` (the paper's RL setting: k = 5 with 35 integration steps).
 """
 
@@ -33,9 +35,15 @@ from ndp_il.core.config import MAX_BASIS, MAX_STEPS, StrictConfig, option
 from ndp_il.core.errors import NdpError
 from ndp_il.dmp import step_rollout
 from ndp_il.dmp.basis import KERNELS
-from ndp_il.envs.registry import task_spec
 from ndp_il.models.registry import register_model
-from ndp_il.models.robot_base import GRIPPER_MODES, INPUTS, RobotPolicy, masked_mse
+from ndp_il.models.robot_base import (
+    GRIPPER_MODES,
+    INPUTS,
+    Y_CHOICES,
+    RobotPolicy,
+    masked_mse,
+    policy_spec_of,
+)
 
 
 @dataclass(frozen=True)
@@ -54,6 +62,7 @@ class NDPPolicyConfig(StrictConfig):
     w_scale: float = option(50.0, low=0.0, low_open=True)
     inputs: str = option("auto", choices=INPUTS)
     gripper: str = option("auto", choices=GRIPPER_MODES)
+    y: str = option("auto", choices=Y_CHOICES)
 
 
 @register_model("ndp", "robot")
@@ -62,14 +71,17 @@ class NDPPolicy(RobotPolicy):
 
     config_class = NDPPolicyConfig
 
-    def __init__(self, config: NDPPolicyConfig, task: str, normalizer=None, camera=None):
-        k = config.k or task_spec(task).default_k
+    def __init__(self, config: NDPPolicyConfig, task: str | None = None, normalizer=None,
+                 camera=None, *, spec=None, layout=None):
+        spec = policy_spec_of(config, task, spec, layout)
+        k = config.k or spec.default_k
         m = config.m or min(7 * k, MAX_STEPS)
         if m < k:
             raise NdpError(f"NDPPolicyConfig.m must be >= k (one target per integration step "
                            f"at most), got m={m}, k={k}")
         # the checkpoint records the k and m in effect, not "the default"
-        super().__init__(dataclasses.replace(config, k=k, m=m), task, normalizer, camera)
+        super().__init__(dataclasses.replace(config, k=k, m=m), task, normalizer, camera,
+                         spec=spec)
         self.k, self.m = k, m
         dim = self.spec.y.dim
         self.net = self.trunk(dim * (1 + config.n_basis))
@@ -89,7 +101,7 @@ class NDPPolicy(RobotPolicy):
     def targets(self, inputs: dict[str, torch.Tensor]):
         """``(u0, u_1..u_k)``: the DMP's start and its ``k`` sub-sampled targets ``(B, k, dim)``."""
         c = self.config
-        u0, du = self.spec.y.start(inputs["state"], inputs["previous_action"])
+        u0, du = self.dmp_start(inputs)
         g, w = self.dmp_parameters(inputs, u0)
         traj = step_rollout(w, g, u0, du * (self.k / c.tau), m=self.m, k=self.k,
                             alpha_z=c.alpha_z, alpha_x=c.alpha_x, tau=c.tau, kernel=c.kernel,
@@ -103,5 +115,5 @@ class NDPPolicy(RobotPolicy):
     def loss(self, batch):
         """Masked MSE of the next ``k`` actions."""
         prediction = self.predict_chunk(batch)
-        loss = masked_mse(prediction, batch["actions"], batch["mask"])
+        loss = masked_mse(prediction, self.to_units(batch["actions"]), batch["mask"])
         return loss, {"action_mse": float(loss.detach())}

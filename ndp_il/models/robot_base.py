@@ -1,19 +1,27 @@
-"""What the robot policies share: inputs, the observation normaliser, the action queue.
+"""What the robot policies share: inputs, the normalisers, the action queue, the policy spec.
 
 Notation: ``s`` observation (raw; normalised inside the policy with the training split's
-statistics, which travel in the weights), ``a`` action in ``[-1, 1]``, ``a_{t-1}`` the previous
-action (zeros after :meth:`RobotPolicy.reset`), ``y`` / ``u`` the task's DMP state in action units
+statistics, which travel in the weights), ``a`` action, ``a_{t-1}`` / ``a_{t-2}`` the previous
+actions (after :meth:`RobotPolicy.reset`, the *rest action*: zeros, or the mean action for
+``y = a``), ``y`` / ``u`` the DMP state in action units
 (:class:`ndp_il.envs.registry.DMPState`). A policy predicts a chunk of ``k`` actions
-(:meth:`RobotPolicy.predict_chunk`), queues them (clipped to ``[-1, 1]``, as the env clips) and
-pops one per step; it replans when the queue is empty: every step for the MLP (k = 1), every
-``k`` steps for NDP, once per episode for CNN-DMP (k = T).
+(:meth:`RobotPolicy.predict_chunk`, in action units), queues them (clipped to ``[-1, 1]``
+where the task's env clips) and pops one per step; it replans when the queue is empty: every
+step for the MLP (k = 1), every ``k`` steps for NDP, once per episode for CNN-DMP (k = T).
+
+What a policy is built for is a :class:`~ndp_il.envs.policy_spec.PolicySpec`: a task's
+(``y`` option ``task``), or a dataset's features with ``y = a`` (option ``action``: any LeRobot
+dataset; the policy then predicts normalised actions ``(a - mean_a) / std_a``, which
+:meth:`RobotPolicy.to_units` / :meth:`RobotPolicy.from_units` convert); ``auto`` takes the
+task where the dataset names one. The resolved choice is written back into the config, so
+the checkpoint records it, and the spec itself is recorded beside it.
 
 Inputs (``inputs`` option): ``state`` feeds the whole normalised ``s`` to an MLP trunk;
 ``image`` feeds the camera frame through :class:`~ndp_il.models.backbones.CameraEncoder` and
-only the robot's own entries of ``s`` (``TaskSpec.robot_index``: objects and goals must come
+only the robot's own entries of ``s`` (``PolicySpec.robot_index``: objects and goals must come
 from the image). ``auto`` takes ``image`` when the training dataset has a camera stream. A
-batch / observation is a dict: ``state (B, obs)``, ``previous_action (B, act)`` and, for image
-policies, ``image (B, 3, 64, 64)`` in [0, 1].
+batch / observation is a dict: ``state (B, obs)``, ``previous_action`` and ``action_before``
+``(B, act)`` and, for image policies, ``image (B, 3, 64, 64)`` in [0, 1].
 
 Gripper (``gripper`` option). ``binary`` sends the sign of the predicted absolute command
 (the action entry after the stepped ones: the Jaco finger command) as -1 / +1; ``continuous``
@@ -22,23 +30,39 @@ sends it as predicted; ``auto`` is binary where the task's command is an open / 
 command is (almost) always -1 or +1, the regressed one is not, and a half-closed hand lets
 the cube slip during a throw's swing; the command is also part of ``s`` (Jaco ``s[24]``), so a
 continuous command feeds the policy states it never saw. Only acting is affected; the loss is
-the MSE on the demonstrated actions either way.
+the MSE on the demonstrated actions either way. Data of no task has no such switch.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import torch
 from torch import nn
 
 from ndp_il.core.errors import NdpError
-from ndp_il.envs.registry import task_spec
+from ndp_il.envs.policy_spec import Y_CHOICES, PolicySpec, resolve_policy_spec
 from ndp_il.models.backbones import CAMERA_SIDE, CameraEncoder, mlp
 from ndp_il.models.normalizer import Normalizer
 from ndp_il.models.policy import Policy
 
 INPUTS = ("auto", "state", "image")
 GRIPPER_MODES = ("auto", "binary", "continuous")
+__all__ = ["GRIPPER_MODES", "INPUTS", "Y_CHOICES", "RobotPolicy", "frame_tensor", "masked_mse",
+           "policy_spec_of"]
+
+
+def policy_spec_of(config, task: str | None = None, spec: PolicySpec | None = None,
+                   layout: dict | None = None) -> PolicySpec:
+    """The spec a policy with ``config`` is built for: ``spec`` (a checkpoint's) or resolved.
+
+    Resolved from the config's ``y`` option, the dataset's task (None: none) and its
+    ``layout`` (:attr:`ndp_il.data.robot_dataset.RobotDemos.layout`).
+    """
+    if spec is not None:
+        return spec
+    return resolve_policy_spec(getattr(config, "y", "auto"), task, layout)
 
 
 def frame_tensor(frame: np.ndarray) -> torch.Tensor:
@@ -57,12 +81,15 @@ class RobotPolicy(Policy):
     requires_images = False
     image_side = CAMERA_SIDE  # the data module resizes camera frames to this square
 
-    def __init__(self, config, task: str, normalizer: Normalizer | None = None,
-                 camera: str | None = None):
+    def __init__(self, config, task: str | None = None, normalizer: Normalizer | None = None,
+                 camera: str | None = None, *, spec: PolicySpec | None = None,
+                 layout: dict | None = None):
         super().__init__()
+        self.spec = policy_spec_of(config, task, spec, layout)
+        if hasattr(config, "y"):  # the checkpoint records the y in effect, not "auto"
+            config = dataclasses.replace(config, y=self.spec.y_source)
         self.config = config
-        self.task = task
-        self.spec = task_spec(task)
+        self.task = self.spec.task
         self.camera = camera
         choice = getattr(config, "inputs", "image" if self.requires_images else "state")
         if choice == "auto":
@@ -71,23 +98,62 @@ class RobotPolicy(Policy):
             raise NdpError(f"model {self.model_name!r} with image inputs needs a dataset with a "
                            f"camera stream (collect --video); this one has state only")
         self.uses_images = choice == "image"
-        mean = torch.zeros(self.spec.obs_dim)
-        std = torch.ones(self.spec.obs_dim)
+        obs, act = self.spec.obs_dim, self.spec.act_dim
+        mean, std = torch.zeros(obs), torch.ones(obs)
+        act_mean, act_std = torch.zeros(act), torch.ones(act)
         if normalizer is not None:
             obs_mean, obs_std = normalizer.stats["observation"]
             mean, std = torch.tensor(obs_mean), torch.tensor(obs_std)
+            if self.spec.normalize_actions:
+                if "action" not in normalizer.stats:
+                    raise NdpError("y=action needs the action statistics of the training "
+                                   "split, and the normaliser has none")
+                act_mean, act_std = (torch.tensor(v) for v in normalizer.stats["action"])
+        if len(mean) != obs or len(act_mean) != act:
+            raise NdpError(f"the normaliser's statistics ({len(mean)} observation, "
+                           f"{len(act_mean)} action entries) do not fit the policy "
+                           f"({obs}, {act})")
         self.register_buffer("obs_mean", mean.float())
         self.register_buffer("obs_std", std.float())
-        index = self.spec.robot_index if self.uses_images else tuple(range(self.spec.obs_dim))
+        # not in the weights: they come with normalization.json (older checkpoints have none)
+        self.register_buffer("act_mean", act_mean.float(), persistent=False)
+        self.register_buffer("act_std", act_std.float(), persistent=False)
+        index = self.spec.robot_index if self.uses_images else tuple(range(obs))
         self.register_buffer("state_index", torch.tensor(index, dtype=torch.long),
                              persistent=False)
         self.encoder = CameraEncoder() if self.uses_images else None
         self.n_inputs = len(index) + (CameraEncoder.out_features if self.uses_images else 0)
         gripper = getattr(config, "gripper", "auto")
+        if gripper == "binary" and self.spec.command_index is None:
+            raise NdpError("gripper=binary needs a task's command entry; data of no task has "
+                           "none (use gripper=auto or continuous)")
         self.binary_command = gripper == "binary" or (gripper == "auto"
                                                       and self.spec.binary_command)
         self._queue: list[torch.Tensor] = []
         self._previous: torch.Tensor | None = None
+        self._before: torch.Tensor | None = None
+
+    def to_units(self, actions: torch.Tensor) -> torch.Tensor:
+        """Actions -> the policy's action units (normalised for ``y = a``, else as they are)."""
+        if not self.spec.normalize_actions:
+            return actions
+        return (actions - self.act_mean) / self.act_std
+
+    def from_units(self, units: torch.Tensor) -> torch.Tensor:
+        """The inverse of :meth:`to_units`."""
+        if not self.spec.normalize_actions:
+            return units
+        return units * self.act_std + self.act_mean
+
+    def rest_action(self) -> np.ndarray:
+        """``a_{t-1}`` before the first action: 0 in action units (the mean action for y = a)."""
+        return self.from_units(torch.zeros_like(self.act_mean)).detach().cpu().numpy()
+
+    def dmp_start(self, inputs: dict[str, torch.Tensor]):
+        """``(u, du)``: the DMP state at the inputs' step, in action units."""
+        before = inputs.get("action_before")
+        return self.spec.y.start(inputs["state"], self.to_units(inputs["previous_action"]),
+                                 None if before is None else self.to_units(before))
 
     @property
     def chunk(self) -> int:
@@ -115,18 +181,21 @@ class RobotPolicy(Policy):
         raise NotImplementedError
 
     def act_chunk(self, chunk: torch.Tensor) -> torch.Tensor:
-        """The actions sent for a predicted chunk: clipped, the command binary if so set."""
-        chunk = chunk.clamp(-1.0, 1.0)
+        """The actions sent for a predicted chunk (action units): clipped, the switch binary."""
+        chunk = self.from_units(chunk)
+        if self.spec.clip:
+            chunk = chunk.clamp(-1.0, 1.0)
         if self.binary_command:
-            command = self.spec.y.n_delta
+            command = self.spec.command_index
             chunk = chunk.clone()
             chunk[..., command] = torch.where(chunk[..., command] > 0, 1.0, -1.0)
         return chunk
 
     def reset(self) -> None:
-        """Empty the action queue and forget the previous action."""
+        """Empty the action queue and forget the previous actions."""
         self._queue = []
         self._previous = None
+        self._before = None
 
     @torch.no_grad()
     def select_action(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -136,14 +205,18 @@ class RobotPolicy(Policy):
         """
         state = observation["observation.state"]
         if not self._queue:
-            previous = self._previous
+            previous, before = self._previous, self._before
             if previous is None or previous.shape[0] != state.shape[0]:
-                previous = state.new_zeros(state.shape[0], self.spec.act_dim)
-            inputs = {"state": state, "previous_action": previous}
+                rest = torch.as_tensor(self.rest_action(), device=state.device)
+                previous = before = rest.expand(state.shape[0], -1).clone()
+            inputs = {"state": state, "previous_action": previous, "action_before": before}
             if self.uses_images:
                 inputs["image"] = observation["observation.image"]
             self._queue = list(self.act_chunk(self.predict_chunk(inputs)).unbind(1))
         action = self._queue.pop(0)
+        # a_{t-2}: the action before the previous one, or the previous one while only one
+        # is known (the velocity is 0 until two actions are)
+        self._before = action if self._previous is None else self._previous
         self._previous = action
         return action
 

@@ -3,8 +3,10 @@
 A checkpoint is a folder:
 
 - ``config.json``: ``kind`` (``digits`` | ``robot``), model name and config, training config,
-  dataset path, the epoch reached, and what the data module records (robots: the task and the
-  demonstration seeds, which evaluation keeps clear of);
+  dataset path, the epoch reached, and what the data module records (robots: the task, None
+  for data of no task, the data's layout and the demonstration seeds, which evaluation keeps
+  clear of; and the policy spec, :class:`ndp_il.envs.policy_spec.PolicySpec`, that rebuilds
+  the policy);
 - ``model.safetensors``: weights and buffers (CNN-DMP's parameter bounds, a robot policy's
   observation statistics);
 - ``normalization.json``: the general normaliser of the training split
@@ -61,6 +63,8 @@ def save_checkpoint(out: Path, model, optimizer, payload: dict, metrics: list[di
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     config = {"model": model.model_name, "kind": model.kind,
               "model_config": model.config.to_dict(), **payload}
+    if getattr(model, "spec", None) is not None:  # a robot policy: the layout it is built for
+        config["policy_spec"] = model.spec.to_dict()
     try:
         with atomic_output(out, overwrite=True, kind=FOLDER, inputs=inputs) as tmp:
             tmp.mkdir()
@@ -89,8 +93,10 @@ def read_checkpoint_config(folder: str | Path) -> dict:
     """
     folder = Path(folder)
     config = peek_checkpoint(folder)  # the checks made before heavy imports
-    if config["kind"] == "robot" and not isinstance(config.get("task"), str):
-        raise NdpError(f"{folder / CONFIG_FILE}: a robot checkpoint without its task")
+    if config["kind"] == "robot" and not isinstance(config.get("task"), str) \
+            and not isinstance(config.get("policy_spec"), dict):
+        raise NdpError(f"{folder / CONFIG_FILE}: a robot checkpoint without its task or "
+                       f"policy spec")
     model_class(config["model"], config["kind"])  # unknown names fail here
     return config
 
@@ -126,6 +132,12 @@ def read_metrics(folder: Path) -> list[dict]:
 def model_context(config: dict, normalizer: Normalizer) -> dict:
     """What :func:`ndp_il.models.build_model` needs besides the config (robots: the task)."""
     if config["kind"] == "robot":
+        if "policy_spec" in config:
+            from ndp_il.envs.policy_spec import PolicySpec
+
+            return {"spec": PolicySpec.from_dict(config["policy_spec"]),
+                    "normalizer": normalizer, "camera": config.get("camera")}
+        # written before the policy spec was recorded: a policy of its task
         return {"task": config["task"], "normalizer": normalizer,
                 "camera": config.get("camera")}
     return {}

@@ -1,9 +1,12 @@
 """The robot data module: collected demonstrations as training batches for robot policies.
 
 Notation: frame ``t`` of an episode holds ``s_t`` and the expert's ``a_t``; ``a_{t-1}`` is the
-previous action (zeros at ``t = 0``, as a policy's memory after ``reset()``). Two sample units:
+previous action and ``a_{t-2}`` the one before (at ``t = 0`` both are the policy's rest action,
+:meth:`~ndp_il.models.robot_base.RobotPolicy.rest_action`, as its memory after ``reset()``;
+at ``t = 1`` ``a_{t-2} = a_{t-1}``). Two sample units:
 
-- :class:`StepChunks`: one sample per frame, ``s_t``, ``a_{t-1}`` and the next ``k`` actions
+- :class:`StepChunks`: one sample per frame, ``s_t``, ``a_{t-1}``, ``a_{t-2}`` and the next
+  ``k`` actions
   ``a_t .. a_{t+k-1}`` with a mask that is 0 past the episode's end (padded by repeating the
   last action, masked out of the loss): NDP (replanning every ``k``) and the MLP (``k = 1``).
 - :class:`EpisodePaths`: one sample per episode, ``s_0`` and the commanded path of ``y`` in
@@ -25,28 +28,39 @@ import torch
 
 from ndp_il.core.errors import NdpError
 from ndp_il.data.robot_dataset import RobotDemos, load_camera_frames, load_robot_dataset
-from ndp_il.envs.registry import TaskSpec, task_spec
 from ndp_il.models.normalizer import Normalizer
 
 
-def previous_actions(actions: np.ndarray) -> np.ndarray:
-    """``a_{t-1}`` for every frame of one episode (zeros at ``t = 0``)."""
-    shifted = np.zeros_like(actions)
-    shifted[1:] = actions[:-1]
+def previous_actions(actions: np.ndarray, rest: np.ndarray | None = None,
+                     lag: int = 1) -> np.ndarray:
+    """``a_{t-lag}`` for every frame of one episode (``rest`` before ``t = 0``; default 0).
+
+    With ``lag = 2`` the first step past the start repeats ``a_0`` (``a_{t-2} = a_{t-1}`` while
+    only one action is known), as :meth:`~ndp_il.models.robot_base.RobotPolicy.select_action`.
+    """
+    shifted = np.empty_like(actions)
+    shifted[:] = 0 if rest is None else rest
+    if len(actions) > lag:
+        shifted[lag:] = actions[:len(actions) - lag]
+    if lag == 2 and len(actions) > 1:
+        shifted[1] = actions[0]
     return shifted
 
 
 class StepChunks:
     """Per-frame samples with the next ``k`` actions (see the module docstring)."""
 
-    def __init__(self, demos: RobotDemos, k: int, images: bool = False):
+    def __init__(self, demos: RobotDemos, k: int, images: bool = False,
+                 rest: np.ndarray | None = None):
         self.k = k
         self.state = torch.from_numpy(np.concatenate(demos.states))
         # camera frames stay uint8 (B, 3, 64, 64) until a batch is drawn
         self.image = (torch.from_numpy(np.concatenate(demos.images)).permute(0, 3, 1, 2)
                       .contiguous() if images else None)
         self.previous_action = torch.from_numpy(
-            np.concatenate([previous_actions(a) for a in demos.actions]))
+            np.concatenate([previous_actions(a, rest) for a in demos.actions]))
+        self.action_before = torch.from_numpy(
+            np.concatenate([previous_actions(a, rest, lag=2) for a in demos.actions]))
         self.action = torch.from_numpy(np.concatenate(demos.actions))
         index, mask, start = [], [], 0
         offsets = np.arange(k)
@@ -63,8 +77,9 @@ class StepChunks:
         return len(self.state)
 
     def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The rows ``index``: ``state``, ``previous_action``, ``actions (B, k)``, ``mask``."""
+        """Rows ``index``: state, previous_action, action_before, actions ``(B, k)``, mask."""
         batch = {"state": self.state[index], "previous_action": self.previous_action[index],
+                 "action_before": self.action_before[index],
                  "actions": self.action[self.chunk_index[index]], "mask": self.mask[index]}
         if self.image is not None:
             batch["image"] = self.image[index].float() / 255.0
@@ -72,7 +87,8 @@ class StepChunks:
 
     def to(self, device) -> StepChunks:
         """Move every tensor to ``device`` (in place); returns self."""
-        for name in ("state", "previous_action", "action", "chunk_index", "mask", "image"):
+        for name in ("state", "previous_action", "action_before", "action", "chunk_index", "mask",
+                     "image"):
             if getattr(self, name) is not None:
                 setattr(self, name, getattr(self, name).to(device))
         return self
@@ -81,16 +97,17 @@ class StepChunks:
 class EpisodePaths:
     """Per-episode samples: ``s_0`` and the commanded path ``u_0 .. u_T`` (action units)."""
 
-    def __init__(self, demos: RobotDemos, spec: TaskSpec, n_steps: int):
+    def __init__(self, demos: RobotDemos, model, n_steps: int):
         self.n_steps = n_steps
         first = np.stack([s[0] for s in demos.states])
         self.state = torch.from_numpy(first)
-        zeros = torch.zeros(len(demos), spec.act_dim)
-        u0, _ = spec.y.start(self.state, zeros)
+        rest = torch.from_numpy(model.rest_action()).expand(len(demos), -1)
+        u0, _ = model.dmp_start({"state": self.state, "previous_action": rest,
+                                 "action_before": rest})
         paths = []
         for i, actions in enumerate(demos.actions):
-            acts = torch.from_numpy(np.array(actions[:n_steps]))
-            path = spec.y.path(u0[i:i + 1], acts[None])[0]
+            acts = model.to_units(torch.from_numpy(np.array(actions[:n_steps])))
+            path = model.spec.y.path(u0[i:i + 1], acts[None])[0]
             path = torch.cat([u0[i:i + 1], path])
             if len(path) < n_steps + 1:
                 path = torch.cat([path, path[-1:].expand(n_steps + 1 - len(path), -1)])
@@ -119,15 +136,17 @@ class EpisodePaths:
 def samples(demos: RobotDemos, model) -> StepChunks | EpisodePaths:
     """The sample unit ``model`` trains on (``model.sample_unit``: steps or episodes)."""
     if model.sample_unit == "steps":
-        return StepChunks(demos, model.chunk, images=model.uses_images)
-    return EpisodePaths(demos, task_spec(demos.task), model.chunk)
+        return StepChunks(demos, model.chunk, images=model.uses_images, rest=model.rest_action())
+    return EpisodePaths(demos, model, model.chunk)
 
 
 class RobotDataModule:
     """Train / validation episodes of a collected dataset, the normaliser, the evaluator hook.
 
     Args:
-        dataset: a dataset written by ``ndp-il collect``.
+        dataset: a robot dataset: one written by ``ndp-il collect``, or any LeRobot dataset
+            with ``observation.state`` and ``action``
+            (:func:`ndp_il.data.robot_dataset.load_robot_dataset`).
         normalizer: the run's normaliser (a resumed run); None fits it on the train frames.
         validation_fraction: share of the episodes held out for the validation loss (at least
             one episode when there are two or more).
@@ -142,13 +161,13 @@ class RobotDataModule:
         self.validation_fraction = validation_fraction
         self._split(load_robot_dataset(dataset, max_episodes=max_episodes))
         self.normalizer = normalizer or Normalizer.fit(
-            observation=np.concatenate(self.train_demos.states))
+            observation=np.concatenate(self.train_demos.states),
+            action=np.concatenate(self.train_demos.actions))
         self.train: StepChunks | EpisodePaths | None = None
         self.val: StepChunks | EpisodePaths | None = None
 
     def _split(self, demos: RobotDemos) -> None:
         self.demos = demos
-        self.spec = task_spec(demos.task)
         n = len(demos)
         n_val = 0 if n < 2 else max(1, math.floor(self.validation_fraction * n))
         self.train_demos = demos.subset(range(n - n_val))
@@ -157,13 +176,13 @@ class RobotDataModule:
     def model_context(self) -> dict:
         """What building a policy needs from the data: task, normaliser, camera stream."""
         return {"task": self.demos.task, "normalizer": self.normalizer,
-                "camera": self.demos.camera}
+                "camera": self.demos.camera, "layout": self.demos.layout}
 
     def describe(self) -> dict:
         """What the checkpoint records about the data."""
         return {"task": self.demos.task, "demo_seeds": self.demos.demo_seeds,
                 "train_episodes": len(self.train_demos), "val_episodes": len(self.val_demos),
-                "camera": self.demos.camera}
+                "camera": self.demos.camera, "layout": self.demos.layout}
 
     def training_data(self, model) -> StepChunks | EpisodePaths:
         """The data hook and the target hook: the model's samples, with its targets."""

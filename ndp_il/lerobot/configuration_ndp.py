@@ -1,0 +1,1 @@
+"""Placeholder: the NDP policy config for lerobot."""
