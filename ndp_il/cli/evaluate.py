@@ -89,8 +89,10 @@ def _refuse_other_kind(args: argparse.Namespace, kind: str) -> None:
 def run_eval(args: argparse.Namespace) -> int:
     """Run ``ndp-il eval``."""
     from ndp_il.core.inputs import peek_checkpoint, peek_dataset
+    from ndp_il.lerobot.evaluate import lerobot_policy_config
 
-    kind = peek_checkpoint(args.checkpoint)["kind"]
+    lerobot_policy = lerobot_policy_config(args.checkpoint) is not None
+    kind = "robot" if lerobot_policy else peek_checkpoint(args.checkpoint)["kind"]
     _refuse_other_kind(args, kind)
     if args.dataset is not None:
         peek_dataset(args.dataset)
@@ -100,7 +102,7 @@ def run_eval(args: argparse.Namespace) -> int:
 
     device = resolve_device(args.device)
     if kind == "robot":
-        report = _eval_robot(args, str(device))
+        report = _eval_robot(args, str(device), lerobot_policy)
     else:
         report = _eval_digits(args, device)
     if args.out:
@@ -110,11 +112,14 @@ def run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _eval_robot(args: argparse.Namespace, device: str) -> dict:
+def _eval_robot(args: argparse.Namespace, device: str, lerobot_policy: bool = False) -> dict:
     from pathlib import Path
 
     from ndp_il.core.atomic import atomic_output
     from ndp_il.evaluation.robots import DEFAULT_EVAL_SEED, evaluate_robot_checkpoint
+
+    if lerobot_policy:  # a LeRobot pretrained_model folder (lerobot-train's checkpoint)
+        from ndp_il.lerobot.evaluate import evaluate_lerobot_policy as evaluate_robot_checkpoint
 
     options = {"task": args.task, "episodes": args.episodes, "workers": args.workers,
                "device": device, "noise_scale": args.noise_scale,

@@ -100,6 +100,12 @@ def _task_of(root: Path, meta: dict) -> str | None:
     return None
 
 
+def dataset_task(root: str | Path) -> str | None:
+    """The task a robot dataset names (``meta/ndp_il.json`` or its task text), or None."""
+    root = Path(root)
+    return _task_of(root, read_project_meta(root) or {})
+
+
 def _vector_feature(layout, name: str) -> tuple[str, int]:
     """``(dtype, length)`` of a float vector feature, or :class:`NdpError` naming the problem."""
     feature = layout.features[name]

@@ -168,28 +168,51 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
     elif task is not None and task != trained_on:
         raise NdpError(f"--task {task} contradicts the checkpoint, a policy for {trained_on} "
                        f"(observations and actions differ between tasks)")
-    if episodes < 1:
-        raise NdpError(f"--episodes must be >= 1, got {episodes}")
-    check_seeds(seed, episodes, config.get("demo_seeds"))
-    from ndp_il.envs.registry import task_spec
-
-    # only where success at any step is the rule: stopping there cannot change the outcome
-    stop_at_success = bool(stop_at_success and task_spec(trained_on).success_at_any_step)
-    workers = min(episodes, workers or os.cpu_count() or 1)
-    seeds = [seed + i for i in range(episodes)]
-    videos = {s: str(Path(video_dir) / f"episode_{s}.mp4") for s in seeds[:video_episodes]} \
-        if video_dir is not None else {}
     camera = config.get("camera")
     source = CheckpointSource(str(checkpoint), trained_on, device,
                               None if camera is None else
                               str(camera).removeprefix("observation.images."), order)
+    record = {"model": config["model"], "checkpoint": str(checkpoint),
+              "epoch": config.get("epoch"),
+              "train_seed": config.get("train_config", {}).get("seed"),
+              "demo_seeds": config.get("demo_seeds"),
+              "seed_overlap_checked": config.get("demo_seeds") is not None}
+    return evaluate_source(source, record, episodes=episodes, seed=seed, workers=workers,
+                           video_dir=video_dir, video_episodes=video_episodes,
+                           progress=progress, noise_scale=noise_scale,
+                           stop_at_success=stop_at_success)
+
+
+def evaluate_source(source, record: dict[str, Any], *, episodes: int = 100,
+                    seed: int = DEFAULT_EVAL_SEED, workers: int | None = None,
+                    video_dir: Path | None = None, video_episodes: int = 3,
+                    progress: bool = True, noise_scale: float = 1.0,
+                    stop_at_success: bool = False) -> dict[str, Any]:
+    """Score any policy source (:class:`~ndp_il.envs.runner.PolicySource`) on seeded episodes.
+
+    The options are :func:`evaluate_robot_checkpoint`'s; ``record`` (what the policy is: its
+    ``model``, ``checkpoint``, ``demo_seeds``, ...) is copied into the report, and seeds that
+    overlap its ``demo_seeds`` are refused.
+    """
+    if episodes < 1:
+        raise NdpError(f"--episodes must be >= 1, got {episodes}")
+    check_seeds(seed, episodes, record.get("demo_seeds"))
+    from ndp_il.envs.registry import task_spec
+
+    task = source.task
+    # only where success at any step is the rule: stopping there cannot change the outcome
+    stop_at_success = bool(stop_at_success and task_spec(task).success_at_any_step)
+    workers = min(episodes, workers or os.cpu_count() or 1)
+    seeds = [seed + i for i in range(episodes)]
+    videos = {s: str(Path(video_dir) / f"episode_{s}.mp4") for s in seeds[:video_episodes]} \
+        if video_dir is not None else {}
     options = RunOptions(noise_scale=noise_scale,
                          stop_after_success=0 if stop_at_success else None)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=episodes, desc=f"eval {config['model']} on {trained_on}", unit="ep")
+        bar = tqdm(total=episodes, desc=f"eval {record['model']} on {task}", unit="ep")
     began = time.perf_counter()
     try:
         results = run_episodes(source, seeds, workers=workers, options=options, videos=videos,
@@ -201,11 +224,8 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
     successes = sum(r["success"] for r in results)
     low, high = wilson_interval(successes, episodes)
     return {
-        "kind": "robot", "model": config["model"], "task": trained_on,
-        "checkpoint": str(checkpoint), "epoch": config.get("epoch"),
-        "train_seed": config.get("train_config", {}).get("seed"),
-        "episodes": episodes, "seed": seed, "demo_seeds": config.get("demo_seeds"),
-        "seed_overlap_checked": config.get("demo_seeds") is not None,
+        "kind": "robot", **record, "task": task,
+        "episodes": episodes, "seed": seed,
         "noise_scale": float(noise_scale),
         "stopped_at_success": stop_at_success,
         "success_rate": successes / episodes, "success_ci95": [low, high],
