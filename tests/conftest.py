@@ -84,18 +84,17 @@ def write_lerobot_dataset(root, episodes, *, fps=10, camera=None, task="reach th
     """Write ``episodes`` (dicts of per-frame arrays) with lerobot's own LeRobotDataset writer.
 
     No ndp-il metadata: the dataset ndp-il did not write. Keys: ``state`` (n, S), optional
-    ``environment`` (n, E), ``action`` (n, A), optional ``image`` (n, H, W, 3) uint8 stored as
-    the image feature ``observation.images.<camera>``.
+    ``environment`` (n, E), ``action`` (n, A; optional too), optional ``image``
+    (n, H, W, 3) uint8 stored as the image feature ``observation.images.<camera>``.
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     first = episodes[0]
-    features = {
-        "observation.state": {"dtype": "float32", "shape": (first["state"].shape[1],),
-                              "names": None},
-        "action": {"dtype": "float32", "shape": (first["action"].shape[1],),
-                   "names": action_names},
-    }
+    features = {"observation.state": {"dtype": "float32", "shape": (first["state"].shape[1],),
+                                      "names": None}}
+    if "action" in first:  # a recording without actions has none
+        features["action"] = {"dtype": "float32", "shape": (first["action"].shape[1],),
+                              "names": action_names}
     if "environment" in first:
         features["observation.environment_state"] = {
             "dtype": "float32", "shape": (first["environment"].shape[1],), "names": None}
@@ -106,9 +105,10 @@ def write_lerobot_dataset(root, episodes, *, fps=10, camera=None, task="reach th
     dataset = LeRobotDataset.create("local/foreign", fps, features=features, root=root,
                                     use_videos=False, image_writer_threads=0)
     for episode in episodes:
-        for t in range(len(episode["action"])):
-            frame = {"observation.state": episode["state"][t], "action": episode["action"][t],
-                     "task": task}
+        for t in range(len(episode["state"])):
+            frame = {"observation.state": episode["state"][t], "task": task}
+            if "action" in episode:
+                frame["action"] = episode["action"][t]
             if "environment" in episode:
                 frame["observation.environment_state"] = episode["environment"][t]
             if camera is not None:

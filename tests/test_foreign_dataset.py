@@ -133,11 +133,8 @@ def test_a_policy_of_no_task_is_evaluated_only_in_a_named_task_whose_features_ma
 
 @pytest.mark.slow
 def test_a_dataset_without_action_is_one_line_from_the_cli(tmp_path):
-    episodes = [{"state": e["state"], "action": e["action"]} for e in reach_episodes(2, 5)]
-    data = write_lerobot_dataset(tmp_path / "no_action", episodes)
-    info = json.loads((data / "meta" / "info.json").read_text())
-    del info["features"]["action"]  # as a dataset recorded without actions declares itself
-    (data / "meta" / "info.json").write_text(json.dumps(info))
+    data = write_lerobot_dataset(tmp_path / "no_action",
+                                 [{"state": e["state"]} for e in reach_episodes(2, 5)])
     run = subprocess.run([sys.executable, "-m", "ndp_il.cli", "train", "--model", "ndp",
                           "--dataset", str(data), "--out", str(tmp_path / "ck")],
                          env=ENV, capture_output=True, text=True)

@@ -134,5 +134,22 @@ def test_the_plugin_refuses_a_task_y_on_data_of_no_task(foreign_reach, tmp_path)
          "--policy.device=cpu", "--policy.push_to_hub=false", "--steps=1", "--batch_size=4",
          "--num_workers=0", f"--output_dir={tmp_path / 'out'}", "--wandb.enable=false"],
         env=ENV, capture_output=True, text=True)
-    assert run.returncode != 0
-    assert "y=task needs a dataset of one of ndp-il's tasks" in run.stderr
+    assert run.returncode == 2
+    assert "y=task needs a dataset of one of ndp-il's tasks" in run.stderr.splitlines()[-1]
+    assert "Traceback" not in run.stderr
+
+
+def test_lerobot_train_of_the_plugin_on_a_dataset_without_action_is_one_line(tmp_path):
+    from conftest import reach_episodes, write_lerobot_dataset
+
+    data = write_lerobot_dataset(tmp_path / "no_action",
+                                 [{"state": e["state"]} for e in reach_episodes(2, 5)])
+    run = subprocess.run(
+        [str(BIN / "lerobot-train"), "--policy.type=ndp", "--dataset.repo_id=local/data",
+         f"--dataset.root={data}", "--policy.device=cpu", "--policy.push_to_hub=false",
+         "--steps=1", "--batch_size=4", "--num_workers=0",
+         f"--output_dir={tmp_path / 'out'}", "--wandb.enable=false"],
+        env=ENV, capture_output=True, text=True)
+    assert run.returncode == 2, run.stderr[-2000:]
+    assert "NDP needs action among the output features" in run.stderr.splitlines()[-1]
+    assert "Traceback" not in run.stderr

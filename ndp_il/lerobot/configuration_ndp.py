@@ -20,6 +20,8 @@ Decisions:
   starts from the raw joint or hand targets in ``s``) and the network normalises its own
   input with the dataset's statistics, which it keeps in its weights. Camera frames pass as
   LeRobot gives them (float in [0, 1]).
+- Bad settings raise :class:`~ndp_il.core.errors.NdpError`, which the plugin prints as one
+  line in the ``lerobot-*`` programs (:mod:`ndp_il.lerobot.env`).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from lerobot.configs.types import NormalizationMode
 from lerobot.optim.optimizers import AdamConfig
 
 from ndp_il.core.config import MAX_BASIS, MAX_STEPS
+from ndp_il.core.errors import NdpError
 from ndp_il.dmp.basis import KERNELS
 from ndp_il.envs.policy_spec import Y_CHOICES
 
@@ -90,7 +93,7 @@ class NDPConfig(PreTrainedConfig):
                 min(self.hidden, self.layers) < 1:
             problems.append("alpha_z, alpha_x, tau, w_scale must be > 0, hidden and layers >= 1")
         if problems:
-            raise ValueError("NDPConfig: " + "; ".join(problems))
+            raise NdpError("NDPConfig: " + "; ".join(problems))
 
     def resolve_y(self, y: str, task: str | None) -> None:
         """Fix ``y`` and ``task`` (when the policy is made) and the normalisation they imply."""
@@ -118,9 +121,9 @@ class NDPConfig(PreTrainedConfig):
     def validate_features(self) -> None:
         """NDP needs ``observation.state`` and ``action``; at most one camera."""
         if self.robot_state_feature is None:
-            raise ValueError(f"NDP needs {STATE_KEY} among the input features")
+            raise NdpError(f"NDP needs {STATE_KEY} among the input features")
         if self.action_feature is None:
-            raise ValueError(f"NDP needs {ACTION_KEY} among the output features")
+            raise NdpError(f"NDP needs {ACTION_KEY} among the output features")
         if len(self.image_features) > 1:
-            raise ValueError(f"NDP reads one camera; the features have "
+            raise NdpError(f"NDP reads one camera; the features have "
                              f"{', '.join(self.image_features)}")

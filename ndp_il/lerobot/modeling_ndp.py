@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+from ndp_il.core.errors import NdpError
 from ndp_il.envs.policy_spec import PolicySpec, feature_policy_spec, task_policy_spec
 from ndp_il.lerobot.configuration_ndp import (
     ACTION_KEY,
@@ -62,7 +63,7 @@ class NDPPolicy(PreTrainedPolicy):
         if dataset_meta is not None and config.y in ("auto", "task"):
             task = _dataset_task(dataset_meta)
             if config.y == "task" and task is None:
-                raise ValueError("NDPConfig.y=task needs a dataset of one of ndp-il's tasks "
+                raise NdpError("NDPConfig.y=task needs a dataset of one of ndp-il's tasks "
                                  "(meta/ndp_il.json); this one names none: use y=action")
             config.resolve_y("task" if task is not None else "action", task)
         elif config.y == "auto":  # no dataset (a policy made from an env): y = a
@@ -92,7 +93,7 @@ class NDPPolicy(PreTrainedPolicy):
         if self.config.y == "task":
             spec = task_policy_spec(self.config.task, "task")
             if (state + environment, act) != (spec.obs_dim, spec.act_dim):
-                raise ValueError(f"the features ({state} + {environment} observation, {act} "
+                raise NdpError(f"the features ({state} + {environment} observation, {act} "
                                  f"action entries) do not match {self.config.task}'s "
                                  f"({spec.obs_dim}, {spec.act_dim})")
             return spec
