@@ -34,6 +34,7 @@ from ndp_il.cli.dmp_demo import KERNEL_NAMES
 from ndp_il.cli.train import MODEL_NAMES
 from ndp_il.core.atomic import lock_output
 from ndp_il.core.errors import NdpError
+from ndp_il.core.processes import is_main_process
 from ndp_il.core.signals import sigterm_as_ctrl_c
 
 __all__ = ["COMMANDS", "KERNEL_NAMES", "MODEL_NAMES", "build_parser", "main"]
@@ -117,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
         with contextlib.ExitStack() as held:
             held.enter_context(sigterm_as_ctrl_c())  # a kill stops like Ctrl-C: one line
             for path, option in guard_output(args):
-                held.enter_context(lock_output(path, option))
+                if is_main_process():  # under accelerate launch only rank 0 writes
+                    held.enter_context(lock_output(path, option))
             status = int(args.run(args) or 0)
             sys.stdout.flush()
             return status
@@ -134,5 +136,6 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(err, OSError) and err.errno is not None \
                 and err.errno not in ENVIRONMENT_ERRNOS:
             raise
-        print(f"ndp-il {args.command}: error: {_one_line(err)}", file=sys.stderr)
+        if is_main_process():  # every process of a launch fails alike: one line, once
+            print(f"ndp-il {args.command}: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_USER_ERROR

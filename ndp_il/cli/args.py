@@ -185,7 +185,10 @@ def announce(text: str) -> None:
     command is never silent that long before its first word (stdout: errors stay one line on
     stderr).
     """
-    print(text, flush=True)
+    from ndp_il.core.processes import is_main_process
+
+    if is_main_process():  # once per launch, not once per process
+        print(text, flush=True)
 
 
 def print_stdout_closed() -> int:

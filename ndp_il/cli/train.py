@@ -55,6 +55,10 @@ def add_train(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=int_in(1), default=None,
                    help=f"epochs between evals (default {d.eval_every})")
     p.add_argument("--device", default=None, help="cpu or cuda (default cpu)")
+    p.add_argument("--mixed-precision", choices=("no", "bf16", "fp16"), default=None,
+                   help="accelerate's autocast: bf16 on CUDA or CPU, fp16 on CUDA (default "
+                        "no). Data-parallel on several processes: accelerate launch "
+                        "--num_processes N -m ndp_il.cli train ... (docs/training.md)")
     p.add_argument("--model-config", default=None,
                    help='model options as JSON or key=value pairs, e.g. \'{"n_basis": 20}\' '
                         'or y=action,k=5 (robots: y=task|action|auto, the DMP state: '
@@ -106,7 +110,8 @@ def run_train(args: argparse.Namespace) -> int:
     given = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr,
              "lr_schedule": args.lr_schedule, "validation_fraction": args.validation_fraction,
              "train_limit": args.train_limit,
-             "eval_every": args.eval_every, "seed": args.seed, "device": args.device}
+             "eval_every": args.eval_every, "seed": args.seed, "device": args.device,
+             "mixed_precision": args.mixed_precision}
     if saved is not None:
         config = resume_config(saved, given)
     else:
@@ -119,6 +124,10 @@ def run_train(args: argparse.Namespace) -> int:
                 f"validation {last['valid_px2']:.3f} px^2" if "valid_px2" in last else
                 f"validation loss {last['val_loss']:.4g}" if "val_loss" in last else
                 "no held-out data")
+    from ndp_il.core.processes import is_main_process
+
+    if not is_main_process():  # rank 0 wrote the checkpoint and reports it
+        return 0
     parameters = read_checkpoint_config(args.out).get("parameters")
     print(f"{args.model}: epoch {last.get('epoch')}, train loss {last.get('train_loss'):.4g}, "
           f"{held_out}; {parameters} parameters; checkpoint {args.out}")

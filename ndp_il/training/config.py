@@ -22,7 +22,9 @@ class TrainConfig(StrictConfig):
     (0-based) of ``E`` being ``lr * (1 + cos(pi e / E)) / 2``, a function of the epoch alone so
     that a resumed run continues it. ``validation_fraction`` (digits only): hold out the
     last share of the *training* split as a validation set, evaluated as ``valid_px2``; the
-    test split is then not used at all (what a tuning run must not see). ``train_limit``
+    test split is then not used at all (what a tuning run must not see). ``mixed_precision``:
+    accelerate's autocast (``bf16`` on CUDA or CPU, ``fp16`` on CUDA), see
+    :mod:`ndp_il.training.distributed`. ``train_limit``
     (digits only, 0 = all): train on the first that many digits of the training split (after
     any validation hold-out), for data-efficiency studies on the same test split.
     """
@@ -37,11 +39,13 @@ class TrainConfig(StrictConfig):
     eval_train_samples: int = option(2000, low=0)
     seed: int = option(0, low=0, high=MAX_SEED)
     device: str = "cpu"
+    mixed_precision: str = option("no", choices=("no", "bf16", "fp16"))
 
 
-# Options a resumed run may change: more epochs, another device. Every other option must
-# match the run being resumed, or the checkpoint would mix two runs.
-RESUMABLE_CHANGES = ("epochs", "device")
+# Options a resumed run may change: more epochs, another device or precision (how the same
+# run is computed). Every other option must match the run being resumed, or the checkpoint
+# would mix two runs.
+RESUMABLE_CHANGES = ("epochs", "device", "mixed_precision")
 
 
 def resume_config(saved: dict, given: dict) -> TrainConfig:

@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 from ndp_il.core.atomic import FOLDER, check_output
 from ndp_il.core.errors import NdpError
 from ndp_il.core.inputs import dataset_record, peek_dataset
+from ndp_il.core.processes import is_main_process
 from ndp_il.core.seeding import seed_everything
 from ndp_il.data.robot_dataset import dataset_kind
 from ndp_il.models import build_model, model_class
@@ -48,6 +49,7 @@ from ndp_il.training.checkpoint import (
     save_checkpoint,
 )
 from ndp_il.training.config import TrainConfig, resume_config
+from ndp_il.training.distributed import launch_processes
 
 __all__ = ["TrainConfig", "data_module", "plot_curves", "resolve_device", "train"]
 
@@ -106,7 +108,7 @@ def _run_episodes(saved: dict, dataset: Path) -> int | None:
     if now < began:
         raise NdpError(f"cannot resume: {dataset} holds {now} episodes, fewer than the {began} "
                        f"the run began with")
-    if now > began:
+    if now > began and is_main_process():
         print(f"note: {dataset} has grown from {began} to {now} episodes since the run began; "
               f"the resumed run keeps its first {began} (the same train / validation split)",
               file=sys.stderr)
@@ -174,6 +176,8 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
         progress: show a progress bar.
     """
     device = resolve_device(config.device)
+    procs = launch_processes(str(device), config.mixed_precision)
+    device = procs.device
     dataset, out = Path(dataset), Path(out)
     model_class(model_name)
     if resume and overwrite:
@@ -205,17 +209,19 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
         except (KeyError, ValueError) as err:
             raise NdpError(f"{out / STATE_FILE} does not fit the model ({err})") from None
     model.to(device)
+    procs.broadcast_weights(model)
     for group in optimizer.state.values():
         for key, value in group.items():
             if isinstance(value, torch.Tensor) and value.dim() > 0:
                 group[key] = value.to(device)
     data.to(device)
     payload = {"train_config": config.to_dict(), **dataset_record(dataset, out),
-               "parameters": model.parameter_count(), **data.describe()}
+               "parameters": model.parameter_count(), "processes": procs.world,
+               **data.describe()}
 
     n_batches = (len(train_data) + config.batch_size - 1) // config.batch_size
     bar = tqdm(total=(config.epochs - start_epoch) * n_batches, desc=f"train {model_name}",
-               unit="batch", disable=not progress)
+               unit="batch", disable=not progress or not procs.is_main)
     model.train()
     last_saved_epoch, last_saved_at = start_epoch, time.perf_counter()
     try:
@@ -227,14 +233,23 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
             order = torch.randperm(len(train_data), generator=epoch_generator)
             losses = []
             for b in range(n_batches):
-                index = order[b * config.batch_size:(b + 1) * config.batch_size].to(device)
-                loss, _ = model.loss(train_data.batch(index))
-                if not torch.isfinite(loss):
-                    raise NdpError(f"training diverged: loss {float(loss)} at epoch {epoch + 1}")
+                index = order[b * config.batch_size:(b + 1) * config.batch_size]
+                local, weight = procs.share(index)  # all of it on one process
+                with procs.autocast():
+                    loss, _ = model.loss(train_data.batch(local.to(device)))
                 optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                if procs.world == 1:
+                    value = float(loss.detach())
+                    if not math.isfinite(value):
+                        raise NdpError(f"training diverged: loss {value} at epoch {epoch + 1}")
+                    procs.backward(loss)
+                else:  # this rank's share; the gradients (and loss) averaged over the ranks
+                    procs.backward(loss * weight)
+                    value = procs.average_gradients(model, float(loss.detach()) * weight)
+                    if not math.isfinite(value):
+                        raise NdpError(f"training diverged: loss {value} at epoch {epoch + 1}")
                 optimizer.step()
-                losses.append(float(loss.detach()))
+                losses.append(value)
                 bar.update(1)
             record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
                       "epoch_time_s": time.perf_counter() - began}
@@ -243,7 +258,8 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
                 record.update(data.evaluate(model))
                 bar.set_postfix({k: f"{record[k]:.4g}" for k, _ in HELD_OUT_KEYS if k in record})
             metrics.append(record)
-            if evaluated or time.perf_counter() - last_saved_at >= CHECKPOINT_INTERVAL_S:
+            due = evaluated or time.perf_counter() - last_saved_at >= CHECKPOINT_INTERVAL_S
+            if due and procs.is_main:  # rank 0 alone writes (the ranks' weights are equal)
                 save_checkpoint(out, model, optimizer, {**payload, "epoch": epoch + 1}, metrics,
                                 data.normalizer, [dataset],
                                 curves=lambda path: plot_curves(
