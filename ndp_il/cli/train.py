@@ -58,7 +58,7 @@ def add_train(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--mixed-precision", choices=("no", "bf16", "fp16"), default=None,
                    help="accelerate's autocast: bf16 on CUDA or CPU, fp16 on CUDA (default "
                         "no). Data-parallel on several processes: accelerate launch "
-                        "--num_processes N -m ndp_il.cli train ... (docs/training.md)")
+                        "--num_processes N -m ndp_il.cli train ... (docs/scaling.md)")
     p.add_argument("--model-config", default=None,
                    help='model options as JSON or key=value pairs, e.g. \'{"n_basis": 20}\' '
                         'or y=action,k=5 (robots: y=task|action|auto, the DMP state: '
