@@ -1,4 +1,9 @@
-"""``ndp-il collect``: expert demonstrations of a task into a LeRobot dataset."""
+"""``ndp-il collect``: expert demonstrations of a task into a LeRobot dataset.
+
+``--workers W`` rolls the episodes out in ``W`` processes (the dataset is the same for any
+``W``); ``--shard I/N`` collects shard ``I`` of ``N`` of ``--episodes`` in its own seed block
+(:mod:`ndp_il.collection.shards`), for ``ndp-il dataset merge`` to join.
+"""
 
 from __future__ import annotations
 
@@ -19,10 +24,12 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
     """Declare ``ndp-il collect``."""
     p = subparsers.add_parser("collect", help="collect expert demonstrations into a dataset",
                               description="Roll out the shipped (or a given) PPO expert of a "
-                                          "task and write a LeRobot v3.0 dataset.")
+                                          "task and write a LeRobot v3.0 dataset.",
+                              epilog=SHARD_RULE)
     p.add_argument("--task", required=True, help=" | ".join(task_names()))
-    p.add_argument("--episodes", type=int_in(1), default=100,
-                   help="episodes the dataset should hold (default 100)")
+    p.add_argument("--episodes", type=int_in(1), default=None,
+                   help="episodes the dataset should hold, with --shard all shards together "
+                        "(default 100; a resumed collection's own)")
     add_output(p, OutputSpec(FOLDER, inputs=("expert",), resume="resume",
                              default="datasets/{task}"), "dataset folder")
     p.add_argument("--expert", default=None,
@@ -46,9 +53,22 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted collection (options not given are its own; "
                         "given ones must match)")
+    p.add_argument("--workers", type=int_in(1, 256), default=1,
+                   help="processes rolling out episodes (default 1); the dataset is the same "
+                        "for any number")
+    p.add_argument("--shard", default=None, metavar="I/N",
+                   help="collect shard I of N (from 0) of --episodes, in its own seed block "
+                        "(see below); merge the shards with `ndp-il dataset merge`")
     add_seed(p, default=None, help_text="seed of attempt 0 (default 0, or the resumed "
-                                        "collection's)")
+                                        "collection's); with --shard the base seed S")
     return p
+
+
+SHARD_RULE = ("--shard I/N of --episodes E from --seed S: shard I holds episodes "
+              "floor(I*E/N) .. floor((I+1)*E/N)-1 and owns the seeds S + f*floor(I*E/N) .. "
+              "S + f*floor((I+1)*E/N) - 1, attempt a resetting with the block's first seed + "
+              "a; f = 1, or 20 with --only-success (the attempts it may make per episode). "
+              "Without --only-success the merged shards equal `collect --episodes E --seed S`.")
 
 
 def run_collect(args: argparse.Namespace) -> int:
@@ -58,11 +78,16 @@ def run_collect(args: argparse.Namespace) -> int:
     from ndp_il.envs.registry import task_spec
 
     task_spec(args.task)  # the registry's names are light (gymnasium loads with an env)
+    if args.shard is not None:
+        from ndp_il.collection.shards import parse_shard
+
+        parse_shard(args.shard)  # a bad value before anything loads
     if args.resume and not (Path(args.out) / "meta" / "info.json").is_file():
         raise NdpError(f"cannot resume: {args.out} is not a valid dataset (meta/info.json is "
                        f"missing)")
     announce(f"collect {args.task}: loading the expert and MuJoCo")
     from ndp_il.collection.collect import collect
+    from ndp_il.collection.sources import ExpertSource
     from ndp_il.experts import load_expert
 
     # a task name is the shipped expert; only --expert names a folder (a folder called
@@ -70,15 +95,20 @@ def run_collect(args: argparse.Namespace) -> int:
     expert = load_expert(Path(args.expert) if args.expert else args.task)
     if expert.task != args.task:
         raise NdpError(f"expert {args.expert} is for task {expert.task!r}, not {args.task!r}")
-    summary = collect(args.task, args.out, args.episodes, expert.act,
+    source = ExpertSource(args.task, str(args.expert) if args.expert else None)
+    source.remember(expert)  # this process (and forked workers) use the one loaded
+    summary = collect(args.task, args.out, args.episodes, source,
                       seed=args.seed, video=args.video, camera=args.camera,
                       image_format=args.image_format, only_success=args.only_success,
                       max_steps=args.max_steps,
                       stop_after_success=args.stop_after_success, resume=args.resume,
-                      overwrite=args.overwrite, policy_name=str(args.expert or "shipped"))
+                      overwrite=args.overwrite, policy_name=str(args.expert or "shipped"),
+                      workers=args.workers, shard=args.shard)
     new = (f"; this run: {summary['new_episodes']} episodes from {summary['new_attempts']} "
            f"attempts" if args.resume and "new_episodes" in summary else "")
+    shard = f" (shard {summary['shard']}, seeds from {summary['first_seed']})" \
+        if summary.get("shard") else ""
     print(f"{args.task}: {summary['episodes']} episodes ({summary['frames']} frames) from "
-          f"{summary['attempts']} attempts, success rate {summary['success_rate']:.2f}, "
-          f"{summary['steps_per_s']:.0f} steps/s{new}")
+          f"{summary['attempts']} attempts{shard}, success rate "
+          f"{summary['success_rate']:.2f}, {summary['steps_per_s']:.0f} steps/s{new}")
     return 0

@@ -37,8 +37,23 @@ new collection that kept none is removed. ``resume`` refuses a dataset that does
 episodes, and options that contradict the recorded ones.
 
 ``meta/ndp_il.json`` records the task, the options (seed, only_success, max_steps,
-stop_after_success, camera, image_format), the next attempt index, the successful attempts and
-every episode's seed.
+stop_after_success, camera, image_format), the episodes asked for, the next attempt index, the
+successful attempts and every episode's seed; ``seed`` is always the seed of attempt 0.
+
+Parallel episodes (``workers``): the episodes are rolled out by the one episode runner
+(:func:`ndp_il.envs.runner.record_episodes`), in this process (``workers=1``, in the env made
+here) or in ``W`` worker processes, and come back in attempt order; the loop below, the one
+writer and the record are the same for any ``W``. An episode depends only on its seed (its
+env is reset with it, the policy is reset, torch runs one thread in every process), so the
+dataset is the same, byte for byte, for any ``W``; episodes the workers ran ahead of the last
+one kept are dropped. Workers end with the collection (Ctrl-C, SIGTERM, a write failure, or
+SIGKILL of the collecting process), so stopping and ``resume`` work as with one process.
+
+Shards (``shard="I/N"``, :mod:`ndp_il.collection.shards`): ``episodes`` is the total over the
+``N`` shards; shard ``I`` collects its share in its own, disjoint seed block (recorded in
+``meta/ndp_il.json`` ``shard``; ``seed`` is then the block's first seed, the base seed is
+``shard.base_seed``), gives up at the block's end, and resumes inside it.
+:func:`ndp_il.data.merge.merge_datasets` joins the shards.
 """
 
 from __future__ import annotations
@@ -54,6 +69,14 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from ndp_il.collection.shards import (
+    ATTEMPTS_PER_EPISODE,
+    Shard,
+    ShardPlan,
+    parse_shard,
+    plan_shard,
+    recorded_plan,
+)
 from ndp_il.core.atomic import (
     FOLDER,
     atomic_output,
@@ -72,10 +95,18 @@ from ndp_il.data.writer import (
 )
 from ndp_il.data.writer_process import BackgroundWriter, fork_available
 from ndp_il.envs.registry import TaskSpec, make_camera_env, make_env, task_spec
-from ndp_il.envs.rollout import ActFn, Episode, run_episode
+from ndp_il.envs.rollout import ActFn, Episode
+from ndp_il.envs.runner import (
+    LoadedPolicy,
+    PolicySource,
+    Recording,
+    RunOptions,
+    recorded_episodes,
+)
 from ndp_il.envs.sim_state import sim_state_names
 
 PROJECT_META = "meta/ndp_il.json"
+DEFAULT_EPISODES = 100
 IMAGE_FORMATS = {"video": "video", "png": "image"}  # --image-format -> the feature's dtype
 CAMERA_PREFIX = "observation.images."
 
@@ -299,14 +330,16 @@ def _failure_message(reason: str, kept: int, out: Path, removed: bool,
     return message
 
 
-def collect(task: str, out: str | Path, episodes: int, policy: ActFn | None = None, *,
+def collect(task: str, out: str | Path, episodes: int | None,
+            policy: ActFn | PolicySource | None = None, *,
             seed: int | None = None, video: bool = False, camera: str | None = None,
             image_format: str | None = None, only_success: bool | None = None,
             max_steps: int | None = None,
             stop_after_success: int | None = None, flush_every: int = 10,
             max_attempts: int | None = None, resume: bool = False, overwrite: bool = False,
             progress: bool = True, policy_name: str = "",
-            background_writer: bool = True) -> dict:
+            background_writer: bool = True, workers: int = 1,
+            shard: Shard | str | None = None) -> dict:
     """Roll out ``policy`` in ``task`` and write the episodes to a LeRobot dataset at ``out``.
 
     ``seed``, ``only_success``, ``max_steps``, ``stop_after_success``, ``camera`` and
@@ -318,9 +351,14 @@ def collect(task: str, out: str | Path, episodes: int, policy: ActFn | None = No
     Args:
         task: a task name of :mod:`ndp_il.envs.registry`.
         out: dataset folder.
-        episodes: number of episodes the dataset should hold.
-        policy: observation -> action; the CLI passes a PPO expert's deterministic action.
-        seed: base seed (>= 0, default 0); attempt ``i`` resets with ``seed + i``.
+        episodes: number of episodes the dataset should hold (with ``shard``: all shards
+            together); None: 100, or on a resume the number recorded.
+        policy: observation -> action (run in this process, or in forked workers), or a
+            :class:`~ndp_il.envs.runner.PolicySource` built in every process (the CLI passes
+            :class:`~ndp_il.collection.sources.ExpertSource`, a PPO expert's deterministic
+            action).
+        seed: base seed (>= 0, default 0); attempt ``i`` resets with ``seed + i`` (with
+            ``shard``: ``seed`` + the shard's offset + ``i``).
         video: record a camera stream.
         camera: camera name for ``video``, one of the env's cameras (default: the env's
             default camera: ``corner`` for Meta-World, ``side`` for Pick, ``wide`` for Throw).
@@ -344,6 +382,10 @@ def collect(task: str, out: str | Path, episodes: int, policy: ActFn | None = No
         background_writer: write in a worker process
             (:class:`~ndp_il.data.writer_process.BackgroundWriter`), overlapping writing
             with simulation, where the platform can fork; the files are the same.
+        workers: processes rolling out episodes (the dataset is the same for any number);
+            more than 1 with ``video`` needs a picklable ``PolicySource`` (spawned workers).
+        shard: ``"I/N"``: collect shard ``I`` of ``N`` of the ``episodes`` (its own seed
+            block, :mod:`ndp_il.collection.shards`); a resume keeps the recorded one.
 
     Returns:
         A summary of the whole dataset: ``episodes``, ``frames``, ``attempts`` (all attempts
@@ -362,7 +404,7 @@ def collect(task: str, out: str | Path, episodes: int, policy: ActFn | None = No
                    only_success=only_success, max_steps=max_steps,
                    stop_after_success=stop_after_success, flush_every=flush_every,
                    max_attempts=max_attempts, progress=progress, policy_name=policy_name,
-                   background_writer=background_writer)
+                   background_writer=background_writer, workers=workers, shard=shard)
     if resume or not overwrite or not out.exists() or _is_empty(out):
         return _collect(task, out, episodes, policy, resume=resume, overwrite=overwrite,
                         **options)
@@ -381,7 +423,12 @@ def _is_empty(folder: Path) -> bool:
 
 @dataclass
 class _Setup:
-    """What the collection loop needs, from a new or a resumed dataset."""
+    """What the collection loop needs, from a new or a resumed dataset.
+
+    ``seed`` is the seed of attempt 0; ``episodes`` the number the dataset should hold;
+    ``max_attempts`` the attempts it may make in all (None: 20 per episode; a shard's block);
+    ``camera`` the camera rendered (None: no stream).
+    """
 
     writer: LeRobotWriter
     env: Any
@@ -392,17 +439,53 @@ class _Setup:
     only_success: bool
     max_steps: int
     stop_after_success: int | None
+    episodes: int
+    max_attempts: int | None
+    camera: str | None
+
+
+def _settle_shard(meta: dict, shard: Shard | str | None, episodes: int | None,
+                  given: dict) -> ShardPlan | None:
+    """A resumed collection's shard: given ``shard``, ``episodes`` and seed must match it.
+
+    Returns:
+        The recorded plan (None: not a shard); ``given["seed"]`` is then settled here.
+    """
+    record = meta.get("shard")
+    if record is None:
+        if shard is not None:
+            raise NdpError(f"--shard {shard} contradicts the collection being resumed (not a "
+                           f"shard)")
+        return None
+    plan = recorded_plan(record)
+    if shard is not None and parse_shard(shard) != plan.shard:
+        raise NdpError(f"--shard {shard} contradicts the collection being resumed (shard "
+                       f"{plan.shard})")
+    if episodes is not None and episodes != plan.total_episodes:
+        raise NdpError(f"--episodes {episodes} contradicts the shard being resumed (episodes "
+                       f"{plan.total_episodes} over all shards: its seed block depends on it)")
+    if given["seed"] is not None and given["seed"] != plan.base_seed:
+        raise NdpError(f"--seed {given['seed']} contradicts the collection being resumed "
+                       f"(seed {plan.base_seed})")
+    given["seed"] = None  # meta's seed is the block's first seed
+    return plan
 
 
 def _open_resumed(task: str, out: Path, video: bool, camera: str | None,
-                  image_format: str | None, given: dict) -> _Setup:
+                  image_format: str | None, given: dict, episodes: int | None,
+                  shard: Shard | str | None) -> _Setup:
     """Reopen a collection: its recorded options (given ones must match), files repaired."""
     spec = task_spec(task)
     if not out.exists():
         raise NdpError(f"cannot resume: {out} does not exist")
+    merged = _merged_record(out)
+    if merged is not None:
+        raise NdpError(f"cannot resume: {out} is a merge of {len(merged)} datasets (`ndp-il "
+                       f"dataset merge`); resume a shard and merge again")
     meta = _read_meta(out)
     if meta.get("task") != task:
         raise NdpError(f"{out} holds task {meta.get('task')!r}, not {task!r}")
+    plan = _settle_shard(meta, shard, episodes, given)
     settled = _settle(given, meta)
     drop_unfinished_files(out)
     _check_resumable(out)
@@ -428,18 +511,38 @@ def _open_resumed(task: str, out: Path, video: bool, camera: str | None,
         env, camera = make_env(task, seed=seed), None
     meta.setdefault("camera", camera)
     meta.setdefault("image_format", recorded_format)
+    if plan is not None:
+        target, max_attempts = plan.episodes, plan.max_attempts
+    else:
+        target = episodes if episodes is not None else int(meta.get("episodes",
+                                                                   DEFAULT_EPISODES))
+        max_attempts = None
+    meta["episodes"] = target
     return _Setup(writer, env, features, meta, image_name, seed,
                   bool(settled["only_success"]), int(settled["max_steps"] or spec.max_steps),
-                  settled["stop_after_success"])
+                  settled["stop_after_success"], target, max_attempts,
+                  camera if video else None)
+
+
+def _merged_record(root: Path) -> list | None:
+    """The ``merge`` list of a merged dataset's ``meta/ndp_il.json`` (None: not a merge)."""
+    try:
+        merged = json.loads((root / PROJECT_META).read_text()).get("merge")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return merged.get("sources", []) if isinstance(merged, dict) else None
 
 
 def _create_new(task: str, out: Path, video: bool, camera: str | None,
                 image_format: str | None, given: dict, overwrite: bool, policy_name: str,
-                replacing: Path | None) -> _Setup:
+                replacing: Path | None, episodes: int | None,
+                shard: Shard | str | None) -> _Setup:
     """Start a collection: the defaults of options not given, the features, an empty dataset."""
     spec = task_spec(task)
     seed = 0 if given["seed"] is None else given["seed"]
     only_success = bool(given["only_success"])
+    target = DEFAULT_EPISODES if episodes is None else episodes
+    plan = None if shard is None else plan_shard(parse_shard(shard), target, seed, only_success)
     max_steps = given["max_steps"] or spec.max_steps
     stop_after_success = given["stop_after_success"]
     if stop_after_success is None:
@@ -457,8 +560,10 @@ def _create_new(task: str, out: Path, video: bool, camera: str | None,
     meta = {"kind": "robot", "task": task, "description": spec.description, "seed": seed,
             "policy": policy_name, "only_success": only_success, "max_steps": max_steps,
             "stop_after_success": stop_after_success, "camera": camera,
-            "image_format": image_format, "next_attempt": 0,
+            "image_format": image_format, "episodes": target, "next_attempt": 0,
             "episode_seeds": [], "attempts_succeeded": 0}
+    if plan is not None:  # seed: the first of the shard's block
+        meta.update(seed=plan.first_seed, episodes=plan.episodes, shard=plan.record())
     try:
         if out.exists():  # an empty folder (a non-empty one is replaced by collect())
             out.rmdir()
@@ -472,21 +577,39 @@ def _create_new(task: str, out: Path, video: bool, camera: str | None,
         reason = (err.reason if isinstance(err, DatasetWriteError)
                   else describe_write_failure(err))
         raise NdpError(_failure_message(reason, 0, out, True, None, replacing)) from None
-    return _Setup(writer, env, features, meta, camera, seed, only_success, max_steps,
-                  stop_after_success)
+    return _Setup(writer, env, features, meta, camera, int(meta["seed"]), only_success,
+                  max_steps, stop_after_success, int(meta["episodes"]),
+                  None if plan is None else plan.max_attempts, camera)
 
 
-def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
-             seed: int | None, video: bool, camera: str | None, image_format: str | None,
+def _policy_source(task: str, policy: ActFn | PolicySource | None, workers: int,
+                   video: bool) -> PolicySource:
+    """``policy`` as a source the runner builds in each process; refuse what cannot run."""
+    if policy is None:
+        raise NdpError("no policy given")
+    if hasattr(policy, "build") and hasattr(policy, "task"):
+        if policy.task != task:
+            raise NdpError(f"the policy acts in task {policy.task!r}, not {task!r}")
+        return policy
+    if workers > 1 and (video or not fork_available()):
+        raise NdpError(f"--workers {workers}{' with --video' if video else ''} needs a policy "
+                       f"that each worker can load (an expert, a PolicySource), not an "
+                       f"in-memory function")
+    return LoadedPolicy(task, policy)
+
+
+def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicySource | None,
+             *, seed: int | None, video: bool, camera: str | None, image_format: str | None,
              only_success: bool | None, max_steps: int | None,
              stop_after_success: int | None, flush_every: int, max_attempts: int | None,
-             progress: bool, policy_name: str, background_writer: bool,
-             resume: bool = False, overwrite: bool = False,
+             progress: bool, policy_name: str, background_writer: bool, workers: int,
+             shard: Shard | str | None, resume: bool = False, overwrite: bool = False,
              replacing: Path | None = None) -> dict:
     """:func:`collect` into ``out`` (``replacing``: the dataset ``out`` will replace)."""
     spec = task_spec(task)
     _check_request(spec, episodes, policy, seed, video, camera, image_format, max_steps,
-                   stop_after_success, resume, overwrite)
+                   stop_after_success, resume, overwrite, workers, shard)
+    source = _policy_source(task, policy, workers, video)
     out = Path(out)
     if stop_after_success == -1:
         stop_after_success = None
@@ -494,13 +617,20 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
              "stop_after_success": stop_after_success}
 
     if resume:
-        setup = _open_resumed(task, out, video, camera, image_format, given)
+        setup = _open_resumed(task, out, video, camera, image_format, given, episodes, shard)
     else:
         setup = _create_new(task, out, video, camera, image_format, given, overwrite,
-                            policy_name, replacing)
+                            policy_name, replacing, episodes, shard)
     writer, env, features, meta = setup.writer, setup.env, setup.features, setup.meta
     image_name, seed, only_success = setup.image_name, setup.seed, setup.only_success
     max_steps, stop_after_success = setup.max_steps, setup.stop_after_success
+    episodes = setup.episodes
+    if setup.max_attempts is not None:  # a shard: its seed block
+        if max_attempts is not None and max_attempts > setup.max_attempts:
+            env.close()
+            raise NdpError(f"max_attempts {max_attempts} runs past the shard's seed block "
+                           f"({setup.max_attempts} attempts)")
+        max_attempts = max_attempts or setup.max_attempts
 
     done = done_before = writer.meta.total_episodes
     frames_before = writer.meta.total_frames
@@ -508,7 +638,14 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
     if background_writer and fork_available():
         sink = BackgroundWriter(writer)
     attempt = int(meta["next_attempt"])
-    max_attempts = max_attempts or 20 * episodes
+    max_attempts = max_attempts or ATTEMPTS_PER_EPISODE * episodes
+    # the runner: episodes of seed + attempt, in order, from this process or from workers
+    stream = recorded_episodes(
+        source, (seed + a for a in range(attempt, max_attempts)), workers=workers,
+        options=RunOptions(stop_after_success=stop_after_success, max_steps=max_steps),
+        recording=Recording(render=video, camera=setup.camera,
+                            sim_state="sim_state" in features),
+        env=env if workers == 1 else None)
     began, frames, successes, attempts_now = time.perf_counter(), 0, 0, 0
     bar = tqdm(total=episodes, initial=done, desc=f"collect {task}", unit="episode",
                disable=not progress)
@@ -527,35 +664,34 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
     sigterm = contextlib.ExitStack()  # a kill stops like Ctrl-C: the finally below flushes
     sigterm.enter_context(sigterm_as_ctrl_c())
     try:
-        while done < episodes:
-            if attempt >= max_attempts:
-                raise NdpError(_gave_up(attempt, done, episodes, replacing))
-            episode = run_episode(env, policy, seed + attempt, max_steps=max_steps,
-                                      stop_after_success=stop_after_success, render=video,
-                                      record_sim_state="sim_state" in features,
-                                      success_at_any_step=spec.success_at_any_step)
-            attempt += 1
-            attempts_now += 1
-            successes += episode.success
-            meta["attempts_succeeded"] = int(meta.get("attempts_succeeded", 0)) + episode.success
-            if only_success and not episode.success:
-                continue
-            with signals_deferred():  # in the dataset and in the record, or in neither
-                sink.add_episode(episode_frames(episode, spec, features, image_name),
-                                 spec.description)
-                meta["episode_seeds"].append(episode.seed)
-                frames += len(episode.actions)
-                done += 1
-                pending += 1
-            if pending >= flush_every:
-                if isinstance(sink, BackgroundWriter):
-                    sink.flush(wait=False)  # queued: the worker flushes in order
-                else:
-                    sink.flush()
-                write_meta()
-                pending = 0
-            bar.update(1)
-            bar.set_postfix(success=f"{successes / attempts_now:.2f}")
+        with stream as episodes_in_order:
+            while done < episodes:
+                if attempt >= max_attempts:
+                    raise NdpError(_gave_up(attempt, done, episodes, replacing))
+                episode = next(episodes_in_order)
+                attempt += 1
+                attempts_now += 1
+                successes += episode.success
+                meta["attempts_succeeded"] = (int(meta.get("attempts_succeeded", 0))
+                                              + episode.success)
+                if only_success and not episode.success:
+                    continue
+                with signals_deferred():  # in the dataset and in the record, or in neither
+                    sink.add_episode(episode_frames(episode, spec, features, image_name),
+                                     spec.description)
+                    meta["episode_seeds"].append(episode.seed)
+                    frames += len(episode.actions)
+                    done += 1
+                    pending += 1
+                if pending >= flush_every:
+                    if isinstance(sink, BackgroundWriter):
+                        sink.flush(wait=False)  # queued: the worker flushes in order
+                    else:
+                        sink.flush()
+                    write_meta()
+                    pending = 0
+                bar.update(1)
+                bar.set_postfix(success=f"{successes / attempts_now:.2f}")
     except DatasetWriteError as err:
         failure, kept, writer_failed = err, err.kept, True
     except _MetaWriteError as err:  # the dataset itself is intact
@@ -581,24 +717,30 @@ def _collect(task: str, out: Path, episodes: int, policy: ActFn | None, *,
     seconds = time.perf_counter() - began
     total_attempts = int(meta["next_attempt"])
     return {"task": task, "episodes": done, "frames": frames_before + frames,
-            "attempts": total_attempts,
+            "attempts": total_attempts, "first_seed": seed,
+            "shard": str(recorded_plan(meta["shard"]).shard) if "shard" in meta else None,
             "success_rate": int(meta.get("attempts_succeeded", 0)) / max(total_attempts, 1),
             "new_episodes": done - done_before, "new_frames": frames,
             "new_attempts": attempts_now, "new_success_rate": successes / max(attempts_now, 1),
             "seconds": seconds, "steps_per_s": frames / seconds if seconds else 0.0}
 
 
-def _check_request(spec: TaskSpec, episodes: int, policy: ActFn | None, seed: int | None,
-                   video: bool, camera: str | None, image_format: str | None,
-                   max_steps: int | None, stop_after_success: int | None, resume: bool,
-                   overwrite: bool) -> None:
+def _check_request(spec: TaskSpec, episodes: int | None, policy: ActFn | PolicySource | None,
+                   seed: int | None, video: bool, camera: str | None,
+                   image_format: str | None, max_steps: int | None,
+                   stop_after_success: int | None, resume: bool, overwrite: bool,
+                   workers: int, shard: Shard | str | None) -> None:
     """Refuse contradictory or out-of-range options before anything is opened."""
-    if episodes < 1:
+    if episodes is not None and episodes < 1:
         raise NdpError(f"--episodes must be at least 1, got {episodes}")
     if policy is None:
         raise NdpError("no policy given")
     if resume and overwrite:
         raise NdpError("--resume and --overwrite contradict each other")
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise NdpError(f"--workers must be an integer >= 1, got {workers!r}")
+    if shard is not None:
+        parse_shard(shard)
     _check_options(spec, seed, max_steps, stop_after_success)
     if camera is not None and not video:
         raise NdpError(f"--camera {camera} needs --video")

@@ -19,19 +19,31 @@ and ends with its parent, even after SIGKILL.
 
 Notation: ``s`` observation, ``a`` action; a result is ``{"seed", "success", "return",
 "steps"}`` with success by the task spec's predicate (:func:`ndp_il.envs.rollout.run_episode`).
+
+Recorded episodes. :func:`record_episodes` runs the same per-process runners and pool, but
+hands back whole :class:`~ndp_il.envs.rollout.Episode` s (every ``s_t``, ``a_t``, ``r_t``,
+camera frames and simulator states as a :class:`Recording` asks) as a stream in seed order,
+for ``ndp-il collect --workers``. Its seeds may be a lazy, long iterable (a collection with
+``--only-success`` does not know how many attempts it needs): at most ``lookahead`` episodes
+(default ``2 * workers``) are asked for ahead of the one being consumed, and closing the
+stream stops the pool (episodes run ahead are dropped; each depends only on its seed, so
+what comes back is the same for any worker count). ``workers=1`` runs in the caller's process,
+in the caller's ``env`` when one is given.
 """
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 from ndp_il.core.errors import NdpError
 from ndp_il.envs.registry import make_camera_env, make_env, scripted_teacher, task_spec
-from ndp_il.envs.rollout import ActFn, run_episode
+from ndp_il.envs.rollout import ActFn, Episode, run_episode
 
 
 @dataclass
@@ -91,27 +103,70 @@ class RunOptions:
             study's harder start distribution).
         stop_after_success: End an episode this many steps after its first success (None: to
             the end).
+        max_steps: At most this many steps per episode (None: the task's length).
     """
 
     noise_scale: float = 1.0
     stop_after_success: int | None = None
+    max_steps: int | None = None
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What :func:`record_episodes` keeps of an episode besides ``s``, ``a``, ``r``, success.
+
+    Attributes:
+        render: Record the frames of ``camera`` (the episodes then run in a rendering env).
+        camera: The camera (None: the task's default one).
+        legacy_camera: An unknown ``camera`` names a stream recorded before cameras were
+            (:func:`~ndp_il.envs.registry.make_camera_env`'s ``legacy``).
+        sim_state: Record the simulator state ``[qpos, qvel]`` at every ``s_t``.
+    """
+
+    render: bool = False
+    camera: str | None = None
+    legacy_camera: bool = False
+    sim_state: bool = False
 
 
 class _EpisodeRunner:
-    """One process's policy and env (built once), running episodes by seed."""
+    """One process's policy and env (built once), running episodes by seed.
 
-    def __init__(self, source: PolicySource, options: RunOptions) -> None:
+    ``env``: run in this env (the caller's, which it keeps) instead of one made here.
+    """
+
+    def __init__(self, source: PolicySource, options: RunOptions,
+                 recording: Recording | None = None, env: Any = None) -> None:
         import torch
 
         torch.set_num_threads(1)
         self.source, self.options = source, options
+        self.recording = recording or Recording()
         self.spec = task_spec(source.task)
-        if source.camera is not None:  # render the camera the policy was trained on
+        self.owns_env = env is None
+        if env is not None:
+            self.env = env
+        elif self.recording.render:  # the frames to record (a camera policy reads them too)
+            self.env, _ = make_camera_env(source.task, None,
+                                          self.recording.camera or source.camera,
+                                          legacy=self.recording.legacy_camera,
+                                          noise_scale=options.noise_scale)
+        elif source.camera is not None:  # render the camera the policy was trained on
             self.env, _ = make_camera_env(source.task, None, source.camera,
                                           noise_scale=options.noise_scale)
         else:
             self.env = make_env(source.task, noise_scale=options.noise_scale)
         self.policy = source.build(self.env)
+
+    def record(self, seed: int) -> Episode:
+        """Episode ``seed`` with everything :attr:`recording` asks for."""
+        self.policy.reset()
+        return run_episode(self.env, self.policy.act, seed,
+                           success_at_any_step=self.spec.success_at_any_step,
+                           max_steps=self.options.max_steps,
+                           stop_after_success=self.options.stop_after_success,
+                           render=self.recording.render,
+                           record_sim_state=self.recording.sim_state)
 
     def episode(self, seed: int, video: str | None = None) -> dict[str, Any]:
         env = self.env
@@ -123,7 +178,7 @@ class _EpisodeRunner:
         try:
             ep = run_episode(env, self.policy.act, seed,
                              success_at_any_step=self.spec.success_at_any_step,
-                             render=video is not None,
+                             render=video is not None, max_steps=self.options.max_steps,
                              stop_after_success=self.options.stop_after_success)
             if video is not None:
                 from ndp_il.envs.video import write_mp4
@@ -136,7 +191,8 @@ class _EpisodeRunner:
                 "steps": len(ep)}
 
     def close(self) -> None:
-        self.env.close()
+        if self.owns_env:
+            self.env.close()
 
 
 _RUNNER: _EpisodeRunner | None = None
@@ -163,15 +219,31 @@ def _end_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _init_worker(source: PolicySource, options: RunOptions, parent: int) -> None:
+def _init_worker(source: PolicySource, options: RunOptions, parent: int,
+                 recording: Recording | None = None) -> None:
     global _RUNNER
     _end_with_parent(parent)
-    _RUNNER = _EpisodeRunner(source, options)
+    _RUNNER = _EpisodeRunner(source, options, recording)
 
 
 def _run_one(job: tuple[int, str | None]) -> dict[str, Any]:
     assert _RUNNER is not None
     return _RUNNER.episode(*job)
+
+
+def _record_one(seed: int) -> Episode:
+    assert _RUNNER is not None
+    return _RUNNER.record(seed)
+
+
+def _pool(source: PolicySource, options: RunOptions, workers: int, renders: bool,
+          recording: Recording | None = None):
+    """The worker pool: forked, or spawned when the episodes render (see the module doc)."""
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() and not renders \
+        else "spawn"
+    context = multiprocessing.get_context(method)
+    return context.Pool(workers, initializer=_init_worker,
+                        initargs=(source, options, os.getpid(), recording))
 
 
 def run_episodes(source: PolicySource, seeds: Sequence[int], *, workers: int = 1,
@@ -216,16 +288,73 @@ def run_episodes(source: PolicySource, seeds: Sequence[int], *, workers: int = 1
             torch.set_num_threads(threads)
         return results
     renders = bool(videos) or source.camera is not None
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() and not renders \
-        else "spawn"
-    context = multiprocessing.get_context(method)
-    with context.Pool(workers, initializer=_init_worker,
-                      initargs=(source, options, os.getpid())) as pool:
+    with _pool(source, options, workers, renders) as pool:
         for result in pool.imap(_run_one, jobs, chunksize=1):
             results.append(result)
             if on_result is not None:
                 on_result(result)
     return results
+
+
+def record_episodes(source: PolicySource, seeds: Iterable[int], *, workers: int = 1,
+                    options: RunOptions | None = None, recording: Recording | None = None,
+                    env: Any = None, lookahead: int | None = None) -> Iterator[Episode]:
+    """Record one episode per seed of ``source``'s policy: a stream in the order of ``seeds``.
+
+    Args:
+        source: The policy (see :class:`PolicySource`); with ``workers > 1`` and a rendering
+            ``recording`` it must be picklable (the workers are spawned).
+        seeds: Reset seeds, one episode each; may be lazy and long (only what is consumed,
+            plus ``lookahead``, is run).
+        workers: Processes (1: this one).
+        options: Noise scale, early stop and step cap (default: the task as it is).
+        recording: Frames and simulator states to record (default: neither).
+        env: With ``workers=1``, run in this env (the caller keeps it) instead of a new one.
+        lookahead: Episodes asked of the pool ahead of the one consumed (default
+            ``2 * workers``).
+
+    Yields:
+        The :class:`~ndp_il.envs.rollout.Episode` of every seed, in order. Closing the stream
+        (or an error) stops the pool.
+
+    Raises:
+        NdpError: A non-finite action (from whichever process ran the episode).
+    """
+    options = options or RunOptions()
+    workers = max(1, int(workers))
+    if workers == 1:
+        import torch
+
+        threads = torch.get_num_threads()
+        runner = _EpisodeRunner(source, options, recording, env)
+        try:
+            for seed in seeds:
+                yield runner.record(int(seed))
+        finally:
+            runner.close()
+            torch.set_num_threads(threads)
+        return
+    renders = (recording is not None and recording.render) or source.camera is not None
+    window = max(workers, lookahead or 2 * workers)
+    with _pool(source, options, workers, renders, recording) as pool:
+        pending: collections.deque = collections.deque()
+        for seed in seeds:
+            pending.append(pool.apply_async(_record_one, (int(seed),)))
+            if len(pending) >= window:
+                yield pending.popleft().get()
+        while pending:
+            yield pending.popleft().get()
+
+
+@contextlib.contextmanager
+def recorded_episodes(source: PolicySource, seeds: Iterable[int], **kwargs: Any,
+                      ) -> Iterator[Iterator[Episode]]:
+    """:func:`record_episodes` as a context: the stream (and its pool) ends with the block."""
+    stream = record_episodes(source, seeds, **kwargs)
+    try:
+        yield stream
+    finally:
+        stream.close()
 
 
 def evaluate_policy(task: str, policy: ActFn, episodes: int, seed: int, *,
