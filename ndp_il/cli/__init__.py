@@ -20,6 +20,7 @@ from ndp_il import __version__
 from ndp_il.cli import (
     collect,
     compare,
+    dagger,
     dataset,
     demo,
     dmp_demo,
@@ -50,6 +51,7 @@ COMMANDS: dict[str, tuple[Callable, Callable]] = {
     "eval": (evaluate.add_eval, evaluate.run_eval),
     "compare": (compare.add_compare, compare.run_compare),
     "report": (report.add_report, report.run_report),
+    "dagger": (dagger.add_dagger, dagger.run_dagger),
     "dmp-demo": (dmp_demo.add_dmp_demo, dmp_demo.run_dmp_demo),
 }
 """Command name -> (declare its options, run it): one module of this package per command."""

@@ -29,6 +29,9 @@ from ndp_il.data.reader import check_features, read_columns, read_layout, vector
 DIGIT_KEYS = ("observation.image", "label")
 ROBOT_KEYS = ("observation.state", "action")
 ENVIRONMENT_KEY = "observation.environment_state"
+EXECUTED_KEY = "executed_action"
+"""The action the robot executed where it differs from the label ``action`` (DART's noisy
+action, DAgger's learner action); not ``action...``, which LeRobot would take for an output."""
 
 
 def dataset_kind(root: str | Path) -> str:
@@ -59,6 +62,9 @@ class RobotDemos:
         camera: the camera stream's feature key, or None (state only).
         images: per episode ``(n_e, side, side, 3)`` uint8 frames of the camera, resized, when
             they were asked for (else None).
+        executed: per episode ``(n_e, act_dim)`` the executed actions (:data:`EXECUTED_KEY`)
+            where the dataset records them (the labels ``actions`` are then the expert's),
+            else None.
         layout: the sizes of the data: ``state_dim`` (``observation.state``),
             ``environment_dim`` (``observation.environment_state``, 0 without), ``act_dim``,
             ``max_steps`` (the longest episode) and ``action_names`` (the feature's names).
@@ -72,6 +78,7 @@ class RobotDemos:
     camera: str | None = None
     images: list[np.ndarray] | None = None
     layout: dict | None = None
+    executed: list[np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.states)
@@ -82,7 +89,8 @@ class RobotDemos:
         images = None if self.images is None else [self.images[i] for i in index]
         return RobotDemos(self.task, [self.states[i] for i in index],
                           [self.actions[i] for i in index], self.seeds[index], self.demo_seeds,
-                          self.camera, images, self.layout)
+                          self.camera, images, self.layout,
+                          None if self.executed is None else [self.executed[i] for i in index])
 
 
 
@@ -185,6 +193,10 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
         expected = {key: _vector_feature(layout, key)
                     for key in (*ROBOT_KEYS, *([ENVIRONMENT_KEY] if split else []))}
     names = list(expected)
+    if EXECUTED_KEY in layout.features:
+        check_features(layout, {EXECUTED_KEY: ("float32", layout.features["action"]["shape"])},
+                       "a dataset with executed actions")
+        names.append(EXECUTED_KEY)
     has_seed = "episode_seed" in layout.features
     columns = read_columns(layout, names + (["episode_seed"] if has_seed else []))
     values = {name: vector_frames(columns[name], "float32") for name in names}
@@ -223,5 +235,7 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
                    "act_dim": int(actions.shape[1]),
                    "max_steps": int((bounds[:, 1] - bounds[:, 0]).max()),
                    "action_names": [str(n) for n in names] if isinstance(names, list) else []}
+    executed = values.get(EXECUTED_KEY)
     return RobotDemos(task, [states[a:b] for a, b in bounds], [actions[a:b] for a, b in bounds],
-                      seeds, demo_seeds, camera, images, data_layout)
+                      seeds, demo_seeds, camera, images, data_layout,
+                      None if executed is None else [executed[a:b] for a, b in bounds])

@@ -220,6 +220,15 @@ class RobotPolicy(Policy):
         self._previous = action
         return action
 
+    def observe_executed(self, action: torch.Tensor) -> None:
+        """Remember ``action (B, act)``, what the robot executed, as ``a_{t-1}``.
+
+        For a step another actor took (DAgger's expert steps). The plan queue is left as it
+        is, so NDP still replans every ``k`` steps.
+        """
+        if self._previous is not None:
+            self._previous = action.to(self._previous)
+
     def env_policy(self, env=None):
         """A numpy ``s -> a`` callable for :func:`ndp_il.envs.rollout.run_episode`.
 

@@ -5,8 +5,9 @@ previous action and ``a_{t-2}`` the one before (at ``t = 0`` both are the policy
 :meth:`~ndp_il.models.robot_base.RobotPolicy.rest_action`, as its memory after ``reset()``;
 at ``t = 1`` ``a_{t-2} = a_{t-1}``). Two sample units:
 
-- :class:`StepChunks`: one sample per frame, ``s_t``, ``a_{t-1}``, ``a_{t-2}`` and the next
-  ``k`` actions
+- :class:`StepChunks`: one sample per frame, ``s_t``, ``a_{t-1}``, ``a_{t-2}`` (the executed
+  actions, where the dataset records them beside the labels: DART, DAgger) and the next
+  ``k`` actions (the labels)
   ``a_t .. a_{t+k-1}`` with a mask that is 0 past the episode's end (padded by repeating the
   last action, masked out of the loss): NDP (replanning every ``k``) and the MLP (``k = 1``).
 - :class:`EpisodePaths`: one sample per episode, ``s_0`` and the commanded path of ``y`` in
@@ -57,10 +58,13 @@ class StepChunks:
         # camera frames stay uint8 (B, 3, 64, 64) until a batch is drawn
         self.image = (torch.from_numpy(np.concatenate(demos.images)).permute(0, 3, 1, 2)
                       .contiguous() if images else None)
+        # the previous actions are those the robot executed (DART's noisy, DAgger's learner
+        # actions, where recorded): what the policy will have done when it acts
+        executed = demos.actions if demos.executed is None else demos.executed
         self.previous_action = torch.from_numpy(
-            np.concatenate([previous_actions(a, rest) for a in demos.actions]))
+            np.concatenate([previous_actions(a, rest) for a in executed]))
         self.action_before = torch.from_numpy(
-            np.concatenate([previous_actions(a, rest, lag=2) for a in demos.actions]))
+            np.concatenate([previous_actions(a, rest, lag=2) for a in executed]))
         self.action = torch.from_numpy(np.concatenate(demos.actions))
         index, mask, start = [], [], 0
         offsets = np.arange(k)
