@@ -296,7 +296,11 @@ def _run(out: Path, settings: DaggerSettings, *, resume: bool, progress: bool) -
     from ndp_il.training.checkpoint import load_model
     from ndp_il.training.loop import TrainConfig, train
 
-    model_class(settings.model, "robot")
+    cls = model_class(settings.model, "robot")
+    if settings.camera is None and (cls.requires_images or
+                                    settings.model_config.get("inputs") == "image"):
+        raise NdpError(f"model {settings.model!r} with image inputs needs the frames recorded: "
+                       f"give --camera (e.g. the task's camera)")
     record = _settle(out, settings, resume)
     out.mkdir(parents=True, exist_ok=True)
     expert = load_expert(Path(settings.expert) if settings.expert else settings.task,
