@@ -9,10 +9,15 @@ Actions (nested subcommands), each taking ``--seed`` like every ndp-il command (
     ndp-il dataset plot PATH --out FILE.png [--episodes 0,3,5 | 0:8] [--overwrite]
     ndp-il dataset export PATH --format hdf5 --out FILE.hdf5 [--valid-fraction F] [--overwrite]
     ndp-il dataset import FILE.hdf5 --out PATH [--overwrite] [--fps N] [--task TASK]
+    ndp-il dataset merge A B ... --out C [--overwrite]   shards -> one dataset, in seed order
 
 A dataset is a folder of episodes (trajectories ``y`` of frames, one value per feature); the
 HDF5 files use robomimic's layout (:mod:`ndp_il.data.hdf5`). Bad input raises
 :class:`ndp_il.core.errors.NdpError` (one line, exit 2 through :func:`ndp_il.cli.main`).
+
+``merge`` joins collections of one task with disjoint seed ranges (the shards of
+``collect --shard I/N``) with LeRobot's ``aggregate_datasets`` (:mod:`ndp_il.data.merge`):
+mismatched sources are refused in one line before anything is written.
 
 ``validate`` prints its problems (exit 1) and its warnings, one ``warning:`` line each, on
 stdout; warnings alone (image statistics that lerobot 0.4.4's writer overflowed) keep exit 0,
@@ -41,9 +46,9 @@ def _add_seed(parser: argparse.ArgumentParser) -> None:
 
 
 def add_dataset(subparsers) -> argparse.ArgumentParser:
-    """Declare ``ndp-il dataset {info,validate,stats,plot,export,import}``."""
+    """Declare ``ndp-il dataset {info,validate,stats,plot,export,import,merge}``."""
     p = subparsers.add_parser("dataset", help="inspect, validate, fix statistics, plot, "
-                                              "export/import datasets",
+                                              "export/import, merge datasets",
                               description="Look at and convert LeRobot v3.0 datasets.")
     actions = p.add_subparsers(dest="dataset_command", metavar="ACTION")
     actions.required = True
@@ -108,6 +113,19 @@ def add_dataset(subparsers) -> argparse.ArgumentParser:
                    help="the task the file holds: refused when its env metadata names "
                         "another (an export's recorded task, else env_args env_name); for a "
                         "foreign file also every episode's task text (default: env_name)")
+    _add_seed(a)
+
+    a = actions.add_parser("merge", help="join collected datasets (shards) into one",
+                           description="Join datasets collected with `ndp-il collect --shard "
+                                       "I/N` (or collections of one task with disjoint seed "
+                                       "ranges) with LeRobot's aggregate_datasets, in the "
+                                       "order of their seeds; the sources are checked first "
+                                       "(task, fps, features, camera and image format, "
+                                       "disjoint seeds, finished and valid) and the result is "
+                                       "validated before it is swapped in.")
+    a.add_argument("datasets", nargs="+", help="the datasets to merge, in any order")
+    add_output(a, OutputSpec(FOLDER, inputs=("datasets",)), "merged dataset folder",
+               required=True)
     _add_seed(a)
     return p
 
@@ -198,8 +216,29 @@ def _run_import(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_merge(args: argparse.Namespace) -> int:
+    import sys
+
+    from ndp_il.data.merge import check_names
+
+    check_names(args.datasets)
+    for path in args.datasets:
+        peek_dataset(path)
+    announce(f"dataset merge: {len(args.datasets)} datasets -> {args.out} (loading lerobot)")
+    from ndp_il.data.merge import merge_datasets
+
+    summary = merge_datasets(args.datasets, args.out, overwrite=args.overwrite)
+    ranges = ", ".join(f"{low}..{high - 1}" for low, high in summary["seed_ranges"])
+    print(f"wrote {summary['out']}: {summary['episodes']} episodes ({summary['frames']} "
+          f"frames) from {len(summary['sources'])} datasets, seeds {ranges}")
+    if summary["missing_shards"]:
+        print(f"note: shard(s) {', '.join(summary['missing_shards'])} of the collection are "
+              f"not in the merge", file=sys.stderr)
+    return 0
+
+
 ACTIONS = {"info": _run_info, "validate": _run_validate, "stats": _run_stats, "plot": _run_plot,
-           "export": _run_export, "import": _run_import}
+           "export": _run_export, "import": _run_import, "merge": _run_merge}
 
 
 def run_dataset(args: argparse.Namespace) -> int:
