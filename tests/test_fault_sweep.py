@@ -245,6 +245,37 @@ CASES = [
      "--task pick", "env metadata names task pen_tracer, not pick"),
     ("import-robot-as-push", "dataset import {ws}/robot.hdf5 --out {ws}/new --task push",
      "names task pick (ndp_il/Pick-v0), not push"),
+    # --- parallel and sharded collection, merges --------------------------------------------
+    ("collect-shard-of-zero", "collect --task pick --episodes 2 --out {ws}/new --shard 0/0",
+     "the number of shards must be at least 1"),
+    ("collect-shard-beyond-count", "collect --task pick --episodes 2 --out {ws}/new "
+     "--shard 3/2", "the shard index must be below 2"),
+    ("collect-shard-not-i-of-n", "collect --task pick --episodes 2 --out {ws}/new "
+     "--shard a/b", "--shard must be I/N"),
+    ("collect-shard-too-few-episodes", "collect --task pick --episodes 1 --out {ws}/new "
+     "--shard 0/2", "needs --episodes of at least 2"),
+    ("collect-workers-zero", "collect --task pick --episodes 1 --out {ws}/new --workers 0",
+     "argument --workers: must be >= 1"),
+    ("collect-resume-as-a-shard", "collect --task pick --out {ws}/robot --resume --shard 0/2",
+     "--shard 0/2 contradicts the collection being resumed (not a shard)"),
+    ("merge-one-dataset", "dataset merge {ws}/robot --out {ws}/new",
+     "give at least two datasets to merge"),
+    ("merge-one-dataset-twice", "dataset merge {ws}/robot {ws}/robot/ --out {ws}/new",
+     "name {ws}/robot twice"),
+    ("merge-overlapping-seeds", "dataset merge {ws}/robot {ws}/robot_copy --out {ws}/new",
+     "overlap: a merge needs disjoint seed ranges"),
+    ("merge-state-and-camera", "dataset merge {ws}/robot {ws}/robot_camera --out {ws}/new",
+     "has no camera stream but {ws}/robot_camera camera side as video"),
+    ("merge-a-digit-dataset", "dataset merge {ws}/digits {ws}/robot --out {ws}/new",
+     "was not written by `ndp-il collect`"),
+    ("merge-an-invalid-dataset", "dataset merge {ws}/robot {ws}/robot_truncated "
+     "--out {ws}/new", "robot_truncated is not a valid dataset"),
+    ("merge-a-missing-dataset", "dataset merge {ws}/robot {ws}/nothing --out {ws}/new",
+     "dataset {ws}/nothing does not exist"),
+    ("merge-onto-a-source", "dataset merge {ws}/robot {ws}/robot_camera --out {ws}/robot "
+     "--overwrite", "is the input"),
+    ("merge-into-a-source", "dataset merge {ws}/robot {ws}/robot_camera "
+     "--out {ws}/robot/merged", "inside the input"),
 ]
 
 # `dataset validate` reports on stdout: problems exit 1, warnings alone exit 0
@@ -318,7 +349,7 @@ def workspace(tiny_digits, tiny_checkpoints, tmp_path_factory):
     (ws / "grid" / "grid.json").write_text(json.dumps({
         "demos": os.path.realpath(ws / "demos"), "demo_episodes": 100, "demo_seed": 0,
         "episodes": 100, "eval_seed": 1_000_000, "epochs": 71, "batch_size": 100}))
-    for name in ("robot_no_info", "robot_no_episodes", "robot_truncated"):
+    for name in ("robot_no_info", "robot_no_episodes", "robot_truncated", "robot_copy"):
         shutil.copytree(ws / "robot", ws / name)
     (ws / "robot_no_info" / "meta" / "info.json").unlink()
     shutil.rmtree(ws / "robot_no_episodes" / "meta" / "episodes")
@@ -410,6 +441,7 @@ OUTPUT_COMMANDS = {
     "dataset export": "{ws}/digits",
     "dataset import": "{ws}/digits.hdf5",
     "dataset stats": "{ws}/robot --recompute",
+    "dataset merge": "{ws}/robot {ws}/robot_camera",
     "expert train": "--task pick --steps 10",
     "expert plot": "--task pick",
     "expert eval": "--task pick --episodes 1",
