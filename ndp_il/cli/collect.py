@@ -59,6 +59,12 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--shard", default=None, metavar="I/N",
                    help="collect shard I of N (from 0) of --episodes, in its own seed block "
                         "(see below); merge the shards with `ndp-il dataset merge`")
+    p.add_argument("--action-noise", default=None, metavar="S[,S...]",
+                   help="DART: execute the expert's action plus Gaussian noise of scale S "
+                        "(one, or one per action entry, in the action's units; clipped to "
+                        "[-1, 1] as the env clips) and record the clean action as the label "
+                        "(executed_action keeps the noisy one); default 0, or the resumed "
+                        "collection's")
     add_seed(p, default=None, help_text="seed of attempt 0 (default 0, or the resumed "
                                         "collection's); with --shard the base seed S")
     return p
@@ -77,7 +83,17 @@ def run_collect(args: argparse.Namespace) -> int:
 
     from ndp_il.envs.registry import task_spec
 
-    task_spec(args.task)  # the registry's names are light (gymnasium loads with an env)
+    spec = task_spec(args.task)  # the registry's names are light (gymnasium loads with an env)
+    noise = None
+    if args.action_noise is not None:
+        from ndp_il.collection.collect import check_action_noise
+
+        try:
+            noise = [float(v) for v in str(args.action_noise).split(",")]
+        except ValueError:
+            raise NdpError(f"--action-noise must be numbers separated by commas, got "
+                           f"{args.action_noise!r}") from None
+        check_action_noise(noise, spec.act_dim)
     if args.shard is not None:
         from ndp_il.collection.shards import parse_shard
 
@@ -103,7 +119,7 @@ def run_collect(args: argparse.Namespace) -> int:
                       max_steps=args.max_steps,
                       stop_after_success=args.stop_after_success, resume=args.resume,
                       overwrite=args.overwrite, policy_name=str(args.expert or "shipped"),
-                      workers=args.workers, shard=args.shard)
+                      workers=args.workers, shard=args.shard, action_noise=noise)
     new = (f"; this run: {summary['new_episodes']} episodes from {summary['new_attempts']} "
            f"attempts" if args.resume and "new_episodes" in summary else "")
     shard = f" (shard {summary['shard']}, seeds from {summary['first_seed']})" \

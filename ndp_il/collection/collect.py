@@ -60,8 +60,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import shutil
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -77,6 +79,7 @@ from ndp_il.collection.shards import (
     plan_shard,
     recorded_plan,
 )
+from ndp_il.collection.sources import ExpertSource, NoisySource
 from ndp_il.core.atomic import (
     FOLDER,
     atomic_output,
@@ -87,6 +90,7 @@ from ndp_il.core.atomic import (
 from ndp_il.core.errors import NdpError
 from ndp_il.core.signals import signals_deferred, sigterm_as_ctrl_c
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
+from ndp_il.data.robot_dataset import EXECUTED_KEY
 from ndp_il.data.validate import validate_dataset
 from ndp_il.data.writer import (
     DatasetWriteError,
@@ -339,7 +343,8 @@ def collect(task: str, out: str | Path, episodes: int | None,
             max_attempts: int | None = None, resume: bool = False, overwrite: bool = False,
             progress: bool = True, policy_name: str = "",
             background_writer: bool = True, workers: int = 1,
-            shard: Shard | str | None = None) -> dict:
+            shard: Shard | str | None = None,
+            action_noise: float | Sequence[float] | None = None) -> dict:
     """Roll out ``policy`` in ``task`` and write the episodes to a LeRobot dataset at ``out``.
 
     ``seed``, ``only_success``, ``max_steps``, ``stop_after_success``, ``camera`` and
@@ -379,6 +384,13 @@ def collect(task: str, out: str | Path, episodes: int | None,
             collection gives up, fails, is interrupted or killed, ``out`` stays as it was.
         progress: show a progress bar with the success rate.
         policy_name: recorded in ``meta/ndp_il.json``.
+        action_noise: DART's noise (Laskey et al. 2017): execute ``clip(a + S n, -1, 1)``
+            with ``n ~ N(0, I)`` per step (a generator seeded by the episode's reset seed), one
+            ``S`` for every action entry or one per entry, in the action's units; ``action``
+            records the clean ``a`` (the policy's label of the visited state) and
+            ``executed_action`` what was executed. None: as recorded on a resume, else 0 (no
+            noise). ``policy`` must be an :class:`~ndp_il.collection.sources.ExpertSource` or
+            a function of ``s`` alone (it labels the recorded states again).
         background_writer: write in a worker process
             (:class:`~ndp_il.data.writer_process.BackgroundWriter`), overlapping writing
             with simulation, where the platform can fork; the files are the same.
@@ -404,7 +416,8 @@ def collect(task: str, out: str | Path, episodes: int | None,
                    only_success=only_success, max_steps=max_steps,
                    stop_after_success=stop_after_success, flush_every=flush_every,
                    max_attempts=max_attempts, progress=progress, policy_name=policy_name,
-                   background_writer=background_writer, workers=workers, shard=shard)
+                   background_writer=background_writer, workers=workers, shard=shard,
+                   action_noise=action_noise)
     if resume or not overwrite or not out.exists() or _is_empty(out):
         return _collect(task, out, episodes, policy, resume=resume, overwrite=overwrite,
                         **options)
@@ -486,6 +499,9 @@ def _open_resumed(task: str, out: Path, video: bool, camera: str | None,
     if meta.get("task") != task:
         raise NdpError(f"{out} holds task {meta.get('task')!r}, not {task!r}")
     plan = _settle_shard(meta, shard, episodes, given)
+    if given.get("action_noise") and "action_noise" not in meta:
+        raise NdpError(f"--action-noise contradicts the collection being resumed ({out} was "
+                       f"collected without action noise)")
     settled = _settle(given, meta)
     drop_unfinished_files(out)
     _check_resumable(out)
@@ -557,11 +573,15 @@ def _create_new(task: str, out: Path, video: bool, camera: str | None,
         env, image_shape = make_env(task, seed=seed), None
     features = robot_features(spec, sim_state_names(env), camera, image_shape,
                               image_format or "video")
+    if given.get("action_noise"):
+        features[EXECUTED_KEY] = {"dtype": "float32", "shape": (spec.act_dim,),
+                                  "names": list(spec.action_names)}
     meta = {"kind": "robot", "task": task, "description": spec.description, "seed": seed,
             "policy": policy_name, "only_success": only_success, "max_steps": max_steps,
             "stop_after_success": stop_after_success, "camera": camera,
             "image_format": image_format, "episodes": target, "next_attempt": 0,
-            "episode_seeds": [], "attempts_succeeded": 0}
+            "episode_seeds": [], "attempts_succeeded": 0,
+            "action_noise": given.get("action_noise")}
     if plan is not None:  # seed: the first of the shard's block
         meta.update(seed=plan.first_seed, episodes=plan.episodes, shard=plan.record())
     try:
@@ -603,7 +623,8 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
              only_success: bool | None, max_steps: int | None,
              stop_after_success: int | None, flush_every: int, max_attempts: int | None,
              progress: bool, policy_name: str, background_writer: bool, workers: int,
-             shard: Shard | str | None, resume: bool = False, overwrite: bool = False,
+             shard: Shard | str | None, action_noise: float | Sequence[float] | None = None,
+             resume: bool = False, overwrite: bool = False,
              replacing: Path | None = None) -> dict:
     """:func:`collect` into ``out`` (``replacing``: the dataset ``out`` will replace)."""
     spec = task_spec(task)
@@ -614,7 +635,8 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
     if stop_after_success == -1:
         stop_after_success = None
     given = {"seed": seed, "only_success": only_success, "max_steps": max_steps,
-             "stop_after_success": stop_after_success}
+             "stop_after_success": stop_after_success,
+             "action_noise": check_action_noise(action_noise, spec.act_dim)}
 
     if resume:
         setup = _open_resumed(task, out, video, camera, image_format, given, episodes, shard)
@@ -622,6 +644,11 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
         setup = _create_new(task, out, video, camera, image_format, given, overwrite,
                             policy_name, replacing, episodes, shard)
     writer, env, features, meta = setup.writer, setup.env, setup.features, setup.meta
+    noise = meta.get("action_noise") or None
+    labels = None
+    if noise:  # DART: the runner executes noisy actions, the clean ones are the labels
+        labels = _labeller(source)
+        source = NoisySource(source, tuple(noise))
     image_name, seed, only_success = setup.image_name, setup.seed, setup.only_success
     max_steps, stop_after_success = setup.max_steps, setup.stop_after_success
     episodes = setup.episodes
@@ -676,9 +703,12 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
                                               + episode.success)
                 if only_success and not episode.success:
                     continue
+                recorded = episode_frames(episode, spec, features, image_name)
+                if labels is not None:  # DART: the clean action labels, the noisy executed
+                    recorded[EXECUTED_KEY] = recorded["action"]
+                    recorded["action"] = labels(np.asarray(episode.states, dtype=np.float32))
                 with signals_deferred():  # in the dataset and in the record, or in neither
-                    sink.add_episode(episode_frames(episode, spec, features, image_name),
-                                     spec.description)
+                    sink.add_episode(recorded, spec.description)
                     meta["episode_seeds"].append(episode.seed)
                     frames += len(episode.actions)
                     done += 1
@@ -745,6 +775,41 @@ def _check_request(spec: TaskSpec, episodes: int | None, policy: ActFn | PolicyS
     if camera is not None and not video:
         raise NdpError(f"--camera {camera} needs --video")
     _check_image_format(image_format, video)
+
+
+def check_action_noise(noise: float | Sequence[float] | None,
+                       act_dim: int) -> list[float] | None:
+    """DART's noise scales as a list (one per action entry), or None when not given.
+
+    Raises:
+        NdpError: A scale that is negative, not finite, or a list of the wrong length.
+    """
+    if noise is None:
+        return None
+    values = [noise] if isinstance(noise, int | float) else list(noise)
+    try:
+        values = [float(v) for v in values]
+    except (TypeError, ValueError):
+        raise NdpError(f"--action-noise must be numbers, got {noise!r}") from None
+    if len(values) not in (1, act_dim):
+        raise NdpError(f"--action-noise takes one scale or one per action entry ({act_dim}), "
+                       f"got {len(values)}")
+    if not all(math.isfinite(v) and v >= 0 for v in values):
+        raise NdpError(f"--action-noise scales must be finite and >= 0, got {noise!r}")
+    values = values * act_dim if len(values) == 1 else values
+    return values if any(values) else []
+
+
+def _labeller(source):
+    """The clean labels of recorded states: the expert's (batched), or the function's."""
+    if isinstance(source, ExpertSource):
+        expert = source.load()
+        return lambda states: np.asarray(expert.act(states), dtype=np.float32)
+    if isinstance(source, LoadedPolicy):
+        return lambda states: np.stack([np.asarray(source.act(s), dtype=np.float32)
+                                        for s in states])
+    raise NdpError("--action-noise needs an expert (or a function of the state) to label the "
+                   "visited states")
 
 
 def _gave_up(attempt: int, done: int, episodes: int, replacing: Path | None) -> str:

@@ -1,5 +1,10 @@
 """A PPO expert as a :class:`~ndp_il.envs.runner.PolicySource`: what ``collect`` rolls out.
 
+:class:`NoisySource` executes a source's action plus Gaussian noise (DART, Laskey et al.
+2017: ``collect --action-noise S``): ``a_exec = clip(a + S n, -1, 1)``, ``n ~ N(0, I)`` drawn
+from a generator seeded by the episode's reset seed alone, so any worker count gives the same
+episodes; ``collect`` records the clean ``a`` as the label beside ``a_exec``.
+
 The source names the expert (a task's shipped one, or a folder) instead of holding it, so it
 pickles into spawned worker processes (``collect --workers W --video``) and each process loads
 the expert once; a process that already loaded it (the caller, and workers forked from it)
@@ -11,6 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ndp_il.envs.runner import ActingPolicy
 
@@ -52,3 +59,45 @@ class ExpertSource:
 
     def build(self, env) -> ActingPolicy:  # noqa: D102 - the protocol's
         return ActingPolicy(self.load().act)
+
+
+NOISE_STREAM = 0xDA27
+"""Mixed into each episode's noise generator seed (``[NOISE_STREAM, episode seed]``)."""
+
+
+@dataclass(frozen=True)
+class NoisySource:
+    """``inner``'s policy with its actions perturbed by Gaussian noise of scale ``scale``.
+
+    Attributes:
+        inner: The clean policy (its ``build`` gives the actions labelled).
+        scale: Standard deviation per action entry, in the action's units (one value, or one
+            per entry).
+    """
+
+    inner: Any
+    scale: tuple[float, ...]
+
+    @property
+    def task(self) -> str:  # noqa: D102 - the protocol's
+        return self.inner.task
+
+    @property
+    def camera(self) -> str | None:  # noqa: D102 - the protocol's
+        return self.inner.camera
+
+    def build(self, env) -> ActingPolicy:  # noqa: D102 - the protocol's
+        clean = self.inner.build(env)
+        scale = np.asarray(self.scale, dtype=np.float64)
+        state = {"rng": np.random.default_rng([NOISE_STREAM, 0])}
+
+        def begin(seed: int) -> None:
+            clean.begin(seed)
+            state["rng"] = np.random.default_rng([NOISE_STREAM, int(seed)])
+
+        def act(s):
+            a = np.asarray(clean.act(s), dtype=np.float32)
+            noise = state["rng"].standard_normal(a.shape) * scale
+            return np.clip(a + noise, -1.0, 1.0).astype(np.float32)
+
+        return ActingPolicy(act, clean.reset, begin)

@@ -48,10 +48,15 @@ from ndp_il.envs.rollout import ActFn, Episode, run_episode
 
 @dataclass
 class ActingPolicy:
-    """A policy built for one env: ``act(s) -> a`` and ``reset()`` before each episode."""
+    """A policy built for one env: ``act(s) -> a``; ``reset()`` and ``begin(seed)`` per episode.
+
+    ``begin`` receives the episode's reset seed: a policy whose randomness is the episode's
+    (DART's noise) then gives the same episode in any worker.
+    """
 
     act: ActFn
     reset: Callable[[], Any] = lambda: None
+    begin: Callable[[int], Any] = lambda seed: None
 
 
 class PolicySource(Protocol):
@@ -161,6 +166,7 @@ class _EpisodeRunner:
     def record(self, seed: int) -> Episode:
         """Episode ``seed`` with everything :attr:`recording` asks for."""
         self.policy.reset()
+        self.policy.begin(seed)
         return run_episode(self.env, self.policy.act, seed,
                            success_at_any_step=self.spec.success_at_any_step,
                            max_steps=self.options.max_steps,
@@ -175,6 +181,7 @@ class _EpisodeRunner:
             env, _ = make_camera_env(self.source.task, seed, None,
                                      noise_scale=self.options.noise_scale)
         self.policy.reset()
+        self.policy.begin(seed)
         try:
             ep = run_episode(env, self.policy.act, seed,
                              success_at_any_step=self.spec.success_at_any_step,

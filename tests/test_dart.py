@@ -1,0 +1,87 @@
+"""DART (``collect --action-noise S``): the expert's action plus Gaussian noise is executed, the
+clean expert action is the label, the executed one is kept beside it; seeded, resumable, and
+the data module feeds the executed actions as the previous ones."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ndp_il.collection.collect import collect
+from ndp_il.collection.sources import NOISE_STREAM, ExpertSource
+from ndp_il.core.errors import NdpError
+from ndp_il.data.robot_dataset import load_robot_dataset
+
+ENV = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL="egl", PYOPENGL_PLATFORM="egl")
+SCALE = 0.05
+
+
+def dart(out, episodes=2, **options):
+    return collect("pick", out, episodes, ExpertSource("pick"), progress=False,
+                   action_noise=options.pop("action_noise", SCALE), **options)
+
+
+@pytest.mark.slow
+def test_the_label_is_the_clean_expert_action_and_the_executed_one_adds_the_noise(tmp_path):
+    from ndp_il.experts import load_expert
+
+    dart(tmp_path / "d")
+    demos = load_robot_dataset(tmp_path / "d")
+    meta = json.loads((tmp_path / "d" / "meta" / "ndp_il.json").read_text())
+    assert meta["action_noise"] == [SCALE] * 7
+    expert = load_expert("pick")
+    for states, labels, executed, seed in zip(demos.states, demos.actions, demos.executed,
+                                              demos.seeds, strict=True):
+        np.testing.assert_allclose(labels, expert.act(states), atol=1e-6)
+        rng = np.random.default_rng([NOISE_STREAM, int(seed)])
+        noise = rng.standard_normal(labels.shape) * SCALE
+        np.testing.assert_allclose(executed, np.clip(labels + noise, -1, 1), atol=1e-5)
+        assert np.abs(executed - labels).max() > 1e-3  # the noise is really executed
+    # the data module's previous actions are the executed ones (what the robot did)
+    from ndp_il.training.robot_data import StepChunks
+
+    chunks = StepChunks(demos, 1)
+    np.testing.assert_array_equal(chunks.previous_action[1].numpy(), demos.executed[0][0])
+
+
+@pytest.mark.slow
+def test_same_seed_same_dataset_and_any_worker_count(tmp_path):
+    dart(tmp_path / "a", seed=3)
+    dart(tmp_path / "b", seed=3)
+    dart(tmp_path / "c", seed=3, workers=2)
+    a, b, c = (load_robot_dataset(tmp_path / n) for n in "abc")
+    for other in (b, c):
+        for x, y in zip(a.executed + a.actions, other.executed + other.actions, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.slow
+def test_a_resume_keeps_the_noise_and_refuses_another(tmp_path):
+    dart(tmp_path / "d", episodes=1)
+    with pytest.raises(NdpError, match="--action-noise .* contradicts the collection"):
+        dart(tmp_path / "d", episodes=2, resume=True, action_noise=0.2)
+    collect("pick", tmp_path / "d", 2, ExpertSource("pick"), progress=False, resume=True)
+    resumed = load_robot_dataset(tmp_path / "d")
+    dart(tmp_path / "whole", episodes=2)
+    whole = load_robot_dataset(tmp_path / "whole")
+    for x, y in zip(resumed.executed, whole.executed, strict=True):
+        np.testing.assert_array_equal(x, y)
+    plain = tmp_path / "plain"
+    collect("pick", plain, 1, ExpertSource("pick"), progress=False)
+    with pytest.raises(NdpError, match=r"contradicts the collection being resumed "
+                                       r"\(action_noise off\)"):
+        dart(plain, episodes=2, resume=True)
+
+
+@pytest.mark.parametrize("value, message", [
+    ("-0.1", "must be finite and >= 0"), ("0.1,0.2", "one scale or one per action entry (7)"),
+    ("a", "must be numbers"), ("nan", "must be finite")])
+def test_bad_noise_is_one_line(value, message, tmp_path):
+    run = subprocess.run([sys.executable, "-m", "ndp_il.cli", "collect", "--task", "pick",
+                          "--episodes", "1", "--out", str(tmp_path / "x"), "--action-noise",
+                          value], env=ENV, capture_output=True, text=True)
+    assert run.returncode == 2 and message in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
