@@ -217,6 +217,7 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
     data.to(device)
     payload = {"train_config": config.to_dict(), **dataset_record(dataset, out),
                "parameters": model.parameter_count(), "processes": procs.world,
+               "train_samples": len(train_data),
                **data.describe()}
 
     n_batches = (len(train_data) + config.batch_size - 1) // config.batch_size
