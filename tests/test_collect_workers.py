@@ -164,3 +164,60 @@ def test_collect_shard_from_the_command_line(tmp_path, capsys):
     lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert len(lines) == 1 and "must be below 3" in lines[0]
     assert not (tmp_path / "bad").exists()
+
+
+# --- stopping a collection with workers ----------------------------------------------------
+def _processes_naming(text):
+    """Pids of live processes whose command line holds ``text`` (forked workers do)."""
+    import os
+
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/cmdline", "rb") as f:
+                    if text.encode() in f.read():
+                        found.append(int(entry))
+            except OSError:
+                pass
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGKILL"])
+def test_a_stopped_worker_collection_leaves_no_worker_and_resumes(tmp_path, signal_name):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from ndp_il.data.validate import validate_dataset
+
+    out = tmp_path / "stopped"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "ndp_il.cli", "collect", "--task", "pick", "--episodes", "400",
+         "--workers", "2", "--seed", "3", "--out", str(out)], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 180
+    while not (out / "meta/ndp_il.json").is_file() \
+            or len(meta_of(out)["episode_seeds"]) < 10:  # past the first flush
+        assert time.monotonic() < deadline and process.poll() is None, process.communicate()
+        time.sleep(0.2)
+    process.send_signal(getattr(signal, signal_name))
+    _, err = process.communicate(timeout=120)
+    assert "Traceback" not in err, err
+    if signal_name == "SIGINT":
+        assert process.returncode == 130
+        lines = [line for line in err.replace("\r", "\n").splitlines()
+                 if line.strip() and "%|" not in line and not line.startswith("collect ")]
+        assert len(lines) == 1 and "interrupted" in lines[0], err
+    deadline = time.monotonic() + 30  # workers end with their parent, even after SIGKILL
+    while _processes_naming(str(out)):
+        assert time.monotonic() < deadline, "a worker outlived the collection"
+        time.sleep(0.2)
+    assert main(["collect", "--task", "pick", "--episodes", "12", "--workers", "2",
+                 "--out", str(out), "--resume"]) == 0
+    assert validate_dataset(out) == []
+    seeds = meta_of(out)["episode_seeds"]
+    assert seeds[:12] == list(range(3, 15)) and seeds == list(range(3, 3 + len(seeds)))

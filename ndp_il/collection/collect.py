@@ -666,9 +666,12 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
         sink = BackgroundWriter(writer)
     attempt = int(meta["next_attempt"])
     max_attempts = max_attempts or ATTEMPTS_PER_EPISODE * episodes
-    # the runner: episodes of seed + attempt, in order, from this process or from workers
+    # the runner: episodes of seed + attempt, in order, from this process or from workers;
+    # without --only-success every attempt is kept, so exactly the missing ones are asked for
+    # (none run ahead and are dropped)
+    last = max_attempts if only_success else min(max_attempts, attempt + episodes - done)
     stream = recorded_episodes(
-        source, (seed + a for a in range(attempt, max_attempts)), workers=workers,
+        source, (seed + a for a in range(attempt, max(attempt, last))), workers=workers,
         options=RunOptions(stop_after_success=stop_after_success, max_steps=max_steps),
         recording=Recording(render=video, camera=setup.camera,
                             sim_state="sim_state" in features),
