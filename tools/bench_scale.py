@@ -1,4 +1,4 @@
-"""Scaling figures: parallel collection, merging shards, (data-parallel training).
+"""Scaling figures: parallel collection, merging shards, data-parallel training.
 
 Parts (``--parts``, comma-separated):
 
@@ -17,8 +17,12 @@ Parts (``--parts``, comma-separated):
   its wall time, the time of :func:`ndp_il.data.merge.merge_datasets` itself, the process's
   peak resident memory (``ru_maxrss`` from ``os.wait4``) and its resident memory once the
   imports are done (so the difference is the merge's own), medians over ``--repeats``.
-- ``train``: not implemented here (data-parallel training figures: digits and Pick training
-  samples/s, 1 vs 2 processes under accelerate); prints so.
+- ``train``: ``ndp-il train --model ndp`` on a digit dataset (``--digits`` digits) and on
+  Pick (``--pick-episodes`` expert episodes), batch 100, with 1 process and with 2 under
+  ``accelerate launch --multi_gpu --num_processes 2`` (gloo on the CPU), one torch thread per
+  process; samples/s = the samples of an epoch over the median epoch time after the first
+  (start-up and checkpoint writes excluded), the median over ``--repeats`` runs alternating
+  1 and 2 processes; the ratio. The datasets are made once under ``OUT/train_data``.
 
 Usage::
 
@@ -161,11 +165,59 @@ def bench_merge(out: Path, shards: int, episodes: int, repeats: int) -> dict:
     return result
 
 
-def bench_train() -> dict:
-    """Not implemented here."""
-    print("train: not implemented here (data-parallel training, 1 vs 2 processes under "
-          "accelerate, is measured by its own part)", flush=True)
-    return {"implemented": False}
+def _train_data(out: Path, pick_episodes: int, digits: int) -> dict[str, Path]:
+    """The datasets of the training part (made once, then reused from ``OUT/train_data``)."""
+    root = out / "train_data"
+    made = {"digits": root / f"digits{digits}", "pick": root / f"pick{pick_episodes}"}
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    if not (made["digits"] / "meta" / "info.json").is_file():
+        subprocess.run([sys.executable, "-m", "ndp_il.cli", "synth-digits", "--num",
+                        str(digits), "--seed", "0", "--out", str(made["digits"]),
+                        "--overwrite"], check=True, env=env)
+    if not (made["pick"] / "meta" / "info.json").is_file():
+        subprocess.run([sys.executable, "-m", "ndp_il.cli", "collect", "--task", "pick",
+                        "--episodes", str(pick_episodes), "--seed", "0", "--out",
+                        str(made["pick"]), "--overwrite"], check=True, env=env)
+    return made
+
+
+def _train_once(dataset: Path, out: Path, processes: int, epochs: int,
+                batch_size: int) -> tuple[float, int]:
+    """One ``ndp-il train`` run: (median epoch time after the first, samples per epoch)."""
+    args = ["train", "--model", "ndp", "--dataset", str(dataset), "--out", str(out),
+            "--epochs", str(epochs), "--batch-size", str(batch_size), "--eval-every",
+            str(epochs), "--seed", "0", "--overwrite"]
+    launch = [sys.executable, "-m", "ndp_il.cli"] if processes == 1 else [
+        str(Path(sys.executable).parent / "accelerate"), "launch", "--multi_gpu",
+        f"--num_processes={processes}", "--num_machines=1", "--mixed_precision=no",
+        "--dynamo_backend=no", "-m", "ndp_il.cli"]
+    env = dict(os.environ, OMP_NUM_THREADS="1")  # one torch thread per process
+    subprocess.run([*launch, *args], check=True, env=env, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    metrics = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    samples = int(json.loads((out / "config.json").read_text())["train_samples"])
+    return statistics.median(m["epoch_time_s"] for m in metrics[1:]), samples
+
+
+def bench_train(out: Path, repeats: int, epochs: int, pick_episodes: int,
+                digits: int) -> dict:
+    """Training samples/s of NDP with 1 vs 2 processes (accelerate launch), digits and Pick."""
+    results = {}
+    for name, dataset in _train_data(out, pick_episodes, digits).items():
+        rates: dict[int, list[float]] = {1: [], 2: []}
+        for _ in range(repeats):
+            for processes in (1, 2):
+                epoch_s, samples = _train_once(dataset, out / "train" / f"{name}-{processes}",
+                                               processes, epochs, batch_size=100)
+                rates[processes].append(samples / epoch_s)
+        one, two = statistics.median(rates[1]), statistics.median(rates[2])
+        results[name] = {"samples_per_s": {"1": one, "2": two}, "ratio_2_over_1": two / one,
+                         "runs": rates, "samples_per_epoch": samples, "epochs": epochs,
+                         "batch_size": 100}
+        print(f"train ndp on {name} ({samples} samples/epoch, batch 100, 1 torch thread "
+              f"per process): 1 process {one:.0f} samples/s, 2 processes {two:.0f} "
+              f"samples/s, ratio {two / one:.2f} (medians of {repeats})")
+    return results
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -180,6 +232,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--push-episodes", type=int, default=60)
     parser.add_argument("--shards", type=int, default=10)
     parser.add_argument("--shard-episodes", type=int, default=100)
+    parser.add_argument("--digits", type=int, default=2000, help="digits of the train part")
+    parser.add_argument("--train-epochs", type=int, default=4,
+                        help="epochs per train run (the first is not timed)")
     parser.add_argument("--json", default=None, help="also write the figures to this file")
     args = parser.parse_args(argv)
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
@@ -198,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     if "merge" in parts:
         results["merge"] = bench_merge(out, args.shards, args.shard_episodes, args.repeats)
     if "train" in parts:
-        results["train"] = bench_train()
+        results["train"] = bench_train(out, args.repeats, args.train_epochs,
+                                       args.pick_episodes, args.digits)
     results["machine"]["load_average_after"] = os.getloadavg()
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
