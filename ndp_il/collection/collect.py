@@ -47,8 +47,9 @@ writer and the record are the same for any ``W``. An episode depends only on its
 env is reset with it, the policy is reset, torch runs one thread in every process), so the
 dataset is the same, byte for byte, for any ``W``. Without ``only_success`` exactly the
 missing attempts are asked for; with it the workers run at most ``2 W`` attempts ahead, and
-those past the last episode kept are dropped. Workers end with the collection (Ctrl-C, SIGTERM, a write failure, or
-SIGKILL of the collecting process), so stopping and ``resume`` work as with one process.
+those past the last episode kept are dropped. Workers end with the collection (Ctrl-C,
+SIGTERM, a write failure, or SIGKILL of the collecting process), so stopping and ``resume``
+work as with one process.
 
 Shards (``shard="I/N"``, :mod:`ndp_il.collection.shards`): ``episodes`` is the total over the
 ``N`` shards; shard ``I`` collects its share in its own, disjoint seed block (recorded in
