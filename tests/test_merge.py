@@ -203,3 +203,15 @@ def test_a_merge_of_some_shards_says_which_are_missing(tmp_path):
                 progress=False)
     summary = merge_datasets([tmp_path / "s2", tmp_path / "s0"], tmp_path / "out")
     assert summary["missing_shards"] == ["1/3"] and summary["seed_ranges"] == [[0, 1], [2, 3]]
+
+
+def test_shards_of_other_action_noise_are_refused(tmp_path):
+    def policy(s):
+        return np.tanh(np.asarray(s[:7], np.float32))
+
+    for name, noise, seed in (("a", 0.1, 0), ("b", 0.2, 2)):
+        collect("pick", tmp_path / name, 2, policy, seed=seed, max_steps=3, action_noise=noise,
+                progress=False)
+    with pytest.raises(NdpError, match="with action_noise .* but .* with"):
+        merge_datasets([tmp_path / "a", tmp_path / "b"], tmp_path / "out")
+    assert not (tmp_path / "out").exists()

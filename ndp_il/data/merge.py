@@ -15,7 +15,8 @@ What a merge does, in order, and why:
    either); all of one task, fps, robot type, camera stream (none, or the same camera as the
    same ``image`` / ``video`` format), features (names, dtypes, shapes, entry names, video
    settings) and the collection options that shape an episode (``max_steps``,
-   ``stop_after_success``, ``only_success``); and **disjoint seed ranges**.
+   ``stop_after_success``, ``only_success``, DART's ``action_noise``); and **disjoint seed
+   ranges**.
 2. **Order**: the sources are passed to lerobot's ``aggregate_datasets`` sorted by their first
    seed. It concatenates whole datasets (data files, episode tables, videos) and cannot
    interleave episodes of two sources, so ranges that overlap or interleave are refused; with
@@ -72,7 +73,7 @@ from ndp_il.core.inputs import peek_dataset
 PROJECT_META = "meta/ndp_il.json"
 STATS_FILE = "meta/stats.json"
 CAMERA_PREFIX = "observation.images."
-EPISODE_OPTIONS = ("max_steps", "stop_after_success", "only_success")
+EPISODE_OPTIONS = ("max_steps", "stop_after_success", "only_success", "action_noise")
 """Recorded collection options that shape episodes: sources must agree on them."""
 SHIFTED_STATS = {"episode_index": "episodes", "index": "frames"}
 """Statistics ``aggregate_datasets`` leaves numbered per source, and what shifts them."""
