@@ -442,6 +442,7 @@ OUTPUT_COMMANDS = {
     "dataset import": "{ws}/digits.hdf5",
     "dataset stats": "{ws}/robot --recompute",
     "dataset merge": "{ws}/robot {ws}/robot_camera",
+    "dagger": "--model mlp --task pick",
     "expert train": "--task pick --steps 10",
     "expert plot": "--task pick",
     "expert eval": "--task pick --episodes 1",
