@@ -39,6 +39,7 @@ def meta_of(root):
     return json.loads((root / "meta/ndp_il.json").read_text())
 
 
+@pytest.mark.slow
 def test_one_and_two_workers_write_the_same_bytes(tmp_path):
     options = {"seed": 5, "progress": False, "flush_every": 3}
     one = collect("pick", tmp_path / "w1", 4, ScriptedSource("pick"), workers=1, **options)
@@ -49,6 +50,7 @@ def test_one_and_two_workers_write_the_same_bytes(tmp_path):
     assert meta_of(tmp_path / "w2")["episode_seeds"] == [5, 6, 7, 8]
 
 
+@pytest.mark.slow
 def test_only_success_keeps_the_same_episodes_with_workers(tmp_path):
     options = {"seed": 0, "progress": False, "only_success": True, "max_steps": 50}
     one = collect("pick", tmp_path / "w1", 3, PickWhenCubeLeft(), workers=1, **options)
@@ -74,6 +76,7 @@ def test_an_in_memory_policy_cannot_render_in_workers(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_an_interrupted_worker_collection_resumes_to_the_same_dataset(tmp_path):
     calls = [0]
 
@@ -126,6 +129,7 @@ def test_parse_shard_reads_i_of_n():
     assert parse_shard("1/4") == Shard(1, 4) and parse_shard(" 0 / 1 ") == Shard(0, 1)
 
 
+@pytest.mark.slow
 def test_shards_hold_their_seed_blocks_and_record_them(tmp_path):
     options = {"seed": 30, "progress": False, "max_steps": 3}
     policy = ScriptedSource("pick")
@@ -153,6 +157,7 @@ def test_an_only_success_shard_gives_up_at_the_end_of_its_block(tmp_path):
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.slow
 def test_collect_shard_from_the_command_line(tmp_path, capsys):
     out = tmp_path / "s0"
     assert main(["collect", "--task", "pick", "--episodes", "3", "--shard", "0/3",

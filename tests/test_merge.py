@@ -48,6 +48,7 @@ def episodes_of(root):
             for name in VALUES}
 
 
+@pytest.mark.slow
 def test_merged_shards_equal_one_collection(shards):
     one, merged = episodes_of(shards / "all"), episodes_of(shards / "merged")
     for name in VALUES:
@@ -71,6 +72,7 @@ def test_merged_shards_equal_one_collection(shards):
     assert meta["merge"]["seed_ranges"] == [[20, 23], [23, 26]]
 
 
+@pytest.mark.slow
 def test_lerobot_loads_the_merge_like_the_collection(shards):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -82,6 +84,7 @@ def test_lerobot_loads_the_merge_like_the_collection(shards):
             assert (one[i][key] == merged[i][key]).all(), (i, key)
 
 
+@pytest.mark.slow
 def test_the_merge_is_the_same_for_any_order_of_the_shards(shards, tmp_path):
     summary = merge_datasets([shards / "s0", shards / "s1"], tmp_path / "merged")
     assert summary["sources"] == [str(shards / "s0"), str(shards / "s1")]
@@ -89,6 +92,7 @@ def test_the_merge_is_the_same_for_any_order_of_the_shards(shards, tmp_path):
     assert files_of(tmp_path / "merged") == files_of(shards / "merged")
 
 
+@pytest.mark.slow
 def test_a_merge_merges_again_and_cannot_be_resumed(shards, tmp_path):
     collect("pick", tmp_path / "more", 2, ScriptedSource("pick"), seed=26, progress=False)
     summary = merge_datasets([shards / "merged", tmp_path / "more"], tmp_path / "bigger")
@@ -102,6 +106,7 @@ def test_a_merge_merges_again_and_cannot_be_resumed(shards, tmp_path):
                 progress=False)
 
 
+@pytest.mark.slow
 def test_the_merged_dataset_trains(shards, tmp_path, capsys):
     assert main(["dataset", "merge", str(shards / "s0"), str(shards / "s1"), "--out",
                  str(tmp_path / "merged")]) == 0
@@ -159,6 +164,7 @@ CASES = {"other-task": _other_task, "other-fps": _other_fps, "state-and-video": 
          "not-collected": _not_collected}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_mismatched_sources_are_refused_with_nothing_written(shards, tmp_path_factory,
                                                              monkeypatch, case):
@@ -177,6 +183,7 @@ def test_mismatched_sources_are_refused_with_nothing_written(shards, tmp_path_fa
     assert {name: files_of(root / name) for name in ("s0", other)} == before
 
 
+@pytest.mark.slow
 def test_a_refused_overwrite_keeps_the_old_merge(shards, tmp_path):
     out = tmp_path / "merged"
     shutil.copytree(shards / "merged", out)
@@ -187,6 +194,7 @@ def test_a_refused_overwrite_keeps_the_old_merge(shards, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["merged"]
 
 
+@pytest.mark.slow
 def test_a_source_being_collected_is_refused(shards, tmp_path):
     from ndp_il.core.atomic import lock_output
 
@@ -196,6 +204,7 @@ def test_a_source_being_collected_is_refused(shards, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_a_merge_of_some_shards_says_which_are_missing(tmp_path):
     pick = ScriptedSource("pick")
     for i in (0, 2):
