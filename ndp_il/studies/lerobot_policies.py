@@ -646,40 +646,42 @@ def markdown(s: Settings, rows: list[dict], missing: list[dict]) -> str:
 def plot(s: Settings, rows: list[dict], path: Path) -> None:
     """Bars per task: Table 1's NN and NDP (hatched), then the runs; Wilson intervals."""
     from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
 
-    groups = [("Table 1 NN", None), ("Table 1 NDP", None),
+    groups = [("Table 1 NN (pick: image CNN)", None), ("Table 1 NDP", None),
               *[(POLICY_LABELS[p], p) for p in s.policies]]
-    fig = Figure(figsize=(2.0 + 2.4 * len(s.tasks), 3.8))
+    colours = ["#c7c7c7", "#7f7f7f", "#1f77b4", "#ff7f0e", "#2ca02c"]
+    fig = Figure(figsize=(2.0 + 2.4 * len(s.tasks), 3.9))
     ax = fig.subplots()
     width = 0.8 / len(groups)
-    colours = ["#bbbbbb", "#888888", "#1f77b4", "#ff7f0e", "#2ca02c"]
-    for j, (label, policy) in enumerate(groups):
-        xs, ys, errs = [], [], [[], []]
+    for j, (_, policy) in enumerate(groups):
         for i, task in enumerate(s.tasks):
+            x = i + (j - (len(groups) - 1) / 2) * width
             if policy is None:
                 ref = table1_rows(task)[j]
                 rate, (low, high) = ref["seed0_success_rate"], ref["seed0_ci95"]
             else:
                 row = next((r for r in rows if r["task"] == task and r["policy"] == policy),
                            None)
-                x = i + (j - (len(groups) - 1) / 2) * width
                 if row is None:
                     ax.text(x, 0.02, "not run", rotation=90, ha="center", va="bottom",
                             fontsize=7)
                     continue
                 rate, (low, high) = row["success_rate"], row["success_ci95"]
-            xs.append(i + (j - (len(groups) - 1) / 2) * width)
-            ys.append(rate)
-            errs[0].append(max(0.0, rate - low))
-            errs[1].append(max(0.0, high - rate))
-        ax.bar(xs, ys, width, yerr=errs, capsize=3, label=label,
-               color=colours[j % len(colours)], hatch="//" if policy is None else None,
-               edgecolor="k", linewidth=0.5)
-    names = [f"{t} ({SETUPS[t].input})" for t in s.tasks]
-    ax.set_xticks(range(len(s.tasks)), names)
-    ax.set(ylabel="success rate", ylim=(0, 1.05),
-           title=f"lerobot-train + lerobot-eval, {s.episodes} episodes (Wilson 95 %)")
-    ax.legend(fontsize=7, ncol=len(groups), loc="upper center", bbox_to_anchor=(0.5, -0.1))
+            ax.bar([x], [rate], width, yerr=[[max(0.0, rate - low)], [max(0.0, high - rate)]],
+                   capsize=3, color=colours[j % len(colours)], edgecolor="k", linewidth=0.5,
+                   hatch="//" if policy is None else None)
+            ax.text(x, high + 0.01, f"{rate:.2f}", ha="center", va="bottom", fontsize=7)
+    handles = [Patch(facecolor=colours[j % len(colours)], edgecolor="k", linewidth=0.5,
+                     hatch="//" if policy is None else None, label=label)
+               for j, (label, policy) in enumerate(groups)]
+    ax.set_xticks(range(len(s.tasks)), [f"{t} ({SETUPS[t].input})" for t in s.tasks])
+    ax.set(ylabel="success rate", ylim=(0, 1.08),
+           title=f"lerobot-train + lerobot-eval: {s.episodes} episodes from seed "
+                 f"{s.eval_seed} (Wilson 95 %)")
+    ax.title.set_fontsize(9)
+    ax.legend(handles=handles, fontsize=7, ncol=3, loc="upper center",
+              bbox_to_anchor=(0.5, -0.1))
     fig.tight_layout()
     save_png(fig, path, dpi=100)
 
