@@ -388,13 +388,9 @@ def _progress_line(log: Path, offset: int) -> str:
 
 def _last_line(log: Path) -> str:
     """The last line of a log that is not a progress bar or a warning (its error)."""
-    try:
-        text = log.read_text(errors="replace").replace("\r", "\n")
-    except OSError:
-        return ""
-    lines = [line.strip() for line in text.splitlines()
-             if line.strip() and "%|" not in line and "warn" not in line.lower()]
-    return lines[-1][:300] if lines else ""
+    from ndp_il.studies.table1 import last_log_line
+
+    return last_log_line(log, skip=lambda line: "warn" in line.lower())
 
 
 def run_logged(command: list[str], log: Path, s: Settings, label: str,

@@ -134,15 +134,16 @@ def plan_runs(tasks, models, seeds, k_values: dict[str, list[int]] | None = None
     return runs
 
 
-def _last_line(log: Path) -> str:
-    """The last line of a step's log that is not a progress bar (its one-line error)."""
+def last_log_line(log: Path, skip=lambda line: line.startswith("$ ndp-il")) -> str:
+    """The last line of a step's log that is not a progress bar nor ``skip``ped (its error)."""
     try:
         text = log.read_text(errors="replace").replace("\r", "\n")
     except OSError:
         return ""
     lines = [line.strip() for line in text.splitlines()
-             if line.strip() and "%|" not in line and not line.startswith("$ ndp-il")]
+             if line.strip() and "%|" not in line and not skip(line)]
     return lines[-1][:300] if lines else ""
+
 
 
 def _cli(args: list[str], log: Path) -> None:
@@ -155,7 +156,7 @@ def _cli(args: list[str], log: Path) -> None:
         result = subprocess.run([sys.executable, "-m", "ndp_il.cli", *args], env=env,
                                 stdout=handle, stderr=subprocess.STDOUT)
     if result.returncode != 0:
-        last = _last_line(log)
+        last = last_log_line(log)
         raise NdpError(f"ndp-il {args[0]} failed (exit {result.returncode}"
                        f"{': ' + last if last else ''}); see {log}")
 
