@@ -1,4 +1,30 @@
+"""Shared fixtures, and the suite's watchdog.
+
+The watchdog turns a hung test into a failure instead of a CI run that never ends: after
+``TEST_LIMIT_S`` a test gets an exception raised in its main thread (SIGALRM, as a signal
+interrupts the waits a hang sits in: a pipe, a lock, a child), whose traceback says where it
+hung; a test still running ``HARD_LIMIT_S`` later (stuck in C, or hung again in its clean-up)
+has every thread's stack dumped to ``.pytest_watchdog/`` and its process ended, which pytest-xdist
+reports as a crash of that test and replaces the worker. The limits are far above the slowest
+test's time, so only a hang reaches them.
+"""
+
+import faulthandler
+import os
+import signal
+from pathlib import Path
+
 import torch
+
+TEST_LIMIT_S = int(os.environ.get("NDP_IL_TEST_LIMIT_S", "600"))
+HARD_LIMIT_S = int(os.environ.get("NDP_IL_TEST_HARD_LIMIT_S", "120"))
+WATCHDOG_DIR = Path(__file__).resolve().parent.parent / ".pytest_watchdog"
+
+
+class HungTestError(Exception):
+    """A test ran past ``TEST_LIMIT_S``: a hang."""
+
+
 
 
 def random_dmp_inputs(b, d, n, dtype=torch.float64, seed=0, weight_scale=50.0):
@@ -11,6 +37,33 @@ def random_dmp_inputs(b, d, n, dtype=torch.float64, seed=0, weight_scale=50.0):
 
 
 import pytest  # noqa: E402
+
+
+def _over_limit(signum, frame):
+    raise HungTestError(f"the test ran over {TEST_LIMIT_S} s (the suite's watchdog): a hang")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """Arm the watchdog for the whole of one test (set-up, call and tear-down)."""
+    if TEST_LIMIT_S <= 0 or not hasattr(signal, "SIGALRM"):
+        yield
+        return
+    WATCHDOG_DIR.mkdir(exist_ok=True)
+    dump = open(WATCHDOG_DIR / f"{os.getpid()}.txt", "w")  # noqa: SIM115 (kept open for the dump)
+    dump.write(f"{item.nodeid}\n")
+    dump.flush()
+    previous = signal.signal(signal.SIGALRM, _over_limit)
+    signal.setitimer(signal.ITIMER_REAL, TEST_LIMIT_S)
+    faulthandler.dump_traceback_later(TEST_LIMIT_S + HARD_LIMIT_S, exit=True, file=dump)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+        dump.close()
+        os.unlink(dump.name)
 
 
 @pytest.fixture(scope="session")

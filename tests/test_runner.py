@@ -55,3 +55,34 @@ def test_expert_evaluation_runs_through_the_runner_on_any_worker_count():
     two = evaluate_expert(expert, "pick", episodes=3, seed=20_000, workers=2)
     assert one == two and one["episodes"] == 3
     assert [e["seed"] for e in one["per_episode"]] == [20_000, 20_001, 20_002]
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_is_an_error_not_a_hang():
+    import os
+
+    calls = [0]
+
+    def dies_in_its_third_step(s):
+        calls[0] += 1
+        if calls[0] == 3:
+            os._exit(7)  # a segfault or an out-of-memory kill, as the parent sees it
+        return np.zeros(7, np.float32)
+
+    with pytest.raises(NdpError, match=r"an episode worker died \(exit code 7\)"):
+        run_episodes(LoadedPolicy("pick", dies_in_its_third_step), [0, 1, 2, 3], workers=2,
+                     options=RunOptions(max_steps=5))
+
+
+@pytest.mark.slow
+def test_a_stream_closed_early_stops_its_workers_with_episodes_in_flight():
+    import multiprocessing
+
+    from ndp_il.envs.runner import Recording, record_episodes
+
+    stream = record_episodes(ScriptedSource("pick"), range(100), workers=2, lookahead=4,
+                             recording=Recording(sim_state=True))
+    first = next(stream)
+    assert first.seed == 0 and len(first.sim_states) == len(first.states) > 0
+    stream.close()  # four episodes were in flight
+    assert multiprocessing.active_children() == []

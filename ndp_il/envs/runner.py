@@ -33,7 +33,6 @@ in the caller's ``env`` when one is given.
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import multiprocessing
 import os
@@ -243,14 +242,125 @@ def _record_one(seed: int) -> Episode:
     return _RUNNER.record(seed)
 
 
-def _pool(source: PolicySource, options: RunOptions, workers: int, renders: bool,
-          recording: Recording | None = None):
-    """The worker pool: forked, or spawned when the episodes render (see the module doc)."""
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() and not renders \
-        else "spawn"
-    context = multiprocessing.get_context(method)
-    return context.Pool(workers, initializer=_init_worker,
-                        initargs=(source, options, os.getpid(), recording))
+def _serve(connection, task: Callable[[Any], Any], initargs: tuple) -> None:
+    """A worker's loop: build the runner, then answer each job on the pipe until told to stop.
+
+    An exception is sent back (as an :class:`NdpError` when it does not pickle) and raised by
+    the parent in the job's place.
+    """
+    import pickle
+
+    _init_worker(*initargs)
+    while True:
+        try:
+            job = connection.recv()
+        except (EOFError, OSError):  # the parent is gone
+            return
+        if job is None:
+            return
+        try:
+            reply = (True, task(job))
+        except Exception as err:  # noqa: BLE001 - every failure goes back to the parent
+            try:
+                pickle.dumps(err)
+            except Exception:  # noqa: BLE001
+                err = NdpError(f"{type(err).__name__}: {err}")
+            reply = (False, err)
+        connection.send(reply)
+
+
+class _WorkerPool:
+    """Worker processes, each with its own pipe, running jobs in order of submission.
+
+    Not :class:`multiprocessing.Pool`: its workers share one result queue and its lock, so
+    its ``terminate`` can wait forever on a worker that holds the lock while it writes a
+    large result nobody reads any more (a hang), and a job of a worker that dies is never
+    answered (another). Here no lock is shared: stopping ends the workers outright, and a
+    worker that dies is an error naming its exit code.
+    """
+
+    def __init__(self, task: Callable[[Any], Any], source: PolicySource, options: RunOptions,
+                 workers: int, renders: bool, recording: Recording | None = None) -> None:
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() and not renders \
+            else "spawn"
+        context = multiprocessing.get_context(method)
+        initargs = (source, options, os.getpid(), recording)
+        self.workers: list[tuple[Any, Any]] = []
+        try:
+            for _ in range(workers):
+                parent_end, child_end = context.Pipe()
+                process = context.Process(target=_serve, args=(child_end, task, initargs),
+                                          daemon=True)
+                process.start()
+                child_end.close()
+                self.workers.append((process, parent_end))
+        except BaseException:
+            self.stop()
+            raise
+
+    def ordered(self, jobs: Iterable[Any], window: int) -> Iterator[Any]:
+        """The result of every job, in the order of ``jobs``, at most ``window`` in flight."""
+        from multiprocessing.connection import wait
+
+        jobs = iter(jobs)
+        idle = list(range(len(self.workers)))
+        busy: dict[int, int] = {}  # worker -> index of its job
+        results: dict[int, tuple[bool, Any]] = {}
+        sent = yielded = 0
+        exhausted = False
+        while True:
+            while not exhausted and idle and sent - yielded < window:
+                try:
+                    job = next(jobs)
+                except StopIteration:
+                    exhausted = True
+                    break
+                worker = idle.pop()
+                self.workers[worker][1].send(job)
+                busy[worker] = sent
+                sent += 1
+            if yielded in results:
+                ok, value = results.pop(yielded)
+                yielded += 1
+                if not ok:
+                    raise value
+                yield value
+                continue
+            if not busy:
+                return
+            ends = {self.workers[w][1]: w for w in busy}
+            sentinels = {self.workers[w][0].sentinel: w for w in busy}
+            for ready in wait([*ends, *sentinels]):
+                worker = ends.get(ready, sentinels.get(ready))
+                if worker not in busy:
+                    continue
+                process, end = self.workers[worker]
+                try:
+                    results[busy[worker]] = end.recv()
+                except (EOFError, OSError):
+                    process.join(1)
+                    raise NdpError(f"an episode worker died (exit code {process.exitcode}) "
+                                   f"while running an episode") from None
+                del busy[worker]
+                idle.append(worker)
+
+    def stop(self) -> None:
+        """End every worker now (an episode running is dropped) and wait for them."""
+        for process, end in self.workers:
+            if process.is_alive():
+                process.terminate()
+            end.close()
+        for process, _ in self.workers:
+            process.join(5)
+            if process.is_alive():
+                process.kill()
+                process.join()
+
+    def __enter__(self) -> _WorkerPool:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
 
 
 def run_episodes(source: PolicySource, seeds: Sequence[int], *, workers: int = 1,
@@ -295,8 +405,8 @@ def run_episodes(source: PolicySource, seeds: Sequence[int], *, workers: int = 1
             torch.set_num_threads(threads)
         return results
     renders = bool(videos) or source.camera is not None
-    with _pool(source, options, workers, renders) as pool:
-        for result in pool.imap(_run_one, jobs, chunksize=1):
+    with _WorkerPool(_run_one, source, options, workers, renders) as pool:
+        for result in pool.ordered(jobs, window=2 * workers):
             results.append(result)
             if on_result is not None:
                 on_result(result)
@@ -343,14 +453,8 @@ def record_episodes(source: PolicySource, seeds: Iterable[int], *, workers: int 
         return
     renders = (recording is not None and recording.render) or source.camera is not None
     window = max(workers, lookahead or 2 * workers)
-    with _pool(source, options, workers, renders, recording) as pool:
-        pending: collections.deque = collections.deque()
-        for seed in seeds:
-            pending.append(pool.apply_async(_record_one, (int(seed),)))
-            if len(pending) >= window:
-                yield pending.popleft().get()
-        while pending:
-            yield pending.popleft().get()
+    with _WorkerPool(_record_one, source, options, workers, renders, recording) as pool:
+        yield from pool.ordered((int(seed) for seed in seeds), window)
 
 
 @contextlib.contextmanager
