@@ -85,3 +85,16 @@ def test_bad_noise_is_one_line(value, message, tmp_path):
                           value], env=ENV, capture_output=True, text=True)
     assert run.returncode == 2 and message in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_max_attempts_bounds_an_only_success_collection(tmp_path, capsys):
+    from ndp_il.cli import main
+
+    out = tmp_path / "loud"
+    assert main(["collect", "--task", "throw", "--episodes", "2", "--only-success",
+                 "--max-attempts", "3", "--action-noise", "0.5", "--out", str(out)]) == 2
+    err = [line for line in capsys.readouterr().err.replace("\r", "\n").splitlines()
+           if line.strip() and "%|" not in line and not line.startswith("collect ")]
+    assert len(err) == 1 and "gave up after 3 attempts" in err[-1], err
+    assert not out.exists()

@@ -45,6 +45,9 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
                         "files); a resumed collection keeps its own")
     p.add_argument("--only-success", action="store_true", default=None,
                    help="keep successful episodes only (default: keep every episode)")
+    p.add_argument("--max-attempts", type=int_in(1), default=None,
+                   help="with --only-success: give up after N attempts in all (default: 20 "
+                        "per episode; a shard keeps to its seed block)")
     p.add_argument("--max-steps", type=int_in(1), default=None,
                    help="cap on steps per episode (default: the task's length)")
     p.add_argument("--stop-after-success", type=int_in(-1), default=None,
@@ -119,7 +122,8 @@ def run_collect(args: argparse.Namespace) -> int:
                       max_steps=args.max_steps,
                       stop_after_success=args.stop_after_success, resume=args.resume,
                       overwrite=args.overwrite, policy_name=str(args.expert or "shipped"),
-                      workers=args.workers, shard=args.shard, action_noise=noise)
+                      workers=args.workers, shard=args.shard, action_noise=noise,
+                      max_attempts=args.max_attempts)
     new = (f"; this run: {summary['new_episodes']} episodes from {summary['new_attempts']} "
            f"attempts" if args.resume and "new_episodes" in summary else "")
     shard = f" (shard {summary['shard']}, seeds from {summary['first_seed']})" \

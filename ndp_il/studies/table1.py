@@ -240,7 +240,8 @@ def eval_command(s: StudySettings, run: Run) -> list[str]:
     folder = Path(s.out) / run.task / run.name
     return ["eval", "--checkpoint", str(folder), "--episodes", str(s.episodes), "--seed",
             str(s.eval_seed), "--workers", "1", "--noise-scale", f"{s.noise_scale:g}",
-            "--out", str(folder.parent / f"{run.name}{s.suffix}")]
+            "--out", str(folder.parent / f"{run.name}{s.suffix}"),
+            *(["--stop-at-success"] if s.stop_at_success else [])]
 
 
 class Grid:
