@@ -72,7 +72,7 @@ RESULT_SETTINGS = ("demo_episodes", "demo_seed", "episodes", "eval_seed", "epoch
                    "validation_episodes", "validation_seed", "dagger_demos", "dagger_rounds",
                    "dagger_episodes_per_round", "beta", "beta_decay")
 """The settings the results depend on: recorded in ``settings.json`` by a study's first run and
-required of every later one (tasks, models, seeds and noise scales may grow)."""
+required of every later one (tasks, models, methods, seeds and noise scales may change)."""
 
 
 class UnusableNoiseError(NdpError):
@@ -84,7 +84,8 @@ class CompoundingSettings:
     """The study's options (see the module docstring)."""
 
     out: Path
-    tasks: tuple[str, ...] = ("throw", "push", "pick", "soccer", "faucet")
+    tasks: tuple[str, ...] = ("throw", "pick", "push", "soccer", "faucet")
+    methods: tuple[str, ...] = METHODS
     models: tuple[str, ...] = ("mlp", "ndp")
     seeds: tuple[int, ...] = (0, 1, 2)
     demos: Path = Path("datasets/demos")
@@ -115,6 +116,9 @@ class CompoundingSettings:
                 problems.append(f"--{name.replace('_', '-')} must be >= 1")
         if self.dagger_rounds < 0:
             problems.append("--dagger-rounds must be >= 0")
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown or not self.methods:
+            problems.append(f"--methods must be some of {', '.join(METHODS)}")
         if problems:
             raise NdpError("; ".join(problems))
 
@@ -271,21 +275,26 @@ class CompoundingStudy:
     # --- the grid -------------------------------------------------------------------------
 
     def steps(self) -> list[tuple[str, tuple]]:
-        """Every step, the curve tasks first, within a task the DART sweep first."""
-        order = [t for t in self.s.curve_tasks if t in self.s.tasks]
-        order += [t for t in self.s.tasks if t not in order]
+        """Every step of ``methods``, task by task in the order given.
+
+        Within a task the DART sweep comes first (its choice gates the DART runs).
+        """
         steps: list[tuple[str, tuple]] = []
-        for task in order:
-            steps += [("dart-validation", (task, m, scale)) for scale in self.s.noise_scales
-                      for m in self.s.models]
-            steps += [("dagger", (task, m, seed, self.s.dagger_rounds))
-                      for seed in self.s.seeds for m in self.s.models]
-            steps += [("dart", (task, m, seed)) for seed in self.s.seeds for m in self.s.models]
-            steps += [("bc", (task, m, seed)) for seed in self.s.seeds for m in self.s.models]
+        runs = [(m, seed) for seed in self.s.seeds for m in self.s.models]
+        for task in self.s.tasks:
+            if "dart" in self.s.methods:
+                steps += [("dart-validation", (task, m, scale)) for scale in self.s.noise_scales
+                          for m in self.s.models]
+            if "dagger" in self.s.methods:
+                steps += [("dagger", (task, m, seed, self.s.dagger_rounds)) for m, seed in runs]
+            if "dart" in self.s.methods:
+                steps += [("dart", (task, m, seed)) for m, seed in runs]
+            if "bc" in self.s.methods:
+                steps += [("bc", (task, m, seed)) for m, seed in runs]
             steps.append(("expert", (task,)))
-            if task in self.s.curve_tasks:
+            if "dagger" in self.s.methods and task in self.s.curve_tasks:
                 steps += [("dagger", (task, m, seed, k)) for k in range(self.s.dagger_rounds)
-                          for seed in self.s.seeds for m in self.s.models]
+                          for m, seed in runs]
         return steps
 
     def _step(self, kind: str, item: tuple) -> Any:
@@ -515,12 +524,13 @@ def plot_curve(results: dict, task: str, path: Path) -> bool:
             ax.errorbar(xs, ys, yerr=es, color=colour, marker="o", capsize=3,
                         label=f"DAgger {MODEL_LABELS.get(model, model)}")
             drawn = True
-        for method, marker in (("bc", "s"), ("dart", "^")):
+        for method, marker, shift in (("bc", "s", -0.03), ("dart", "^", 0.03)):
             done = [r for r in rows if r["model"] == model and r["method"] == method
                     and r["success_rate"] is not None and r["labelled_steps"] is not None]
-            if done:
+            if done:  # beside DAgger's last round (the same steps), not on top of it
                 rates = [r["success_rate"] for r in done]
-                ax.errorbar([np.mean([r["labelled_steps"] for r in done])], [np.mean(rates)],
+                x = np.mean([r["labelled_steps"] for r in done]) * (1 + shift)
+                ax.errorbar([x], [np.mean(rates)],
                             yerr=[np.std(rates)], color=colour, marker=marker, capsize=3,
                             linestyle="none",
                             label=f"{METHOD_LABELS[method]} {MODEL_LABELS.get(model, model)}")
@@ -534,8 +544,9 @@ def plot_curve(results: dict, task: str, path: Path) -> bool:
     ax.set_xlabel("expert-labelled steps")
     ax.set_ylabel("success rate (evaluation episodes)")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"{task}: success against expert-labelled steps (mean +- std over seeds)")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(f"{task}: success against expert-labelled steps (mean +- std over seeds)",
+                 fontsize=10)
+    ax.legend(fontsize=7, loc="upper left", ncol=2)
     ax.grid(alpha=0.3)
     save_png(fig, path)
     plt.close(fig)
@@ -572,6 +583,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[CompoundingSettings, Any]
     p.add_argument("--out", type=Path, default=d.out)
     p.add_argument("--tasks", nargs="+", default=list(d.tasks), help=" | ".join(task_names()))
     p.add_argument("--models", nargs="+", default=list(d.models))
+    p.add_argument("--methods", nargs="+", default=list(d.methods),
+                   help="some of bc, dart, dagger (default: all three)")
     p.add_argument("--train-seeds", nargs="+", type=int, default=list(d.seeds))
     p.add_argument("--demos", type=Path, default=d.demos,
                    help="folder of Table 1's <task> demonstrations (collected when missing)")
@@ -604,6 +617,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[CompoundingSettings, Any]
         check_model_name(model)
     settings = CompoundingSettings(
         out=args.out, tasks=tuple(args.tasks), models=tuple(args.models),
+        methods=tuple(args.methods),
         seeds=tuple(args.train_seeds), demos=args.demos, demo_episodes=args.demo_episodes,
         demo_seed=args.seed, episodes=args.episodes, eval_seed=args.eval_seed,
         validation_episodes=args.validation_episodes, epochs=args.epochs,
