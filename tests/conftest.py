@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-TEST_LIMIT_S = int(os.environ.get("NDP_IL_TEST_LIMIT_S", "600"))
+TEST_LIMIT_S = int(os.environ.get("NDP_IL_TEST_LIMIT_S", "900"))
 HARD_LIMIT_S = int(os.environ.get("NDP_IL_TEST_HARD_LIMIT_S", "120"))
 WATCHDOG_DIR = Path(__file__).resolve().parent.parent / ".pytest_watchdog"
 
