@@ -506,7 +506,8 @@ def plot_curve(results: dict, task: str, path: Path) -> bool:
 
     rows = [r for r in results["rows"] if r["task"] == task]
     colours = {"mlp": "tab:blue", "ndp": "tab:red"}
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(8.4, 4.2))
+    fig.subplots_adjust(left=0.08, right=0.74)  # the legend beside the axes, off the data
     drawn = False
     for model in results["settings"]["models"]:
         colour = colours.get(model, "tab:gray")
@@ -546,7 +547,7 @@ def plot_curve(results: dict, task: str, path: Path) -> bool:
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(f"{task}: success against expert-labelled steps (mean +- std over seeds)",
                  fontsize=10)
-    ax.legend(fontsize=7, loc="upper left", ncol=2)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     ax.grid(alpha=0.3)
     save_png(fig, path)
     plt.close(fig)
