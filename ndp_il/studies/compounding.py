@@ -137,6 +137,11 @@ def _noise_name(scale: float) -> str:
     return f"noise{scale:g}"
 
 
+def choose_scale(scores: dict[float, float]) -> float:
+    """DART's rule: the scale with the highest validation success (ties: the smaller)."""
+    return min(scores, key=lambda scale: (-scores[scale], scale))
+
+
 def _read(path: Path) -> dict | None:
     try:
         return json.loads(path.read_text())
@@ -222,7 +227,7 @@ class CompoundingStudy:
         if not scores:
             raise NdpError(f"no DART noise scale of {list(self.s.noise_scales)} is usable on "
                            f"{task}: the noisy expert succeeds too rarely at each")
-        return min(scores, key=lambda scale: (-scores[scale], scale))
+        return choose_scale(scores)
 
     def dart_run(self, task: str, model: str, seed: int) -> dict:
         """A DART run at the chosen noise scale, on the evaluation episodes."""
@@ -235,6 +240,11 @@ class CompoundingStudy:
     def dagger_folder(self, task: str, model: str, seed: int) -> Path:
         """The ``ndp-il dagger`` folder of one run."""
         return self.out / "dagger" / task / f"{model}-seed{seed}"
+
+    def dagger_report(self, task: str, model: str, seed: int, round_index: int) -> Path:
+        """Where round ``round_index`` of a DAgger run is scored on the evaluation episodes."""
+        folder = self.dagger_folder(task, model, seed)
+        return folder.parent / f"{folder.name}.round{round_index}.eval.json"
 
     def dagger_train(self, task: str, model: str, seed: int) -> dict:
         """``ndp-il dagger`` (continued when it stopped); its ``dagger.json``."""
@@ -263,7 +273,7 @@ class CompoundingStudy:
         """Round ``round_index`` of a DAgger run on the evaluation episodes."""
         record = self.dagger_train(task, model, seed)
         folder = self.dagger_folder(task, model, seed)
-        report = folder.parent / f"{folder.name}.round{round_index}.eval.json"
+        report = self.dagger_report(task, model, seed, round_index)
         with self._lock(f"dagger-eval:{report}"):
             if not report.is_file():
                 checkpoint = folder / record["rounds"][round_index]["checkpoint"]
@@ -407,7 +417,7 @@ def collect_results(settings: CompoundingSettings) -> dict:
                 for k in s.noise_scales}
             scale = None
             if scores and all(v is not None for v in scores.values()):
-                scale = min(scores, key=lambda k: (-scores[k], k))
+                scale = choose_scale(scores)
             chosen.setdefault(task, {})[model] = scale
             for seed in s.seeds:
                 name = f"{model}-seed{seed}"
@@ -425,7 +435,7 @@ def collect_results(settings: CompoundingSettings) -> dict:
                 steps = {r["round"]: r["expert_labelled_steps"] for r in record["rounds"]}
                 curve = []
                 for k in range(s.dagger_rounds + 1):
-                    rate = _rate(folder.parent / f"{folder.name}.round{k}.eval.json")
+                    rate = _rate(study.dagger_report(task, model, seed, k))
                     curve.append({"round": k, "labelled_steps": steps.get(k),
                                   "success_rate": rate})
                 last = curve[-1]
