@@ -86,3 +86,30 @@ def test_a_stream_closed_early_stops_its_workers_with_episodes_in_flight():
     assert first.seed == 0 and len(first.sim_states) == len(first.states) > 0
     stream.close()  # four episodes were in flight
     assert multiprocessing.active_children() == []
+
+
+def _replies_then_dies(job: int) -> int:
+    import os
+    import threading
+
+    threading.Timer(0.05, os._exit, args=(9,)).start()  # gone before the next job is sent
+    return job
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_between_episodes_is_an_error_at_the_next_send():
+    import time
+
+    from ndp_il.envs.runner import _WorkerPool
+
+    def jobs():
+        yield 1
+        time.sleep(1.0)  # the worker's timer has fired: its end of the pipe is closed
+        yield 2
+
+    with _WorkerPool(_replies_then_dies, ScriptedSource("pick"), RunOptions(), workers=1,
+                     renders=False) as pool:
+        results = pool.ordered(jobs(), window=1)
+        assert next(results) == 1
+        with pytest.raises(NdpError, match=r"an episode worker died \(exit code 9\) before"):
+            next(results)

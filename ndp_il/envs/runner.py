@@ -316,7 +316,13 @@ class _WorkerPool:
                     exhausted = True
                     break
                 worker = idle.pop()
-                self.workers[worker][1].send(job)
+                process, end = self.workers[worker]
+                try:
+                    end.send(job)
+                except OSError:  # it died after its last reply: its pipe is broken
+                    process.join(1)
+                    raise NdpError(f"an episode worker died (exit code {process.exitcode}) "
+                                   f"before its next episode") from None
                 busy[worker] = sent
                 sent += 1
             if yielded in results:
