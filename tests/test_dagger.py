@@ -62,6 +62,37 @@ def test_the_aggregated_dataset_holds_expert_labels_of_the_visited_states(model,
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("model, camera, model_config", [
+    ("cnn-dmp", None, {}),  # one DMP per episode: the samples are whole episodes
+    ("ndp", "side", {"inputs": "image"}),  # a camera variant: frames + the robot's entries
+    ("cnn", "side", {}),  # the per-step image policy
+])
+def test_every_robot_policy_runs_dagger(model, camera, model_config, tmp_path):
+    from ndp_il.experts import load_expert
+
+    out = tmp_path / "run"
+    record = run_dagger(out, DaggerSettings(model=model, camera=camera,
+                                            model_config=model_config, **TINY),
+                        progress=False)
+    assert [r["episodes"] for r in record["rounds"]] == [2, 4, 6]
+    demos = load_robot_dataset(out / "dataset")
+    np.testing.assert_allclose(np.concatenate(demos.actions),
+                               load_expert("pick").act(np.concatenate(demos.states)),
+                               atol=1e-5)  # acting on the stored float32 states
+    features = read_layout(out / "dataset").features
+    if camera is None:
+        assert not any(k.startswith("observation.images.") for k in features)
+    else:  # the frames the image policy acted on are recorded, one per step
+        assert demos.camera == f"observation.images.{camera}"
+        from ndp_il.data.robot_dataset import load_camera_frames
+
+        frames = load_camera_frames(out / "dataset", 64)
+        assert [len(f) for f in frames] == [len(s) for s in demos.states]
+    for r in record["rounds"]:
+        assert r["train_loss"] < r["first_train_loss"]
+
+
+@pytest.mark.slow
 def test_a_killed_run_resumes_at_the_round_it_stopped_in(tmp_path, monkeypatch):
     import ndp_il.training.loop as loop
 

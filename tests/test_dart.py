@@ -98,3 +98,18 @@ def test_max_attempts_bounds_an_only_success_collection(tmp_path, capsys):
            if line.strip() and "%|" not in line and not line.startswith("collect ")]
     assert len(err) == 1 and "gave up after 3 attempts" in err[-1], err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_a_camera_dart_dataset_trains_an_image_policy(tmp_path):
+    from ndp_il.training.config import TrainConfig
+    from ndp_il.training.loop import train
+
+    dart(tmp_path / "d", camera="side")
+    demos = load_robot_dataset(tmp_path / "d")
+    assert demos.camera == "observation.images.side" and demos.executed is not None
+    metrics = train("ndp", tmp_path / "d", tmp_path / "ck",
+                    TrainConfig(epochs=4, batch_size=32), {"inputs": "image"}, progress=False)
+    assert metrics[-1]["train_loss"] < metrics[0]["train_loss"]
+    config = json.loads((tmp_path / "ck" / "config.json").read_text())
+    assert config["camera"] == "observation.images.side"
