@@ -73,3 +73,26 @@ def test_bad_options_are_one_line(option, fragment, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and fragment in err[0], err
     assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.slow
+def test_a_labels_study_reuses_the_dart_datasets_and_trains_on_the_labels(study):
+    root, args = study
+    labels = root / "labels"
+    assert main(["--out", str(labels), "--demos", str(root / "demos"), *TINY, "--methods",
+                 "dart", "dagger", "--previous-actions", "labels", "--dart-datasets",
+                 str(root / "study" / "dart" / "datasets")]) == 0
+    assert not (labels / "dart" / "datasets").exists()  # read, not collected again
+    dart_run = labels / "dart" / "noise0.05" / "throw" / "ndp-seed0" / "config.json"
+    assert json.loads(dart_run.read_text())["train_config"]["previous_actions"] == "labels"
+    dagger = json.loads((labels / "dagger" / "throw" / "ndp-seed0" / "dagger.json").read_text())
+    assert dagger["settings"]["previous_actions"] == "labels"
+    results = json.loads((labels / "results.json").read_text())
+    assert {r["method"] for r in results["rows"] if r["success_rate"] is not None} == \
+        {"dart", "dagger"}
+    # a study recorded before the option existed had the executed actions
+    settings = root / "study" / "settings.json"
+    recorded = json.loads(settings.read_text())
+    assert recorded.pop("previous_actions") == "executed"
+    settings.write_text(json.dumps(recorded))
+    assert main([*args, "--no-run"]) == 0

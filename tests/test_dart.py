@@ -113,3 +113,44 @@ def test_a_camera_dart_dataset_trains_an_image_policy(tmp_path):
     assert metrics[-1]["train_loss"] < metrics[0]["train_loss"]
     config = json.loads((tmp_path / "ck" / "config.json").read_text())
     assert config["camera"] == "observation.images.side"
+
+
+@pytest.mark.slow
+def test_previous_actions_may_be_the_labels_and_the_checkpoint_keeps_the_choice(tmp_path):
+    from ndp_il.training.robot_data import StepChunks
+
+    dart(tmp_path / "d")
+    demos = load_robot_dataset(tmp_path / "d")
+    executed = StepChunks(demos, 5, previous="executed")
+    labels = StepChunks(demos, 5, previous="labels")
+    first = demos.actions[0]
+    np.testing.assert_array_equal(labels.previous_action[1:3].numpy(), first[:2])
+    np.testing.assert_array_equal(labels.action_before[2].numpy(), first[0])
+    np.testing.assert_array_equal(executed.previous_action[1].numpy(), demos.executed[0][0])
+    assert not np.array_equal(labels.previous_action.numpy(), executed.previous_action.numpy())
+    np.testing.assert_array_equal(labels.action.numpy(), executed.action.numpy())  # same labels
+
+    def train(*extra):
+        return subprocess.run([sys.executable, "-m", "ndp_il.cli", "train", "--model", "ndp",
+                               "--dataset", str(tmp_path / "d"), "--out", str(tmp_path / "ck"),
+                               "--batch-size", "32", *extra], env=ENV, capture_output=True,
+                              text=True)
+
+    ran = train("--epochs", "2", "--previous-actions", "labels")
+    assert ran.returncode == 0, ran.stderr[-2000:]
+    config = json.loads((tmp_path / "ck" / "config.json").read_text())
+    assert config["train_config"]["previous_actions"] == "labels"
+    refused = train("--epochs", "3", "--previous-actions", "executed", "--resume")
+    assert refused.returncode == 2
+    assert refused.stderr.strip().splitlines()[-1].endswith(
+        "--previous-actions executed contradicts the run being resumed (labels)")
+
+
+def test_previous_actions_of_a_digit_run_are_refused(tiny_digits, tmp_path):
+    run = subprocess.run([sys.executable, "-m", "ndp_il.cli", "train", "--model", "ndp",
+                          "--dataset", str(tiny_digits), "--out", str(tmp_path / "ck"),
+                          "--previous-actions", "labels"], env=ENV, capture_output=True,
+                         text=True)
+    assert run.returncode == 2 and not (tmp_path / "ck").exists()
+    assert "--previous-actions is for robot datasets" in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1

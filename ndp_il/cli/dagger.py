@@ -57,6 +57,12 @@ def add_dagger(subparsers) -> argparse.ArgumentParser:
                    help="record this camera's frames too (for the image policies)")
     p.add_argument("--resume", action="store_true",
                    help="continue a stopped run (its settings; --rounds may grow)")
+    p.add_argument("--previous-actions", choices=("executed", "labels"),
+                   default=d.previous_actions,
+                   help="the previous actions each round trains on: the executed ones (the "
+                        "policy's own steps in its rollouts) or the expert's labels of the "
+                        "frames before (ndp-il train --previous-actions; default "
+                        f"{d.previous_actions})")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     add_seed(p)
     return p
@@ -78,7 +84,7 @@ def run_dagger(args: argparse.Namespace) -> int:
         lr=args.lr, seed=args.seed, validation_episodes=args.validation_episodes,
         camera=args.camera, expert=args.expert,
         model_config=_json_option(args.model_config, "--model-config") or {},
-        device=args.device)
+        device=args.device, previous_actions=args.previous_actions)
     record = run(args.out, settings, resume=args.resume, overwrite=args.overwrite)
     for r in record["rounds"]:
         success = "-" if r["validation_success"] is None else f"{r['validation_success']:.2f}"

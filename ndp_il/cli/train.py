@@ -59,6 +59,10 @@ def add_train(subparsers) -> argparse.ArgumentParser:
                    help="accelerate's autocast: bf16 on CUDA or CPU, fp16 on CUDA (default "
                         "no). Data-parallel on several processes: accelerate launch "
                         "--num_processes N -m ndp_il.cli train ... (docs/scaling.md)")
+    p.add_argument("--previous-actions", choices=("executed", "labels"), default=None,
+                   help="robots: the previous actions a per-step sample conditions on where "
+                        "the dataset records executed ones beside the labels (DART, DAgger): "
+                        "as executed, or the labels of the frames before (default executed)")
     p.add_argument("--model-config", default=None,
                    help='model options as JSON or key=value pairs, e.g. \'{"n_basis": 20}\' '
                         'or y=action,k=5 (robots: y=task|action|auto, the DMP state: '
@@ -111,7 +115,8 @@ def run_train(args: argparse.Namespace) -> int:
              "lr_schedule": args.lr_schedule, "validation_fraction": args.validation_fraction,
              "train_limit": args.train_limit,
              "eval_every": args.eval_every, "seed": args.seed, "device": args.device,
-             "mixed_precision": args.mixed_precision}
+             "mixed_precision": args.mixed_precision,
+             "previous_actions": args.previous_actions}
     if saved is not None:
         config = resume_config(saved, given)
     else:

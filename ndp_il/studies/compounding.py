@@ -20,6 +20,11 @@ Per task and model, training seeds ``0 .. n-1``:
   on the evaluation episodes; on the curve tasks every round is, for the curve of success
   against expert-labelled steps.
 
+``previous_actions`` (``ndp-il train --previous-actions``) picks what the DART and DAgger runs
+condition on before each step: the executed actions (the default) or the labels; a study of
+``labels`` may read and extend another study's DART datasets (``dart_datasets``) rather than
+collect them again, since the datasets do not depend on it.
+
 Every step is an ``ndp-il`` subprocess with one torch thread (``jobs`` at a time), skipped when
 its output exists, so a study that stops anywhere continues where it stopped. Meta-World
 evaluation episodes end at their first success (the same success rates, several times
@@ -28,7 +33,7 @@ faster).
 Folder layout of ``out``::
 
     bc/<task>/<model>-seed<s>[.eval.json]        Table 1's runs, and bc/<task>/expert.eval.json
-    dart/datasets/noise<S>/<task>/               the DART datasets
+    dart/datasets/noise<S>/<task>/               the DART datasets (or dart_datasets/...)
     dart/noise<S>/<task>/<model>-seed<s>[.eval.json|.validation.json]
     dagger/<task>/<model>-seed<s>/               ndp-il dagger's folder (round_NNN/, dagger.json)
     dagger/<task>/<model>-seed<s>.round<k>.eval.json
@@ -70,9 +75,11 @@ correcting its perturbed states."""
 
 RESULT_SETTINGS = ("demo_episodes", "demo_seed", "episodes", "eval_seed", "epochs", "batch_size",
                    "validation_episodes", "validation_seed", "dagger_demos", "dagger_rounds",
-                   "dagger_episodes_per_round", "beta", "beta_decay")
+                   "dagger_episodes_per_round", "beta", "beta_decay", "previous_actions")
 """The settings the results depend on: recorded in ``settings.json`` by a study's first run and
 required of every later one (tasks, models, methods, seeds and noise scales may change)."""
+SETTING_DEFAULTS = {"previous_actions": "executed"}
+"""Result settings added after studies were recorded: a record without one had its default."""
 
 
 class UnusableNoiseError(NdpError):
@@ -105,6 +112,8 @@ class CompoundingSettings:
     beta_decay: float = 0.5
     curve_tasks: tuple[str, ...] = ("throw", "push")
     jobs: int = 2
+    previous_actions: str = "executed"
+    dart_datasets: Path | None = None
 
     def __post_init__(self) -> None:
         problems = []
@@ -116,6 +125,8 @@ class CompoundingSettings:
                 problems.append(f"--{name.replace('_', '-')} must be >= 1")
         if self.dagger_rounds < 0:
             problems.append("--dagger-rounds must be >= 0")
+        if self.previous_actions not in ("executed", "labels"):
+            problems.append("--previous-actions must be executed or labels")
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown or not self.methods:
             problems.append(f"--methods must be some of {', '.join(METHODS)}")
@@ -128,7 +139,7 @@ class CompoundingSettings:
                   "demo_seed": self.demo_seed, "episodes": self.episodes,
                   "eval_seed": self.eval_seed, "epochs": self.epochs,
                   "batch_size": self.batch_size, "jobs": 1, "videos": 0,
-                  "stop_at_success": True}
+                  "stop_at_success": True, "previous_actions": self.previous_actions}
         values.update(changes)
         return StudySettings(**values)
 
@@ -168,7 +179,8 @@ class CompoundingStudy:
     def dart_grid(self, scale: float) -> Grid:
         """Table 1's grid on the DART datasets of noise ``scale``."""
         name = _noise_name(scale)
-        return Grid(self.s.table1(self.out / "dart" / name, self.out / "dart" / "datasets" / name))
+        datasets = self.s.dart_datasets or self.out / "dart" / "datasets"
+        return Grid(self.s.table1(self.out / "dart" / name, Path(datasets) / name))
 
     def dart_dataset(self, task: str, scale: float) -> Path:
         """The DART dataset of ``task`` at noise ``scale``, collected when missing.
@@ -261,6 +273,8 @@ class CompoundingStudy:
                            f"{self.s.beta_decay:g}", "--epochs", str(self.s.epochs),
                            "--batch-size", str(self.s.batch_size), "--validation-episodes",
                            "20", "--seed", str(seed), "--out", str(folder)]
+                if self.s.previous_actions != "executed":
+                    command += ["--previous-actions", self.s.previous_actions]
                 if record is not None or folder.exists():
                     command.append("--resume")
                 _cli(command, folder.with_suffix(".log"))
@@ -330,7 +344,7 @@ class CompoundingStudy:
         recorded = _read(path)
         if recorded is not None:
             for key in RESULT_SETTINGS:
-                if recorded.get(key) != given[key]:
+                if recorded.get(key, SETTING_DEFAULTS.get(key)) != given[key]:
                     raise NdpError(f"--{key.replace('_', '-')} {given[key]} contradicts the "
                                    f"study {self.out} (its results are for {recorded.get(key)},"
                                    f" see settings.json): repeat its settings or use another "
@@ -425,7 +439,7 @@ def collect_results(settings: CompoundingSettings) -> dict:
                 if scale is not None:
                     grid_out = out / "dart" / _noise_name(scale)
                     rate = _rate(grid_out / task / f"{name}.eval.json")
-                    frames = _frames(out / "dart" / "datasets" / _noise_name(scale) / task)
+                    frames = _frames(Path(study.dart_grid(scale).s.demos) / task)
                 rows.append({"task": task, "model": model, "seed": seed, "method": "dart",
                              "noise_scale": scale, "success_rate": rate,
                              "labelled_steps": frames})
@@ -616,6 +630,13 @@ def parse_args(argv: list[str] | None = None) -> tuple[CompoundingSettings, Any]
     p.add_argument("--beta-decay", type=float, default=d.beta_decay)
     p.add_argument("--curve-tasks", nargs="*", default=list(d.curve_tasks))
     p.add_argument("--jobs", type=int, default=d.jobs)
+    p.add_argument("--previous-actions", choices=("executed", "labels"),
+                   default=d.previous_actions,
+                   help="the previous actions DART and DAgger runs train on (ndp-il train "
+                        "--previous-actions; BC's data has no executed actions)")
+    p.add_argument("--dart-datasets", type=Path, default=None,
+                   help="folder of DART datasets (noise<S>/<task>) to use and extend "
+                        "(default: --out/dart/datasets), e.g. another study's")
     p.add_argument("--no-run", action="store_true", help="only write the report")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
@@ -635,7 +656,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[CompoundingSettings, Any]
         batch_size=args.batch_size, noise_scales=tuple(args.noise_scales),
         dagger_demos=args.dagger_demos, dagger_rounds=args.dagger_rounds,
         dagger_episodes_per_round=args.dagger_episodes_per_round, beta=args.beta,
-        beta_decay=args.beta_decay, curve_tasks=tuple(args.curve_tasks), jobs=args.jobs)
+        beta_decay=args.beta_decay, curve_tasks=tuple(args.curve_tasks), jobs=args.jobs,
+        previous_actions=args.previous_actions, dart_datasets=args.dart_datasets)
     return settings, args
 
 

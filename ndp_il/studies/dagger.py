@@ -78,6 +78,7 @@ class DaggerSettings:
     expert: str | None = None
     model_config: dict = field(default_factory=dict)
     device: str = "cpu"
+    previous_actions: str = "executed"
 
     def __post_init__(self) -> None:
         problems = []
@@ -91,6 +92,9 @@ class DaggerSettings:
                 problems.append(f"--{name.replace('_', '-')} must be in [0, 1], got {value}")
         if not self.lr > 0:
             problems.append(f"--lr must be > 0, got {self.lr}")
+        if self.previous_actions not in ("executed", "labels"):
+            problems.append(f"--previous-actions must be executed or labels, got "
+                            f"{self.previous_actions!r}")
         if problems:
             raise NdpError("; ".join(problems))
         check_seed(self.seed)
@@ -109,6 +113,10 @@ class DaggerSettings:
         if round_index == 0:
             return self.seed
         return self.seed + self.episodes_after(round_index - 1)
+
+
+DEFAULTS = {"previous_actions": "executed"}
+"""Settings added after runs were recorded: a record without one had its default."""
 
 
 def round_folder(out: Path, round_index: int) -> Path:
@@ -250,7 +258,7 @@ def _settle(out: Path, settings: DaggerSettings, resume: bool) -> dict:
     record = _read_record(out)
     saved = dict(record.get("settings") or {})
     for name, value in asdict(settings).items():
-        if name not in RESUMABLE and saved.get(name) != value:
+        if name not in RESUMABLE and saved.get(name, DEFAULTS.get(name)) != value:
             raise NdpError(f"--{name.replace('_', '-')} {json.dumps(value)} contradicts the run "
                            f"being resumed ({json.dumps(saved.get(name))})")
     record["settings"] = asdict(settings)
@@ -308,7 +316,7 @@ def _run(out: Path, settings: DaggerSettings, *, resume: bool, progress: bool) -
     done = {r["round"] for r in record["rounds"]}
     config = TrainConfig(epochs=settings.epochs, batch_size=settings.batch_size,
                          lr=settings.lr, eval_every=settings.epochs, seed=settings.seed,
-                         device=settings.device)
+                         device=settings.device, previous_actions=settings.previous_actions)
     for k in range(settings.rounds + 1):
         if k in done:
             continue

@@ -105,6 +105,7 @@ class StudySettings:
     videos: int = 2
     noise_scale: float = 1.0
     stop_at_success: bool = False
+    previous_actions: str = "executed"
 
     @property
     def suffix(self) -> str:
@@ -232,6 +233,8 @@ def train_command(s: StudySettings, run: Run, resume: bool = False) -> list[str]
     command += ["--overwrite", "--batch-size", str(s.batch_size)]
     if run.model_config:
         command += ["--model-config", json.dumps(run.model_config)]
+    if s.previous_actions != "executed":
+        command += ["--previous-actions", s.previous_actions]
     return command
 
 

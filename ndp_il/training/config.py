@@ -11,7 +11,9 @@ from ndp_il.core.config import StrictConfig, option
 from ndp_il.core.errors import NdpError
 from ndp_il.core.seeding import MAX_SEED
 
-__all__ = ["RESUMABLE_CHANGES", "TrainConfig", "resume_config"]
+__all__ = ["PREVIOUS_ACTIONS", "RESUMABLE_CHANGES", "TrainConfig", "resume_config"]
+
+PREVIOUS_ACTIONS = ("executed", "labels")
 
 
 @dataclass(frozen=True)
@@ -27,6 +29,13 @@ class TrainConfig(StrictConfig):
     :mod:`ndp_il.training.distributed`. ``train_limit``
     (digits only, 0 = all): train on the first that many digits of the training split (after
     any validation hold-out), for data-efficiency studies on the same test split.
+    ``previous_actions`` (robots, per-step samples): where a dataset records the executed
+    actions beside the labels (DART's noisy ones, DAgger's learner steps), ``executed`` gives
+    the policy ``a_{t-1}, a_{t-2}`` as the robot did them and ``labels`` as the expert would
+    have (the labels of the frames before). The choice is an option because neither is right
+    a priori: ``executed`` is what the policy sees at rollout, ``labels`` keeps the training
+    chunks smooth, and a DMP started with a noisy velocity cannot follow smooth labels at once
+    (measured in docs/imitation.md). Data without executed actions is the same either way.
     """
 
     epochs: int = option(71, low=1, high=1_000_000)
@@ -40,6 +49,7 @@ class TrainConfig(StrictConfig):
     seed: int = option(0, low=0, high=MAX_SEED)
     device: str = "cpu"
     mixed_precision: str = option("no", choices=("no", "bf16", "fp16"))
+    previous_actions: str = option("executed", choices=PREVIOUS_ACTIONS)
 
 
 # Options a resumed run may change: more epochs, another device or precision (how the same

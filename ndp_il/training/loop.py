@@ -83,6 +83,9 @@ def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfi
     if kind == "digits":
         from ndp_il.training.digit_data import DigitDataModule
 
+        if config.previous_actions != "executed":
+            raise NdpError("--previous-actions is for robot datasets (a digit has no actions "
+                           "before its frame)")
         return DigitDataModule(dataset, normalizer, eval_train_samples=config.eval_train_samples,
                                validation_fraction=config.validation_fraction,
                                train_limit=config.train_limit)
@@ -92,7 +95,8 @@ def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfi
                        "already; collect fewer demonstrations for a smaller set)")
     from ndp_il.training.robot_data import RobotDataModule
 
-    return RobotDataModule(dataset, normalizer, max_episodes=episodes)
+    return RobotDataModule(dataset, normalizer, max_episodes=episodes,
+                           previous_actions=config.previous_actions)
 
 
 def _run_episodes(saved: dict, dataset: Path) -> int | None:

@@ -6,7 +6,8 @@ previous action and ``a_{t-2}`` the one before (at ``t = 0`` both are the policy
 at ``t = 1`` ``a_{t-2} = a_{t-1}``). Two sample units:
 
 - :class:`StepChunks`: one sample per frame, ``s_t``, ``a_{t-1}``, ``a_{t-2}`` (the executed
-  actions, where the dataset records them beside the labels: DART, DAgger) and the next
+  actions, where the dataset records them beside the labels: DART, DAgger; or the labels,
+  ``previous="labels"``) and the next
   ``k`` actions (the labels)
   ``a_t .. a_{t+k-1}`` with a mask that is 0 past the episode's end (padded by repeating the
   last action, masked out of the loss): NDP (replanning every ``k``) and the MLP (``k = 1``).
@@ -52,15 +53,18 @@ class StepChunks:
     """Per-frame samples with the next ``k`` actions (see the module docstring)."""
 
     def __init__(self, demos: RobotDemos, k: int, images: bool = False,
-                 rest: np.ndarray | None = None):
+                 rest: np.ndarray | None = None, previous: str = "executed"):
         self.k = k
         self.state = torch.from_numpy(np.concatenate(demos.states))
         # camera frames stay uint8 (B, 3, 64, 64) until a batch is drawn
         self.image = (torch.from_numpy(np.concatenate(demos.images)).permute(0, 3, 1, 2)
                       .contiguous() if images else None)
-        # the previous actions are those the robot executed (DART's noisy, DAgger's learner
-        # actions, where recorded): what the policy will have done when it acts
-        executed = demos.actions if demos.executed is None else demos.executed
+        # the previous actions: those the robot executed (DART's noisy, DAgger's learner
+        # actions, where recorded), what the policy will have done when it acts; or the labels
+        if previous not in ("executed", "labels"):
+            raise NdpError(f"previous actions must be 'executed' or 'labels', not {previous!r}")
+        executed = demos.actions if demos.executed is None or previous == "labels" \
+            else demos.executed
         self.previous_action = torch.from_numpy(
             np.concatenate([previous_actions(a, rest) for a in executed]))
         self.action_before = torch.from_numpy(
@@ -137,10 +141,14 @@ class EpisodePaths:
         return self
 
 
-def samples(demos: RobotDemos, model) -> StepChunks | EpisodePaths:
-    """The sample unit ``model`` trains on (``model.sample_unit``: steps or episodes)."""
+def samples(demos: RobotDemos, model, previous: str = "executed") -> StepChunks | EpisodePaths:
+    """The sample unit ``model`` trains on (``model.sample_unit``: steps or episodes).
+
+    ``previous``: :class:`StepChunks`' previous actions; episodes (CNN-DMP) have none.
+    """
     if model.sample_unit == "steps":
-        return StepChunks(demos, model.chunk, images=model.uses_images, rest=model.rest_action())
+        return StepChunks(demos, model.chunk, images=model.uses_images, rest=model.rest_action(),
+                          previous=previous)
     return EpisodePaths(demos, model, model.chunk)
 
 
@@ -155,13 +163,17 @@ class RobotDataModule:
         validation_fraction: share of the episodes held out for the validation loss (at least
             one episode when there are two or more).
         max_episodes: use the first this many episodes (None: all).
+        previous_actions: ``executed`` or ``labels``, the per-step samples' previous actions
+            (:class:`~ndp_il.training.config.TrainConfig`).
     """
 
     kind = "robot"
 
     def __init__(self, dataset: str | Path, normalizer: Normalizer | None = None, *,
-                 validation_fraction: float = 0.1, max_episodes: int | None = None):
+                 validation_fraction: float = 0.1, max_episodes: int | None = None,
+                 previous_actions: str = "executed"):
         self.dataset, self.max_episodes = Path(dataset), max_episodes
+        self.previous_actions = previous_actions
         self.validation_fraction = validation_fraction
         self._split(load_robot_dataset(dataset, max_episodes=max_episodes))
         self.normalizer = normalizer or Normalizer.fit(
@@ -194,8 +206,9 @@ class RobotDataModule:
             self.demos.images = load_camera_frames(self.dataset, model.image_side,
                                                    max_episodes=self.max_episodes)
             self._split(self.demos)
-        self.train = samples(self.train_demos, model)
-        self.val = samples(self.val_demos, model) if len(self.val_demos) else None
+        self.train = samples(self.train_demos, model, self.previous_actions)
+        self.val = (samples(self.val_demos, model, self.previous_actions)
+                    if len(self.val_demos) else None)
         model.prepare_targets(self.train, [self.val] if self.val is not None else [])
         return self.train
 
