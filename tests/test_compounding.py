@@ -83,6 +83,8 @@ def test_a_labels_study_reuses_the_dart_datasets_and_trains_on_the_labels(study)
                  "dart", "dagger", "--previous-actions", "labels", "--dart-datasets",
                  str(root / "study" / "dart" / "datasets")]) == 0
     assert not (labels / "dart" / "datasets").exists()  # read, not collected again
+    # the scale the first study gave up on is given up here too, from its short dataset
+    assert (labels / "dart" / "noise0.5" / "throw" / "unusable.json").is_file()
     dart_run = labels / "dart" / "noise0.05" / "throw" / "ndp-seed0" / "config.json"
     assert json.loads(dart_run.read_text())["train_config"]["previous_actions"] == "labels"
     dagger = json.loads((labels / "dagger" / "throw" / "ndp-seed0" / "dagger.json").read_text())

@@ -195,9 +195,12 @@ class CompoundingStudy:
         with self._lock(f"dart-collect:{task}:{scale}"):
             if unusable.is_file():
                 raise UnusableNoiseError(json.loads(unusable.read_text())["reason"])
-            if not (path / "meta" / "info.json").is_file():
+            if _episodes(path) < self.s.demo_episodes:  # missing, or left short: interrupted,
+                # or given up by another study whose datasets these are (``dart_datasets``)
                 command = [*collect_command(grid.s, task), "--action-noise", f"{scale:g}",
                            "--max-attempts", str(DART_ATTEMPTS * self.s.demo_episodes)]
+                if (path / "meta" / "info.json").is_file():
+                    command.append("--resume")
                 try:
                     _cli(command, Path(grid.s.out) / task / "collect.log")
                 except NdpError as err:
@@ -394,6 +397,12 @@ class CompoundingStudy:
 def _rate(path: Path) -> float | None:
     report = _read(path)
     return None if report is None else float(report["success_rate"])
+
+
+def _episodes(dataset: Path) -> int:
+    """The episodes a dataset holds (0 when it is missing)."""
+    info = _read(dataset / "meta" / "info.json")
+    return 0 if info is None else int(info["total_episodes"])
 
 
 def _frames(dataset: Path) -> int | None:
