@@ -8,6 +8,7 @@ from ndp_il.cli.args import add_output, add_seed, announce, float_in, int_in
 from ndp_il.core.atomic import FOLDER, OutputSpec
 from ndp_il.envs.registry import task_names
 from ndp_il.models.registry import check_model_name, model_names
+from ndp_il.training.config import PREVIOUS_ACTIONS
 
 
 def add_dagger(subparsers) -> argparse.ArgumentParser:
@@ -57,7 +58,7 @@ def add_dagger(subparsers) -> argparse.ArgumentParser:
                    help="record this camera's frames too (for the image policies)")
     p.add_argument("--resume", action="store_true",
                    help="continue a stopped run (its settings; --rounds may grow)")
-    p.add_argument("--previous-actions", choices=("executed", "labels"),
+    p.add_argument("--previous-actions", choices=PREVIOUS_ACTIONS,
                    default=d.previous_actions,
                    help="the previous actions each round trains on: the executed ones (the "
                         "policy's own steps in its rollouts) or the expert's labels of the "

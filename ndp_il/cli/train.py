@@ -22,7 +22,7 @@ DEFAULT_DATASET = "datasets/digits"
 
 def add_train(subparsers) -> argparse.ArgumentParser:
     """Declare ``ndp-il train``."""
-    from ndp_il.training.config import TrainConfig
+    from ndp_il.training.config import PREVIOUS_ACTIONS, TrainConfig
 
     d = TrainConfig()
     p = subparsers.add_parser("train", help="train a model by behaviour cloning",
@@ -59,7 +59,7 @@ def add_train(subparsers) -> argparse.ArgumentParser:
                    help="accelerate's autocast: bf16 on CUDA or CPU, fp16 on CUDA (default "
                         "no). Data-parallel on several processes: accelerate launch "
                         "--num_processes N -m ndp_il.cli train ... (docs/scaling.md)")
-    p.add_argument("--previous-actions", choices=("executed", "labels"), default=None,
+    p.add_argument("--previous-actions", choices=PREVIOUS_ACTIONS, default=None,
                    help="robots: the previous actions a per-step sample conditions on where "
                         "the dataset records executed ones beside the labels (DART, DAgger): "
                         "as executed, or the labels of the frames before (default executed)")

@@ -62,6 +62,7 @@ from ndp_il.studies.table1 import (
     save_png,
     write_text,
 )
+from ndp_il.training.config import PREVIOUS_ACTIONS
 
 VALIDATION_SEED = 2_000_000
 METHODS = ("bc", "dart", "dagger")
@@ -125,7 +126,7 @@ class CompoundingSettings:
                 problems.append(f"--{name.replace('_', '-')} must be >= 1")
         if self.dagger_rounds < 0:
             problems.append("--dagger-rounds must be >= 0")
-        if self.previous_actions not in ("executed", "labels"):
+        if self.previous_actions not in PREVIOUS_ACTIONS:
             problems.append("--previous-actions must be executed or labels")
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown or not self.methods:
@@ -639,7 +640,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[CompoundingSettings, Any]
     p.add_argument("--beta-decay", type=float, default=d.beta_decay)
     p.add_argument("--curve-tasks", nargs="*", default=list(d.curve_tasks))
     p.add_argument("--jobs", type=int, default=d.jobs)
-    p.add_argument("--previous-actions", choices=("executed", "labels"),
+    p.add_argument("--previous-actions", choices=PREVIOUS_ACTIONS,
                    default=d.previous_actions,
                    help="the previous actions DART and DAgger runs train on (ndp-il train "
                         "--previous-actions; BC's data has no executed actions)")

@@ -47,6 +47,7 @@ from typing import Any
 from ndp_il.core.atomic import FOLDER, atomic_output, check_output, replace_text
 from ndp_il.core.errors import NdpError
 from ndp_il.core.seeding import check_seed
+from ndp_il.training.config import PREVIOUS_ACTIONS
 
 DATASET = "dataset"
 RECORD = "dagger.json"
@@ -92,7 +93,7 @@ class DaggerSettings:
                 problems.append(f"--{name.replace('_', '-')} must be in [0, 1], got {value}")
         if not self.lr > 0:
             problems.append(f"--lr must be > 0, got {self.lr}")
-        if self.previous_actions not in ("executed", "labels"):
+        if self.previous_actions not in PREVIOUS_ACTIONS:
             problems.append(f"--previous-actions must be executed or labels, got "
                             f"{self.previous_actions!r}")
         if problems:

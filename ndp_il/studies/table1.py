@@ -91,6 +91,8 @@ class StudySettings:
         noise_scale: start-position noise of the evaluation (1: the task; 2: robustness).
         stop_at_success: end Meta-World evaluation episodes at their first success (the
             same success rates, several times faster; returns then stop there).
+        previous_actions: ``ndp-il train --previous-actions`` of every run (``executed``, the
+            default, is not passed, so the commands of existing grids stay as they were).
     """
 
     out: Path

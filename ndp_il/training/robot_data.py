@@ -31,6 +31,7 @@ import torch
 from ndp_il.core.errors import NdpError
 from ndp_il.data.robot_dataset import RobotDemos, load_camera_frames, load_robot_dataset
 from ndp_il.models.normalizer import Normalizer
+from ndp_il.training.config import PREVIOUS_ACTIONS
 
 
 def previous_actions(actions: np.ndarray, rest: np.ndarray | None = None,
@@ -61,7 +62,7 @@ class StepChunks:
                       .contiguous() if images else None)
         # the previous actions: those the robot executed (DART's noisy, DAgger's learner
         # actions, where recorded), what the policy will have done when it acts; or the labels
-        if previous not in ("executed", "labels"):
+        if previous not in PREVIOUS_ACTIONS:
             raise NdpError(f"previous actions must be 'executed' or 'labels', not {previous!r}")
         executed = demos.actions if demos.executed is None or previous == "labels" \
             else demos.executed
