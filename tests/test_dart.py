@@ -105,7 +105,7 @@ def test_a_camera_dart_dataset_trains_an_image_policy(tmp_path):
     from ndp_il.training.config import TrainConfig
     from ndp_il.training.loop import train
 
-    dart(tmp_path / "d", camera="side")
+    dart(tmp_path / "d", video=True, camera="side")
     demos = load_robot_dataset(tmp_path / "d")
     assert demos.camera == "observation.images.side" and demos.executed is not None
     metrics = train("ndp", tmp_path / "d", tmp_path / "ck",
