@@ -79,8 +79,6 @@ RESULT_SETTINGS = ("demo_episodes", "demo_seed", "episodes", "eval_seed", "epoch
                    "dagger_episodes_per_round", "beta", "beta_decay", "previous_actions")
 """The settings the results depend on: recorded in ``settings.json`` by a study's first run and
 required of every later one (tasks, models, methods, seeds and noise scales may change)."""
-SETTING_DEFAULTS = {"previous_actions": "executed"}
-"""Result settings added after studies were recorded: a record without one had its default."""
 
 
 class UnusableNoiseError(NdpError):
@@ -348,7 +346,8 @@ class CompoundingStudy:
         recorded = _read(path)
         if recorded is not None:
             for key in RESULT_SETTINGS:
-                if recorded.get(key, SETTING_DEFAULTS.get(key)) != given[key]:
+                # a setting added after the study was recorded had its default there
+                if recorded.get(key, getattr(CompoundingSettings, key)) != given[key]:
                     raise NdpError(f"--{key.replace('_', '-')} {given[key]} contradicts the "
                                    f"study {self.out} (its results are for {recorded.get(key)},"
                                    f" see settings.json): repeat its settings or use another "

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import json
 import shutil
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -114,10 +114,6 @@ class DaggerSettings:
         if round_index == 0:
             return self.seed
         return self.seed + self.episodes_after(round_index - 1)
-
-
-DEFAULTS = {"previous_actions": "executed"}
-"""Settings added after runs were recorded: a record without one had its default."""
 
 
 def round_folder(out: Path, round_index: int) -> Path:
@@ -258,8 +254,10 @@ def _settle(out: Path, settings: DaggerSettings, resume: bool) -> dict:
     check_output(out, kind=FOLDER, resume=True)
     record = _read_record(out)
     saved = dict(record.get("settings") or {})
+    # a setting added after the run was recorded is missing from it: the run had its default
+    defaults = {f.name: f.default for f in fields(DaggerSettings)}
     for name, value in asdict(settings).items():
-        if name not in RESUMABLE and saved.get(name, DEFAULTS.get(name)) != value:
+        if name not in RESUMABLE and saved.get(name, defaults[name]) != value:
             raise NdpError(f"--{name.replace('_', '-')} {json.dumps(value)} contradicts the run "
                            f"being resumed ({json.dumps(saved.get(name))})")
     record["settings"] = asdict(settings)
