@@ -2,10 +2,12 @@
 
 A "small disk" is a real tmpfs mounted for the test where ``mount`` works (as root), else a
 folder on the ordinary file system whose data writes start failing with ``ENOSPC`` after a
-number of row groups (the failure is injected into pyarrow's parquet writer, and so reaches
-the forked background writer too). Either way the test runs.
+number of row groups (the failure is injected into pyarrow's parquet writer, here and, by
+:func:`~ndp_il.core.children.children_run_first`, in the background writer's process). Either
+way the test runs.
 """
 
+import contextlib
 import errno
 import json
 import os
@@ -21,6 +23,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from ndp_il.collection.collect import collect
+from ndp_il.core.children import children_run_first
 from ndp_il.core.errors import NdpError
 from ndp_il.data.backend import video_backend
 from ndp_il.data.reader import read_columns, read_layout, vector_frames
@@ -55,6 +58,7 @@ class SmallDisk:
         except OSError:  # no mount command
             self.mounted = False
         self.full = True
+        self._children = contextlib.ExitStack()
         if not self.mounted:
             writes = [0]
             original = pq.ParquetWriter.write_table
@@ -68,13 +72,20 @@ class SmallDisk:
 
             monkeypatch.setattr(pq.ParquetWriter, "write_table", write_table)
 
+            def inject():  # in a child (the background writer): the same fault from its start
+                pq.ParquetWriter.write_table = write_table
+
+            self._children.enter_context(children_run_first(inject))
+
     def grow(self):
         """Make room: a bigger tmpfs (same files), or no more injected failures."""
         if self.mounted:
             subprocess.run(["mount", "-o", "remount,size=65536k", str(self.path)], check=True)
         self.full = False
+        self._children.close()
 
     def unmount(self):
+        self._children.close()
         if self.mounted:
             subprocess.run(["umount", "-l", str(self.path)], check=False)
 
@@ -225,6 +236,7 @@ def test_resume_after_an_in_process_sigkill_drops_the_unfinished_file(tmp_path):
     script = f"""
 import os, signal, numpy as np
 from ndp_il.collection.collect import collect
+from ndp_il.core.children import children_run_first
 calls = [0]
 def policy(obs):
     calls[0] += 1

@@ -69,7 +69,8 @@ def test_a_worker_that_dies_is_an_error_not_a_hang():
             os._exit(7)  # a segfault or an out-of-memory kill, as the parent sees it
         return np.zeros(7, np.float32)
 
-    with pytest.raises(NdpError, match=r"an episode worker died \(exit code 7\)"):
+    with pytest.raises(NdpError, match=r"^episode worker [12]/2 \(pid \d+\) ended \(exit code 7\) "
+                                       r"while running the episode of seed [0-3]$"):
         run_episodes(LoadedPolicy("pick", dies_in_its_third_step), [0, 1, 2, 3], workers=2,
                      options=RunOptions(max_steps=5))
 
@@ -107,9 +108,9 @@ def test_a_worker_that_dies_between_episodes_is_an_error_at_the_next_send():
         time.sleep(1.0)  # the worker's timer has fired: its end of the pipe is closed
         yield 2
 
-    with _WorkerPool(_replies_then_dies, ScriptedSource("pick"), RunOptions(), workers=1,
-                     renders=False) as pool:
+    with _WorkerPool(_replies_then_dies, ScriptedSource("pick"), RunOptions(), workers=1) as pool:
         results = pool.ordered(jobs(), window=1)
         assert next(results) == 1
-        with pytest.raises(NdpError, match=r"an episode worker died \(exit code 9\) before"):
+        with pytest.raises(NdpError, match=r"^episode worker 1/1 \(pid \d+\) ended \(exit code 9\) "
+                                           r"while waiting for its next episode$"):
             next(results)

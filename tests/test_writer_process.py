@@ -11,6 +11,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from ndp_il.collection.collect import collect
+from ndp_il.core.children import children_run_first
 from ndp_il.core.errors import NdpError
 from ndp_il.data.backend import video_backend
 from ndp_il.data.validate import validate_dataset
@@ -102,6 +103,7 @@ def test_sigkill_of_the_collector_loses_no_completed_episode_and_resume_continue
     script = f"""
 import os, signal, numpy as np
 from ndp_il.collection.collect import collect
+from ndp_il.core.children import children_run_first
 calls = [0]
 def policy(obs):
     calls[0] += 1
@@ -156,8 +158,7 @@ def test_resume_redoes_episodes_the_record_claimed_but_the_data_lacks(tmp_path):
     assert meta["episode_seeds"] == [10, 11, 12, 13, 14] and meta["next_attempt"] == 5
 
 
-def test_a_full_disk_in_the_worker_rolls_back_and_says_how_many_episodes_were_kept(
-        tmp_path, monkeypatch):
+def test_a_full_disk_in_the_worker_rolls_back_and_says_how_many_episodes_were_kept(tmp_path):
     writes = [0]
     original = pq.ParquetWriter.write_table
 
@@ -168,11 +169,14 @@ def test_a_full_disk_in_the_worker_rolls_back_and_says_how_many_episodes_were_ke
                 raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return original(writer, table, *args, **kwargs)
 
-    monkeypatch.setattr(pq.ParquetWriter, "write_table", write_table)  # the fork inherits it
+    def inject():
+        pq.ParquetWriter.write_table = write_table
+
     root = tmp_path / "ds"
     base = LeRobotWriter.create(root, fps=20, features=FEATURES)
     base.flush()
-    sink = BackgroundWriter(base)
+    with children_run_first(inject):  # the fault is in the worker only
+        sink = BackgroundWriter(base)
     for i, frames in enumerate(episodes()):
         sink.add_episode(frames, "t")
         if i == 1:

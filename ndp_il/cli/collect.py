@@ -115,7 +115,7 @@ def run_collect(args: argparse.Namespace) -> int:
     if expert.task != args.task:
         raise NdpError(f"expert {args.expert} is for task {expert.task!r}, not {args.task!r}")
     source = ExpertSource(args.task, str(args.expert) if args.expert else None)
-    source.remember(expert)  # this process (and forked workers) use the one loaded
+    source.remember(expert)  # this process uses the one loaded (workers load their own)
     summary = collect(args.task, args.out, args.episodes, source,
                       seed=args.seed, video=args.video, camera=args.camera,
                       image_format=args.image_format, only_success=args.only_success,

@@ -19,7 +19,7 @@ Interrupt safety: the dataset is flushed (parquet files closed, ``info.json``/``
 written) after every ``flush_every`` episodes and whenever the collection stops: Ctrl-C
 (SIGINT) or a kill (SIGTERM, turned into the same clean stop) leaves a loadable dataset holding
 every completed episode; ``resume`` continues to the requested count. With the background
-writer (the default where the platform can fork, :mod:`ndp_il.data.writer_process`) the
+writer (the default, :mod:`ndp_il.data.writer_process`) the
 periodic flushes are queued, not waited for (the worker performs them in order), and even a
 SIGKILL of the collecting process loses no completed episode: the worker flushes what it was
 sent when its pipe closes. ``resume`` reconciles ``meta/ndp_il.json`` with the data (the
@@ -99,7 +99,7 @@ from ndp_il.data.writer import (
     LeRobotWriter,
     drop_unfinished_files,
 )
-from ndp_il.data.writer_process import BackgroundWriter, fork_available
+from ndp_il.data.writer_process import BackgroundWriter
 from ndp_il.envs.registry import TaskSpec, make_camera_env, make_env, task_spec
 from ndp_il.envs.rollout import ActFn, Episode
 from ndp_il.envs.runner import (
@@ -360,7 +360,7 @@ def collect(task: str, out: str | Path, episodes: int | None,
         out: dataset folder.
         episodes: number of episodes the dataset should hold (with ``shard``: all shards
             together); None: 100, or on a resume the number recorded.
-        policy: observation -> action (run in this process, or in forked workers), or a
+        policy: observation -> action (run in this process, or copied to workers), or a
             :class:`~ndp_il.envs.runner.PolicySource` built in every process (the CLI passes
             :class:`~ndp_il.collection.sources.ExpertSource`, a PPO expert's deterministic
             action).
@@ -395,9 +395,9 @@ def collect(task: str, out: str | Path, episodes: int | None,
             a function of ``s`` alone (it labels the recorded states again).
         background_writer: write in a worker process
             (:class:`~ndp_il.data.writer_process.BackgroundWriter`), overlapping writing
-            with simulation, where the platform can fork; the files are the same.
+            with simulation; the files are the same.
         workers: processes rolling out episodes (the dataset is the same for any number);
-            more than 1 with ``video`` needs a picklable ``PolicySource`` (spawned workers).
+            each gets the policy by value (a ``PolicySource`` should be a light description).
         shard: ``"I/N"``: collect shard ``I`` of ``N`` of the ``episodes`` (its own seed
             block, :mod:`ndp_il.collection.shards`); a resume keeps the recorded one.
 
@@ -613,10 +613,6 @@ def _policy_source(task: str, policy: ActFn | PolicySource | None, workers: int,
         if policy.task != task:
             raise NdpError(f"the policy acts in task {policy.task!r}, not {task!r}")
         return policy
-    if workers > 1 and (video or not fork_available()):
-        raise NdpError(f"--workers {workers}{' with --video' if video else ''} needs a policy "
-                       f"that each worker can load (an expert, a PolicySource), not an "
-                       f"in-memory function")
     return LoadedPolicy(task, policy)
 
 
@@ -664,7 +660,7 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
     done = done_before = writer.meta.total_episodes
     frames_before = writer.meta.total_frames
     sink: LeRobotWriter | BackgroundWriter = writer
-    if background_writer and fork_available():
+    if background_writer:
         sink = BackgroundWriter(writer)
     attempt = int(meta["next_attempt"])
     max_attempts = max_attempts or ATTEMPTS_PER_EPISODE * episodes

@@ -6,9 +6,9 @@ from a generator seeded by the episode's reset seed alone, so any worker count g
 episodes; ``collect`` records the clean ``a`` as the label beside ``a_exec``.
 
 The source names the expert (a task's shipped one, or a folder) instead of holding it, so it
-pickles into spawned worker processes (``collect --workers W --video``) and each process loads
-the expert once; a process that already loaded it (the caller, and workers forked from it)
-reuses that copy. The expert acts on ``s`` alone (``camera`` None: it reads no frames).
+pickles small into worker processes (``collect --workers W``) and each process loads the
+expert once; a process that already loaded it (the caller) reuses that copy. The expert acts
+on ``s`` alone (``camera`` None: it reads no frames).
 """
 
 from __future__ import annotations

@@ -7,15 +7,22 @@ episode depends only on its seed; torch runs with one thread in the runner, so a
 count gives the same per-episode results, which come back in seed order.
 
 A :class:`PolicySource` says how to build the policy in a process (``build(env)``), which
-task it acts in and whether it needs camera frames; it is picklable when it is to run in
-worker processes (a checkpoint's path, an expert's folder, a task's scripted teacher), while
-:class:`LoadedPolicy` wraps a policy that is already in memory (one process only).
+task it acts in and whether it needs camera frames; a light description (a checkpoint's
+path, an expert's folder, a task's scripted teacher) is what workers should get, each loading
+the policy once, while :class:`LoadedPolicy` wraps a policy that is already in memory (each
+worker gets a copy of it).
 
-Workers are forked where the platform can, as torch's DataLoader does, so a caller's script
-needs no ``__main__`` guard; but spawned when they render (camera policies, videos), because
-an EGL context of the caller does not survive a fork (the child's renderer hangs), so a script
-that renders in parallel needs the guard. A worker ignores Ctrl-C (its parent stops the pool)
-and ends with its parent, even after SIGKILL.
+Workers are forked from ndp-il's fork server (:mod:`ndp_il.core.children`), never from the
+caller, whose threads may hold a lock at the moment of a fork; a caller's script needs no
+``__main__`` guard, and the server has never rendered, so rendering workers (camera policies,
+videos) start the same way. The policy source reaches a worker by value (cloudpickle, which
+also carries an in-memory function or a class defined in the caller's script); one that
+cannot be sent is refused in the caller in one line. Each worker builds its policy first and
+says so (or sends back why it could not) before any episode is handed out. A worker ignores
+Ctrl-C (its parent stops the pool) and ends with its parent, even after SIGKILL
+(:func:`~ndp_il.core.lifeline.end_with_parent`). The parent's every wait on a worker is bounded
+(:func:`~ndp_il.core.children.wait_ready`): a worker that dies or stops answering is one
+:class:`~ndp_il.core.errors.NdpError` naming the worker, its episode and its exit status.
 
 Notation: ``s`` observation, ``a`` action; a result is ``{"seed", "success", "return",
 "steps"}`` with success by the task spec's predicate (:func:`ndp_il.envs.rollout.run_episode`).
@@ -34,8 +41,6 @@ in the caller's ``env`` when one is given.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
-import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -59,7 +64,7 @@ class ActingPolicy:
 
 
 class PolicySource(Protocol):
-    """How to build a policy in a process (picklable for worker processes).
+    """How to build a policy in a process (sent by value to worker processes).
 
     Attributes:
         task: The task it acts in.
@@ -75,7 +80,7 @@ class PolicySource(Protocol):
 
 @dataclass
 class LoadedPolicy:
-    """A policy already in memory (runs in this process only: ``workers=1``)."""
+    """A policy already in memory (a worker gets a copy: it must pickle with cloudpickle)."""
 
     task: str
     act: ActFn
@@ -204,32 +209,47 @@ class _EpisodeRunner:
 _RUNNER: _EpisodeRunner | None = None
 
 
-def _end_with_parent(parent: int) -> None:
-    """Make a worker end quietly with its parent (Linux ``PR_SET_PDEATHSIG``).
+def _as_worker() -> None:
+    """Set a worker's signals: Ctrl-C is the parent's; SIGTERM ends it quietly.
 
-    The parent handles Ctrl-C and SIGTERM (it stops the pool); a worker ignores SIGINT, dies
-    silently on SIGTERM (the pool's terminate), and gets SIGTERM when the parent dies, even by
-    SIGKILL, instead of printing a BrokenPipeError traceback when it next reports a result.
+    SIGTERM comes from the pool's stop, or from the lifeline when the parent dies.
     """
-    import ctypes
     import signal
+
+    from ndp_il.core.lifeline import end_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    end_with_parent(signal.SIGTERM)
+
+
+def _pack_source(source: PolicySource) -> bytes:
+    """``source`` as bytes for a worker (by value where it must be).
+
+    Raises:
+        NdpError: It cannot be sent (an in-memory policy holding an env, say).
+    """
+    import cloudpickle
+
     try:
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
-    except (OSError, AttributeError):  # not Linux: the pool's own clean-up only
-        pass
-    if os.getppid() != parent:  # the parent died before the request took effect
-        os._exit(1)
+        return cloudpickle.dumps(source)
+    except Exception as err:  # noqa: BLE001 - any pickling failure is the same refusal
+        detail = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise NdpError(f"the policy cannot be sent to worker processes ({detail}): run it "
+                       f"with one worker, or give a source that loads it in each worker"
+                       ) from None
 
 
-def _init_worker(source: PolicySource, options: RunOptions, parent: int,
-                 recording: Recording | None = None) -> None:
-    global _RUNNER
-    _end_with_parent(parent)
-    _RUNNER = _EpisodeRunner(source, options, recording)
+def _worker_error(err: BaseException) -> BaseException:
+    """``err`` as it can cross the pipe: itself when it pickles, else an NdpError of one line."""
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(err))
+        return err
+    except Exception:  # noqa: BLE001
+        text = str(err).strip().splitlines()
+        return NdpError(f"{type(err).__name__}: {text[0] if text else ''}".rstrip(": "))
 
 
 def _run_one(job: tuple[int, str | None]) -> dict[str, Any]:
@@ -242,15 +262,26 @@ def _record_one(seed: int) -> Episode:
     return _RUNNER.record(seed)
 
 
-def _serve(connection, task: Callable[[Any], Any], initargs: tuple) -> None:
-    """A worker's loop: build the runner, then answer each job on the pipe until told to stop.
+def _serve(connection, task: Callable[[Any], Any], source: bytes, options: RunOptions,
+           recording: Recording | None) -> None:
+    """A worker's loop: build the runner and say so, then answer each job until told to stop.
 
-    An exception is sent back (as an :class:`NdpError` when it does not pickle) and raised by
-    the parent in the job's place.
+    The first message is ``(True, None)`` once the policy is built, or ``(False, error)``.
+    An exception of a job is sent back (as an :class:`NdpError` when it does not pickle) and
+    raised by the parent in the job's place.
     """
+    global _RUNNER
     import pickle
 
-    _init_worker(*initargs)
+    _as_worker()
+    try:
+        _RUNNER = _EpisodeRunner(pickle.loads(source), options, recording)
+        reply: tuple[bool, Any] = (True, None)
+    except Exception as err:  # noqa: BLE001 - every failure goes back to the parent
+        reply = (False, _worker_error(err))
+    connection.send(reply)
+    if not reply[0]:
+        return
     while True:
         try:
             job = connection.recv()
@@ -261,12 +292,13 @@ def _serve(connection, task: Callable[[Any], Any], initargs: tuple) -> None:
         try:
             reply = (True, task(job))
         except Exception as err:  # noqa: BLE001 - every failure goes back to the parent
-            try:
-                pickle.dumps(err)
-            except Exception:  # noqa: BLE001
-                err = NdpError(f"{type(err).__name__}: {err}")
-            reply = (False, err)
+            reply = (False, _worker_error(err))
         connection.send(reply)
+
+
+def _describe_job(job: Any) -> str:
+    seed = job[0] if isinstance(job, tuple) else job
+    return f"running the episode of seed {seed}"
 
 
 class _WorkerPool:
@@ -276,31 +308,53 @@ class _WorkerPool:
     its ``terminate`` can wait forever on a worker that holds the lock while it writes a
     large result nobody reads any more (a hang), and a job of a worker that dies is never
     answered (another). Here no lock is shared: stopping ends the workers outright, and a
-    worker that dies is an error naming its exit code.
+    worker that dies or stops answering is an error naming it, its episode and its exit
+    status.
     """
 
     def __init__(self, task: Callable[[Any], Any], source: PolicySource, options: RunOptions,
-                 workers: int, renders: bool, recording: Recording | None = None) -> None:
-        method = "fork" if "fork" in multiprocessing.get_all_start_methods() and not renders \
-            else "spawn"
-        context = multiprocessing.get_context(method)
-        initargs = (source, options, os.getpid(), recording)
-        self.workers: list[tuple[Any, Any]] = []
+                 workers: int, recording: Recording | None = None) -> None:
+        from ndp_il.core.children import Watched, child_context, wait_ready
+
+        payload = _pack_source(source)
+        context = child_context()
+        self.workers: list[Watched] = []
         try:
-            for _ in range(workers):
+            for index in range(workers):
                 parent_end, child_end = context.Pipe()
-                process = context.Process(target=_serve, args=(child_end, task, initargs),
-                                          daemon=True)
-                process.start()
-                child_end.close()
-                self.workers.append((process, parent_end))
+                process = context.Process(
+                    target=_serve, args=(child_end, task, payload, options, recording),
+                    name=f"ndp-il-episodes-{index + 1}", daemon=True)
+                try:
+                    process.start()
+                finally:
+                    child_end.close()
+                self.workers.append(Watched(process, parent_end,
+                                            f"episode worker {index + 1}/{workers}",
+                                            "starting"))
+                self.workers[-1].begin(f"loading the {source.task} policy")
+            waiting = list(self.workers)
+            while waiting:
+                for worker in wait_ready(waiting):
+                    ok, error = self._receive(worker)
+                    if not ok:
+                        raise error
+                    waiting.remove(worker)
         except BaseException:
             self.stop()
             raise
 
+    @staticmethod
+    def _receive(worker: Any) -> tuple[bool, Any]:
+        """Read ``worker``'s answer (an ended worker is its one-line error)."""
+        try:
+            return worker.connection.recv()
+        except (EOFError, OSError):
+            raise worker.exited() from None
+
     def ordered(self, jobs: Iterable[Any], window: int) -> Iterator[Any]:
         """The result of every job, in the order of ``jobs``, at most ``window`` in flight."""
-        from multiprocessing.connection import wait
+        from ndp_il.core.children import wait_ready
 
         jobs = iter(jobs)
         idle = list(range(len(self.workers)))
@@ -315,15 +369,15 @@ class _WorkerPool:
                 except StopIteration:
                     exhausted = True
                     break
-                worker = idle.pop()
-                process, end = self.workers[worker]
+                index = idle.pop()
+                worker = self.workers[index]
+                worker.begin(_describe_job(job))
                 try:
-                    end.send(job)
+                    worker.connection.send(job)
                 except OSError:  # it died after its last reply: its pipe is broken
-                    process.join(1)
-                    raise NdpError(f"an episode worker died (exit code {process.exitcode}) "
-                                   f"before its next episode") from None
-                busy[worker] = sent
+                    worker.doing = "waiting for its next episode"
+                    raise worker.exited() from None
+                busy[index] = sent
                 sent += 1
             if yielded in results:
                 ok, value = results.pop(yielded)
@@ -334,33 +388,22 @@ class _WorkerPool:
                 continue
             if not busy:
                 return
-            ends = {self.workers[w][1]: w for w in busy}
-            sentinels = {self.workers[w][0].sentinel: w for w in busy}
-            for ready in wait([*ends, *sentinels]):
-                worker = ends.get(ready, sentinels.get(ready))
-                if worker not in busy:
-                    continue
-                process, end = self.workers[worker]
-                try:
-                    results[busy[worker]] = end.recv()
-                except (EOFError, OSError):
-                    process.join(1)
-                    raise NdpError(f"an episode worker died (exit code {process.exitcode}) "
-                                   f"while running an episode") from None
-                del busy[worker]
-                idle.append(worker)
+            for worker in wait_ready([self.workers[i] for i in busy]):
+                index = self.workers.index(worker)
+                results[busy.pop(index)] = self._receive(worker)
+                idle.append(index)
 
     def stop(self) -> None:
         """End every worker now (an episode running is dropped) and wait for them."""
-        for process, end in self.workers:
-            if process.is_alive():
-                process.terminate()
-            end.close()
-        for process, _ in self.workers:
-            process.join(5)
-            if process.is_alive():
-                process.kill()
-                process.join()
+        for worker in self.workers:
+            if worker.process.is_alive():
+                worker.process.terminate()
+            worker.connection.close()
+        for worker in self.workers:
+            worker.process.join(5)
+            if worker.process.is_alive():
+                worker.process.kill()
+                worker.process.join()
 
     def __enter__(self) -> _WorkerPool:
         return self
@@ -378,7 +421,7 @@ def run_episodes(source: PolicySource, seeds: Sequence[int], *, workers: int = 1
     Args:
         source: The policy (see :class:`PolicySource`).
         seeds: Reset seeds, one episode each.
-        workers: Processes (1: this one; more needs a picklable source).
+        workers: Processes (1: this one; more need a source that can be sent).
         options: Noise scale and early stop (default: the task as it is).
         videos: MP4 paths of the episodes to record, by seed.
         on_result: Called with each result as it arrives (a progress bar).
@@ -410,8 +453,7 @@ def run_episodes(source: PolicySource, seeds: Sequence[int], *, workers: int = 1
             runner.close()
             torch.set_num_threads(threads)
         return results
-    renders = bool(videos) or source.camera is not None
-    with _WorkerPool(_run_one, source, options, workers, renders) as pool:
+    with _WorkerPool(_run_one, source, options, workers) as pool:
         for result in pool.ordered(jobs, window=2 * workers):
             results.append(result)
             if on_result is not None:
@@ -425,8 +467,8 @@ def record_episodes(source: PolicySource, seeds: Iterable[int], *, workers: int 
     """Record one episode per seed of ``source``'s policy: a stream in the order of ``seeds``.
 
     Args:
-        source: The policy (see :class:`PolicySource`); with ``workers > 1`` and a rendering
-            ``recording`` it must be picklable (the workers are spawned).
+        source: The policy (see :class:`PolicySource`); with ``workers > 1`` it is sent to
+            each worker by value.
         seeds: Reset seeds, one episode each; may be lazy and long (only what is consumed,
             plus ``lookahead``, is run).
         workers: Processes (1: this one).
@@ -457,9 +499,8 @@ def record_episodes(source: PolicySource, seeds: Iterable[int], *, workers: int 
             runner.close()
             torch.set_num_threads(threads)
         return
-    renders = (recording is not None and recording.render) or source.camera is not None
     window = max(workers, lookahead or 2 * workers)
-    with _WorkerPool(_record_one, source, options, workers, renders, recording) as pool:
+    with _WorkerPool(_record_one, source, options, workers, recording) as pool:
         yield from pool.ordered((int(seed) for seed in seeds), window)
 
 
@@ -488,7 +529,7 @@ def evaluate_policy(task: str, policy: ActFn, episodes: int, seed: int, *,
         reset: Called before every episode (a policy's ``reset()``, which clears an action
             queue).
         noise_scale: Scale of the start-position noise (see :func:`make_env`).
-        workers: Processes (forked: the policy is inherited, not pickled).
+        workers: Processes (the policy reaches each by value, as a copy).
 
     Returns:
         ``{"success_rate", "mean_return", "episodes", "noise_scale", "per_episode": [{"seed",
@@ -497,8 +538,6 @@ def evaluate_policy(task: str, policy: ActFn, episodes: int, seed: int, *,
     task_spec(task)
     if episodes < 1:
         raise NdpError(f"episodes must be >= 1, got {episodes}")
-    if workers > 1 and "fork" not in multiprocessing.get_all_start_methods():
-        workers = 1  # an in-memory policy reaches workers only by a fork
     bar = None
     if progress:
         from tqdm.auto import tqdm

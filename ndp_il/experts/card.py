@@ -196,7 +196,7 @@ def evaluate_expert(
         seed: Seed of episode 0.
         progress: Show a tqdm bar.
         noise_scale: Scale of the start-position noise (2: the robustness study's).
-        workers: Processes (forked; the per-episode results are the same for any count).
+        workers: Processes (the per-episode results are the same for any count).
 
     Returns:
         ``{"success_rate", "mean_return", "episodes", "per_episode"}`` from
