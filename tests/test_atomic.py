@@ -201,3 +201,24 @@ def test_a_failed_write_on_a_full_disk_keeps_the_old_output(tmp_path, small_file
         tmp.write_bytes(b"x" * 400_000)
     assert out.read_bytes() == b"old"
     assert [p.name for p in out.parent.iterdir()] == ["data.bin"]
+
+
+def test_a_folder_built_in_place_is_replaced_when_its_manifest_names_what_it_wrote(tmp_path):
+    from ndp_il.core.atomic import check_output, foreign_files, record_written
+
+    out = tmp_path / "run"
+    (out / "dataset" / "meta").mkdir(parents=True)  # as a DAgger run folder grows
+    (out / "dataset" / "meta" / "info.json").write_text("{}")
+    (out / "run.json").write_text("{}")
+    stale = out / ".round_000.ndp-4242-abcd.tmp" / "round_000"  # a killed write's temporary
+    stale.mkdir(parents=True)
+    (stale / "config.json").write_text("{}")
+    assert len(foreign_files(out)) == 3  # no manifest: nothing is known to be ndp-il's
+    record_written(out, files=["run.json"], folders=["dataset"])
+    record_written(out, folders=["round_000"])  # added to, not replaced
+    assert foreign_files(out) == []
+    check_output(out, overwrite=True, kind="folder")
+    (out / "notes.txt").write_text("the user's own")
+    assert foreign_files(out) == ["notes.txt"]
+    with pytest.raises(NdpError, match=r"holds files ndp-il did not write \(notes.txt\)"):
+        check_output(out, overwrite=True, kind="folder")

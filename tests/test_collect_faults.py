@@ -269,7 +269,10 @@ collect("pick", r"{tmp_path / 'killed'}", 5, policy, seed=4, max_steps=5, flush_
      "--stop-after-success 3 contradicts the collection being resumed (stop_after_success "
      "off)"),
     ({"overwrite": True}, "--resume and --overwrite contradict each other"),
-    ({"video": True}, "was collected without video"),
+    ({"video": True}, "--video contradicts the collection being resumed: "),
+    ({"video": True}, "was collected without video; resume it without --video"),
+    ({"camera": "side"}, "--camera contradicts the collection being resumed: "),
+    ({"image_format": "png"}, "--image-format contradicts the collection being resumed: "),
 ])
 def test_resume_refuses_contradicting_options(collection, options, message):
     before = (collection / "meta/ndp_il.json").read_bytes()
@@ -313,6 +316,25 @@ def test_a_meta_world_camera_is_checked_against_the_model(tmp_path):
     with pytest.raises(NdpError, match=r"unknown camera 'nosuchcam'; choose one of .*corner"):
         collect("push", tmp_path / "ds", 1, lambda obs: np.zeros(4), video=True, camera="nosuchcam",
                 progress=False)
+
+
+@pytest.mark.slow
+def test_a_camera_collection_resumes_with_its_stream_when_video_is_not_given(tmp_path):
+    from ndp_il.cli import build_parser
+
+    out = tmp_path / "v"
+    collect("pick", out, 1, policy, video=True, camera="front", image_format="png",
+            max_steps=2, progress=False)
+    before = read_layout(out).features
+    collect("pick", out, 2, policy, resume=True, progress=False)  # stream, camera, format kept
+    assert read_layout(out).num_episodes == 2 and read_layout(out).features == before
+    assert before["observation.images.front"]["dtype"] == "image"
+    assert validate_dataset(out) == []
+    with pytest.raises(NdpError, match=re.escape(
+            "video=False contradicts the collection being resumed: ")):
+        collect("pick", out, 3, policy, video=False, resume=True, progress=False)
+    # the command line passes "not given" when --video is left out
+    assert build_parser().parse_args(["collect", "--task", "pick"]).video is None
 
 
 @pytest.mark.slow

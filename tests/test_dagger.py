@@ -137,3 +137,63 @@ def test_bad_dagger_settings_are_one_line():
                          env=ENV, capture_output=True, text=True)
     assert run.returncode == 2 and "unknown model 'lstm'" in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_a_run_stopped_in_round_0_resumes_and_a_run_dagger_wrote_is_overwritten(
+        tmp_path, monkeypatch, capsys):
+    import ndp_il.training.loop as loop
+    from ndp_il.cli import main
+
+    out = tmp_path / "run"
+    real_train = loop.train
+    tiny = {**TINY, "rounds": 1, "validation_episodes": 0}
+    settings = DaggerSettings(model="mlp", **tiny)
+
+    def killed_in_round_0(model, dataset, folder, *args, **kwargs):
+        raise KeyboardInterrupt  # as a kill during round 0's training
+
+    monkeypatch.setattr(loop, "train", killed_in_round_0)
+    with pytest.raises(KeyboardInterrupt):
+        run_dagger(out, settings, progress=False)
+    saved = json.loads((out / "dagger.json").read_text())  # recorded before round 0 trained
+    assert saved["rounds"] == [] and saved["settings"]["rounds"] == 1
+    monkeypatch.setattr(loop, "train", real_train)
+    record = run_dagger(out, settings, resume=True, progress=False)
+    assert [r["round"] for r in record["rounds"]] == [0, 1]
+    with pytest.raises(NdpError, match=r"--rounds 0 is fewer than the 1 rounds .* already "
+                                       r"holds \(round 1 is its result\); pass --rounds 1"):
+        run_dagger(out, DaggerSettings(model="mlp", **{**tiny, "rounds": 0}), resume=True,
+                   progress=False)
+    # the finished run is dagger's own: --overwrite replaces it (through the CLI's guard too)
+    argv = ["dagger", "--model", "mlp", "--task", "pick", "--rounds", "0", "--demos", "2",
+            "--episodes-per-round", "2", "--epochs", "2", "--batch-size", "32",
+            "--validation-episodes", "0", "--out", str(out), "--overwrite"]
+    assert main(argv) == 0, capsys.readouterr().err
+    again = json.loads((out / "dagger.json").read_text())
+    assert [r["round"] for r in again["rounds"]] == [0] and not (out / "round_001").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no temporary left
+    (out / "notes.txt").write_text("the user's own\n")  # but never a file of the user's
+    capsys.readouterr()
+    assert main(argv) == 2
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "holds files ndp-il did not write (notes.txt)" in lines[0]
+
+
+@pytest.mark.slow
+def test_a_run_killed_in_round_0_is_overwritten(tmp_path, monkeypatch):
+    import ndp_il.training.loop as loop
+
+    out = tmp_path / "run"
+    settings = DaggerSettings(model="mlp", **{**TINY, "rounds": 0, "validation_episodes": 0})
+    real_train = loop.train
+
+    def killed_in_round_0(model, dataset, folder, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(loop, "train", killed_in_round_0)
+    with pytest.raises(KeyboardInterrupt):
+        run_dagger(out, settings, progress=False)
+    monkeypatch.setattr(loop, "train", real_train)
+    record = run_dagger(out, settings, overwrite=True, progress=False)
+    assert [r["round"] for r in record["rounds"]] == [0]

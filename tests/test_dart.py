@@ -78,7 +78,9 @@ def test_a_resume_keeps_the_noise_and_refuses_another(tmp_path):
 
 @pytest.mark.parametrize("value, message", [
     ("-0.1", "must be finite and >= 0"), ("0.1,0.2", "one scale or one per action entry (7)"),
-    ("a", "must be numbers"), ("nan", "must be finite")])
+    ("a", "must be numbers"), ("nan", "must be finite"),
+    ("1e9", "--action-noise scale 1e+09 is above 1: actions live in [-1, 1]"),
+    ("0.1,0.1,0.1,2,0.1,0.1,0.1", "--action-noise scale 2 is above 1")])
 def test_bad_noise_is_one_line(value, message, tmp_path):
     run = subprocess.run([sys.executable, "-m", "ndp_il.cli", "collect", "--task", "pick",
                           "--episodes", "1", "--out", str(tmp_path / "x"), "--action-noise",

@@ -100,3 +100,91 @@ def test_bf16_is_accelerates_cpu_autocast_and_fp16_on_the_cpu_is_one_line(tiny_d
         train("ndp", tiny_digits, tmp_path / "fp16",
               TrainConfig(epochs=1, mixed_precision="fp16"), progress=False)
     assert not (tmp_path / "fp16").exists()
+
+
+def _ranks_of(launcher, timeout=120.0):
+    """The launcher's two ``ndp_il.cli`` ranks (its descendants), once both have started."""
+    import time
+
+    import psutil
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ranks = []
+        for child in psutil.Process(launcher.pid).children(recursive=True):
+            try:
+                if "ndp_il.cli" in child.cmdline():
+                    ranks.append(child)
+            except psutil.NoSuchProcess:
+                pass
+        if len(ranks) == 2:
+            return ranks
+        time.sleep(0.2)
+    raise AssertionError("the launch did not start two ranks")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("launcher", ["accelerate", "processes"])
+def test_kill_9_of_the_launcher_stops_both_ranks_and_frees_the_output(launcher, tiny_digits,
+                                                                      tmp_path):
+    import signal
+    import time
+
+    import psutil
+
+    from ndp_il.cli import main
+    from ndp_il.core.atomic import lock_output
+
+    out = tmp_path / "run"
+    args = ["train", "--model", "cnn", "--dataset", str(tiny_digits), "--epochs", "100000",
+            "--batch-size", "10", "--eval-every", "1", "--out", str(out)]
+    command = ([str(ACCELERATE), "launch", "--multi_gpu", "--num_processes=2",
+                "--num_machines=1", "--mixed_precision=no", "--dynamo_backend=no", "-m",
+                "ndp_il.cli", *args] if launcher == "accelerate" else
+               [sys.executable, "-m", "ndp_il.cli", *args, "--processes", "2"])
+    run = subprocess.Popen(command, env=ENV, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        ranks = _ranks_of(run)
+        deadline = time.monotonic() + 180
+        while not (out / "metrics.jsonl").is_file():  # training has started
+            assert run.poll() is None and time.monotonic() < deadline, "training never began"
+            time.sleep(0.2)
+        run.send_signal(signal.SIGKILL)
+        run.wait()
+        gone, alive = psutil.wait_procs(ranks, timeout=90)
+        assert not alive, f"ranks outlived their launcher: {[p.pid for p in alive]}"
+    finally:
+        for child in psutil.Process().children(recursive=True):
+            if child.pid == run.pid or "ndp_il.cli" in " ".join(child.cmdline()):
+                child.kill()
+        run.wait()
+    with lock_output(out):  # released: a second train is not refused as locked
+        pass
+    assert main([*args[:5], "--epochs", "1", "--batch-size", "10", "--out", str(out),
+                 "--overwrite"]) == 0
+
+
+def test_train_processes_refuses_an_input_error_in_one_line_before_any_rank(tiny_digits,
+                                                                            tmp_path):
+    for bad in (["--model", "cnn", "--epochs", "0"], ["--model", "cnn", "--device", "tpu"]):
+        run = ndp_il_train([*bad, "--dataset", tiny_digits, "--out", tmp_path / "run",
+                            "--processes", 2])
+        assert run.returncode == 2, run.stderr[-2000:]
+        lines = run.stderr.strip().splitlines()
+        assert len(lines) == 1 and "error:" in lines[0], run.stderr[-2000:]
+        assert "Traceback" not in run.stderr and not (tmp_path / "run").exists()
+    assert "unknown device 'tpu'" in lines[0]  # the library's check, in the launcher
+
+
+def test_a_rank_failure_is_rank_0s_one_line_and_exit_2(tmp_path):
+    # the ranks themselves refuse (no check in the launcher here): rank 0's line, once
+    code = ("import sys; from ndp_il.core.launch import run_ranks; "
+            f"sys.exit(run_ranks(['train', '--model', 'cnn', '--dataset', "
+            f"{str(tmp_path / 'missing')!r}, '--out', {str(tmp_path / 'run')!r}], 2))")
+    run = subprocess.run([sys.executable, "-c", code], env=ENV, capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 2, run.stderr[-2000:]
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ndp-il train: error:"), run.stderr[-2000:]
+    assert "missing" in lines[0] and "ChildFailedError" not in run.stderr

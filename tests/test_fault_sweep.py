@@ -17,6 +17,7 @@ import os
 import shutil
 import subprocess
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -267,11 +268,38 @@ CASES = [
     ("merge-state-and-camera", "dataset merge {ws}/robot {ws}/robot_camera --out {ws}/new",
      "has no camera stream but {ws}/robot_camera camera side as video"),
     ("merge-a-digit-dataset", "dataset merge {ws}/digits {ws}/robot --out {ws}/new",
-     "was not written by `ndp-il collect`"),
+     "{ws}/digits is a digit-writing dataset, not robot demonstrations; only collected robot "
+     "datasets merge"),
+    ("merge-task-contradicts-features", "dataset merge {ws}/robot {ws}/robot_task_push "
+     "--out {ws}/new", "meta/ndp_il.json names task push, but the features are not push's"),
     ("merge-an-invalid-dataset", "dataset merge {ws}/robot {ws}/robot_truncated "
      "--out {ws}/new", "robot_truncated is not a valid dataset"),
     ("merge-a-missing-dataset", "dataset merge {ws}/robot {ws}/nothing --out {ws}/new",
      "dataset {ws}/nothing does not exist"),
+    # --- records checked against what they describe ---------------------------------------
+    ("import-env-contradicts-features", "dataset import {ws}/robot_as_push.hdf5 "
+     "--out {ws}/new", "names task push (ndp_il/Push-v0), but its features are not push's: "
+     "observation.state has shape (29,), push's has (8,)"),
+    ("report-digit-demos", "report --grid {ws}/new --demos {ws}/digit_demos --tasks pick "
+     "--models mlp --train-seeds 0 --no-progress", "{ws}/digit_demos/pick is a digit-writing "
+     "dataset, not robot demonstrations of task pick; use another --demos folder"),
+    ("report-other-task-demos", "report --grid {ws}/new --demos {ws}/push_demos --tasks pick "
+     "--models mlp --train-seeds 0 --no-progress", "holds robot demonstrations of task push, "
+     "not pick"),
+    ("collect-action-noise-huge", "collect --task pick --episodes 1 --out {ws}/new "
+     "--action-noise 1e9", "--action-noise scale 1e+09 is above 1: actions live in [-1, 1]"),
+    ("expert-warm-noise-huge", "expert train --task pick --steps 10 --out {ws}/new "
+     "--warm-noise 5", "argument --warm-noise: must be >= 0 and <= 1, got 5"),
+    ("dagger-resume-fewer-rounds", "dagger --model mlp --task pick --out {ws}/dagger_run "
+     "--rounds 1 --resume", "--rounds 1 is fewer than the 2 rounds {ws}/dagger_run already "
+     "holds (round 2 is its result); pass --rounds 2 or more"),
+    ("dagger-resume-no-record", "dagger --model mlp --task pick --out {ws}/videos --resume",
+     "dagger.json is missing"),
+    ("collect-resume-video-on-state", "collect --task pick --episodes 3 --out {ws}/robot "
+     "--resume --video", "--video contradicts the collection being resumed: {ws}/robot was "
+     "collected without video"),
+    ("collect-resume-camera-on-state", "collect --task pick --episodes 3 --out {ws}/robot "
+     "--resume --camera side", "--camera contradicts the collection being resumed"),
     ("merge-onto-a-source", "dataset merge {ws}/robot {ws}/robot_camera --out {ws}/robot "
      "--overwrite", "is the input"),
     ("merge-into-a-source", "dataset merge {ws}/robot {ws}/robot_camera "
@@ -291,6 +319,9 @@ VALIDATE_CASES = [
      "(episodes 0..1)"),
     ("validate-lerobot-image-stats", "{ws}/lerobot_written", 0,
      "'observation.images.cam' image statistics are implausible"),
+    ("validate-task-contradicts-features", "{ws}/robot_task_push", 1,
+     "meta/ndp_il.json names task push, but the features are not push's: observation.state "
+     "has shape (29,), push's has (8,)"),
 ]
 
 
@@ -355,7 +386,32 @@ def workspace(tiny_digits, tiny_checkpoints, tmp_path_factory):
     shutil.rmtree(ws / "robot_no_episodes" / "meta" / "episodes")
     data = next((ws / "robot_truncated" / "data").rglob("*.parquet"))
     data.write_bytes(data.read_bytes()[: data.stat().st_size // 3])
+    _contradicting_records(ws)
     return ws
+
+
+def _contradicting_records(ws: Path) -> None:
+    """Records that say something else than what they describe (cheap copies and edits)."""
+    import h5py
+
+    from ndp_il.studies.dagger import DaggerSettings
+
+    shutil.copytree(ws / "robot", ws / "robot_task_push")  # says push over pick's data
+    meta = json.loads((ws / "robot_task_push/meta/ndp_il.json").read_text())
+    (ws / "robot_task_push/meta/ndp_il.json").write_text(json.dumps({**meta, "task": "push"}))
+    shutil.copytree(ws / "robot_task_push", ws / "push_demos" / "pick")
+    shutil.copy(ws / "robot.hdf5", ws / "robot_as_push.hdf5")
+    with h5py.File(ws / "robot_as_push.hdf5", "a") as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+        env_args["env_name"] = "ndp_il/Push-v0"
+        env_args["lerobot"]["ndp_il_meta"]["task"] = "push"
+        f["data"].attrs["env_args"] = json.dumps(env_args)
+    shutil.copytree(ws / "digits", ws / "digit_demos" / "pick")
+    (ws / "dagger_run").mkdir()  # a finished 2-round run's record (its folders are not read)
+    settings = asdict(DaggerSettings(model="mlp", task="pick", rounds=2))
+    (ws / "dagger_run" / "dagger.json").write_text(json.dumps(
+        {"settings": settings, "rounds": [{"round": k} for k in range(3)],
+         "final_checkpoint": "round_002"}))
 
 
 def _damaged_copies(ws: Path) -> None:

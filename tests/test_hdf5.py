@@ -473,6 +473,49 @@ def test_an_export_imports_only_as_its_recorded_task(pick_hdf5, tmp_path):
     assert_same_dataset(pick_hdf5.parent / "pick", tmp_path / "pick")  # still exact
 
 
+def renamed_task(source, target, task, env_id):
+    """A copy of an export whose env metadata (env_name, recorded task) says ``task``."""
+    shutil.copy(source, target)
+    with h5py.File(target, "a") as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+        env_args["env_name"] = env_id
+        env_args["lerobot"]["ndp_il_meta"]["task"] = task
+        f["data"].attrs["env_args"] = json.dumps(env_args)
+    return target
+
+
+@pytest.mark.slow
+def test_an_export_whose_env_metadata_contradicts_its_features_is_refused(pick_hdf5, tmp_path,
+                                                                          capsys):
+    push = renamed_task(pick_hdf5, tmp_path / "push.hdf5", "push", "ndp_il/Push-v0")
+    expected = (f"{push}'s env metadata names task push (ndp_il/Push-v0), but its features are "
+                f"not push's: observation.state has shape (29,), push's has (8,); correct the "
+                f"file's env_args before importing it")
+    for task in (None, "push"):
+        with pytest.raises(NdpError) as err:
+            import_hdf5(push, tmp_path / "out", task=task)
+        assert str(err.value) == expected
+    assert main(["dataset", "import", str(push), "--out", str(tmp_path / "out")]) == 2
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1 and expected in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["push.hdf5"]  # nothing written
+    # pick's shapes with another entry name: a feature of another robot
+    with h5py.File(renamed_task(pick_hdf5, tmp_path / "env.hdf5", "pick", "ndp_il/Pick-v0"),
+                   "a") as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+        env_args["lerobot"]["features"]["action"]["names"][0] = "gripper"
+        f["data"].attrs["env_args"] = json.dumps(env_args)
+    with pytest.raises(NdpError, match=r"action entry 0 is 'gripper', pick's is "
+                                       r"'arm_target_step0'"):
+        import_hdf5(tmp_path / "env.hdf5", tmp_path / "out")
+    # an existing dataset that says push over pick's data is not valid
+    root = import_hdf5(pick_hdf5, tmp_path / "pick")
+    meta = json.loads((root / "meta/ndp_il.json").read_text())
+    (root / "meta/ndp_il.json").write_text(json.dumps({**meta, "task": "push"}))
+    assert "meta/ndp_il.json names task push, but the features are not push's: " \
+        "observation.state has shape (29,), push's has (8,)" in validate_dataset(root)
+
+
 def test_the_digits_export_names_no_robot_task(digits, tmp_path):
     path = export_hdf5(digits, tmp_path / "digits.hdf5")
     assert "names task pen_tracer, not pick" in refused_task(path, tmp_path / "d", "pick")

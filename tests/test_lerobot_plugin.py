@@ -153,3 +153,76 @@ def test_lerobot_train_of_the_plugin_on_a_dataset_without_action_is_one_line(tmp
     assert run.returncode == 2, run.stderr[-2000:]
     assert "NDP needs action among the output features" in run.stderr.splitlines()[-1]
     assert "Traceback" not in run.stderr
+
+
+@pytest.fixture(scope="module")
+def tiny_lerobot_policy(tmp_path_factory):
+    """An untrained NDP plugin policy for Pick, saved as lerobot-train saves one."""
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    from ndp_il.envs.registry import task_spec
+    from ndp_il.lerobot.configuration_ndp import NDPConfig
+    from ndp_il.lerobot.modeling_ndp import NDPPolicy
+    from ndp_il.lerobot.processor_ndp import make_ndp_pre_post_processors
+
+    spec = task_spec("pick")
+    config = NDPConfig(
+        device="cpu", hidden=8, layers=1, push_to_hub=False,
+        input_features={
+            "observation.state": PolicyFeature(FeatureType.STATE, (len(spec.robot_index),)),
+            "observation.environment_state": PolicyFeature(
+                FeatureType.ENV, (len(spec.environment_index),))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (spec.act_dim,))})
+    stats = {key: {"mean": torch.zeros(f.shape), "std": torch.ones(f.shape)}
+             for key, f in {**config.input_features, **config.output_features}.items()}
+    folder = tmp_path_factory.mktemp("lerobot_tiny") / "pretrained_model"
+    NDPPolicy(config).save_pretrained(folder)
+    for processor in make_ndp_pre_post_processors(config, stats):
+        processor.save_pretrained(folder)
+    return folder
+
+
+def _damaged(folder, to, change=None, truncate=False):
+    import shutil
+
+    shutil.copytree(folder, to)
+    if change is not None:
+        config = json.loads((to / "config.json").read_text())
+        change(config)
+        (to / "config.json").write_text(json.dumps(config))
+    if truncate:
+        weights = (to / "model.safetensors").read_bytes()
+        (to / "model.safetensors").write_bytes(weights[:len(weights) // 2])
+    return to
+
+
+@pytest.mark.parametrize("damage,fragment", [
+    ({"change": lambda c: c.update(type="nosuch")}, "Couldn't find a choice class for 'nosuch'"),
+    ({"change": lambda c: c.update(bogus=1)}, "`bogus` are not valid for NDPConfig"),
+    ({"change": lambda c: c.update(type="act")}, "are not valid for ACTConfig"),
+    ({"truncate": True}, "SafetensorError"),
+])
+def test_a_damaged_pretrained_model_is_one_line_before_any_episode(
+        tiny_lerobot_policy, tmp_path, capsys, damage, fragment):
+    from ndp_il.cli import main
+
+    folder = _damaged(tiny_lerobot_policy, tmp_path / "pretrained_model", **damage)
+    code = main(["eval", "--checkpoint", str(folder), "--task", "pick", "--episodes", "2",
+                 "--workers", "2"])
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1, err
+    assert "does not load as a LeRobot policy" in lines[0] and fragment in lines[0], lines[0]
+    assert "%|" not in err and "Traceback" not in err  # before the progress bar and workers
+
+
+def test_an_intact_pretrained_model_passes_the_parents_check_and_a_misfit_does_not(
+        tiny_lerobot_policy):
+    from ndp_il.core.errors import NdpError
+    from ndp_il.lerobot.evaluate import check_lerobot_policy
+
+    check_lerobot_policy(tiny_lerobot_policy, "pick")  # loads and fits: no error
+    with pytest.raises(NdpError, match="the policy's features do not match push"):
+        check_lerobot_policy(tiny_lerobot_policy, "push")

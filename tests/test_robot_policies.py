@@ -257,6 +257,23 @@ def test_eval_refusals_are_one_line(capsys, pick_checkpoints, argv, fragment):
     assert code == 2 and len(lines) == 1 and fragment in lines[0]
 
 
+def test_a_checkpoint_whose_config_names_another_task_is_refused_before_any_episode(
+        capsys, pick_checkpoints, tmp_path):
+    import shutil
+
+    folder = tmp_path / "renamed"
+    shutil.copytree(pick_checkpoints["mlp"], folder)
+    config = json.loads((folder / "config.json").read_text())
+    assert config["policy_spec"]["task"] == "pick"
+    (folder / "config.json").write_text(json.dumps({**config, "task": "push"}))
+    code = main(["eval", "--checkpoint", str(folder), "--episodes", "2", "--workers", "2"])
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 2 and len(lines) == 1, err
+    assert "its policy was built for pick" in lines[0] and "not for push" in lines[0]
+    assert "%|" not in err and "Traceback" not in err  # before the progress bar and workers
+
+
 def test_wilson_interval_known_values():
     from ndp_il.evaluation.robots import wilson_interval
 

@@ -258,3 +258,20 @@ def test_plan_refusals_are_one_line(capsys, tmp_path):
     assert (tmp_path / "taken" / "x.txt").read_text() == "mine"
     code, lines = one_line_error(capsys, [*base, "--plan", ""])
     assert code == 2 and len(lines) == 1
+
+
+def test_demonstrations_of_another_kind_are_refused_for_what_they_are(capsys, tmp_path,
+                                                                      tiny_digits):
+    import shutil
+
+    demos = tmp_path / "demos"
+    shutil.copytree(tiny_digits, demos / "pick")
+    grid = tmp_path / "g"
+    for extra in ([], ["--plan", str(tmp_path / "plan")]):
+        code, lines = one_line_error(capsys, ["report", "--grid", str(grid), "--demos",
+                                              str(demos), "--tasks", "pick", "--models", "mlp",
+                                              "--train-seeds", "0", "--no-progress", *extra])
+        assert code == 2 and len(lines) == 1, lines
+        assert lines[0].endswith(f"{demos / 'pick'} is a digit-writing dataset, not robot "
+                                 f"demonstrations of task pick; use another --demos folder")
+    assert not grid.exists() and not (tmp_path / "plan").exists()  # refused before anything

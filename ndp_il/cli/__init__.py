@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import errno
 import os
+import signal
 import sys
 from collections.abc import Callable
 
@@ -35,7 +36,8 @@ from ndp_il.cli.dmp_demo import KERNEL_NAMES
 from ndp_il.cli.train import MODEL_NAMES
 from ndp_il.core.atomic import lock_output
 from ndp_il.core.errors import NdpError
-from ndp_il.core.processes import is_main_process
+from ndp_il.core.lifeline import end_with_parent
+from ndp_il.core.processes import is_main_process, launched_by_ndp_il, process_count
 from ndp_il.core.signals import sigterm_as_ctrl_c
 
 __all__ = ["COMMANDS", "KERNEL_NAMES", "MODEL_NAMES", "build_parser", "main"]
@@ -107,6 +109,8 @@ def _one_line(err: BaseException) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ndp-il`` console script; returns the exit status."""
+    if process_count() > 1:  # a rank of a launch: stop as Ctrl-C when the launcher dies
+        end_with_parent(signal.SIGINT)
     try:
         args = build_parser().parse_args(argv)
     except BrokenPipeError:
@@ -116,11 +120,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except SystemExit as done:  # --help, --version, or a one-line argument error
         return done.code if isinstance(done.code, int) else 2
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # a launcher passes it on
+    # under a launcher only rank 0 writes; under ndp-il's own (--processes) the launcher locks
+    locks = is_main_process() and not launched_by_ndp_il()
     try:
         with contextlib.ExitStack() as held:
             held.enter_context(sigterm_as_ctrl_c())  # a kill stops like Ctrl-C: one line
             for path, option in guard_output(args):
-                if is_main_process():  # under accelerate launch only rank 0 writes
+                if locks:
                     held.enter_context(lock_output(path, option))
             status = int(args.run(args) or 0)
             sys.stdout.flush()
@@ -138,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(err, OSError) and err.errno is not None \
                 and err.errno not in ENVIRONMENT_ERRNOS:
             raise
-        if is_main_process():  # every process of a launch fails alike: one line, once
+        # every process of a launch fails alike: one line, once (ndp-il's own launcher
+        # keeps the other ranks' lines, and shows one only when that rank failed alone)
+        if is_main_process() or launched_by_ndp_il():
             print(f"ndp-il {args.command}: error: {_one_line(err)}", file=sys.stderr)
         return EXIT_USER_ERROR

@@ -35,7 +35,9 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--expert", default=None,
                    help="expert folder (default: the task's shipped expert, whatever folders "
                         "the current directory holds)")
-    p.add_argument("--video", action="store_true", help="add a camera stream (default: off)")
+    p.add_argument("--video", action="store_true", default=None,
+                   help="add a camera stream (default: off; a resumed collection keeps its "
+                        "own, with its camera and image format)")
     p.add_argument("--camera", default=None,
                    help="camera name for --video (default: the task's camera: corner for "
                         "Meta-World, side for pick, wide for throw)")
@@ -64,10 +66,10 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
                         "(see below); merge the shards with `ndp-il dataset merge`")
     p.add_argument("--action-noise", default=None, metavar="S[,S...]",
                    help="DART: execute the expert's action plus Gaussian noise of scale S "
-                        "(one, or one per action entry, in the action's units; clipped to "
-                        "[-1, 1] as the env clips) and record the clean action as the label "
-                        "(executed_action keeps the noisy one); default 0, or the resumed "
-                        "collection's")
+                        "(one, or one per action entry, in the action's units, from 0 to 1; "
+                        "clipped to [-1, 1] as the env clips) and record the clean action as "
+                        "the label (executed_action keeps the noisy one); default 0, or the "
+                        "resumed collection's")
     add_seed(p, default=None, help_text="seed of attempt 0 (default 0, or the resumed "
                                         "collection's); with --shard the base seed S")
     return p

@@ -52,8 +52,9 @@ def add_expert(subparsers) -> argparse.ArgumentParser:
                    help="scripted/DAgger episodes per warm-start round (default: the task's "
                         "warm_episodes; 40 Jaco, 20 Meta-World)")
     t.add_argument("--warm-rounds", type=int_in(0), default=4, help="warm-start (DAgger) rounds")
-    t.add_argument("--warm-noise", type=float_in(0.0), default=0.1,
-                   help="action noise std of the scripted demos of round 0 (DART)")
+    t.add_argument("--warm-noise", type=float_in(0.0, 1.0), default=0.1,
+                   help="action noise std of the scripted demos of round 0 (DART; at most 1, "
+                        "as actions live in [-1, 1])")
     t.add_argument("--warm-epochs", type=int_in(1), default=30, help="BC epochs per round")
     t.add_argument("--warm-log-std", type=float_in(-20.0, 2.0), default=-2.5,
                    help="the actor's log std after the warm start (PPO's exploration noise)")

@@ -94,6 +94,7 @@ def run_report(args: argparse.Namespace) -> int:
     from ndp_il.studies.table1 import (
         Grid,
         StudySettings,
+        check_existing_demos,
         check_grid_settings,
         plan_runs,
         write_report,
@@ -112,6 +113,8 @@ def run_report(args: argparse.Namespace) -> int:
     out = Path(args.grid)
     if args.plan is not None:
         return _write_plan(args, settings)
+    if not args.no_run:  # what the demonstrations are, before the grid records anything
+        check_existing_demos(settings, args.tasks)
     check_grid_settings(settings, record=not args.no_run)
     runs = plan_runs(args.tasks, args.models, args.train_seeds)
     if not args.no_run:
@@ -146,7 +149,12 @@ def _report_args(args: argparse.Namespace) -> list[str]:
 def _write_plan(args: argparse.Namespace, settings) -> int:
     """``--plan DIR``: the grid as stage files for a batch system; nothing is run."""
     from ndp_il.core.atomic import FOLDER, atomic_output, check_output
-    from ndp_il.studies.table1 import check_grid_settings, plan_runs, write_plan
+    from ndp_il.studies.table1 import (
+        check_existing_demos,
+        check_grid_settings,
+        plan_runs,
+        write_plan,
+    )
 
     if args.no_run:
         raise NdpError("--plan writes the commands of a run: it contradicts --no-run")
@@ -154,6 +162,7 @@ def _write_plan(args: argparse.Namespace, settings) -> int:
     if plan.exists() or plan.is_symlink():
         raise NdpError(f"--plan {plan} exists: give a new folder (a plan is written whole)")
     check_output(plan, kind=FOLDER, option="--plan")
+    check_existing_demos(settings, args.tasks)
     check_grid_settings(settings, record=True)  # every machine's steps then agree with it
     runs = plan_runs(args.tasks, args.models, args.train_seeds)
     with atomic_output(plan, kind=FOLDER) as tmp:

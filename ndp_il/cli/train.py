@@ -67,6 +67,10 @@ def add_train(subparsers) -> argparse.ArgumentParser:
                    help='model options as JSON or key=value pairs, e.g. \'{"n_basis": 20}\' '
                         'or y=action,k=5 (robots: y=task|action|auto, the DMP state: '
                         'docs/lerobot.md)')
+    p.add_argument("--processes", type=int_in(1, 1024), default=1,
+                   help="data-parallel ranks this command starts itself, after checking the "
+                        "inputs once (gloo on the CPU; with --device cuda one GPU each); an "
+                        "error is one line (default 1)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     add_seed(p, default=None, help_text="random seed (default 0, or the resumed run's)")
     return p
@@ -106,7 +110,10 @@ def run_train(args: argparse.Namespace) -> int:
         args.dataset = (str(trained_dataset(saved, args.out, same_content=False))
                         if saved is not None else DEFAULT_DATASET)
     peek_dataset(args.dataset)
-    announce(f"train {args.model}: loading torch and the dataset {args.dataset}")
+    from ndp_il.core.processes import launched_by_ndp_il, process_count
+
+    if not launched_by_ndp_il():  # its launcher said so already
+        announce(f"train {args.model}: loading torch and the dataset {args.dataset}")
     from ndp_il.training.checkpoint import read_checkpoint_config
     from ndp_il.training.config import TrainConfig, resume_config
     from ndp_il.training.loop import train
@@ -121,8 +128,18 @@ def run_train(args: argparse.Namespace) -> int:
         config = resume_config(saved, given)
     else:
         config = TrainConfig.from_dict({k: v for k, v in given.items() if v is not None})
-    metrics = train(args.model, args.dataset, args.out, config,
-                    _json_option(args.model_config, "--model-config"),
+    model_config = _json_option(args.model_config, "--model-config")
+    if args.processes > 1 and process_count() == 1:  # the launcher: check, then start ranks
+        from ndp_il.core.launch import run_ranks
+        from ndp_il.training.loop import check_train
+
+        check_train(args.model, args.dataset, args.out, config, model_config,
+                    resume=args.resume, overwrite=args.overwrite)
+        return run_ranks(args.argv, args.processes)
+    if args.processes > 1 and args.processes != process_count():
+        raise NdpError(f"--processes {args.processes} contradicts the launch this runs in "
+                       f"({process_count()} processes); give one or the other")
+    metrics = train(args.model, args.dataset, args.out, config, model_config,
                     resume=args.resume, overwrite=args.overwrite)
     last = metrics[-1] if metrics else {}
     held_out = (f"test {last['test_px2']:.3f} px^2" if "test_px2" in last else

@@ -115,6 +115,8 @@ PROJECT_META = "meta/ndp_il.json"
 DEFAULT_EPISODES = 100
 IMAGE_FORMATS = {"video": "video", "png": "image"}  # --image-format -> the feature's dtype
 CAMERA_PREFIX = "observation.images."
+MAX_ACTION_NOISE = 1.0
+"""The largest DART noise scale: the half-width of the action range ``[-1, 1]``."""
 
 
 def robot_features(spec: TaskSpec, sim_names: list[str] | None = None,
@@ -338,7 +340,7 @@ def _failure_message(reason: str, kept: int, out: Path, removed: bool,
 
 def collect(task: str, out: str | Path, episodes: int | None,
             policy: ActFn | PolicySource | None = None, *,
-            seed: int | None = None, video: bool = False, camera: str | None = None,
+            seed: int | None = None, video: bool | None = None, camera: str | None = None,
             image_format: str | None = None, only_success: bool | None = None,
             max_steps: int | None = None,
             stop_after_success: int | None = None, flush_every: int = 10,
@@ -349,11 +351,11 @@ def collect(task: str, out: str | Path, episodes: int | None,
             action_noise: float | Sequence[float] | None = None) -> dict:
     """Roll out ``policy`` in ``task`` and write the episodes to a LeRobot dataset at ``out``.
 
-    ``seed``, ``only_success``, ``max_steps``, ``stop_after_success``, ``camera`` and
-    ``image_format`` default to None, "not given": a new collection then uses the defaults
-    below, a resumed one the values recorded in ``meta/ndp_il.json`` (the image format: the
-    camera feature's dtype); a given value that differs from the recorded one is refused (the
-    resumed dataset would mix two collections).
+    ``seed``, ``only_success``, ``max_steps``, ``stop_after_success``, ``video``, ``camera``
+    and ``image_format`` default to None, "not given": a new collection then uses the
+    defaults below, a resumed one the values recorded in ``meta/ndp_il.json`` (the stream and
+    its image format: the dataset's camera feature and its dtype); a given value that differs
+    from the recorded one is refused (the resumed dataset would mix two collections).
 
     Args:
         task: a task name of :mod:`ndp_il.envs.registry`.
@@ -366,7 +368,7 @@ def collect(task: str, out: str | Path, episodes: int | None,
             action).
         seed: base seed (>= 0, default 0); attempt ``i`` resets with ``seed + i`` (with
             ``shard``: ``seed`` + the shard's offset + ``i``).
-        video: record a camera stream.
+        video: record a camera stream (None: no stream, or on a resume the recorded one).
         camera: camera name for ``video``, one of the env's cameras (default: the env's
             default camera: ``corner`` for Meta-World, ``side`` for Pick, ``wide`` for Throw).
         image_format: how ``video`` stores the frames: ``"video"`` (default; MP4 files, a
@@ -486,7 +488,7 @@ def _settle_shard(meta: dict, shard: Shard | str | None, episodes: int | None,
     return plan
 
 
-def _open_resumed(task: str, out: Path, video: bool, camera: str | None,
+def _open_resumed(task: str, out: Path, video: bool | None, camera: str | None,
                   image_format: str | None, given: dict, episodes: int | None,
                   shard: Shard | str | None) -> _Setup:
     """Reopen a collection: its recorded options (given ones must match), files repaired."""
@@ -509,8 +511,16 @@ def _open_resumed(task: str, out: Path, video: bool, camera: str | None,
     _check_resumable(out)
     features = read_layout(out).features
     camera_key = next((k for k in features if k.startswith(CAMERA_PREFIX)), None)
-    if bool(camera_key) != video:
-        raise NdpError(f"{out} was collected {'with' if camera_key else 'without'} video")
+    if video is not None and bool(camera_key) != video:
+        given_text = "--video" if video else "video=False"
+        raise NdpError(f"{given_text} contradicts the collection being resumed: {out} was "
+                       f"collected {'with' if camera_key else 'without'} video; resume it "
+                       f"without {given_text} (it keeps its own)")
+    video = camera_key is not None
+    if not video and (camera is not None or image_format is not None):
+        option = "--camera" if camera is not None else "--image-format"
+        raise NdpError(f"{option} contradicts the collection being resumed: {out} was "
+                       f"collected without video")
     image_name = camera_key.removeprefix(CAMERA_PREFIX) if camera_key else None
     recorded_camera = meta.get("camera", image_name)
     if camera is not None and camera != recorded_camera:
@@ -617,7 +627,8 @@ def _policy_source(task: str, policy: ActFn | PolicySource | None, workers: int,
 
 
 def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicySource | None,
-             *, seed: int | None, video: bool, camera: str | None, image_format: str | None,
+             *, seed: int | None, video: bool | None, camera: str | None,
+             image_format: str | None,
              only_success: bool | None, max_steps: int | None,
              stop_after_success: int | None, flush_every: int, max_attempts: int | None,
              progress: bool, policy_name: str, background_writer: bool, workers: int,
@@ -642,6 +653,7 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
         setup = _create_new(task, out, video, camera, image_format, given, overwrite,
                             policy_name, replacing, episodes, shard)
     writer, env, features, meta = setup.writer, setup.env, setup.features, setup.meta
+    video = setup.camera is not None  # a resume's recorded stream
     noise = meta.get("action_noise") or None
     labels = None
     if noise:  # DART: the runner executes noisy actions, the clean ones are the labels
@@ -757,7 +769,7 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
 
 
 def _check_request(spec: TaskSpec, episodes: int | None, policy: ActFn | PolicySource | None,
-                   seed: int | None, video: bool, camera: str | None,
+                   seed: int | None, video: bool | None, camera: str | None,
                    image_format: str | None, max_steps: int | None,
                    stop_after_success: int | None, resume: bool, overwrite: bool,
                    workers: int, shard: Shard | str | None) -> None:
@@ -773,17 +785,23 @@ def _check_request(spec: TaskSpec, episodes: int | None, policy: ActFn | PolicyS
     if shard is not None:
         parse_shard(shard)
     _check_options(spec, seed, max_steps, stop_after_success)
-    if camera is not None and not video:
+    if camera is not None and not video and not resume:  # a resume checks the recorded one
         raise NdpError(f"--camera {camera} needs --video")
-    _check_image_format(image_format, video)
+    _check_image_format(image_format, bool(video) or resume)
 
 
 def check_action_noise(noise: float | Sequence[float] | None,
                        act_dim: int) -> list[float] | None:
     """DART's noise scales as a list (one per action entry), or None when not given.
 
+    Actions live in ``[-1, 1]`` and the noisy action is clipped to it: above the range's
+    half-width (:data:`MAX_ACTION_NOISE`) the clipping, not the noise, decides much of what
+    is executed, and the recorded ``executed_action`` is no longer the action plus Gaussian
+    noise that DART assumes, so such a scale is refused rather than recorded as DART.
+
     Raises:
-        NdpError: A scale that is negative, not finite, or a list of the wrong length.
+        NdpError: A scale that is negative, not finite, above :data:`MAX_ACTION_NOISE`, or a
+            list of the wrong length.
     """
     if noise is None:
         return None
@@ -797,6 +815,11 @@ def check_action_noise(noise: float | Sequence[float] | None,
                        f"got {len(values)}")
     if not all(math.isfinite(v) and v >= 0 for v in values):
         raise NdpError(f"--action-noise scales must be finite and >= 0, got {noise!r}")
+    too_big = [v for v in values if v > MAX_ACTION_NOISE]
+    if too_big:
+        raise NdpError(f"--action-noise scale {too_big[0]:g} is above {MAX_ACTION_NOISE:g}: "
+                       f"actions live in [-1, 1], so clipping would turn the noise into "
+                       f"+-1 actions; give scales from 0 to {MAX_ACTION_NOISE:g}")
     values = values * act_dim if len(values) == 1 else values
     return values if any(values) else []
 

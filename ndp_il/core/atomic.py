@@ -137,20 +137,57 @@ def write_manifest(folder: Path) -> None:
                                               indent=1) + "\n")
 
 
+def _read_manifest(folder: Path) -> tuple[set[str], set[str]]:
+    """``(files, folders)`` the :data:`MANIFEST` of ``folder`` lists (empty when it has none)."""
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text())
+        files = {str(f) for f in manifest["files"]}
+        folders = {str(f) for f in manifest.get("folders", [])}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return set(), set()
+    return files, folders
+
+
+def record_written(folder: str | os.PathLike, *, files: Iterable[str] = (),
+                   folders: Iterable[str] = ()) -> None:
+    """Add to ``folder``'s :data:`MANIFEST` what ndp-il writes into it in place.
+
+    For a folder output that is built where it stands rather than swapped in (a DAgger run
+    folder: its dataset, round checkpoints and record appear one step at a time), so that
+    ``overwrite`` recognises it as ndp-il's. ``files`` are paths relative to ``folder``;
+    ``folders`` are subfolders whose whole content ndp-il writes (a dataset, a checkpoint).
+    Names not written yet may be listed: only files present are ever compared. The manifest
+    is replaced atomically.
+    """
+    root = Path(folder)
+    listed, whole = _read_manifest(root)
+    listed.update(str(f) for f in files)
+    whole.update(str(f) for f in folders)
+    replace_text(root / MANIFEST, json.dumps({"written_by": "ndp-il", "files": sorted(listed),
+                                              "folders": sorted(whole)}, indent=1) + "\n")
+
+
+def _is_temporary_name(name: str) -> bool:
+    """Whether ``name`` is one of this module's temporaries (``.NAME.ndp-PID-X.tmp``)."""
+    return re.fullmatch(r"\..+\.ndp-\d+-[^/]+\.tmp", name) is not None
+
+
 def foreign_files(folder: Path) -> list[str]:
     """Files in an existing folder output that ndp-il did not write (empty: replaceable).
 
     Datasets, checkpoints and expert folders are replaced whole; any other folder only when
-    its :data:`MANIFEST` lists every file in it.
+    its :data:`MANIFEST` accounts for every file in it: a file it lists, a file under a
+    subfolder it lists as written whole (:func:`record_written`), or a file of a temporary
+    this module left beside an inner output (a killed write's, removed by the next one).
     """
     if _replaced_whole(folder):
         return []
     present = [f for f in _files_under(folder) if f != MANIFEST]
-    try:
-        listed = set(json.loads((folder / MANIFEST).read_text())["files"])
-    except (OSError, ValueError, KeyError, TypeError):
-        listed = set()
-    return [f for f in present if f not in listed]
+    listed, whole = _read_manifest(folder)
+    if not listed and not whole:
+        return present
+    return [f for f in present if f not in listed and not _is_temporary_name(Path(f).parts[0])
+            and not any(f.startswith(f"{inner}/") for inner in whole)]
 
 
 def describe_write_failure(err: BaseException, path: str | os.PathLike | None = None) -> str:

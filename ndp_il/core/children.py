@@ -243,10 +243,10 @@ class Watched:
         self.since = self.progressed = time.monotonic()
         self.ticks = cpu_ticks(self.process.pid)
 
-    def failure(self, what: str) -> ChildFailedError:
-        """The one-line error for this child (``what``: how it failed)."""
+    def failure(self, what: str, detail: str = "") -> ChildFailedError:
+        """The one-line error for this child: ``<name> (pid P) <what> while <doing><detail>``."""
         return ChildFailedError(f"{self.name} (pid {self.process.pid}) {what} while "
-                                f"{self.doing}", self.process.exitcode)
+                                f"{self.doing}{detail}", self.process.exitcode)
 
     def exited(self) -> ChildFailedError:
         """The error of a child that ended (waits a moment for its exit status)."""
@@ -266,6 +266,8 @@ class Watched:
         now = time.monotonic() if now is None else now
         stall_s = stall_seconds() if stall_s is None else stall_s
         if not self.process.is_alive():
+            if self.connection.poll(0):
+                return  # its last answer (or the end of the pipe) is there to be read
             raise self.exited()
         ticks = cpu_ticks(self.process.pid)
         if ticks is not None and ticks != self.ticks:
@@ -274,9 +276,9 @@ class Watched:
         if stalled or now - self.since > limit_s:
             self.process.kill()
             self.process.join(5)
-            why = (f"used no CPU for {stall_s:.0f} s (blocked)" if stalled
-                   else f"gave no answer in {limit_s:.0f} s")
-            raise self.failure(f"stopped answering: it {why}; it was stopped")
+            why = (f"no CPU used for {stall_s:g} s (blocked)" if stalled
+                   else f"no answer in {limit_s:g} s")
+            raise self.failure("stopped answering", f": {why}, so it was stopped")
 
 
 def wait_ready(children: Sequence[Watched], *, stall_s: float | None = None,

@@ -25,3 +25,13 @@ def process_count() -> int:
 def is_main_process() -> bool:
     """Whether this is the launch's main process (always, outside a launch)."""
     return process_rank() == 0
+
+
+LAUNCHER_ENV = "NDP_IL_LAUNCHER_PID"
+"""Set by ``ndp-il train --processes N`` (:mod:`ndp_il.core.launch`) in every rank it starts:
+the launcher holds the output lock and shows the one error line, so its ranks do neither."""
+
+
+def launched_by_ndp_il() -> bool:
+    """Whether this process is a rank that ``ndp-il ... --processes N`` started."""
+    return bool(os.environ.get(LAUNCHER_ENV))

@@ -849,6 +849,33 @@ def _check_task(path: Path, task: str | None, env_args: dict, own: bool) -> None
                        f"import it as {task}")
 
 
+def _check_recorded_task(path: Path, env_args: dict, features: Mapping[str, dict]) -> None:
+    """Refuse an export whose env metadata names a task its features contradict.
+
+    Each task the metadata names is compared with the features (shapes and entry names,
+    :func:`~ndp_il.data.robot_dataset.task_feature_problem`): the recorded task
+    (``meta/ndp_il.json``), the task of ``env_name`` and of the one task text. A file edited
+    to say Push over Pick's data would otherwise import into a dataset whose metadata
+    contradicts its features. Only our own exports are checked: their features are in our
+    convention, while a foreign file's mapped features (``obs/robot0_eef_pos``, ...) need not
+    be.
+    """
+    from ndp_il.data.robot_dataset import recorded_task, task_feature_problem, task_named
+    from ndp_il.envs.registry import task_spec
+
+    lerobot = env_args.get("lerobot") or {}
+    tasks = lerobot.get("tasks") if isinstance(lerobot.get("tasks"), list) else []
+    named = [recorded_task(lerobot.get("ndp_il_meta")), task_named(env_args.get("env_name")),
+             *(task_named(text) for text in (tasks if len(tasks) == 1 else []))]
+    for task in dict.fromkeys(t for t in named if t is not None):
+        problem = task_feature_problem(features, task)
+        if problem is not None:
+            spec = task_spec(task)
+            raise NdpError(f"{path}'s env metadata names task {task} ({spec.env_id}), but its "
+                           f"features are not {task}'s: {problem}; correct the file's "
+                           f"env_args before importing it")
+
+
 def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
                 progress: bool = False, fps: int | None = None,
                 task: str | None = None) -> Path:
@@ -890,8 +917,9 @@ def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
 
     Raises:
         NdpError: for a missing or non-HDF5 file, no ``data`` group or demos, demos whose
-            arrays are missing, empty, differ in length or layout, NaN/inf values, or a
-            ``task`` that the file's env metadata contradicts.
+            arrays are missing, empty, differ in length or layout, NaN/inf values, a
+            ``task`` that the file's env metadata contradicts, or an export whose env
+            metadata names a task its features contradict (:func:`_check_recorded_task`).
     """
     path = Path(file)
     if fps is not None and fps <= 0:
@@ -900,6 +928,8 @@ def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
     with _open_hdf5(path) as h5:
         data, demos, env_args, own = _import_source(h5, path, task)
         plan, masks = _import_plan(h5, data, demos, env_args, own, path, fps, task)
+        if own:
+            _check_recorded_task(path, env_args, plan.features)
         with atomic_output(out, overwrite=overwrite, kind=FOLDER, inputs=[path]) as tmp:
             _write_import(tmp, out, data, demos, plan, path, own, progress)
             meta = plan.project_meta if own else _foreign_meta(plan, path, env_args, masks)

@@ -115,10 +115,12 @@ class _Source:
 def _read_source(path: str | os.PathLike) -> _Source:
     """A source, checked on its own: a finished, valid ``ndp-il collect`` dataset."""
     from ndp_il.data.episodes import read_project_meta
+    from ndp_il.data.robot_dataset import check_demonstrations
     from ndp_il.data.validate import validate_dataset
 
     root = Path(path)
     info = peek_dataset(root)
+    check_demonstrations(root, remedy="only collected robot datasets merge")
     meta = read_project_meta(root)
     needed = ("kind", "task", "seed", "next_attempt", "episode_seeds")
     if not isinstance(meta, dict) or meta.get("kind") != "robot" \

@@ -17,6 +17,7 @@ seed the collection tried (kept or not), so that evaluation can refuse overlappi
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -106,6 +107,115 @@ def _task_of(root: Path, meta: dict) -> str | None:
         if spec.description in texts:
             return name
     return None
+
+
+def task_named(text: object) -> str | None:
+    """The registered task that ``text`` names (its name, gymnasium id or description), or None.
+
+    Case is ignored, as ``ndp-il dataset import --task`` ignores it.
+    """
+    from ndp_il.envs.registry import TASK_SPECS
+
+    if not isinstance(text, str) or not text:
+        return None
+    wanted = text.casefold()
+    return next((name for name, spec in TASK_SPECS.items()
+                 if wanted in {spec.name.casefold(), spec.env_id.casefold(),
+                               spec.description.casefold()}), None)
+
+
+def recorded_task(meta: Mapping | None) -> str | None:
+    """The registered task a dataset's ``meta/ndp_il.json`` says it holds, or None.
+
+    Only ndp-il's robot records count (``kind: robot``: a collection, a DAgger run, a merge,
+    or an import of their export): their features are in ndp-il's convention. A foreign
+    file's import (``kind: hdf5_import``) records the task text it was given, over features
+    mapped from another tool's names, so it claims no task's layout.
+    """
+    if not isinstance(meta, Mapping) or meta.get("kind") != "robot":
+        return None
+    return task_named(meta.get("task"))
+
+
+def _feature_names(feature: Mapping) -> list[str] | None:
+    names = feature.get("names")
+    if isinstance(names, dict):  # LeRobot also writes {"axes": [...]} / {"motors": [...]}
+        names = next(iter(names.values()), None)
+    return [str(n) for n in names] if isinstance(names, list) else None
+
+
+def task_feature_problem(features: Mapping[str, Mapping], task: str) -> str | None:
+    """What in a dataset's ``features`` contradicts ``task``'s, or None when they agree.
+
+    Compared: ``observation.state`` (the robot's entries, or all of ``s`` in a dataset
+    collected before ``s`` was split), ``observation.environment_state`` when present, and
+    ``action``: their shapes, and their entry names where the features name them (a file of
+    another tool may not). A record naming one task over another task's data would have
+    training, evaluation and the report take it for what it is not.
+
+    Returns:
+        A clause such as ``"observation.state has shape (29,), push's has (8,)"``, or None.
+    """
+    from ndp_il.envs.registry import task_spec
+
+    spec = task_spec(task)
+    names = spec.observation_names
+    split = ENVIRONMENT_KEY in features
+    expected = {"observation.state": [names[i] for i in spec.robot_index] if split
+                else list(names),
+                "action": list(spec.action_names)}
+    if split:
+        expected[ENVIRONMENT_KEY] = [names[i] for i in spec.environment_index]
+    for key, want in expected.items():
+        feature = features.get(key)
+        if not isinstance(feature, Mapping):
+            return f"it has no {key!r}, which {task}'s data have"
+        shape = tuple(feature.get("shape") or ())
+        if shape != (len(want),):
+            return f"{key} has shape {shape}, {task}'s has ({len(want)},)"
+        got = _feature_names(feature)
+        if got is not None and got != want:
+            first = next(i for i, (a, b) in enumerate(zip(got, want, strict=True)) if a != b)
+            return f"{key} entry {first} is {got[first]!r}, {task}'s is {want[first]!r}"
+    return None
+
+
+def check_demonstrations(root: str | Path, task: str | None = None, *,
+                         remedy: str = "") -> None:
+    """Refuse, for what it is, a dataset given where robot demonstrations (of ``task``) belong.
+
+    The kind comes first (digit-writing data, or neither kind), then the task its
+    ``meta/ndp_il.json`` records, then the features against ``task``'s
+    (:func:`task_feature_problem`): a later check (its episode count, its seeds) would
+    otherwise refuse it for a detail and leave the real problem unsaid. Reads JSON only.
+
+    Args:
+        root: the dataset folder.
+        task: the task the demonstrations must be of (None: any robot task).
+        remedy: what to do, appended to the message (``"use another --demos folder"``).
+
+    Raises:
+        NdpError: one line naming what the dataset is and what was expected.
+    """
+    from ndp_il.core.inputs import peek_dataset
+
+    root = Path(root)
+    features = peek_dataset(root)["features"]
+    wanted = "robot demonstrations" + (f" of task {task}" if task else "")
+    tail = f"; {remedy}" if remedy else ""
+    if all(k in features for k in DIGIT_KEYS):
+        raise NdpError(f"{root} is a digit-writing dataset, not {wanted}{tail}")
+    if not all(k in features for k in ROBOT_KEYS):
+        raise NdpError(f"{root} is not {wanted} (it has no "
+                       f"{' or '.join(k for k in ROBOT_KEYS if k not in features)}){tail}")
+    if task is None:
+        return
+    recorded = recorded_task(read_project_meta(root))
+    if recorded is not None and recorded != task:
+        raise NdpError(f"{root} holds robot demonstrations of task {recorded}, not {task}{tail}")
+    problem = task_feature_problem(features, task)
+    if problem is not None:
+        raise NdpError(f"{root} is not {wanted}: {problem}{tail}")
 
 
 def dataset_task(root: str | Path) -> str | None:

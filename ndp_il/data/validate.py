@@ -25,10 +25,12 @@ from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     EPISODE_COLUMNS,
     FLOAT_DTYPES,
+    PROJECT_META,
     STATS_FILE,
     TASKS_FILE,
     TIMESTAMP_TOLERANCE_S,
     first_line,
+    read_project_meta,
     read_tasks,
 )
 from ndp_il.data.reader import (
@@ -587,6 +589,25 @@ class ValidationReport:
     warnings: list[str]
 
 
+def _check_task_record(root: Path, info: dict, problems: _Problems) -> None:
+    """The task ``meta/ndp_il.json`` names must be the task of the features (shapes, names)."""
+    from ndp_il.data.robot_dataset import recorded_task, task_feature_problem
+
+    try:
+        meta = read_project_meta(root)
+    except NdpError as err:
+        problems.add("meta", str(err))
+        return
+    task = recorded_task(meta)
+    features = info.get("features")
+    if task is None or not isinstance(features, Mapping):
+        return
+    problem = task_feature_problem(features, task)
+    if problem is not None:
+        problems.add("meta", f"{PROJECT_META} names task {task}, but the features are not "
+                             f"{task}'s: {problem}")
+
+
 def check_dataset(root: str | Path) -> ValidationReport:
     """Check a dataset's files and values; return its problems and warnings.
 
@@ -600,7 +621,8 @@ def check_dataset(root: str | Path) -> ValidationReport:
     lasts as long as its episodes, whose first frames decode (and no MP4 file is left
     unreferenced); float columns hold no NaN/inf; episode ranges are contiguous, lengths
     match, ``index`` runs ``0..N-1``, ``episode_index`` and ``frame_index`` match the episode
-    table, timestamps are ``frame_index / fps``; the totals of ``info.json`` match. Warned
+    table, timestamps are ``frame_index / fps``; the totals of ``info.json`` match; the task
+    ``meta/ndp_il.json`` names is the task of the features (their shapes and entry names). Warned
     about: image and video statistics that cannot be those of pixels in ``[0, 1]``
     (:func:`ndp_il.data.stats.image_stats_problem`).
 
@@ -627,6 +649,7 @@ def check_dataset(root: str | Path) -> ValidationReport:
     if info is None:
         return ValidationReport(problems.result(), warnings)
     tasks = _check_tasks(root, info, problems)
+    _check_task_record(root, info, problems)
     _check_stats(root, info, problems, warnings)
     episodes, consistent = _check_episodes(root, info, tasks, problems)
     if episodes is not None and episodes.num_rows:

@@ -180,10 +180,8 @@ class BackgroundWriter:
         """Wait (a stop signal can interrupt) until a reply is there or the worker ended."""
         self._watch.doing = doing
         try:
-            wait_ready([self._watch])
+            wait_ready([self._watch])  # an ended worker's last reply counts as ready
         except ChildFailedError as err:
-            if not self._watch.process.is_alive() and self._conn.poll():
-                return  # its last reply is in the pipe: read it
             raise self._died(err) from None
 
     def _recv(self) -> Any:

@@ -10,6 +10,9 @@ Episodes run through the one episode runner (:func:`ndp_il.envs.runner.run_episo
 the experts' evaluation uses too), the checkpoint given to it as a :class:`CheckpointSource`:
 ``workers`` processes each load the policy and build an env once; every episode depends only
 on its seed, so any worker count gives the same per-episode results, in seed order.
+A source with a ``check()`` (a checkpoint, a LeRobot policy) is loaded once in this process
+first and checked against the task, so that a policy that cannot act there is one line before
+the progress bar and the workers start, not a traceback from inside a worker.
 """
 
 from __future__ import annotations
@@ -59,6 +62,29 @@ class CheckpointSource:
     device: str = "cpu"
     camera: str | None = None
     observation_order: tuple[int, ...] | None = None
+
+    def check(self) -> None:
+        """Build the policy once here and refuse (one line) one that does not fit the task.
+
+        Run in the parent before any episode starts (:func:`evaluate_source`): a checkpoint
+        whose ``config.json`` names another task than the policy spec it was built from
+        would otherwise fail at its first step inside a worker, with a tensor-size traceback.
+
+        Raises:
+            NdpError: The policy's task, observation or action size is not the task's.
+        """
+        from ndp_il.envs.registry import task_spec
+        from ndp_il.training.checkpoint import load_model
+
+        built = load_model(self.checkpoint, self.device)[0].spec
+        spec = task_spec(self.task)
+        if (built.task not in (None, self.task)
+                or (built.obs_dim, built.act_dim) != (spec.obs_dim, spec.act_dim)):
+            made_for = built.task or "data of no task"
+            raise NdpError(f"{self.checkpoint}: its policy was built for {made_for} "
+                           f"(observation {built.obs_dim}, action {built.act_dim}), not for "
+                           f"{self.task} (observation {spec.obs_dim}, action {spec.act_dim}); "
+                           f"config.json contradicts its policy_spec")
 
     def build(self, env) -> ActingPolicy:
         """Load the policy (once per process) and bind it to ``env``."""
@@ -197,6 +223,9 @@ def evaluate_source(source, record: dict[str, Any], *, episodes: int = 100,
     if episodes < 1:
         raise NdpError(f"--episodes must be >= 1, got {episodes}")
     check_seeds(seed, episodes, record.get("demo_seeds"))
+    check = getattr(source, "check", None)
+    if check is not None:  # the policy loads and fits the task, here, before any episode
+        check()
     from ndp_il.envs.registry import task_spec
 
     task = source.task

@@ -33,7 +33,9 @@ class PPOConfig(StrictConfig):
         warm_episodes: Scripted/DAgger episodes per warm-start round (default 40 for Jaco, 20
             for Meta-World).
         warm_rounds: Warm-start rounds (see :func:`ndp_il.experts.warm_start.behaviour_clone`).
-        warm_noise: Action noise std of the scripted demos of round 0.
+        warm_noise: Action noise std of the scripted demos of round 0, at most 1 (the
+            half-width of the action range ``[-1, 1]``: above it the clipping, not the noise,
+            decides what is executed, as for ``ndp-il collect --action-noise``).
         warm_epochs: BC epochs per warm-start round.
         warm_log_std: The actor's ``log_std`` after the warm start.
         critic_warmup: The first PPO steps train the critic only (actor and ``log_std``
@@ -60,7 +62,7 @@ class PPOConfig(StrictConfig):
     checkpoint_every: int = option(20 * ROLLOUT_STEPS, low=1)
     warm_episodes: int | None = option(None, low=1)
     warm_rounds: int = option(4, low=1)
-    warm_noise: float = option(0.1, low=0.0)
+    warm_noise: float = option(0.1, low=0.0, high=1.0)
     warm_epochs: int = option(30, low=1)
     warm_log_std: float = option(-2.5, low=-20.0, high=2.0)
     critic_warmup: int | None = option(None, low=0)

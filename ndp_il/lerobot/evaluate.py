@@ -80,6 +80,35 @@ def check_policy_features(config: dict, task: str) -> str | None:
     return cameras[0] if cameras else None
 
 
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def check_lerobot_policy(folder: str | Path, task: str, device: str = "cpu") -> None:
+    """Build a ``pretrained_model`` once and refuse (one line) one that cannot act in ``task``.
+
+    LeRobot's loaders (draccus for ``config.json``, safetensors for the weights, torch for
+    their shapes, the processors' own files) raise many kinds of error, each a traceback of
+    dozens of lines; any of them while loading is the folder's problem and becomes one line
+    naming the folder. The built policy's features are then checked against the task.
+
+    Raises:
+        NdpError: The folder does not load as a policy, or its features do not fit ``task``.
+    """
+    try:
+        policy, _, _ = load_lerobot_policy(folder, device)
+    except NdpError:
+        raise
+    except Exception as err:  # noqa: BLE001 - a third-party loader's errors, as one line
+        raise NdpError(f"{folder} does not load as a LeRobot policy: {type(err).__name__}: "
+                       f"{_first_line(err)}") from None
+    features = {side: {key: {"shape": list(feature.shape)} for key, feature in
+                       (getattr(policy.config, side) or {}).items()}
+                for side in ("input_features", "output_features")}
+    check_policy_features(features, task)
+
+
 def load_lerobot_policy(folder: str | Path, device: str = "cpu"):
     """``(policy, preprocessor, postprocessor)`` of a ``pretrained_model`` folder, by its type."""
     from lerobot.configs.policies import PreTrainedConfig
@@ -112,6 +141,14 @@ class LeRobotPolicySource:
     task: str
     device: str = "cpu"
     camera: str | None = None
+
+    def check(self) -> None:
+        """Load the policy once here and check it fits the task (:func:`check_lerobot_policy`).
+
+        Raises:
+            NdpError: One line, before any episode starts.
+        """
+        check_lerobot_policy(self.folder, self.task, self.device)
 
     def build(self, env) -> ActingPolicy:
         """Load the policy and its processors (once per process) and bind them to ``env``."""

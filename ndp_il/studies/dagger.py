@@ -31,9 +31,18 @@ Decisions:
   *validation* seeds from 2,000,000 (away from Table 1's evaluation seeds from 1,000,000),
   so nothing is chosen on evaluation seeds.
 - Every step is restartable: the dataset is extended in a temporary copy and swapped in
-  whole, a round's training resumes from its checkpoint, and ``dagger.json`` is replaced
-  after each finished round; a killed run rerun with ``resume=True`` continues at the first
-  unfinished step.
+  whole, a round's training resumes from its checkpoint, and ``dagger.json`` is written with
+  the run's settings before round 0's rollouts and replaced after each finished round; a
+  killed run (in any round, round 0's training included) rerun with ``resume=True``
+  continues at the first unfinished step.
+- A resume may add rounds, never drop finished ones: fewer rounds than the record holds
+  would make an earlier round the run's result while later ones stay on disk (as ``ndp-il
+  train --resume`` refuses fewer epochs than were trained). Every other setting must be the
+  recorded one.
+- The run folder is built in place, so it lists what it writes (the dataset, the round
+  checkpoints, ``dagger.json``, the curve) in its output manifest
+  (:func:`ndp_il.core.atomic.record_written`): ``overwrite`` then replaces a run that
+  DAgger wrote, finished or stopped, and still refuses a folder holding files of the user's.
 """
 
 from __future__ import annotations
@@ -44,7 +53,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from ndp_il.core.atomic import FOLDER, atomic_output, check_output, replace_text
+from ndp_il.core.atomic import FOLDER, atomic_output, check_output, record_written, replace_text
 from ndp_il.core.errors import NdpError
 from ndp_il.core.seeding import check_seed
 from ndp_il.training.config import PREVIOUS_ACTIONS
@@ -240,10 +249,18 @@ def _dataset_episodes(out: Path) -> int:
 
 
 def _read_record(out: Path) -> dict:
+    if not (out / RECORD).is_file():
+        raise NdpError(f"cannot resume: {out / RECORD} is missing ({out} is not a DAgger run, "
+                       f"or one stopped before it recorded its settings); start it over with "
+                       f"--overwrite")
     try:
-        return json.loads((out / RECORD).read_text())
+        record = json.loads((out / RECORD).read_text())
     except (OSError, ValueError) as err:
         raise NdpError(f"cannot resume: {out / RECORD} is unreadable ({err})") from None
+    if not isinstance(record, dict) or not isinstance(record.get("rounds", []), list):
+        raise NdpError(f"cannot resume: {out / RECORD} is not a DAgger record")
+    record.setdefault("rounds", [])
+    return record
 
 
 def _settle(out: Path, settings: DaggerSettings, resume: bool) -> dict:
@@ -260,8 +277,21 @@ def _settle(out: Path, settings: DaggerSettings, resume: bool) -> dict:
         if name not in RESUMABLE and saved.get(name, defaults[name]) != value:
             raise NdpError(f"--{name.replace('_', '-')} {json.dumps(value)} contradicts the run "
                            f"being resumed ({json.dumps(saved.get(name))})")
+    finished = [int(r["round"]) for r in record["rounds"]
+                if isinstance(r, dict) and isinstance(r.get("round"), int)]
+    if finished and settings.rounds < max(finished):
+        raise NdpError(f"--rounds {settings.rounds} is fewer than the {max(finished)} rounds "
+                       f"{out} already holds (round {max(finished)} is its result); pass "
+                       f"--rounds {max(finished)} or more")
     record["settings"] = asdict(settings)
     return record
+
+
+def _record_outputs(out: Path, settings: DaggerSettings) -> None:
+    """List in ``out``'s output manifest what the run writes there (see the module doc)."""
+    record_written(out, files=[RECORD, CURVE],
+                   folders=[DATASET, *(round_folder(out, k).name
+                                       for k in range(settings.rounds + 1))])
 
 
 def _save_record(out: Path, record: dict) -> None:
@@ -310,6 +340,8 @@ def _run(out: Path, settings: DaggerSettings, *, resume: bool, progress: bool) -
                        f"give --camera (e.g. the task's camera)")
     record = _settle(out, settings, resume)
     out.mkdir(parents=True, exist_ok=True)
+    _record_outputs(out, settings)
+    _save_record(out, record)  # before round 0: a run stopped in it can be resumed
     expert = load_expert(Path(settings.expert) if settings.expert else settings.task,
                          task=settings.task)
     done = {r["round"] for r in record["rounds"]}

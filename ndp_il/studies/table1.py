@@ -212,6 +212,38 @@ def check_grid_settings(settings: StudySettings, record: bool) -> None:
         write_text(path, json.dumps(given, indent=2) + "\n")
 
 
+def check_demos(s: StudySettings, path: Path, task: str) -> None:
+    """Refuse ``path`` as the grid's demonstrations of ``task``, in one line.
+
+    What the dataset is comes first (digit-writing data, another task's demonstrations,
+    features that are not the task's: :func:`ndp_il.data.robot_dataset.check_demonstrations`),
+    then how it was collected (episodes, first seed, only-success: the grid's settings).
+    """
+    from ndp_il.data.robot_dataset import check_demonstrations
+
+    check_demonstrations(path, task, remedy="use another --demos folder")
+    try:
+        meta = json.loads((path / "meta" / "ndp_il.json").read_text())
+        total = int(json.loads((path / "meta" / "info.json").read_text())["total_episodes"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise NdpError(f"{path} is not a dataset collected by ndp-il collect") from None
+    wanted = (s.demo_episodes, s.demo_seed, True)
+    found = (total, meta.get("seed"), bool(meta.get("only_success")))
+    if found != wanted:
+        raise NdpError(f"{path} holds {total} episodes from seed {meta.get('seed')} "
+                       f"(only-success {'on' if found[2] else 'off'}), but the grid asks "
+                       f"for {s.demo_episodes} from seed {s.demo_seed} "
+                       f"(only-success on): use another --demos folder")
+
+
+def check_existing_demos(s: StudySettings, tasks: list[str]) -> None:
+    """:func:`check_demos` for every task whose demonstrations exist, before any run starts."""
+    for task in tasks:
+        path = Path(s.demos) / task
+        if (path / "meta" / "info.json").is_file():
+            check_demos(s, path, task)
+
+
 def collect_command(s: StudySettings, task: str) -> list[str]:
     """``ndp-il`` arguments collecting ``task``'s demonstrations into ``<demos>/<task>``."""
     return ["collect", "--task", task, "--episodes", str(s.demo_episodes), "--seed",
@@ -273,18 +305,7 @@ class Grid:
 
     def _check_demos(self, path: Path) -> None:
         """Refuse demonstrations collected with other settings than the grid's."""
-        try:
-            meta = json.loads((path / "meta" / "ndp_il.json").read_text())
-            total = int(json.loads((path / "meta" / "info.json").read_text())["total_episodes"])
-        except (OSError, ValueError, KeyError, TypeError):
-            raise NdpError(f"{path} is not a dataset collected by ndp-il collect") from None
-        wanted = (self.s.demo_episodes, self.s.demo_seed, True)
-        found = (total, meta.get("seed"), bool(meta.get("only_success")))
-        if found != wanted:
-            raise NdpError(f"{path} holds {total} episodes from seed {meta.get('seed')} "
-                           f"(only-success {'on' if found[2] else 'off'}), but the grid asks "
-                           f"for {self.s.demo_episodes} from seed {self.s.demo_seed} "
-                           f"(only-success on): use another --demos folder")
+        check_demos(self.s, path, path.name)
 
     def expert(self, task: str) -> dict:
         """The shipped expert's report on the evaluation seeds."""

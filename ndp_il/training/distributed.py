@@ -116,6 +116,19 @@ class Processes:
 
 
 
+def check_processes(device: str, mixed_precision: str = "no") -> None:
+    """Refuse (one line) a mixed precision :func:`launch_processes` cannot run on ``device``.
+
+    Raises:
+        NdpError: For an unknown mode, or fp16 on the CPU (accelerate has no CPU fp16).
+    """
+    if mixed_precision not in MIXED_PRECISION:
+        raise NdpError(f"unknown --mixed-precision {mixed_precision!r}; choose one of "
+                       f"{', '.join(MIXED_PRECISION)}")
+    if mixed_precision == "fp16" and not device.startswith("cuda"):
+        raise NdpError("--mixed-precision fp16 needs CUDA; on the CPU accelerate offers bf16")
+
+
 def launch_processes(device: str, mixed_precision: str = "no") -> Processes:
     """The run's processes: accelerate's when launched on several or in mixed precision.
 
@@ -127,12 +140,8 @@ def launch_processes(device: str, mixed_precision: str = "no") -> Processes:
     Raises:
         NdpError: For an unknown mode, or fp16 on the CPU (accelerate has no CPU fp16).
     """
-    if mixed_precision not in MIXED_PRECISION:
-        raise NdpError(f"unknown --mixed-precision {mixed_precision!r}; choose one of "
-                       f"{', '.join(MIXED_PRECISION)}")
+    check_processes(device, mixed_precision)
     on_cpu = not device.startswith("cuda")
-    if mixed_precision == "fp16" and on_cpu:
-        raise NdpError("--mixed-precision fp16 needs CUDA; on the CPU accelerate offers bf16")
     if process_count() == 1 and mixed_precision == "no":
         return Processes(None, 0, 1, torch.device(device))
     from accelerate import Accelerator

@@ -26,7 +26,9 @@ import json
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -49,9 +51,9 @@ from ndp_il.training.checkpoint import (
     save_checkpoint,
 )
 from ndp_il.training.config import TrainConfig, resume_config
-from ndp_il.training.distributed import launch_processes
+from ndp_il.training.distributed import check_processes, launch_processes
 
-__all__ = ["TrainConfig", "data_module", "plot_curves", "resolve_device", "train"]
+__all__ = ["TrainConfig", "check_train", "data_module", "plot_curves", "resolve_device", "train"]
 
 CHECKPOINT_INTERVAL_S = 30.0
 
@@ -163,25 +165,28 @@ def _resume(out: Path, model_name: str, model_config: dict | None, config: Train
     return saved, state, read_metrics(out)[:int(state["epoch"])]
 
 
-def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainConfig,
-          model_config: dict | None = None, *, resume: bool = False, overwrite: bool = False,
-          progress: bool = True) -> list[dict]:
-    """Train ``model_name`` on a digit or robot dataset; return the metrics of every epoch.
+@dataclass
+class _Prepared:
+    """What :func:`_prepare` checked and built: the run's data, model and where it starts."""
 
-    Args:
-        model_name: a registered model (digits: ``ndp``, ``cnn``, ``cnn-dmp``; robots:
-            ``mlp``, ``ndp``, ``cnn-dmp``); the dataset's kind picks the class.
-        dataset: a digit dataset (``synth-digits``) or a robot dataset (``collect``).
-        out: checkpoint folder.
-        config: training options.
-        model_config: model options (unknown keys refused).
-        resume: continue the run in ``out`` from its last epoch.
-        overwrite: start over in an existing ``out``.
-        progress: show a progress bar.
+    dataset: Path
+    out: Path
+    data: Any
+    model: Any
+    train_data: Any
+    optimizer: torch.optim.Optimizer
+    start_epoch: int
+    metrics: list[dict]
+
+
+def _prepare(model_name: str, dataset: str | Path, out: str | Path, config: TrainConfig,
+             model_config: dict | None, resume: bool, overwrite: bool) -> _Prepared:
+    """Every check :func:`train` makes before its first step, and what they build.
+
+    Nothing is written and no process group is made, so a launcher can run it before it
+    starts the ranks (:func:`check_train`).
     """
-    device = resolve_device(config.device)
-    procs = launch_processes(str(device), config.mixed_precision)
-    device = procs.device
+    check_processes(str(resolve_device(config.device)), config.mixed_precision)
     dataset, out = Path(dataset), Path(out)
     model_class(model_name)
     if resume and overwrite:
@@ -212,6 +217,46 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
             optimizer.load_state_dict(saved_state["optimizer"])
         except (KeyError, ValueError) as err:
             raise NdpError(f"{out / STATE_FILE} does not fit the model ({err})") from None
+    return _Prepared(dataset, out, data, model, train_data, optimizer, start_epoch, metrics)
+
+
+def check_train(model_name: str, dataset: str | Path, out: str | Path, config: TrainConfig,
+                model_config: dict | None = None, *, resume: bool = False,
+                overwrite: bool = False) -> None:
+    """Make every check :func:`train` makes before its first step, and train nothing.
+
+    ``ndp-il train --processes N`` runs it in the launching process, so that an input error
+    is one line before any rank starts (the arguments are :func:`train`'s).
+
+    Raises:
+        NdpError: The first problem :func:`train` would refuse.
+    """
+    _prepare(model_name, dataset, out, config, model_config, resume, overwrite)
+
+
+def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainConfig,
+          model_config: dict | None = None, *, resume: bool = False, overwrite: bool = False,
+          progress: bool = True) -> list[dict]:
+    """Train ``model_name`` on a digit or robot dataset; return the metrics of every epoch.
+
+    Args:
+        model_name: a registered model (digits: ``ndp``, ``cnn``, ``cnn-dmp``; robots:
+            ``mlp``, ``ndp``, ``cnn-dmp``); the dataset's kind picks the class.
+        dataset: a digit dataset (``synth-digits``) or a robot dataset (``collect``).
+        out: checkpoint folder.
+        config: training options.
+        model_config: model options (unknown keys refused).
+        resume: continue the run in ``out`` from its last epoch.
+        overwrite: start over in an existing ``out``.
+        progress: show a progress bar.
+    """
+    device = resolve_device(config.device)
+    procs = launch_processes(str(device), config.mixed_precision)
+    device = procs.device
+    run = _prepare(model_name, dataset, out, config, model_config, resume, overwrite)
+    dataset, out, data, model = run.dataset, run.out, run.data, run.model
+    train_data, optimizer = run.train_data, run.optimizer
+    start_epoch, metrics = run.start_epoch, run.metrics
     model.to(device)
     procs.broadcast_weights(model)
     for group in optimizer.state.values():
