@@ -61,6 +61,14 @@ CASES = [
      "--overwrite", "is the input"),
     ("train-out-inside-the-dataset", "train --model ndp --dataset {ws}/digits "
      "--out {ws}/digits/ck", "inside the input"),
+    ("train-processes-epochs-0", "train --model ndp --dataset {ws}/digits --out {ws}/p2 "
+     "--epochs 0 --processes 2", "argument --epochs: must be >= 1"),
+    ("train-processes-bad-device", "train --model ndp --dataset {ws}/digits --out {ws}/p2 "
+     "--device tpu --processes 2", "tpu"),
+    ("train-processes-out-is-the-dataset", "train --model ndp --dataset {ws}/digits "
+     "--out {ws}/digits --overwrite --processes 2", "is the input"),
+    ("train-processes-zero", "train --model ndp --dataset {ws}/digits --out {ws}/p2 "
+     "--processes 0", "--processes"),
     ("plot-into-its-dataset", "dataset plot {ws}/digits --out {ws}/digits/p.png",
      "inside the input"),
     ("compare-onto-a-checkpoint", "compare --checkpoints {ws}/ck --out {ws}/ck --overwrite",
