@@ -36,7 +36,7 @@ from ndp_il.cli.dmp_demo import KERNEL_NAMES
 from ndp_il.cli.train import MODEL_NAMES
 from ndp_il.core.atomic import lock_output
 from ndp_il.core.errors import NdpError
-from ndp_il.core.lifeline import end_with_parent
+from ndp_il.core.lifeline import end_with_parent, wants_lifeline
 from ndp_il.core.processes import is_main_process, launched_by_ndp_il, process_count
 from ndp_il.core.signals import sigterm_as_ctrl_c
 
@@ -109,8 +109,8 @@ def _one_line(err: BaseException) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ndp-il`` console script; returns the exit status."""
-    if process_count() > 1:  # a rank of a launch: stop as Ctrl-C when the launcher dies
-        end_with_parent(signal.SIGINT)
+    if process_count() > 1 or wants_lifeline():  # a rank of a launch, a study's step:
+        end_with_parent(signal.SIGINT)  # stop as Ctrl-C when the launcher / study dies
     try:
         args = build_parser().parse_args(argv)
     except BrokenPipeError:

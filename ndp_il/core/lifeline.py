@@ -26,7 +26,16 @@ import signal
 import threading
 import time
 
+LIFELINE_ENV = "NDP_IL_END_WITH_PARENT"
+"""Set (to 1) in the environment of an ``ndp-il`` command that a study runs as a step: the
+command then ends with the study (:func:`wants_lifeline`), as a rank ends with its launcher."""
+
 _STARTED: list[threading.Thread] = []
+
+
+def wants_lifeline() -> bool:
+    """Whether this process was started by an ndp-il study, which asks it to end with it."""
+    return os.environ.get(LIFELINE_ENV) == "1"
 
 
 def _parent_sentinel() -> int | None:

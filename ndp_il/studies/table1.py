@@ -49,6 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from ndp_il.core.errors import NdpError
+from ndp_il.core.lifeline import LIFELINE_ENV
 from ndp_il.envs.registry import TASK_SPECS, TASKS, task_names, task_spec
 
 MODELS = ("mlp", "ndp", "cnn-dmp")
@@ -151,7 +152,7 @@ def last_log_line(log: Path, skip=lambda line: line.startswith("$ ndp-il")) -> s
 
 def _cli(args: list[str], log: Path) -> None:
     """Run ``ndp-il ARGS`` with one torch thread, appending its output to ``log``."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", **{LIFELINE_ENV: "1"})
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as handle:
         handle.write(f"$ ndp-il {' '.join(args)}\n")
