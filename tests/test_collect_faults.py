@@ -236,7 +236,6 @@ def test_resume_after_an_in_process_sigkill_drops_the_unfinished_file(tmp_path):
     script = f"""
 import os, signal, numpy as np
 from ndp_il.collection.collect import collect
-from ndp_il.core.children import children_run_first
 calls = [0]
 def policy(obs):
     calls[0] += 1

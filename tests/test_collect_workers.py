@@ -62,16 +62,31 @@ def test_only_success_keeps_the_same_episodes_with_workers(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_camera_collection_is_the_same_with_spawned_workers(tmp_path):
+def test_a_camera_collection_is_the_same_with_workers(tmp_path):
     options = {"seed": 2, "progress": False, "video": True, "max_steps": 4}  # AV1 video
     collect("pick", tmp_path / "w1", 2, ScriptedSource("pick"), workers=1, **options)
     collect("pick", tmp_path / "w2", 2, ScriptedSource("pick"), workers=2, **options)
     assert files_of(tmp_path / "w1") == files_of(tmp_path / "w2")
 
 
-def test_an_in_memory_policy_cannot_render_in_workers(tmp_path):
-    with pytest.raises(NdpError, match="needs a policy that each worker can load"):
-        collect("pick", tmp_path / "x", 2, lambda s: np.zeros(7), workers=2, video=True,
+@pytest.mark.slow
+def test_an_in_memory_policy_renders_in_workers_as_in_one_process(tmp_path):
+    """A function of the caller reaches rendering workers by value (no fork, no spawn limit)."""
+    def policy(s):
+        return np.tanh(np.asarray(s[:7], np.float32))
+
+    options = {"seed": 2, "progress": False, "video": True, "max_steps": 3}
+    collect("pick", tmp_path / "w1", 2, policy, workers=1, **options)
+    collect("pick", tmp_path / "w2", 2, policy, workers=2, **options)
+    assert files_of(tmp_path / "w1") == files_of(tmp_path / "w2")
+
+
+def test_a_policy_that_cannot_reach_workers_is_refused_before_anything_is_written(tmp_path):
+    import threading
+
+    lock = threading.Lock()
+    with pytest.raises(NdpError, match="the policy cannot be sent to worker processes"):
+        collect("pick", tmp_path / "x", 2, lambda s: lock and np.zeros(7), workers=2,
                 progress=False)
     assert not (tmp_path / "x").exists()
 

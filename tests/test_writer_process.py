@@ -110,7 +110,8 @@ def policy(obs):
     if calls[0] == 50 * 3 + 7:  # inside the 4th episode, before any periodic flush
         os.kill(os.getpid(), signal.SIGKILL)
     return np.full(7, 0.1 * (calls[0] // 50 % 3), np.float32)
-collect("pick", r"{tmp_path / 'killed'}", 5, policy, seed=4, progress=False)
+collect("pick", r"{tmp_path / 'killed'}", 5, policy, seed=4, progress=False,
+        background_writer=True)
 """
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert result.returncode == -9

@@ -7,7 +7,11 @@ Measures, in one process, medians over ``--repeats``:
   complete (the writer's start, its first reply and its end);
 - ``pool``: :func:`~ndp_il.envs.runner.run_episodes` of the scripted Pick teacher with
   ``--workers`` processes on as many one-step episodes: the seconds from the call to the last
-  result (workers started, policy built, one step each, workers stopped).
+  result (workers started, policy built, one step each, workers stopped);
+- ``collect``: :func:`~ndp_il.collection.collect.collect` of 2 five-step Pick episodes of the
+  scripted teacher in this process, with the background writer: what a user's small
+  collection pays (``collect`` starts the fork server first, so that its imports overlap the
+  set-up of the dataset and the env).
 
 The first run of each (``cold``) is reported apart from the later ones (``warm``): with a fork
 server the first start pays for the server and its imports, the later ones reuse it. Runs
@@ -63,6 +67,16 @@ def pool_run(workers: int) -> float:
     return time.perf_counter() - began
 
 
+def collect_run(root: Path) -> float:
+    """Seconds for a 2-episode, 5-step collection with the background writer."""
+    from ndp_il.collection.collect import collect
+    from ndp_il.envs.runner import ScriptedSource
+
+    began = time.perf_counter()
+    collect("pick", root, 2, ScriptedSource("pick"), seed=0, max_steps=5, progress=False)
+    return time.perf_counter() - began
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=10)
@@ -75,9 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     import ndp_il
 
     torch.set_num_threads(1)
-    times: dict[str, list[float]] = {"writer": [], "pool": []}
+    times: dict[str, list[float]] = {"collect": [], "writer": [], "pool": []}
     with tempfile.TemporaryDirectory() as scratch:
         for repeat in range(args.repeats):
+            times["collect"].append(collect_run(Path(scratch) / f"c{repeat}"))
             times["writer"].append(writer_run(Path(scratch) / f"ds{repeat}"))
             times["pool"].append(pool_run(args.workers))
     summary = {"code": str(Path(ndp_il.__file__).parent), "workers": args.workers,

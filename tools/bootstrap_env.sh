@@ -16,7 +16,10 @@ else
 fi
 
 # --locked: install exactly the versions in uv.lock and fail if the lock is stale.
-"${UV[@]}" sync --locked --extra dev --python 3.11
+# --compile-bytecode: every fresh interpreter (a CLI step, a test subprocess, the fork server
+# of ndp_il/core/children.py) then imports torch and lerobot without compiling them anew,
+# also where PYTHONDONTWRITEBYTECODE keeps Python from caching what it compiles.
+"${UV[@]}" sync --locked --extra dev --python 3.11 --compile-bytecode
 
 # A command-line ffmpeg for viewing or converting the AV1 videos (README), with no system
 # FFmpeg: imageio-ffmpeg (a dependency of imageio and robomimic) ships a static build.

@@ -19,7 +19,8 @@ Interrupt safety: the dataset is flushed (parquet files closed, ``info.json``/``
 written) after every ``flush_every`` episodes and whenever the collection stops: Ctrl-C
 (SIGINT) or a kill (SIGTERM, turned into the same clean stop) leaves a loadable dataset holding
 every completed episode; ``resume`` continues to the requested count. With the background
-writer (the default, :mod:`ndp_il.data.writer_process`) the
+writer (:mod:`ndp_il.data.writer_process`; by default for collections of 5,000 steps or
+more, or when this process runs children already) the
 periodic flushes are queued, not waited for (the worker performs them in order), and even a
 SIGKILL of the collecting process loses no completed episode: the worker flushes what it was
 sent when its pipe closes. ``resume`` reconciles ``meta/ndp_il.json`` with the data (the
@@ -89,6 +90,7 @@ from ndp_il.core.atomic import (
     describe_write_failure,
     replace_text,
 )
+from ndp_il.core.children import start_fork_server, worth_children
 from ndp_il.core.errors import NdpError
 from ndp_il.core.signals import signals_deferred, sigterm_as_ctrl_c
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
@@ -346,7 +348,7 @@ def collect(task: str, out: str | Path, episodes: int | None,
             stop_after_success: int | None = None, flush_every: int = 10,
             max_attempts: int | None = None, resume: bool = False, overwrite: bool = False,
             progress: bool = True, policy_name: str = "",
-            background_writer: bool = True, workers: int = 1,
+            background_writer: bool | None = None, workers: int = 1,
             shard: Shard | str | None = None,
             action_noise: float | Sequence[float] | None = None) -> dict:
     """Roll out ``policy`` in ``task`` and write the episodes to a LeRobot dataset at ``out``.
@@ -397,7 +399,9 @@ def collect(task: str, out: str | Path, episodes: int | None,
             a function of ``s`` alone (it labels the recorded states again).
         background_writer: write in a worker process
             (:class:`~ndp_il.data.writer_process.BackgroundWriter`), overlapping writing
-            with simulation; the files are the same.
+            with simulation; the files are the same. None: where it pays for the worker's
+            start (:func:`~ndp_il.core.children.worth_children`: the fork server runs
+            already, or the collection has at least 5,000 steps).
         workers: processes rolling out episodes (the dataset is the same for any number);
             each gets the policy by value (a ``PolicySource`` should be a light description).
         shard: ``"I/N"``: collect shard ``I`` of ``N`` of the ``episodes`` (its own seed
@@ -631,7 +635,7 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
              image_format: str | None,
              only_success: bool | None, max_steps: int | None,
              stop_after_success: int | None, flush_every: int, max_attempts: int | None,
-             progress: bool, policy_name: str, background_writer: bool, workers: int,
+             progress: bool, policy_name: str, background_writer: bool | None, workers: int,
              shard: Shard | str | None, action_noise: float | Sequence[float] | None = None,
              resume: bool = False, overwrite: bool = False,
              replacing: Path | None = None) -> dict:
@@ -640,6 +644,11 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
     _check_request(spec, episodes, policy, seed, video, camera, image_format, max_steps,
                    stop_after_success, resume, overwrite, workers, shard)
     source = _policy_source(task, policy, workers, video)
+    if background_writer is None:  # where writing in a second process pays for its start
+        background_writer = worth_children(
+            (episodes or 100) * (max_steps or spec.max_steps or 500))
+    if background_writer or workers > 1:  # its imports overlap the dataset's and env's set-up
+        start_fork_server()
     out = Path(out)
     if stop_after_success == -1:
         stop_after_success = None

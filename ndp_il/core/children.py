@@ -45,8 +45,8 @@ from typing import Any
 
 from ndp_il.core.errors import NdpError
 
-PRELOAD = ["ndp_il.core.lifeline", "ndp_il.data.writer_process", "ndp_il.envs.runner",
-           "ndp_il.collection.sources", "ndp_il.evaluation.robots"]
+PRELOAD = ["ndp_il.core.lifeline", "ndp_il.envs.runner", "ndp_il.collection.sources",
+           "ndp_il.evaluation.robots", "ndp_il.data.writer_process"]
 """Modules the fork server imports once, so that each child starts without importing them.
 
 Only modules whose import starts no thread and opens no renderer (a rendering child makes its
@@ -192,6 +192,29 @@ def child_context() -> mp_context.BaseContext:
 
     forkserver.set_forkserver_preload(PRELOAD)  # takes effect when the server starts
     return _ChildContext()
+
+
+CHILD_MIN_FRAMES = 5000
+"""Environment steps from which work is given to child processes when the caller leaves it to
+ndp-il (``collect``'s writer, ``eval``'s workers): below, a first child's start (a fresh
+interpreter importing torch, lerobot and MuJoCo) costs more than the overlap gains."""
+
+
+def fork_server_running() -> bool:
+    """Whether this process has started the fork server (a child then starts at once)."""
+    if not has_fork_server():
+        return False
+    from multiprocessing import forkserver
+
+    return forkserver._forkserver._forkserver_pid is not None
+
+
+def worth_children(frames: int) -> bool:
+    """Whether work of about ``frames`` environment steps should go to child processes.
+
+    Yes when the fork server runs already, or for at least :data:`CHILD_MIN_FRAMES` steps.
+    """
+    return fork_server_running() or frames >= CHILD_MIN_FRAMES
 
 
 def start_fork_server() -> None:

@@ -142,8 +142,8 @@ def run_ranks(argv: Sequence[str], processes: int, command: str = "train") -> in
                     rank.reader.join(timeout=2.0)
                 return 0
             if codes[0] is not None and codes[0] != 0:  # rank 0 failed: it said why
-                _stop_all(ranks, mute=True)
-                ranks[0].reader.join(timeout=2.0)
+                ranks[0].reader.join(timeout=5.0)  # its line passed on before any muting
+                _stop_all(ranks[1:], mute=True)
                 if codes[0] < 0:
                     raise NdpError(f"rank 0 of {processes} ended by {_status(codes[0])}")
                 return codes[0]

@@ -334,9 +334,12 @@ def _robomimic_env(info: Mapping, project: Mapping | None, tasks: list[str]) -> 
 
     project = project or {}
     spec = TASK_SPECS.get(project.get("task")) if project.get("kind") == "robot" else None
-    if spec is None:
+    if spec is None:  # a dataset of no record: the task its text names, if its data fit it
+        from ndp_il.data.robot_dataset import task_feature_problem
+
         spec = next((s for s in TASK_SPECS.values() if s.description in tasks and
-                     info.get("robot_type") == s.family), None)
+                     info.get("robot_type") == s.family and
+                     task_feature_problem(info.get("features", {}), s.name) is None), None)
     if spec is None:
         return {"env_name": info.get("robot_type") or "lerobot", "type": GYM_ENV_TYPE,
                 "env_kwargs": {}}
@@ -854,7 +857,9 @@ def _check_recorded_task(path: Path, env_args: dict, features: Mapping[str, dict
 
     Each task the metadata names is compared with the features (shapes and entry names,
     :func:`~ndp_il.data.robot_dataset.task_feature_problem`): the recorded task
-    (``meta/ndp_il.json``), the task of ``env_name`` and of the one task text. A file edited
+    (``meta/ndp_il.json``) and the task of ``env_name`` (not the episodes' task text, which a
+    dataset of other data may share with a task of ours, and which an export without a record
+    does not turn into an ``env_name`` unless the features fit it). A file edited
     to say Push over Pick's data would otherwise import into a dataset whose metadata
     contradicts its features. Only our own exports are checked: their features are in our
     convention, while a foreign file's mapped features (``obs/robot0_eef_pos``, ...) need not
@@ -864,9 +869,7 @@ def _check_recorded_task(path: Path, env_args: dict, features: Mapping[str, dict
     from ndp_il.envs.registry import task_spec
 
     lerobot = env_args.get("lerobot") or {}
-    tasks = lerobot.get("tasks") if isinstance(lerobot.get("tasks"), list) else []
-    named = [recorded_task(lerobot.get("ndp_il_meta")), task_named(env_args.get("env_name")),
-             *(task_named(text) for text in (tasks if len(tasks) == 1 else []))]
+    named = [recorded_task(lerobot.get("ndp_il_meta")), task_named(env_args.get("env_name"))]
     for task in dict.fromkeys(t for t in named if t is not None):
         problem = task_feature_problem(features, task)
         if problem is not None:

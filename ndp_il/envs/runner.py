@@ -314,9 +314,10 @@ class _WorkerPool:
 
     def __init__(self, task: Callable[[Any], Any], source: PolicySource, options: RunOptions,
                  workers: int, recording: Recording | None = None) -> None:
-        from ndp_il.core.children import Watched, child_context, wait_ready
+        from ndp_il.core.children import Watched, child_context, start_fork_server, wait_ready
 
         payload = _pack_source(source)
+        start_fork_server()
         context = child_context()
         self.workers: list[Watched] = []
         try:

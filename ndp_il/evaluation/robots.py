@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from ndp_il.core.children import start_fork_server, worth_children
 from ndp_il.core.errors import NdpError
 from ndp_il.envs.runner import ActingPolicy, RunOptions, run_episodes
 
@@ -161,7 +162,8 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
             data of no task, whose features must then match the task's.
         episodes: number of episodes (seeds ``seed .. seed + episodes - 1``).
         seed: seed of episode 0.
-        workers: processes (None: the machine's cores, at most ``episodes``).
+        workers: processes (None: the machine's cores, at most ``episodes``, when the
+            episodes have 5,000 steps or more or children run already, else 1).
         video_dir: an existing folder to write ``episode_<seed>.mp4`` of the first
             ``video_episodes`` episodes into (None: no video).
         video_episodes: episodes recorded when ``video_dir`` is given.
@@ -231,7 +233,12 @@ def evaluate_source(source, record: dict[str, Any], *, episodes: int = 100,
     task = source.task
     # only where success at any step is the rule: stopping there cannot change the outcome
     stop_at_success = bool(stop_at_success and task_spec(task).success_at_any_step)
-    workers = min(episodes, workers or os.cpu_count() or 1)
+    if workers is None:  # the cores, where the episodes pay for the workers' start
+        steps = episodes * (task_spec(task).max_steps or 500)
+        workers = (os.cpu_count() or 1) if worth_children(steps) else 1
+    workers = min(episodes, workers)
+    if workers > 1:
+        start_fork_server()  # its imports overlap what comes before the first episode
     seeds = [seed + i for i in range(episodes)]
     videos = {s: str(Path(video_dir) / f"episode_{s}.mp4") for s in seeds[:video_episodes]} \
         if video_dir is not None else {}
