@@ -308,9 +308,20 @@ def test_camera_collections_name_the_camera_in_env_kwargs(tmp_path):
     jaco = _robomimic_env({"robot_type": "jaco", "features": {"observation.images.wide": {}}},
                           {"kind": "robot", "task": "throw", "camera": "wide"}, [])
     assert jaco["env_kwargs"] == {"render_mode": "rgb_array", "camera": "wide"}
-    # no meta/ndp_il.json (an imported dataset): the task text and robot type still tell
-    assert _robomimic_env({"robot_type": "jaco"}, None, ["pick up the cube and hold it up"]) \
+    # no meta/ndp_il.json (an imported dataset): the task text, the robot type and features
+    # that fit the task still tell; features of other data name no task
+    from ndp_il.envs.registry import task_spec
+
+    spec = task_spec("pick")
+    fits = {"observation.state": {"shape": (len(spec.robot_index),)},
+            "observation.environment_state": {"shape": (len(spec.environment_index),)},
+            "action": {"shape": (len(spec.action_names),)}}
+    text = ["pick up the cube and hold it up"]
+    assert _robomimic_env({"robot_type": "jaco", "features": fits}, None, text) \
         == {"env_name": "ndp_il/Pick-v0", "type": 2, "env_kwargs": {}}
+    other = {**fits, "action": {"shape": (2,)}}
+    assert _robomimic_env({"robot_type": "jaco", "features": other}, None, text)["env_name"] \
+        == "jaco"
 
 
 def test_digits_name_no_env_but_robomimic_reads_the_type(digits, tmp_path):
