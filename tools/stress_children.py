@@ -43,18 +43,23 @@ def busy_threads(stop: threading.Event, seed: int) -> list[threading.Thread]:
     log.propagate = False
     rng = np.random.default_rng(seed)
 
+    pause = 0.0005  # thousands of lock holds a second, without taking a whole core each
+
     def write() -> None:
         while not stop.is_set():
             sys.stderr.write("progress " * 50 + "\r")
+            time.sleep(pause)
 
     def logs() -> None:
         while not stop.is_set():
             log.warning("busy %d", 1)
+            time.sleep(pause)
 
     def compute() -> None:
         a = rng.normal(size=(200, 200))
         while not stop.is_set():
             a = np.tanh(a @ a.T / 200)
+            time.sleep(pause)
 
     threads = [threading.Thread(target=f, daemon=True, name=f.__name__)
                for f in (write, logs, compute)]
