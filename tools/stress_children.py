@@ -124,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
             seed = args.seed + 1000 * run
             outcomes["collect"].append(bounded(args.bound, lambda seed=seed, run=run: collect(
                 "push", Path(scratch) / f"ds{run}", args.episodes, source, seed=seed,
-                max_steps=args.max_steps, workers=args.workers, progress=False), report))
+                max_steps=args.max_steps, workers=args.workers, progress=False,
+                background_writer=True), report))
             outcomes["eval"].append(bounded(args.bound, lambda seed=seed: run_episodes(
                 source, [seed + i for i in range(args.episodes)], workers=args.workers,
                 options=RunOptions(max_steps=args.max_steps)), report))
