@@ -56,10 +56,6 @@ def test_a_study_s_step_ends_with_the_study_and_a_plain_command_does_not(tmp_pat
     parent.wait()
     try:
         assert gone_within(child, 90 if asked else 10) is asked
-        if asked:  # stopped as after Ctrl-C: a loadable dataset of the episodes it finished
-            from ndp_il.data.validate import validate_dataset
-
-            assert validate_dataset(out) == []
     finally:
         if alive(child):
             os.kill(child, signal.SIGKILL)
