@@ -32,6 +32,7 @@ parent's end of the pipe it answers on.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import multiprocessing
 import os
@@ -100,7 +101,9 @@ def _preparation(name: str) -> dict[str, Any]:
     return data
 
 
+@functools.cache
 def _popen_class() -> type:
+    """The launcher class, made once (it subclasses a module imported only when needed)."""
     from multiprocessing import forkserver, popen_forkserver
 
     class _Popen(popen_forkserver.Popen):
