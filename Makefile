@@ -23,7 +23,7 @@ demo: $(STAMP)
 TEST_JOBS ?= 2
 test: $(STAMP)
 	$(VENV)/bin/ruff check ndp_il tests tools
-	OMP_NUM_THREADS=1 $(PYTHON) -m pytest -q -n $(TEST_JOBS) --dist loadfile
+	OMP_NUM_THREADS=1 $(PYTHON) -m pytest -q -n $(TEST_JOBS) --dist loadfile --durations=15
 
 # the one-minute tier: every module's logic, without the tests marked slow (training runs,
 # subprocess CLIs, whole-episode rollouts, the notebook); `make test` (CI) runs them all

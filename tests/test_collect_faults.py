@@ -457,3 +457,54 @@ def test_an_overwrite_that_gives_up_keeps_the_old_dataset(tmp_path):
                       overwrite=True)  # a complete replacement is swapped in
     assert summary["episodes"] == 3 and seeds_of(out) == [7, 8, 9]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+
+
+# -------------------------------------------------------------- stopped while setting up
+@pytest.mark.parametrize("where", ["creating the dataset", "starting the writer"])
+def test_a_stop_while_a_new_collection_sets_up_leaves_no_dataset(tmp_path, monkeypatch, where):
+    """Ctrl-C (or a kill, which stops as Ctrl-C) before the first episode: nothing is left,
+    not an empty dataset that fails validation."""
+    from ndp_il.data import writer_process
+    from ndp_il.data.writer import LeRobotWriter
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    if where == "creating the dataset":
+        monkeypatch.setattr(LeRobotWriter, "flush", interrupted)
+    else:  # a cold fork server can take many seconds to start the writer
+        monkeypatch.setattr(writer_process.BackgroundWriter, "__init__", interrupted)
+    closed = []
+    import ndp_il.collection.collect as collect_module
+
+    make_env = collect_module.make_env
+
+    def tracked_env(*args, **kwargs):
+        env = make_env(*args, **kwargs)
+        close = env.close
+        env.close = lambda: (closed.append(True), close())
+        return env
+
+    monkeypatch.setattr(collect_module, "make_env", tracked_env)
+    out = tmp_path / "new"
+    with pytest.raises(KeyboardInterrupt):
+        collect("pick", out, 3, policy, seed=0, max_steps=5, background_writer=True,
+                progress=False)
+    assert not out.exists() and closed
+
+
+def test_a_stop_while_a_resumed_collection_sets_up_keeps_it(tmp_path, monkeypatch):
+    from ndp_il.data import writer_process
+
+    out = tmp_path / "old"
+    collect("pick", out, 2, policy, seed=0, max_steps=5, progress=False)
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(writer_process.BackgroundWriter, "__init__", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        collect("pick", out, 4, policy, resume=True, background_writer=True, progress=False)
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
+    assert validate_dataset(out) == []

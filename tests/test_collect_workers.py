@@ -236,6 +236,9 @@ def test_a_stopped_worker_collection_leaves_no_worker_and_resumes(tmp_path, sign
     while _processes_naming(str(out)):
         assert time.monotonic() < deadline, "a worker outlived the collection"
         time.sleep(0.2)
+    from ndp_il.core.atomic import wait_for_output
+
+    assert wait_for_output(out, 120), "the dataset writer never finished"
     assert main(["collect", "--task", "pick", "--episodes", "12", "--workers", "2",
                  "--out", str(out), "--resume"]) == 0
     assert validate_dataset(out) == []

@@ -1,5 +1,6 @@
 """A process that ndp-il starts or runs under ends with its parent, ``kill -9`` included."""
 
+import json
 import os
 import signal
 import subprocess
@@ -27,6 +28,13 @@ def alive(pid):
         return False
 
 
+def recorded_episodes(out):
+    try:
+        return len(json.loads((out / "meta" / "ndp_il.json").read_text())["episode_seeds"])
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
 def gone_within(pid, seconds):
     deadline = time.monotonic() + seconds
     while time.monotonic() < deadline:
@@ -50,12 +58,19 @@ def test_a_study_s_step_ends_with_the_study_and_a_plain_command_does_not(tmp_pat
         stdout=subprocess.PIPE, text=True, env=env)
     child = int(parent.stdout.readline())
     deadline = time.monotonic() + 300
-    while not (out / "meta" / "info.json").exists() and time.monotonic() < deadline:
-        time.sleep(0.5)  # collecting: the dataset was created
+    while recorded_episodes(out) < 10:  # collecting, past the first flush
+        assert time.monotonic() < deadline and parent.poll() is None, "collect never began"
+        time.sleep(0.5)
     os.kill(parent.pid, signal.SIGKILL)
     parent.wait()
     try:
         assert gone_within(child, 90 if asked else 10) is asked
+        if asked:  # stopped as after Ctrl-C: a loadable dataset of the episodes it finished
+            from ndp_il.core.atomic import wait_for_output
+            from ndp_il.data.validate import validate_dataset
+
+            assert wait_for_output(out, 120), "the dataset writer never finished"
+            assert validate_dataset(out) == []
     finally:
         if alive(child):
             os.kill(child, signal.SIGKILL)

@@ -143,8 +143,8 @@ def test_a_child_logs_through_its_own_handler_while_the_parent_s_is_held(
 
 
 def test_the_fork_server_has_no_thread_beyond_its_imports_native_ones(tmp_path):
-    """The server's only threads besides its main one are those a bare import of the same
-    modules starts (OpenBLAS's pool, jemalloc's purger: native, with fork handlers)."""
+    """The server's only threads besides its main one are among those a bare import of the
+    same modules starts (OpenBLAS's pool, jemalloc's purger: native, with fork handlers)."""
     from multiprocessing import forkserver
 
     from ndp_il.core.children import PRELOAD
@@ -157,7 +157,8 @@ def test_the_fork_server_has_no_thread_beyond_its_imports_native_ones(tmp_path):
     bare = subprocess.run([sys.executable, "-c", f"import os, {', '.join(PRELOAD)}; "
                            f"print(len(os.listdir('/proc/self/task')))"],
                           capture_output=True, text=True, check=True)
-    assert len(os.listdir(f"/proc/{server}/task")) == int(bare.stdout)
+    # at most: a native pool may start its threads lazily (seen: 2 in the server, 3 bare)
+    assert len(os.listdir(f"/proc/{server}/task")) <= int(bare.stdout)
 
 
 def test_a_writer_that_stops_answering_is_one_line_naming_it_and_is_stopped(tmp_path,

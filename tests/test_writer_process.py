@@ -4,6 +4,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -11,6 +12,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from ndp_il.collection.collect import collect
+from ndp_il.core.atomic import lock_path, output_locked, wait_for_output
 from ndp_il.core.children import children_run_first
 from ndp_il.core.errors import NdpError
 from ndp_il.data.backend import video_backend
@@ -103,6 +105,7 @@ def test_sigkill_of_the_collector_loses_no_completed_episode_and_resume_continue
     script = f"""
 import os, signal, numpy as np
 from ndp_il.collection.collect import collect
+from ndp_il.core.atomic import lock_path, output_locked, wait_for_output
 from ndp_il.core.children import children_run_first
 calls = [0]
 def policy(obs):
@@ -115,6 +118,7 @@ collect("pick", r"{tmp_path / 'killed'}", 5, policy, seed=4, progress=False,
 """
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert result.returncode == -9
+    assert wait_for_output(tmp_path / "killed", 120)  # the writer finishes on its own
     ds = LeRobotDataset("local/x", root=tmp_path / "killed", video_backend=video_backend())
     assert ds.num_episodes == 3 and ds.num_frames == 150
 
@@ -125,6 +129,50 @@ collect("pick", r"{tmp_path / 'killed'}", 5, policy, seed=4, progress=False,
     collect("pick", tmp_path / "killed", 5, policy, seed=4, resume=True, progress=False)
     meta = json.loads((tmp_path / "killed" / "meta/ndp_il.json").read_text())
     assert meta["episode_seeds"] == [4, 5, 6, 7, 8] and meta["next_attempt"] == 5
+
+
+@pytest.mark.slow
+def test_a_writer_finishing_after_its_collector_died_holds_the_output(tmp_path):
+    out = tmp_path / "killed"
+    script = f"""
+import os, signal, time, numpy as np
+from ndp_il.collection.collect import collect
+from ndp_il.core.atomic import lock_path, output_locked, wait_for_output
+from ndp_il.core.children import children_run_first
+
+def slow_flush():  # in the writer: each flush takes 4 s longer
+    from ndp_il.data import writer
+    flush = writer.LeRobotWriter.flush
+    def slowly(self):
+        time.sleep(4)
+        flush(self)
+    writer.LeRobotWriter.flush = slowly
+
+calls = [0]
+def policy(obs):
+    calls[0] += 1
+    if calls[0] == 50 * 3 + 7:  # inside the 4th episode, before any periodic flush
+        os.kill(os.getpid(), signal.SIGKILL)
+    return np.zeros(7, np.float32)
+with children_run_first(slow_flush):
+    collect("pick", r"{out}", 5, policy, seed=4, progress=False, background_writer=True)
+"""
+    with open(tmp_path / "stderr", "w") as stderr:  # not a pipe: the writer would hold it
+        result = subprocess.run([sys.executable, "-c", script], stdout=subprocess.DEVNULL,
+                                stderr=stderr)
+    assert result.returncode == -9, (tmp_path / "stderr").read_text()
+    deadline = time.monotonic() + 4
+    while "dataset writer" not in lock_path(out).read_text():  # it names itself at once
+        assert time.monotonic() < deadline, lock_path(out).read_text()
+        time.sleep(0.05)
+    assert output_locked(out)
+    with pytest.raises(NdpError, match="is being written by ndp-il's dataset writer") as caught:
+        collect("pick", out, 5, lambda obs: np.zeros(7, np.float32), seed=4, resume=True,
+                progress=False)  # a second writer would interleave its files with it
+    assert "\n" not in str(caught.value)
+    assert wait_for_output(out, 120)
+    assert validate_dataset(out) == []
+    assert LeRobotDataset("local/x", root=out, video_backend=video_backend()).num_episodes == 3
 
 
 def test_a_queued_flush_reports_a_failure_later(tmp_path):

@@ -88,6 +88,7 @@ from ndp_il.core.atomic import (
     atomic_output,
     check_output,
     describe_write_failure,
+    lock_output,
     replace_text,
 )
 from ndp_il.core.children import start_fork_server, worth_children
@@ -417,7 +418,10 @@ def collect(task: str, out: str | Path, episodes: int | None,
         NdpError: A bad or contradictory option, a dataset that cannot be resumed, or a failed
             write (a full disk, say): the dataset then holds the episodes of its last
             successful flush (``meta/ndp_il.json`` agrees, so ``resume`` continues), and the
-            one-line message says why and how many episodes were kept.
+            one-line message says why and how many episodes were kept. Also when another
+            process writes ``out``: ``out`` is locked
+            (:func:`~ndp_il.core.atomic.lock_output`) for the whole collection, by the
+            background writer too until it has written everything.
     """
     out = Path(out)
     options = dict(seed=seed, video=video, camera=camera, image_format=image_format,
@@ -426,16 +430,17 @@ def collect(task: str, out: str | Path, episodes: int | None,
                    max_attempts=max_attempts, progress=progress, policy_name=policy_name,
                    background_writer=background_writer, workers=workers, shard=shard,
                    action_noise=action_noise)
-    if resume or not overwrite or not out.exists() or _is_empty(out):
-        return _collect(task, out, episodes, policy, resume=resume, overwrite=overwrite,
-                        **options)
-    task_spec(task)
-    try:  # atomic_output checks the output before anything is collected
-        with atomic_output(out, overwrite=True, kind=FOLDER) as tmp:
-            return _collect(task, tmp, episodes, policy, replacing=out, **options)
-    except KeyboardInterrupt:
-        raise KeyboardInterrupt(f"the new collection was discarded; {out} is kept as it "
-                                f"was") from None
+    with lock_output(out, reentrant=True):  # taken by `ndp-il collect` already
+        if resume or not overwrite or not out.exists() or _is_empty(out):
+            return _collect(task, out, episodes, policy, resume=resume, overwrite=overwrite,
+                            **options)
+        task_spec(task)
+        try:  # atomic_output checks the output before anything is collected
+            with atomic_output(out, overwrite=True, kind=FOLDER) as tmp:
+                return _collect(task, tmp, episodes, policy, replacing=out, **options)
+        except KeyboardInterrupt:
+            raise KeyboardInterrupt(f"the new collection was discarded; {out} is kept as it "
+                                    f"was") from None
 
 
 def _is_empty(folder: Path) -> bool:
@@ -613,6 +618,10 @@ def _create_new(task: str, out: Path, video: bool, camera: str | None,
         reason = (err.reason if isinstance(err, DatasetWriteError)
                   else describe_write_failure(err))
         raise NdpError(_failure_message(reason, 0, out, True, None, replacing)) from None
+    except BaseException:  # Ctrl-C or a kill while the dataset is made: none is left
+        env.close()
+        shutil.rmtree(out, ignore_errors=True)
+        raise
     return _Setup(writer, env, features, meta, camera, int(meta["seed"]), only_success,
                   max_steps, stop_after_success, int(meta["episodes"]),
                   None if plan is None else plan.max_attempts, camera)
@@ -663,38 +672,41 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
                             policy_name, replacing, episodes, shard)
     writer, env, features, meta = setup.writer, setup.env, setup.features, setup.meta
     video = setup.camera is not None  # a resume's recorded stream
-    noise = meta.get("action_noise") or None
-    labels = None
-    if noise:  # DART: the runner executes noisy actions, the clean ones are the labels
-        labels = _labeller(source)
-        source = NoisySource(source, tuple(noise))
-    image_name, seed, only_success = setup.image_name, setup.seed, setup.only_success
-    max_steps, stop_after_success = setup.max_steps, setup.stop_after_success
-    episodes = setup.episodes
-    if setup.max_attempts is not None:  # a shard: its seed block
-        if max_attempts is not None and max_attempts > setup.max_attempts:
-            env.close()
-            raise NdpError(f"max_attempts {max_attempts} runs past the shard's seed block "
-                           f"({setup.max_attempts} attempts)")
-        max_attempts = max_attempts or setup.max_attempts
-
-    done = done_before = writer.meta.total_episodes
-    frames_before = writer.meta.total_frames
     sink: LeRobotWriter | BackgroundWriter = writer
-    if background_writer:
-        sink = BackgroundWriter(writer)
-    attempt = int(meta["next_attempt"])
-    max_attempts = max_attempts or ATTEMPTS_PER_EPISODE * episodes
-    # the runner: episodes of seed + attempt, in order, from this process or from workers;
-    # without --only-success every attempt is kept, so exactly the missing ones are asked for
-    # (none run ahead and are dropped)
-    last = max_attempts if only_success else min(max_attempts, attempt + episodes - done)
-    stream = recorded_episodes(
-        source, (seed + a for a in range(attempt, max(attempt, last))), workers=workers,
-        options=RunOptions(stop_after_success=stop_after_success, max_steps=max_steps),
-        recording=Recording(render=video, camera=setup.camera,
-                            sim_state="sim_state" in features),
-        env=env if workers == 1 else None)
+    try:  # until the collection loop's own clean-up takes over
+        noise = meta.get("action_noise") or None
+        labels = None
+        if noise:  # DART: the runner executes noisy actions, the clean ones are the labels
+            labels = _labeller(source)
+            source = NoisySource(source, tuple(noise))
+        image_name, seed, only_success = setup.image_name, setup.seed, setup.only_success
+        max_steps, stop_after_success = setup.max_steps, setup.stop_after_success
+        episodes = setup.episodes
+        if setup.max_attempts is not None:  # a shard: its seed block
+            if max_attempts is not None and max_attempts > setup.max_attempts:
+                raise NdpError(f"max_attempts {max_attempts} runs past the shard's seed block "
+                               f"({setup.max_attempts} attempts)")
+            max_attempts = max_attempts or setup.max_attempts
+
+        done = done_before = writer.meta.total_episodes
+        frames_before = writer.meta.total_frames
+        if background_writer:
+            sink = BackgroundWriter(writer, output=replacing or out)  # it holds out's lock too
+        attempt = int(meta["next_attempt"])
+        max_attempts = max_attempts or ATTEMPTS_PER_EPISODE * episodes
+        # the runner: episodes of seed + attempt, in order, from this process or from workers;
+        # without --only-success every attempt is kept, so exactly the missing ones are asked for
+        # (none run ahead and are dropped)
+        last = max_attempts if only_success else min(max_attempts, attempt + episodes - done)
+        stream = recorded_episodes(
+            source, (seed + a for a in range(attempt, max(attempt, last))), workers=workers,
+            options=RunOptions(stop_after_success=stop_after_success, max_steps=max_steps),
+            recording=Recording(render=video, camera=setup.camera,
+                                sim_state="sim_state" in features),
+            env=env if workers == 1 else None)
+    except BaseException:  # a bad option, Ctrl-C or a kill while setting up
+        _abandon_setup(sink, env, out, new=not resume)
+        raise
     began, frames, successes, attempts_now = time.perf_counter(), 0, 0, 0
     bar = tqdm(total=episodes, initial=done, desc=f"collect {task}", unit="episode",
                disable=not progress)
@@ -850,6 +862,18 @@ def _gave_up(attempt: int, done: int, episodes: int, replacing: Path | None) -> 
     kept_old = f"; the existing {replacing} is kept" if replacing else ""
     return (f"gave up after {attempt} attempts: {done} of {episodes} episodes collected "
             f"(success rate too low for --only-success){kept_old}")
+
+
+def _abandon_setup(sink: LeRobotWriter | BackgroundWriter, env: Any, out: Path,
+                   new: bool) -> None:
+    """Undo a collection's set-up: stop the writer, close the env, remove a new dataset."""
+    with contextlib.suppress(Exception):
+        if isinstance(sink, BackgroundWriter):
+            sink.finalize()
+    with contextlib.suppress(Exception):
+        env.close()
+    if new:  # created empty a moment ago: nothing collected, nothing left behind
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def _finalize_sink(sink: LeRobotWriter | BackgroundWriter, writer_failed: bool,

@@ -36,9 +36,11 @@ import os
 import re
 import shutil
 import tempfile
+import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ndp_il.core.errors import NdpError
 
@@ -514,22 +516,40 @@ def lock_path(path: str | os.PathLike) -> Path:
     return LOCK_DIR / (hashlib.sha256(os.fsencode(resolved)).hexdigest()[:32] + ".lock")
 
 
+_HELD: dict[Path, Any] = {}  # lock file -> its open handle, for the locks this process holds
+
+
 @contextlib.contextmanager
-def lock_output(path: str | os.PathLike, option: str = "--out") -> Iterator[None]:
+def lock_output(path: str | os.PathLike, option: str = "--out", *,
+                reentrant: bool = False) -> Iterator[None]:
     """Hold an exclusive lock on the output ``path`` while the block runs.
 
     Two commands writing one output at once (two ``collect --resume`` on one dataset, say)
     would interleave their files; the second is refused in one line. The lock is an ``flock``
     on a file named by a hash of the resolved path in :data:`LOCK_DIR`, not a file beside the
-    output (which would change the folder it guards); the kernel drops it when the process
-    ends, even by SIGKILL. It guards processes of one machine (not across NFS clients).
+    output (which would change the folder it guards); the kernel drops it when the last
+    process holding it ends, even by SIGKILL. It guards processes of one machine (not across
+    NFS clients). A child that writes the output on this process's behalf (the dataset writer)
+    holds it too (:func:`held_lock`), so the output stays locked until the child is done, even
+    when this process dies first.
+
+    Args:
+        path: The output.
+        option: The option that named it (for the message).
+        reentrant: Go on without a second lock if this process holds it already (a library
+            call inside a command that locked its output); otherwise a second lock of one
+            process is refused like another process's.
 
     Raises:
         NdpError: another process holds the lock (its pid is named).
     """
     try:
         LOCK_DIR.mkdir(parents=True, exist_ok=True)
-        handle = open(lock_path(path), "a+")  # noqa: SIM115 - held for the block
+        file = lock_path(path)
+        if reentrant and file in _HELD:
+            yield
+            return
+        handle = open(file, "a+")  # noqa: SIM115 - held for the block
     except OSError:  # no usable temporary folder: run unguarded rather than not at all
         yield
         return
@@ -545,6 +565,43 @@ def lock_output(path: str | os.PathLike, option: str = "--out") -> Iterator[None
         handle.truncate()
         handle.write(f"ndp-il pid {os.getpid()}")
         handle.flush()
+        _HELD[file] = handle
         yield
     finally:
+        if _HELD.get(file) is handle:
+            del _HELD[file]
         handle.close()
+
+
+def held_lock(path: str | os.PathLike) -> int | None:
+    """The file descriptor of this process's lock on the output ``path`` (None: not held)."""
+    handle = _HELD.get(lock_path(path))
+    return None if handle is None else handle.fileno()
+
+
+def output_locked(path: str | os.PathLike) -> bool:
+    """Whether a process (this one included) holds the lock on the output ``path``."""
+    try:
+        with open(lock_path(path), "a+") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            return False
+    except OSError:  # no lock file can be made: nobody can hold one
+        return False
+
+
+def wait_for_output(path: str | os.PathLike, timeout_s: float) -> bool:
+    """Wait until no process writes the output ``path`` (its lock is free).
+
+    Returns:
+        False if one still does after ``timeout_s`` seconds (e.g. the dataset writer of a
+        collection killed a moment ago, which finishes on its own).
+    """
+    deadline = time.monotonic() + timeout_s
+    while output_locked(path):
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.1)
+    return True

@@ -178,6 +178,26 @@ class ChildProcess(mp_context.ForkServerProcess):
         return _popen_class()(process_obj)
 
 
+class SharedFd:
+    """A file descriptor of the caller that a child gets a duplicate of when it starts.
+
+    Pass it in the child's arguments; the child receives the duplicate as an ``int``. Both
+    refer to one open file: a lock held on it (``flock``) stays held while either has it open.
+    """
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        from multiprocessing import reduction
+
+        return _inherited_fd, (reduction.DupFd(self.fd),)  # only while a child is started
+
+
+def _inherited_fd(duplicate: Any) -> int:
+    return duplicate.detach()
+
+
 class _ChildContext(mp_context.ForkServerContext):
     Process = ChildProcess
 

@@ -13,8 +13,12 @@ is the caller's to handle): it stops when told to (:meth:`BackgroundWriter.final
 SIGTERM (after the message at hand), or when the pipe closes because the caller died by any
 means, SIGKILL included (the caller holds the only other end of the pipe); in every case it
 first flushes what it has received, so the dataset on disk holds every episode handed to
-:meth:`BackgroundWriter.add_episode` before. A write error in the worker (a full disk, say)
-rolls the dataset back to its last successful flush
+:meth:`BackgroundWriter.add_episode` before. A worker that outlives its caller that way is
+still writing for a moment: it holds the caller's lock of the output
+(:func:`~ndp_il.core.atomic.lock_output`, shared) until it is done, and names itself in the
+lock file, so a ``collect --resume`` started meanwhile is refused in one line and
+:func:`~ndp_il.core.atomic.wait_for_output` waits for it. A write error in the worker (a full
+disk, say) rolls the dataset back to its last successful flush
 (:meth:`~ndp_il.data.writer.LeRobotWriter.rollback`) and is reported by the next call of the
 caller (at the latest :meth:`BackgroundWriter.finalize`) as a
 :class:`~ndp_il.data.writer.DatasetWriteError` that says how many episodes were kept; the
@@ -34,6 +38,7 @@ Notation: an episode is a mapping of feature name -> array with frames along axi
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 from collections.abc import Mapping
@@ -42,8 +47,14 @@ from typing import Any
 
 import numpy as np
 
-from ndp_il.core.atomic import describe_write_failure
-from ndp_il.core.children import ChildFailedError, Watched, child_context, wait_ready
+from ndp_il.core.atomic import describe_write_failure, held_lock
+from ndp_il.core.children import (
+    ChildFailedError,
+    SharedFd,
+    Watched,
+    child_context,
+    wait_ready,
+)
 from ndp_il.core.errors import NdpError
 from ndp_il.core.signals import signals_deferred
 from ndp_il.data.writer import DatasetWriteError, LeRobotWriter
@@ -68,11 +79,22 @@ def _failure(writer: LeRobotWriter, exc: Exception) -> dict[str, Any]:
             "rollback_problem": problem}
 
 
-def _serve(writer: LeRobotWriter, conn: Connection) -> None:
+def _relabel(output_lock: int) -> None:
+    """Name this worker as the output's writer in its lock file (its caller is gone)."""
+    try:
+        os.ftruncate(output_lock, 0)
+        os.write(output_lock, f"ndp-il's dataset writer (pid {os.getpid()}), finishing "
+                              f"after its caller ended".encode())
+    except OSError:
+        pass
+
+
+def _serve(writer: LeRobotWriter, conn: Connection, output_lock: int | None) -> None:
     """Worker loop: write episodes, flush on request; stop on ``close``, EOF or SIGTERM.
 
     After a failure (rolled back) it writes nothing more and answers every flush and the
-    close with the failure.
+    close with the failure. ``output_lock`` (the caller's lock of the output, shared) is
+    closed last, once everything is written.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the caller's to handle
     state = {"stop": False, "waiting": False}
@@ -93,8 +115,10 @@ def _serve(writer: LeRobotWriter, conn: Connection) -> None:
             if state["stop"]:
                 raise _StopRequestedError
             message = conn.recv()
-        except (EOFError, OSError, _StopRequestedError):  # caller gone, or told to stop
+        except (EOFError, OSError, _StopRequestedError) as stop:  # caller gone, or told to
             message = ("close",)
+            if output_lock is not None and not isinstance(stop, _StopRequestedError):
+                _relabel(output_lock)
         finally:
             state["waiting"] = False
         kind = message[0]
@@ -112,6 +136,8 @@ def _serve(writer: LeRobotWriter, conn: Connection) -> None:
                 pass
         if kind == "close" or state["stop"]:
             conn.close()
+            if output_lock is not None:
+                os.close(output_lock)  # everything is written: the output is free
             raise SystemExit(0 if error is None else 1)
 
 
@@ -123,17 +149,23 @@ class BackgroundWriter:
             with no open files (call :meth:`LeRobotWriter.flush` first). The worker gets a
             copy of it; the caller's copy is only used to validate episodes and must not
             write any more.
+        output: The output the dataset is written for (its root, or the folder it will be
+            renamed to): if this process holds its lock (:func:`~ndp_il.core.atomic.
+            lock_output`), the worker holds it too until it has written everything, so that
+            no second writer starts while it finishes after its caller died.
     """
 
-    def __init__(self, writer: LeRobotWriter) -> None:
+    def __init__(self, writer: LeRobotWriter, output: str | os.PathLike | None = None) -> None:
         context = child_context()
         self._conn, child_end = context.Pipe()
         self._validator = writer
         self.root = writer.root
         self.features = writer.features
         self.total_episodes = writer.meta.total_episodes
-        self._process = context.Process(target=_serve, args=(writer, child_end),
-                                        name="ndp-il-writer", daemon=True)
+        lock = held_lock(writer.root if output is None else output)
+        self._process = context.Process(
+            target=_serve, args=(writer, child_end, None if lock is None else SharedFd(lock)),
+            name="ndp-il-writer", daemon=True)
         try:
             self._process.start()
         finally:
