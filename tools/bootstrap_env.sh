@@ -16,10 +16,11 @@ else
 fi
 
 # --locked: install exactly the versions in uv.lock and fail if the lock is stale.
+# --all-packages: the workspace member too, the LeRobot plugin (it depends on ndp-il).
 # --compile-bytecode: every fresh interpreter (a CLI step, a test subprocess, the fork server
 # of ndp_il/core/children.py) then imports torch and lerobot without compiling them anew,
 # also where PYTHONDONTWRITEBYTECODE keeps Python from caching what it compiles.
-"${UV[@]}" sync --locked --extra dev --python 3.11 --compile-bytecode
+"${UV[@]}" sync --locked --all-packages --extra dev --python 3.11 --compile-bytecode
 
 # A command-line ffmpeg for viewing or converting the AV1 videos (README), with no system
 # FFmpeg: imageio-ffmpeg (a dependency of imageio and robomimic) ships a static build.
