@@ -8,6 +8,7 @@ with ``S + j``, and ``lerobot-eval`` itself run as a program (an episode run, an
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -277,3 +278,44 @@ def test_an_unknown_task_is_one_line_from_lerobot_eval(tmp_path):
     assert run.returncode == 2 and lines[-1] == message, run.stderr[-3000:]
     # the rest is lerobot's own log (the plugin import), no traceback
     assert all(line.startswith(("INFO ", "WARNING ")) for line in lines[:-1]), run.stderr
+
+
+def test_a_policy_of_another_task_is_one_line_from_lerobot_eval(act_policy, tmp_path):
+    """Refused when the env's config is made, before any env, renderer or policy (no torch
+    shape error, no EGL errors at exit)."""
+    run = subprocess.run([
+        str(LEROBOT_EVAL), f"--policy.path={act_policy}", "--policy.device=cpu",
+        "--env.type=ndp_il", "--env.task=throw", "--env.episode_length=5",
+        "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={tmp_path / 'eval'}",
+    ], env=PROGRAM_ENV, capture_output=True, text=True, timeout=300)
+    lines = run.stderr.splitlines()
+    assert run.returncode == 2, run.stderr
+    assert lines[-1].startswith("lerobot-eval: error: the policy's features do not match "
+                                "throw ("), run.stderr
+    assert "Traceback" not in run.stderr and "EGL" not in run.stderr
+    assert not (tmp_path / "eval").exists()
+
+
+@pytest.mark.parametrize("camera", [None, "side"])
+def test_lerobot_eval_refuses_a_camera_policy_without_its_camera(act_policy, tmp_path,
+                                                                 monkeypatch, camera):
+    from ndp_il.core.errors import NdpError
+    from ndp_il.lerobot.env import NdpIlEnvConfig
+
+    folder = tmp_path / "camera_policy"  # the ACT policy as if trained with a camera
+    shutil.copytree(act_policy, folder)
+    config = json.loads((folder / "config.json").read_text())
+    config["input_features"]["observation.images.front"] = {"type": "VISUAL",
+                                                            "shape": [3, 240, 320]}
+    (folder / "config.json").write_text(json.dumps(config))
+    monkeypatch.setattr(sys, "argv", ["lerobot-eval", f"--policy.path={folder}",
+                                      "--env.type=ndp_il"])
+    expected = (f"the policy at {folder} reads camera 'front': pass --env.camera=front"
+                if camera is None else
+                f"the policy at {folder} reads camera 'front', not --env.camera 'side'")
+    with pytest.raises(NdpError) as caught:
+        NdpIlEnvConfig(task="pick", camera=camera)
+    assert str(caught.value) == expected
+    assert NdpIlEnvConfig(task="pick", camera="front").camera == "front"  # its camera: fine
+    monkeypatch.setattr(sys, "argv", ["lerobot-train", f"--policy.path={folder}"])
+    assert NdpIlEnvConfig(task="pick").camera is None  # only lerobot-eval checks the path

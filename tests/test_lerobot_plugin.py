@@ -5,6 +5,7 @@ through ndp-il's NDP, ``ndp-il eval`` scores a LeRobot checkpoint, and ``lerobot
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -100,6 +101,17 @@ def test_the_plugin_on_a_collected_dataset_uses_the_tasks_y_and_ndp_il_eval_scor
                            env=ENV, capture_output=True, text=True)
     assert other.returncode != 0 and "features do not match push" in other.stderr
     assert len(other.stderr.strip().splitlines()) <= 2  # the announce line and the error
+    moved = tmp_path / "moved"  # its dataset gone: the warning says so (not "no seeds")
+    shutil.copytree(pick_policy, moved)
+    train = json.loads((moved / "train_config.json").read_text())
+    train["dataset"]["root"] = str(tmp_path / "gone")
+    (moved / "train_config.json").write_text(json.dumps(train))
+    warned = subprocess.run([sys.executable, "-m", "ndp_il.cli", "eval", "--checkpoint",
+                             str(moved), "--task", "pick", "--episodes", "1", "--workers", "1"],
+                            env=ENV, capture_output=True, text=True)
+    assert warned.returncode == 0, warned.stderr[-3000:]
+    assert f"was trained on {tmp_path / 'gone'}, which is not there, so evaluation seeds" \
+        in warned.stderr
 
 
 def test_lerobot_eval_and_ndp_il_eval_agree_episode_by_episode(pick_policy, tmp_path):

@@ -54,3 +54,29 @@ def test_a_checkpoint_without_demonstration_seeds_is_evaluated_with_a_warning(
                  "--out", str(out)]) == 0
     assert "records no demonstration seeds" in capsys.readouterr().err
     assert json.loads(out.read_text())["seed_overlap_checked"] is False
+
+
+@pytest.mark.parametrize("output_dir", ["outputs/run", "run"])
+def test_a_lerobot_checkpoint_trained_with_a_relative_root_finds_its_dataset(
+        tmp_path, monkeypatch, output_dir):
+    """lerobot-train records ``dataset.root`` and ``output_dir`` as given (relative to where
+    it ran); evaluated from another folder, the dataset is found from the checkpoint's path."""
+    from ndp_il.lerobot.evaluate import training_dataset, training_seeds
+
+    ran_in = tmp_path / "lab"
+    (ran_in / "data/pick/meta").mkdir(parents=True)
+    (ran_in / "data/pick/meta/ndp_il.json").write_text(json.dumps(
+        {"seed": 100, "next_attempt": 40}))
+    folder = ran_in / output_dir / "checkpoints" / "last" / "pretrained_model"
+    folder.mkdir(parents=True)
+    (folder / "train_config.json").write_text(json.dumps(
+        {"dataset": {"root": "data/pick"}, "output_dir": output_dir}))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert training_dataset(folder) == ran_in / "data/pick"
+    assert training_seeds(folder) == [100, 140]
+    (folder / "train_config.json").write_text(json.dumps(  # no output_dir to go by
+        {"dataset": {"root": "data/pick"}}))
+    assert training_dataset(folder) == elsewhere / "data/pick"
+    assert training_seeds(folder) is None

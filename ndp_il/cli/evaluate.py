@@ -136,8 +136,9 @@ def _eval_robot(args: argparse.Namespace, device: str, lerobot_policy: bool = Fa
                                                video_episodes=args.video_episodes, **options)
         report["video_dir"] = str(video)
     if not report.get("seed_overlap_checked", True):
-        print(f"warning: {args.checkpoint} records no demonstration seeds (its dataset has no "
-              f"episode_seed), so evaluation seeds {report['seed']}.."
+        why = report.get("seed_overlap_note") or ("records no demonstration seeds (its "
+                                                  "dataset has no episode_seed)")
+        print(f"warning: {args.checkpoint} {why}, so evaluation seeds {report['seed']}.."
               f"{report['seed'] + report['episodes'] - 1} could not be checked against its "
               f"training starts", file=sys.stderr)
     low, high = report["success_ci95"]

@@ -292,6 +292,7 @@ class NdpIlEnvConfig(EnvConfig):
             self.features[key] = PolicyFeature(type=FeatureType.VISUAL,
                                                shape=self._frame_shape(spec))
             self.features_map[key] = f"{OBS_IMAGES}.{self.camera}"
+        _check_evaluated_policy(spec.name, self.camera)
 
     def _frame_shape(self, spec: TaskSpec) -> tuple[int, int, int]:
         """``(H, W, 3)`` of the camera's frames, rendered once as ``collect --video`` does.
@@ -321,6 +322,38 @@ class NdpIlEnvConfig(EnvConfig):
         """The arguments of :class:`NdpIlTaskEnv`."""
         return {"task": self.task, "camera": self.camera, "episode_length": self.episode_length,
                 "noise_scale": self.noise_scale}
+
+
+def _check_evaluated_policy(task: str, camera: str | None) -> None:
+    """In ``lerobot-eval``, refuse (one line) a ``--policy.path`` that cannot act in ``task``.
+
+    lerobot-eval builds the policy with the env's features and loads the weights into it, so a
+    policy of another task fails inside torch (``size mismatch for ...``, ``mat1 and mat2
+    shapes cannot be multiplied``) and a camera policy without ``--env.camera`` inside the
+    policy (``KeyError``), each a traceback after the renderer started. The env's config is
+    built first, before any env or policy: the policy's ``config.json`` is checked here
+    against the task (:func:`~ndp_il.lerobot.evaluate.check_policy_features`, as ``ndp-il
+    eval`` checks it) and its camera against ``--env.camera``. A path that is not a local
+    LeRobot policy folder is left to lerobot.
+    """
+    program = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else ""
+    if not program.startswith(("lerobot-eval", "lerobot_eval")):
+        return
+    from lerobot.configs.parser import get_path_arg
+
+    from ndp_il.lerobot.evaluate import check_policy_features, lerobot_policy_config
+
+    path = get_path_arg("policy", sys.argv[1:])
+    config = None if path is None else lerobot_policy_config(path)
+    if config is None:
+        return
+    wanted = check_policy_features(config, task)
+    if wanted is not None and camera is None:
+        raise NdpError(f"the policy at {path} reads camera {wanted!r}: pass --env.camera="
+                       f"{wanted}")
+    if wanted is not None and camera != wanted:
+        raise NdpError(f"the policy at {path} reads camera {wanted!r}, not --env.camera "
+                       f"{camera!r}")
 
 
 def _ndp_error_in(error: BaseException | None) -> NdpError | None:

@@ -15,6 +15,7 @@ evaluators give the same per-episode results for the same seeds (tests/test_lero
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -179,17 +180,44 @@ class LeRobotPolicySource:
         return ActingPolicy(act, policy.reset)
 
 
+def training_dataset(folder: str | Path) -> Path | None:
+    """The dataset ``lerobot-train`` trained the policy in ``folder`` on (None: not recorded).
+
+    ``train_config.json`` (saved beside the policy) records ``dataset.root`` as it was given,
+    possibly relative to the folder ``lerobot-train`` ran in. That folder is found from the
+    run's ``output_dir``, recorded the same way: the checkpoint is
+    ``<output_dir>/checkpoints/<step>/pretrained_model``, so the run's folder is what is left
+    of the checkpoint's path once ``output_dir`` is taken off its end. Without a match the root
+    is taken relative to the current folder.
+    """
+    try:
+        train = json.loads((Path(folder) / "train_config.json").read_text())
+        root = Path(train["dataset"]["root"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if root.is_absolute():
+        return root
+    run_dir = Path(os.path.abspath(folder)).parents[2]
+    output = Path(str(train.get("output_dir") or ""))
+    if output.parts and not output.is_absolute() \
+            and run_dir.parts[-len(output.parts):] == output.parts:
+        return Path(*run_dir.parts[:-len(output.parts)]) / root
+    return root.absolute()
+
+
 def training_seeds(folder: str | Path) -> list[int] | None:
     """``[low, high)`` of the reset seeds behind the policy's training data, where recorded.
 
-    ``lerobot-train`` saves ``train_config.json`` beside the policy; when its dataset is an
-    ``ndp-il collect`` one, its ``meta/ndp_il.json`` gives the seeds (else None: unchecked).
+    When the policy's dataset (:func:`training_dataset`) is an ``ndp-il collect`` one, its
+    ``meta/ndp_il.json`` gives the seeds (else None: unchecked).
     """
     from ndp_il.data.episodes import read_project_meta
 
+    root = training_dataset(folder)
+    if root is None:
+        return None
     try:
-        train = json.loads((Path(folder) / "train_config.json").read_text())
-        meta = read_project_meta(Path(train["dataset"]["root"])) or {}
+        meta = read_project_meta(root) or {}
         return [int(meta["seed"]), int(meta["seed"]) + int(meta["next_attempt"])]
     except (OSError, ValueError, KeyError, TypeError, NdpError):
         return None
@@ -224,4 +252,10 @@ def evaluate_lerobot_policy(folder: str | Path, *, task: str | None, device: str
     record = {"model": f"lerobot:{config['type']}", "checkpoint": str(folder),
               "epoch": None, "train_seed": None, "demo_seeds": demo_seeds,
               "seed_overlap_checked": demo_seeds is not None}
+    if demo_seeds is None:  # why the evaluation seeds cannot be checked
+        root = training_dataset(folder)
+        record["seed_overlap_note"] = (
+            "records no training dataset" if root is None
+            else f"was trained on {root}, which is not there" if not root.exists()
+            else f"was trained on {root}, which records no ndp-il collection seeds")
     return evaluate_source(source, record, **options)
