@@ -211,9 +211,13 @@ def training_seeds(folder: str | Path) -> list[int] | None:
     When the policy's dataset (:func:`training_dataset`) is an ``ndp-il collect`` one, its
     ``meta/ndp_il.json`` gives the seeds (else None: unchecked).
     """
+    return _collection_seeds(training_dataset(folder))
+
+
+def _collection_seeds(root: Path | None) -> list[int] | None:
+    """``[low, high)`` of an ``ndp-il collect`` dataset's reset seeds (None: not one)."""
     from ndp_il.data.episodes import read_project_meta
 
-    root = training_dataset(folder)
     if root is None:
         return None
     try:
@@ -248,12 +252,12 @@ def evaluate_lerobot_policy(folder: str | Path, *, task: str | None, device: str
                        f"evaluate it in (--task)")
     camera = check_policy_features(config, task)
     source = LeRobotPolicySource(str(folder), task, device, camera)
-    demo_seeds = training_seeds(folder)
+    root = training_dataset(folder)  # read once: for the seeds, and why they are missing
+    demo_seeds = _collection_seeds(root)
     record = {"model": f"lerobot:{config['type']}", "checkpoint": str(folder),
               "epoch": None, "train_seed": None, "demo_seeds": demo_seeds,
               "seed_overlap_checked": demo_seeds is not None}
     if demo_seeds is None:  # why the evaluation seeds cannot be checked
-        root = training_dataset(folder)
         record["seed_overlap_note"] = (
             "records no training dataset" if root is None
             else f"was trained on {root}, which is not there" if not root.exists()
