@@ -69,7 +69,7 @@ def test_every_robot_model_trains_on_a_foreign_dataset_and_the_loss_falls(
     demos = load_robot_dataset(foreign_reach)
     state = torch.from_numpy(demos.states[0][:1])
     policy.reset()
-    first = policy.select_action({"observation.state": state})
+    first = policy.select_action({"state": state})
     # a trained policy acts in the dataset's units: near the demonstrated absolute target
     assert float((first - torch.tensor(demos.actions[0][:1])).abs().max()) < 0.6
 

@@ -147,7 +147,7 @@ def test_the_plugin_refuses_a_task_y_on_data_of_no_task(foreign_reach, tmp_path)
          "--num_workers=0", f"--output_dir={tmp_path / 'out'}", "--wandb.enable=false"],
         env=ENV, capture_output=True, text=True)
     assert run.returncode == 2
-    assert "y=task needs a dataset of one of ndp-il's tasks" in run.stderr.splitlines()[-1]
+    assert "y=task needs a dataset of one of the tasks" in run.stderr.splitlines()[-1]
     assert "Traceback" not in run.stderr
 
 

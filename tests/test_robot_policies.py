@@ -76,7 +76,7 @@ def test_select_action_after_reset_is_deterministic(pick_demos, pick_checkpoints
     runs = []
     for _ in range(2):
         policy.reset()
-        runs.append(torch.stack([policy.select_action({"observation.state": s[None]})[0]
+        runs.append(torch.stack([policy.select_action({"state": s[None]})[0]
                                  for s in states]))
     assert torch.equal(runs[0], runs[1])
     assert runs[0].abs().max() <= 1.0
@@ -92,7 +92,7 @@ def test_the_jaco_finger_command_is_sent_open_or_closed(pick_demos, pick_checkpo
 
     def commands():
         policy.reset()
-        return torch.stack([policy.select_action({"observation.state": s[None]})[0, 6]
+        return torch.stack([policy.select_action({"state": s[None]})[0, 6]
                             for s in states])
 
     assert policy.binary_command  # gripper "auto" on a Jaco task
@@ -142,13 +142,13 @@ def test_ndp_chunk_is_the_dmp_through_the_inverse_controller(pick_checkpoints):
     torch.testing.assert_close(chunk.double(), expected, rtol=1e-4, atol=1e-4)
     # after reset (previous action 0) the queue plays the chunk, clipped, for k steps
     policy.reset()
-    first = [policy.select_action({"observation.state": state[:1]}) for _ in range(5)]
+    first = [policy.select_action({"state": state[:1]}) for _ in range(5)]
     plan = policy.predict_chunk({"state": state[:1],
                                  "previous_action": torch.zeros(1, 7)})[0].clamp(-1, 1)
     torch.testing.assert_close(torch.cat(first), plan)
     assert policy._queue == []
     # then replans from the last action it took
-    sixth = policy.select_action({"observation.state": state[:1]})
+    sixth = policy.select_action({"state": state[:1]})
     replan = policy.predict_chunk({"state": state[:1], "previous_action": first[-1]})
     torch.testing.assert_close(sixth[0], replan[0, 0].clamp(-1, 1))
 

@@ -63,6 +63,9 @@ def add_train(subparsers) -> argparse.ArgumentParser:
                    help="robots: the previous actions a per-step sample conditions on where "
                         "the dataset records executed ones beside the labels (DART, DAgger): "
                         "as executed, or the labels of the frames before (default executed)")
+    p.add_argument("--camera", default=None,
+                   help="robots: the camera an image policy reads, e.g. top or "
+                        "observation.images.top (default: the dataset's only camera)")
     p.add_argument("--model-config", default=None,
                    help='model options as JSON or key=value pairs, e.g. \'{"n_basis": 20}\' '
                         'or y=action,k=5 (robots: y=task|action|auto, the DMP state: '
@@ -123,7 +126,7 @@ def run_train(args: argparse.Namespace) -> int:
              "train_limit": args.train_limit,
              "eval_every": args.eval_every, "seed": args.seed, "device": args.device,
              "mixed_precision": args.mixed_precision,
-             "previous_actions": args.previous_actions}
+             "previous_actions": args.previous_actions, "camera": args.camera}
     if saved is not None:
         config = resume_config(saved, given)
     else:

@@ -103,6 +103,7 @@ from ndp_il.data.writer import (
     drop_unfinished_files,
 )
 from ndp_il.data.writer_process import BackgroundWriter
+from ndp_il.envs.observation_layout import CAMERA_PREFIX, ENVIRONMENT_KEY, ObservationLayout
 from ndp_il.envs.registry import TaskSpec, make_camera_env, make_env, task_spec
 from ndp_il.envs.rollout import ActFn, Episode
 from ndp_il.envs.runner import (
@@ -117,7 +118,6 @@ from ndp_il.envs.sim_state import sim_state_names
 PROJECT_META = "meta/ndp_il.json"
 DEFAULT_EPISODES = 100
 IMAGE_FORMATS = {"video": "video", "png": "image"}  # --image-format -> the feature's dtype
-CAMERA_PREFIX = "observation.images."
 MAX_ACTION_NOISE = 1.0
 """The largest DART noise scale: the half-width of the action range ``[-1, 1]``."""
 
@@ -140,20 +140,17 @@ def robot_features(spec: TaskSpec, sim_names: list[str] | None = None,
         image_shape: the stream's ``(H, W, 3)``.
         image_format: ``"video"`` (a ``video`` feature) or ``"png"`` (an ``image`` feature).
     """
-    names = spec.observation_names
-    features = {
-        "observation.state": {"dtype": "float32", "shape": (len(spec.robot_index),),
-                              "names": [names[i] for i in spec.robot_index]},
-        "observation.environment_state": {
-            "dtype": "float32", "shape": (len(spec.environment_index),),
-            "names": [names[i] for i in spec.environment_index]},
+    stored = ObservationLayout.of_task(spec).names(spec.observation_names)
+    features = {key: {"dtype": "float32", "shape": (len(names),), "names": names}
+                for key, names in stored.items()}
+    features.update({
         "action": {"dtype": "float32", "shape": (spec.act_dim,),
                    "names": list(spec.action_names)},
         "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
         "next.success": {"dtype": "bool", "shape": (1,), "names": None},
         "next.done": {"dtype": "bool", "shape": (1,), "names": None},
         "episode_seed": {"dtype": "int64", "shape": (1,), "names": None},
-    }
+    })
     if sim_names is not None:
         features["sim_state"] = {"dtype": "float64", "shape": (len(sim_names),),
                                  "names": list(sim_names)}
@@ -191,12 +188,7 @@ def episode_frames(episode: Episode, spec: TaskSpec, features: dict[str, dict],
     done = np.zeros((n, 1), dtype=bool)
     done[-1] = True
     states = np.asarray(episode.states, dtype=np.float32)
-    frames = {"observation.state": states}
-    if "observation.environment_state" in features:
-        # C-contiguous copies: numpy's sums (hence the stats) depend on the memory layout
-        frames["observation.state"] = np.ascontiguousarray(states[:, list(spec.robot_index)])
-        frames["observation.environment_state"] = np.ascontiguousarray(
-            states[:, list(spec.environment_index)])
+    frames = ObservationLayout.of_task(spec, split=ENVIRONMENT_KEY in features).split(states)
     frames.update({
         "action": np.asarray(episode.actions, dtype=np.float32),
         "next.reward": np.asarray(episode.rewards, dtype=np.float32)[:, None],

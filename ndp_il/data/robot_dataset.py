@@ -26,10 +26,16 @@ import numpy as np
 from ndp_il.core.errors import NdpError
 from ndp_il.data.episodes import read_project_meta, read_tasks
 from ndp_il.data.reader import check_features, read_columns, read_layout, vector_frames
+from ndp_il.envs.observation_layout import (
+    ACTION_KEY,
+    CAMERA_PREFIX,
+    ENVIRONMENT_KEY,
+    STATE_KEY,
+    ObservationLayout,
+)
 
 DIGIT_KEYS = ("observation.image", "label")
-ROBOT_KEYS = ("observation.state", "action")
-ENVIRONMENT_KEY = "observation.environment_state"
+ROBOT_KEYS = (STATE_KEY, ACTION_KEY)
 EXECUTED_KEY = "executed_action"
 """The action the robot executed where it differs from the label ``action`` (DART's noisy
 action, DAgger's learner action); not ``action...``, which LeRobot would take for an output."""
@@ -159,13 +165,8 @@ def task_feature_problem(features: Mapping[str, Mapping], task: str) -> str | No
     from ndp_il.envs.registry import task_spec
 
     spec = task_spec(task)
-    names = spec.observation_names
-    split = ENVIRONMENT_KEY in features
-    expected = {"observation.state": [names[i] for i in spec.robot_index] if split
-                else list(names),
-                "action": list(spec.action_names)}
-    if split:
-        expected[ENVIRONMENT_KEY] = [names[i] for i in spec.environment_index]
+    stored = ObservationLayout.of_task(spec, split=ENVIRONMENT_KEY in features)
+    expected = {**stored.names(spec.observation_names), ACTION_KEY: list(spec.action_names)}
     for key, want in expected.items():
         feature = features.get(key)
         if not isinstance(feature, Mapping):
@@ -244,18 +245,20 @@ def resize_frames(frames: np.ndarray, side: int) -> np.ndarray:
     return out
 
 
-def load_camera_frames(root: str | Path, side: int, *,
-                       max_episodes: int | None = None) -> list[np.ndarray]:
+def load_camera_frames(root: str | Path, side: int, *, max_episodes: int | None = None,
+                       camera: str | None = None) -> list[np.ndarray]:
     """Per episode ``(n_e, side, side, 3)`` uint8 frames of the dataset's camera stream.
 
-    The stream may be an ``image`` feature (PNG frames in the parquet files) or a ``video``
+    ``camera`` is the stream's feature key (None: the first ``observation.images.*``). The
+    stream may be an ``image`` feature (PNG frames in the parquet files) or a ``video``
     feature (MP4 files, decoded with PyAV). One episode is decoded at a time, so memory holds
     the resized frames only.
     """
     from ndp_il.data.episodes import episode_feature, iter_episodes
 
     layout = read_layout(root)
-    camera = next((k for k in layout.features if k.startswith("observation.images.")), None)
+    if camera is None:
+        camera = next((k for k in layout.features if k.startswith(CAMERA_PREFIX)), None)
     if camera is None:
         raise NdpError(f"{root} has no camera stream (observation.images.*); collect it "
                        f"with --video")
@@ -289,11 +292,9 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
     split = ENVIRONMENT_KEY in layout.features
     if task is not None:
         spec = task_spec(task)
-        expected = {"observation.state": ("float32", (len(spec.robot_index) if split
-                                                      else spec.obs_dim,)),
-                    "action": ("float32", (spec.act_dim,))}
-        if split:
-            expected[ENVIRONMENT_KEY] = ("float32", (len(spec.environment_index),))
+        stored = ObservationLayout.of_task(spec, split=split)
+        expected = {key: ("float32", shape) for key, shape in stored.shapes().items()}
+        expected[ACTION_KEY] = ("float32", (spec.act_dim,))
         check_features(layout, expected, f"a {task} dataset")
     else:  # a dataset of no task: the sizes are the features'
         missing = [key for key in ROBOT_KEYS if key not in layout.features]
@@ -302,6 +303,8 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
                            f"{', '.join(repr(k) for k in missing)}")
         expected = {key: _vector_feature(layout, key)
                     for key in (*ROBOT_KEYS, *([ENVIRONMENT_KEY] if split else []))}
+        stored = ObservationLayout.of_features(expected[STATE_KEY][1],
+                                               expected[ENVIRONMENT_KEY][1] if split else 0)
     names = list(expected)
     if EXECUTED_KEY in layout.features:
         check_features(layout, {EXECUTED_KEY: ("float32", layout.features["action"]["shape"])},
@@ -313,14 +316,8 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
     for name, frames in values.items():
         if not np.isfinite(frames).all():
             raise NdpError(f"{root}: {name} contains NaN or inf")
-    actions = values["action"]
-    states = values["observation.state"]
-    if split and task is not None:  # s = the robot's and environment's entries, env order
-        states = np.empty((len(actions), spec.obs_dim), dtype=np.float32)
-        states[:, list(spec.robot_index)] = values["observation.state"]
-        states[:, list(spec.environment_index)] = values[ENVIRONMENT_KEY]
-    elif split:  # no task: s = [observation.state, observation.environment_state]
-        states = np.concatenate([states, values[ENVIRONMENT_KEY]], axis=1)
+    actions = values[ACTION_KEY]
+    states = stored.join(values)  # the task's s, or [observation.state, environment_state]
     bounds = layout.episode_bounds()
     if max_episodes is not None:
         bounds = bounds[:max_episodes]
@@ -340,8 +337,7 @@ def load_robot_dataset(root: str | Path, *, max_episodes: int | None = None,
     names = layout.features["action"].get("names")
     if isinstance(names, dict):  # LeRobot also writes {"axes": [...]} / {"motors": [...]}
         names = next(iter(names.values()), None)
-    data_layout = {"state_dim": int(values["observation.state"].shape[1]),
-                   "environment_dim": int(values[ENVIRONMENT_KEY].shape[1]) if split else 0,
+    data_layout = {"state_dim": stored.sizes[0], "environment_dim": stored.sizes[1],
                    "act_dim": int(actions.shape[1]),
                    "max_steps": int((bounds[:, 1] - bounds[:, 0]).max()),
                    "action_names": [str(n) for n in names] if isinstance(names, list) else []}

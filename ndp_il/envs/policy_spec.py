@@ -111,9 +111,7 @@ def task_policy_spec(task: str, y: str = "task") -> PolicySpec:
     check_y_choice(y)
     spec = task_spec(task)
     if y == "action":
-        if spec.y.n_delta:
-            raise NdpError(f"y=action assumes absolute actions, but {task}'s a[:{spec.y.n_delta}] "
-                           f"are steps of a target; use y=task (or y=auto)")
+        check_absolute_actions((), spec)
         dmp = DMPState.absolute(spec.act_dim)
     else:
         dmp = spec.y
@@ -125,22 +123,37 @@ def task_policy_spec(task: str, y: str = "task") -> PolicySpec:
                       max_steps=spec.max_steps, clip=True)
 
 
+def check_absolute_actions(action_names, spec=None) -> None:
+    """Refuse (one line) actions that are steps, for a DMP with ``y = a``.
+
+    Steps are a task's stepped coordinates (``spec.y.n_delta``) or, in data of no task,
+    action entries named ``delta...``. An MLP, which integrates nothing, takes them.
+    """
+    if spec is not None and spec.y.n_delta:
+        raise NdpError(f"y=action assumes absolute actions, but {spec.name}'s "
+                       f"a[:{spec.y.n_delta}] are steps of a target; use y=task (or y=auto)")
+    marked = [str(name) for name in action_names if "delta" in str(name).lower()]
+    if marked:
+        raise NdpError(f"y=action assumes absolute actions, but the dataset names its actions "
+                       f"as steps ({', '.join(marked[:3])}); a DMP over them would integrate "
+                       f"increments")
+
+
 def feature_policy_spec(state_dim: int, environment_dim: int, act_dim: int, max_steps: int,
-                        *, action_names: tuple[str, ...] = (), y: str = "action") -> PolicySpec:
+                        *, action_names: tuple[str, ...] = (), y: str = "action",
+                        integrates_actions: bool = True) -> PolicySpec:
     """The spec of a dataset of no task: ``s = [observation.state, environment_state]``, ``y = a``.
 
     Raises:
-        NdpError: For ``y = task`` (there is no task), or actions whose names mark them as steps.
+        NdpError: For ``y = task`` (there is no task), or, for a policy that integrates its
+            actions (a DMP), actions whose names mark them as steps.
     """
     check_y_choice(y)
     if y == "task":
         raise NdpError("y=task needs a dataset of one of the tasks; this one names none (its "
                        "meta/ndp_il.json or task text): use y=action (or y=auto)")
-    marked = [name for name in action_names if "delta" in str(name).lower()]
-    if marked:
-        raise NdpError(f"y=action assumes absolute actions, but the dataset names its actions "
-                       f"as steps ({', '.join(marked[:3])}); a DMP over them would integrate "
-                       f"increments")
+    if integrates_actions:
+        check_absolute_actions(action_names)
     if min(state_dim, act_dim, max_steps) < 1 or environment_dim < 0:
         raise NdpError(f"a robot dataset needs observation.state and action entries and one "
                        f"frame; got state {state_dim}, action {act_dim}, {max_steps} frames")
@@ -151,7 +164,8 @@ def feature_policy_spec(state_dim: int, environment_dim: int, act_dim: int, max_
                       default_k=FEATURE_DEFAULT_K, max_steps=max_steps, clip=False)
 
 
-def resolve_policy_spec(y: str, task: str | None, layout: dict | None) -> PolicySpec:
+def resolve_policy_spec(y: str, task: str | None, layout: dict | None, *,
+                        integrates_actions: bool = True) -> PolicySpec:
     """The spec for a ``y`` option (:data:`Y_CHOICES`), the data's task and its layout.
 
     Args:
@@ -160,6 +174,8 @@ def resolve_policy_spec(y: str, task: str | None, layout: dict | None) -> Policy
         layout: The data's sizes (:attr:`ndp_il.data.robot_dataset.RobotDemos.layout`:
             ``state_dim``, ``environment_dim``, ``act_dim``, ``max_steps``, ``action_names``);
             needed without a task, checked against the task with one.
+        integrates_actions: Whether the policy integrates a DMP over the actions (actions
+            named as steps are refused for it).
 
     Raises:
         NdpError: For a choice the data cannot have (one line), or a layout unlike the task's.
@@ -171,7 +187,8 @@ def resolve_policy_spec(y: str, task: str | None, layout: dict | None) -> Policy
         return feature_policy_spec(int(layout["state_dim"]), int(layout["environment_dim"]),
                                    int(layout["act_dim"]), int(layout["max_steps"]),
                                    action_names=tuple(layout.get("action_names") or ()),
-                                   y="action" if y == "auto" else y)
+                                   y="action" if y == "auto" else y,
+                                   integrates_actions=integrates_actions)
     spec = task_policy_spec(task, "task" if y == "auto" else y)
     if layout is not None:
         sizes = (int(layout["state_dim"]) + int(layout["environment_dim"]),

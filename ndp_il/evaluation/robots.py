@@ -107,9 +107,9 @@ def reordered(act, order: tuple[int, ...] | None):
 def task_observation_order(layout: dict, task: str) -> tuple[int, ...] | None:
     """How ``task``'s ``s`` maps onto a policy trained on data of no task, or a one-line refusal.
 
-    A dataset of the task stores ``s`` whole in ``observation.state``, or split into the
-    robot's entries (``observation.state``) and the environment's
-    (``observation.environment_state``); a policy of no task saw their concatenation.
+    The policy saw ``[observation.state, environment_state]`` of a dataset of the task,
+    stored in one of the task's layouts (:class:`~ndp_il.envs.observation_layout.
+    ObservationLayout`); the task's ``s`` reordered by that layout is what it saw.
 
     Args:
         layout: The checkpoint's data layout (``state_dim``, ``environment_dim``, ``act_dim``).
@@ -121,20 +121,19 @@ def task_observation_order(layout: dict, task: str) -> tuple[int, ...] | None:
     Raises:
         NdpError: When the sizes match neither layout of the task's data.
     """
+    from ndp_il.envs.observation_layout import ObservationLayout
     from ndp_il.envs.registry import task_spec
 
     spec = task_spec(task)
     sizes = tuple(int(layout.get(key, -1)) for key in ("state_dim", "environment_dim",
                                                          "act_dim"))
-    split = (len(spec.robot_index), len(spec.environment_index), spec.act_dim)
-    if spec.environment_index and sizes == split:
-        return (*spec.robot_index, *spec.environment_index)
-    if sizes == (spec.obs_dim, 0, spec.act_dim):
-        return None
-    raise NdpError(f"the checkpoint's features do not match {task}: it was trained on "
-                   f"observation.state {sizes[0]}, environment_state {sizes[1]}, action "
-                   f"{sizes[2]}; {task} has {split[0]}, {split[1]}, {split[2]} (or "
-                   f"{spec.obs_dim}, 0, {spec.act_dim})")
+    try:
+        if sizes[2] != spec.act_dim:
+            raise NdpError(f"{sizes[2]} action entries, {task} has {spec.act_dim}")
+        stored = ObservationLayout.for_sizes(spec, sizes[0], sizes[1])
+    except NdpError as err:
+        raise NdpError(f"the checkpoint's features do not match {task}: {err}") from None
+    return stored.order if stored.has_environment else None
 
 
 def check_seeds(seed: int, episodes: int, demo_seeds) -> None:

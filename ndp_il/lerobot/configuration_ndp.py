@@ -1,19 +1,24 @@
 """``--policy.type=ndp``: the config of NDP as a LeRobot policy (lerobot 0.4.4 plugin).
 
-Notation as in :mod:`ndp_il.models.ndp_policy`: ``k`` actions per plan (NDP replans every
-``k`` steps), ``m`` Euler steps of the DMP per plan, ``N`` basis functions (``n_basis``),
-``alpha_z`` / ``alpha_x`` / ``tau`` the DMP constants, ``w_scale`` the scale of the forcing
-weights ``w``; ``y`` the DMP state: ``task`` (the task's own stepped targets and command, for
-an ``ndp-il collect`` dataset), ``action`` (``y = a``, absolute actions: any LeRobot dataset),
-``auto`` (``task`` where the dataset names one of the tasks). ``task`` is filled in from the
-dataset when the policy is made and saved with the config, so a checkpoint knows its ``y``.
+One configuration: the model's options are :class:`ndp_il.models.ndp_policy.NDPPolicyConfig`'s
+own fields (names, types, defaults) and are checked by it, so ``--policy.k`` is
+``ndp-il train --model-config k=...`` and the task's defaults apply in both (``k = None``: the
+task's ``default_k``). Notation as there: ``k`` actions per plan (NDP replans every ``k``
+steps), ``m`` Euler steps per plan, ``N`` basis functions (``n_basis``), ``alpha_z`` /
+``alpha_x`` / ``tau`` the DMP constants, ``w_scale`` the scale of the forcing weights ``w``,
+``y`` the DMP state (``task``, ``action``: ``y = a``, or ``auto``), ``inputs`` (``auto``: the
+camera where the input features have one). The plugin adds LeRobot's own: ``task`` (filled in
+from the dataset when the policy is made and saved with the config, so a checkpoint knows its
+``y``), the optimiser preset and the normalisation mapping.
 
 Decisions:
 
 - The dataset feeds the previous two actions with every sample (``action_delta_indices`` =
-  ``-2, -1, 0 .. k-1``): the DMP of a plan starts at the robot's ``(y, dy)``, which need
+  ``-2, -1, 0 .. K-1``): the DMP of a plan starts at the robot's ``(y, dy)``, which need
   ``a_{t-1}`` and ``a_{t-2}`` (padding before an episode's start is masked, as ndp-il's
-  data module does).
+  data module does). LeRobot asks for the indices before the dataset's task is known, so with
+  ``k = None`` the window ``K`` is the largest default ``k`` of the registered tasks and of
+  data of no task; the policy reads the first ``k`` once it knows them.
 - Normalisation (the processors, :mod:`ndp_il.lerobot.processor_ndp`): with ``y = a``,
   LeRobot's mean / std of the state, environment state and action, so the DMP runs in
   normalised actions; with the task's ``y`` the state and action pass unnormalised (the DMP
@@ -26,20 +31,20 @@ Decisions:
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from dataclasses import dataclass, field
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import NormalizationMode
 from lerobot.optim.optimizers import AdamConfig
 
-from ndp_il.core.config import MAX_BASIS, MAX_STEPS
 from ndp_il.core.errors import NdpError
-from ndp_il.dmp.basis import KERNELS
-from ndp_il.envs.policy_spec import Y_CHOICES
+from ndp_il.envs.observation_layout import ACTION_KEY, ENVIRONMENT_KEY, STATE_KEY
+from ndp_il.models.ndp_policy import NDPPolicyConfig
 
-STATE_KEY = "observation.state"
-ENVIRONMENT_KEY = "observation.environment_state"
-ACTION_KEY = "action"
+__all__ = ["ACTION_KEY", "ENVIRONMENT_KEY", "HISTORY", "STATE_KEY", "NDPConfig"]
+
 HISTORY = 2
 """Previous actions fed with each sample: ``a_{t-2}``, ``a_{t-1}``."""
 
@@ -49,25 +54,24 @@ def _normalisation(y: str) -> dict[str, NormalizationMode]:
     return {"VISUAL": NormalizationMode.IDENTITY, "STATE": mode, "ENV": mode, "ACTION": mode}
 
 
-@PreTrainedConfig.register_subclass("ndp")
+def default_k_window() -> int:
+    """The most actions a plan of unset ``k`` may need: the largest default ``k``."""
+    from ndp_il.envs.policy_spec import FEATURE_DEFAULT_K
+    from ndp_il.envs.registry import task_names, task_spec
+
+    return max([FEATURE_DEFAULT_K, *(task_spec(name).default_k for name in task_names())])
+
+
+MODEL_FIELDS = tuple(f.name for f in dataclasses.fields(NDPPolicyConfig))
+"""The model's options, shared with ``ndp-il train`` (NDPPolicyConfig's fields)."""
+
+
 @dataclass
-class NDPConfig(PreTrainedConfig):
-    """Options of ``--policy.type=ndp`` (see the module docstring)."""
+class _PluginOptions(PreTrainedConfig):
+    """LeRobot's side of ``--policy.type=ndp``: the options beside the model's."""
 
     n_obs_steps: int = 1
-    k: int = 5
-    m: int | None = None
-    n_basis: int = 5
-    alpha_z: float = 25.0
-    alpha_x: float = 1.0
-    tau: float = 1.0
-    kernel: str = "gaussian"
-    w_scale: float = 50.0
-    hidden: int = 256
-    layers: int = 2
-    y: str = "auto"
     task: str | None = None
-    gripper: str = "auto"
     optimizer_lr: float = 1e-3
     optimizer_weight_decay: float = 0.0
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -75,29 +79,18 @@ class NDPConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        problems = []
         if self.n_obs_steps != 1:
-            problems.append(f"n_obs_steps must be 1 (NDP plans from one observation), "
-                            f"got {self.n_obs_steps}")
-        if not 1 <= self.k <= MAX_STEPS:
-            problems.append(f"k must be in 1..{MAX_STEPS}, got {self.k}")
-        if self.m is not None and not self.k <= self.m <= MAX_STEPS:
-            problems.append(f"m must be in k..{MAX_STEPS}, got {self.m}")
-        if not 1 <= self.n_basis <= MAX_BASIS:
-            problems.append(f"n_basis must be in 1..{MAX_BASIS}, got {self.n_basis}")
-        if self.kernel not in KERNELS:
-            problems.append(f"kernel must be one of {', '.join(KERNELS)}, got {self.kernel!r}")
-        if self.y not in Y_CHOICES:
-            problems.append(f"y must be one of {', '.join(Y_CHOICES)}, got {self.y!r}")
-        if min(self.alpha_z, self.alpha_x, self.tau, self.w_scale) <= 0 or \
-                min(self.hidden, self.layers) < 1:
-            problems.append("alpha_z, alpha_x, tau, w_scale must be > 0, hidden and layers >= 1")
-        if problems:
-            raise NdpError("NDPConfig: " + "; ".join(problems))
+            raise NdpError(f"NDPConfig: n_obs_steps must be 1 (NDP plans from one "
+                           f"observation), got {self.n_obs_steps}")
+        self.model_config()  # the model's checks, one line each
 
-    def resolve_y(self, y: str, task: str | None) -> None:
-        """Fix ``y`` and ``task`` (when the policy is made) and the normalisation they imply."""
-        self.y, self.task = y, task
+    def model_config(self) -> NDPPolicyConfig:
+        """The model's configuration (its own checks refuse bad values in one line)."""
+        return NDPPolicyConfig(**{name: getattr(self, name) for name in MODEL_FIELDS})
+
+    def resolve(self, *, y: str, task: str | None, k: int, m: int) -> None:
+        """Fix what the dataset decides (``y``, ``task``, ``k``, ``m``) and its normalisation."""
+        self.y, self.task, self.k, self.m = y, task, k, m
         self.normalization_mapping = _normalisation(y)
 
     @property
@@ -106,7 +99,7 @@ class NDPConfig(PreTrainedConfig):
 
     @property
     def action_delta_indices(self) -> list[int]:  # noqa: D102 - LeRobot's
-        return list(range(-HISTORY, self.k))
+        return list(range(-HISTORY, self.k if self.k is not None else default_k_window()))
 
     @property
     def reward_delta_indices(self) -> None:  # noqa: D102 - LeRobot's
@@ -119,11 +112,21 @@ class NDPConfig(PreTrainedConfig):
         return None
 
     def validate_features(self) -> None:
-        """NDP needs ``observation.state`` and ``action``; at most one camera."""
+        """NDP needs ``observation.state`` and ``action`` (the rest: ``choose_features``)."""
         if self.robot_state_feature is None:
             raise NdpError(f"NDP needs {STATE_KEY} among the input features")
         if self.action_feature is None:
             raise NdpError(f"NDP needs {ACTION_KEY} among the output features")
-        if len(self.image_features) > 1:
-            raise NdpError(f"NDP reads one camera; the features have "
-                             f"{', '.join(self.image_features)}")
+
+
+def _model_fields() -> list[tuple[str, object, dataclasses.Field]]:
+    hints = typing.get_type_hints(NDPPolicyConfig)
+    return [(f.name, hints[f.name], field(default=f.default))
+            for f in dataclasses.fields(NDPPolicyConfig)]
+
+
+NDPConfig = dataclasses.make_dataclass("NDPConfig", _model_fields(), bases=(_PluginOptions,))
+NDPConfig.__module__ = __name__
+NDPConfig.__doc__ = ("Options of ``--policy.type=ndp``: NDPPolicyConfig's fields and LeRobot's "
+                     "(see the module docstring).")
+PreTrainedConfig.register_subclass("ndp")(NDPConfig)

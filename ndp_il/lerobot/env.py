@@ -81,6 +81,7 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from ndp_il.core.errors import NdpError
+from ndp_il.envs.observation_layout import ObservationLayout
 from ndp_il.envs.registry import TaskSpec, make_camera_env, task_names, task_spec
 
 ENV_TYPE = "ndp_il"
@@ -159,12 +160,11 @@ class NdpIlTaskEnv(gym.Env):
         self.metadata = {**type(self).metadata, "render_fps": self.task_spec.control_hz}
         self.task = self.task_spec.name
         self.task_description = self.task_spec.description  # the datasets' ``task`` string
-        self._robot = np.asarray(self.task_spec.robot_index, dtype=np.intp)
-        self._environment = np.asarray(self.task_spec.environment_index, dtype=np.intp)
+        self._stored = ObservationLayout.of_task(self.task_spec)
+        robot, environment = self._stored.sizes
         spaces: dict[str, gym.Space] = {
-            "agent_pos": gym.spaces.Box(-np.inf, np.inf, (len(self._robot),), np.float32),
-            "environment_state": gym.spaces.Box(-np.inf, np.inf, (len(self._environment),),
-                                                np.float32),
+            "agent_pos": gym.spaces.Box(-np.inf, np.inf, (robot,), np.float32),
+            "environment_state": gym.spaces.Box(-np.inf, np.inf, (environment,), np.float32),
         }
         self._frame: np.ndarray | None = None
         if self.pixels_camera is not None:
@@ -180,8 +180,8 @@ class NdpIlTaskEnv(gym.Env):
     def _observation(self, s: np.ndarray) -> dict[str, Any]:
         """The dict observation of ``s`` (and, with a camera, of the current frame)."""
         s = np.asarray(s, dtype=np.float32)
-        observation: dict[str, Any] = {"agent_pos": s[self._robot],
-                                       "environment_state": s[self._environment]}
+        observation: dict[str, Any] = self._stored.agent_observation(s)
+        observation.setdefault("environment_state", s[:0])  # a task of no objects
         if self.pixels_camera is not None:
             self._frame = np.asarray(self.env.render(), dtype=np.uint8)
             observation["pixels"] = {self.camera: self._frame}
@@ -279,11 +279,11 @@ class NdpIlEnvConfig(EnvConfig):
         self.episode_length = _check_episode_length(spec, self.episode_length)
         self.noise_scale = _check_noise_scale(self.noise_scale)
         self.camera = _camera_or_none(self.camera)
+        robot, environment = ObservationLayout.of_task(spec).sizes
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(spec.act_dim,)),
-            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(len(spec.robot_index),)),
-            "environment_state": PolicyFeature(type=FeatureType.ENV,
-                                               shape=(len(spec.environment_index),)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(robot,)),
+            "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(environment,)),
         }
         self.features_map = {ACTION: ACTION, "agent_pos": OBS_STATE,
                              "environment_state": OBS_ENV_STATE}

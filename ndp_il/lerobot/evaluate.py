@@ -23,11 +23,13 @@ from typing import Any
 import numpy as np
 
 from ndp_il.core.errors import NdpError
+from ndp_il.envs.observation_layout import (
+    CAMERA_PREFIX,
+    ENVIRONMENT_KEY,
+    STATE_KEY,
+    ObservationLayout,
+)
 from ndp_il.envs.runner import ActingPolicy
-
-STATE_KEY = "observation.state"
-ENVIRONMENT_KEY = "observation.environment_state"
-IMAGE_PREFIX = "observation.images."
 
 
 def lerobot_policy_config(folder: str | Path) -> dict | None:
@@ -63,15 +65,15 @@ def check_policy_features(config: dict, task: str) -> str | None:
     inputs, outputs = config.get("input_features") or {}, config.get("output_features") or {}
     problems = []
     state = _shape(inputs.get(STATE_KEY))
-    if state not in ((len(spec.robot_index),), (spec.obs_dim,)) or \
-            (state == (spec.obs_dim,) and ENVIRONMENT_KEY in inputs):
+    stored = ObservationLayout.for_state_size(spec, state[0]) if len(state) == 1 else None
+    if stored is None or (not stored.has_environment and ENVIRONMENT_KEY in inputs):
         problems.append(f"{STATE_KEY} {state}")
-    if ENVIRONMENT_KEY in inputs and _shape(inputs[ENVIRONMENT_KEY]) != \
-            (len(spec.environment_index),):
+    elif ENVIRONMENT_KEY in inputs and _shape(inputs[ENVIRONMENT_KEY]) != \
+            stored.shapes()[ENVIRONMENT_KEY]:
         problems.append(f"{ENVIRONMENT_KEY} {_shape(inputs[ENVIRONMENT_KEY])}")
     if _shape(outputs.get("action")) != (spec.act_dim,):
         problems.append(f"action {_shape(outputs.get('action'))}")
-    cameras = [k.removeprefix(IMAGE_PREFIX) for k in inputs if k.startswith(IMAGE_PREFIX)]
+    cameras = [k.removeprefix(CAMERA_PREFIX) for k in inputs if k.startswith(CAMERA_PREFIX)]
     if len(cameras) > 1:
         problems.append(f"{len(cameras)} cameras (the task renders one)")
     if problems:
@@ -160,14 +162,13 @@ class LeRobotPolicySource:
 
         spec = task_spec(self.task)
         policy, pre, post = load_lerobot_policy(self.folder, self.device)
-        robot, environment = np.asarray(spec.robot_index), np.asarray(spec.environment_index)
-        whole = policy.config.input_features[STATE_KEY].shape[0] == spec.obs_dim
+        state = policy.config.input_features[STATE_KEY].shape[0]
+        stored = ObservationLayout.for_state_size(spec, state)  # checked when loaded
 
         def act(s: np.ndarray) -> np.ndarray:
-            s = np.asarray(s, dtype=np.float32)
             observation: dict[str, Any] = {
-                "agent_pos": (s if whole else s[robot])[None],
-                "environment_state": s[environment][None]}
+                key: value[None]
+                for key, value in stored.agent_observation(np.asarray(s, np.float32)).items()}
             if self.camera is not None:
                 frame = np.ascontiguousarray(env.render(), dtype=np.uint8)
                 observation["pixels"] = {self.camera: frame[None]}

@@ -1,29 +1,35 @@
 """NDP as a LeRobot policy: a thin ``PreTrainedPolicy`` around ndp-il's own robot NDP.
 
-Notation as in :mod:`ndp_il.models.ndp_policy`: ``s`` the observation (``observation.state``
-and ``observation.environment_state``, in the task's order for ``y = task``, concatenated for
-``y = a``), ``a`` the action, ``a_{t-1}`` / ``a_{t-2}`` the previous two, ``k`` actions per
-plan. The network, the DMP layer, the replanning queue and the loss are those of
-:class:`ndp_il.models.ndp_policy.NDPPolicy` (one implementation; this class only maps LeRobot's
-batches onto it): :meth:`NDPPolicy.forward` returns the masked MSE of the next ``k`` actions,
-:meth:`NDPPolicy.select_action` replans one DMP every ``k`` steps.
+Notation as in :mod:`ndp_il.models.ndp_policy`: ``s`` the observation (joined from
+``observation.state`` and ``observation.environment_state`` by the dataset's
+:class:`~ndp_il.envs.observation_layout.ObservationLayout`: the task's ``s`` for a dataset of a
+task, their concatenation otherwise), ``a`` the action, ``a_{t-1}`` / ``a_{t-2}`` the previous
+two, ``k`` actions per plan. One model and one configuration: the network, the DMP layer, the
+replanning queue, the loss and the spec (:func:`ndp_il.envs.policy_spec.resolve_policy_spec`:
+the task's defaults, ``k`` included) are those of :class:`ndp_il.models.ndp_policy.NDPPolicy`,
+and which dataset features are read, ignored or refused is
+:func:`ndp_il.data.robot_features.choose_features`, as for ``ndp-il train``. This class only
+maps LeRobot's batches onto the model: :meth:`NDPPolicy.forward` returns the masked MSE of
+the next ``k`` actions, :meth:`NDPPolicy.select_action` replans one DMP every ``k`` steps.
 
-The DMP state ``y`` (:mod:`ndp_il.lerobot.configuration_ndp`) is resolved when the policy is
-made from a dataset: ``auto`` takes the task a ``ndp-il collect`` dataset names
-(``meta/ndp_il.json``), else ``y = a``. The resolved ``y`` and ``task`` are saved in the
-config, so ``from_pretrained`` rebuilds the same policy.
+When the policy is made from a dataset, ``y``, ``task``, ``k`` and ``m`` are resolved and the
+input features are cut to those read (a bool or int64 ``observation.*`` feature, a second
+camera, a camera of a state policy are left out, and said in one log line); all of it is
+saved in the config, so ``from_pretrained`` rebuilds the same policy.
 """
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
 
-from ndp_il.core.errors import NdpError
-from ndp_il.envs.policy_spec import PolicySpec, feature_policy_spec, task_policy_spec
+from ndp_il.data.robot_features import choose_features
+from ndp_il.envs.observation_layout import ObservationLayout
+from ndp_il.envs.policy_spec import PolicySpec, resolve_policy_spec
 from ndp_il.lerobot.configuration_ndp import (
     ACTION_KEY,
     ENVIRONMENT_KEY,
@@ -33,8 +39,9 @@ from ndp_il.lerobot.configuration_ndp import (
 )
 from ndp_il.models.backbones import CAMERA_SIDE
 from ndp_il.models.ndp_policy import NDPPolicy as RobotNDP
-from ndp_il.models.ndp_policy import NDPPolicyConfig
 from ndp_il.models.normalizer import MIN_STD, Normalizer
+
+log = logging.getLogger(__name__)
 
 
 def _dataset_task(dataset_meta) -> str | None:
@@ -51,6 +58,13 @@ def _stat(stats, key: str, name: str) -> list[float]:
     return [float(v) for v in torch.as_tensor(value).flatten()]
 
 
+def _longest_episode(dataset_meta) -> int:
+    try:
+        return int(max(dataset_meta.episodes["length"]))
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return 1
+
+
 class NDPPolicy(PreTrainedPolicy):
     """``--policy.type=ndp`` (see the module docstring)."""
 
@@ -60,76 +74,62 @@ class NDPPolicy(PreTrainedPolicy):
     def __init__(self, config: NDPConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
         config.validate_features()
-        if dataset_meta is not None and config.y in ("auto", "task"):
-            task = _dataset_task(dataset_meta)
-            if config.y == "task" and task is None:
-                raise NdpError("NDPConfig.y=task needs a dataset of one of ndp-il's tasks "
-                                 "(meta/ndp_il.json); this one names none: use y=action")
-            config.resolve_y("task" if task is not None else "action", task)
-        elif config.y == "auto":  # no dataset (a policy made from an env): y = a
-            config.resolve_y("action", None)
-        self.config = config
-        self.spec = self._spec()
+        from ndp_il.envs.registry import task_spec
+
+        if dataset_meta is not None:  # made to be trained: the dataset decides
+            config.task = _dataset_task(dataset_meta)
+            self._choose_features(config, dataset_meta.features)
+        spec_of_task = None if config.task is None else task_spec(config.task)
+        self.stored = ObservationLayout.of_dataset(config.input_features, spec_of_task)
+        state, environment = self.stored.sizes
+        layout = {"state_dim": state, "environment_dim": environment,
+                  "act_dim": config.output_features[ACTION_KEY].shape[0],
+                  "max_steps": (_longest_episode(dataset_meta) if dataset_meta is not None
+                                else max(config.k or 1, 1)),
+                  "action_names": []}
+        spec = resolve_policy_spec(config.y, config.task, layout, integrates_actions=True)
         image = next(iter(config.image_features), None)
         self.camera_key = image
-        inner = NDPPolicyConfig(hidden=config.hidden, layers=config.layers, k=config.k,
-                                m=config.m, n_basis=config.n_basis, alpha_z=config.alpha_z,
-                                alpha_x=config.alpha_x, tau=config.tau, kernel=config.kernel,
-                                w_scale=config.w_scale,
-                                inputs="image" if image is not None else "state",
-                                gripper=config.gripper, y=self.spec.y_source)
-        self.model = RobotNDP(inner, spec=self.spec, camera=image,
-                              normalizer=self._normalizer(dataset_stats))
+        self.model = RobotNDP(config.model_config(), spec=spec, camera=image,
+                              normalizer=self._normalizer(spec, dataset_stats))
+        inner = self.model.config
+        config.resolve(y=spec.y_source, task=spec.task, k=inner.k, m=inner.m)
+        self.config = config
+        self.spec: PolicySpec = spec
+
+    def _choose_features(self, config: NDPConfig, features) -> None:
+        """Cut the input features to those NDP reads (``choose_features``), or refuse."""
+        from ndp_il.envs.registry import task_spec
+
+        offered = {key: value for key, value in features.items()
+                   if key in config.input_features or key == ACTION_KEY}
+        use = choose_features(offered, None if config.task is None else task_spec(config.task),
+                              model="ndp", dmp=True, inputs=config.inputs, y=config.y,
+                              camera_option="--policy.input_features")
+        config.input_features = {key: value for key, value in config.input_features.items()
+                                 if key in use.used}
+        log.info(use.summary("ndp", features))
 
     # -- layout --------------------------------------------------------------------------
-    def _sizes(self) -> tuple[int, int, int]:
-        features = self.config.input_features
-        state = features[STATE_KEY].shape[0]
-        environment = features[ENVIRONMENT_KEY].shape[0] if ENVIRONMENT_KEY in features else 0
-        return state, environment, self.config.output_features[ACTION_KEY].shape[0]
-
-    def _spec(self) -> PolicySpec:
-        state, environment, act = self._sizes()
-        if self.config.y == "task":
-            spec = task_policy_spec(self.config.task, "task")
-            if (state + environment, act) != (spec.obs_dim, spec.act_dim):
-                raise NdpError(f"the features ({state} + {environment} observation, {act} "
-                                 f"action entries) do not match {self.config.task}'s "
-                                 f"({spec.obs_dim}, {spec.act_dim})")
-            return spec
-        return feature_policy_spec(state, environment, act, max_steps=self.config.k)
-
-    def _normalizer(self, stats) -> Normalizer | None:
+    def _normalizer(self, spec: PolicySpec, stats) -> Normalizer | None:
         """The network's own input statistics for ``y = task`` (its state is unnormalised)."""
-        if self.spec.y_source != "task" or stats is None:
+        if spec.y_source != "task" or stats is None:
             return None  # y = a: LeRobot's processors normalise; a loaded policy has buffers
-        mean = torch.zeros(self.spec.obs_dim, dtype=torch.float64)
-        std = torch.ones(self.spec.obs_dim, dtype=torch.float64)
-        order = self._order()
-        values = {"mean": [], "std": []}
-        for name in values:
-            values[name] = _stat(stats, STATE_KEY, name)
-            if ENVIRONMENT_KEY in self.config.input_features:
-                values[name] += _stat(stats, ENVIRONMENT_KEY, name)
-        mean[order] = torch.tensor(values["mean"], dtype=torch.float64)
-        std[order] = torch.tensor(values["std"], dtype=torch.float64).clamp_min(MIN_STD)
-        return Normalizer({"observation": (tuple(mean.tolist()), tuple(std.tolist()))})
-
-    def _order(self) -> torch.Tensor:
-        """Where ``[observation.state, environment_state]`` go in the policy's ``s``."""
-        if self.spec.y_source == "task" and ENVIRONMENT_KEY in self.config.input_features:
-            return torch.tensor([*self.spec.robot_index, *self.spec.environment_index])
-        return torch.arange(self.spec.obs_dim)
+        values = {}
+        for name in ("mean", "std"):
+            parts = {STATE_KEY: torch.tensor(_stat(stats, STATE_KEY, name), dtype=torch.float64)}
+            if self.stored.has_environment:
+                parts[ENVIRONMENT_KEY] = torch.tensor(_stat(stats, ENVIRONMENT_KEY, name),
+                                                      dtype=torch.float64)
+            values[name] = self.stored.join(parts)
+        std = values["std"].clamp_min(MIN_STD)
+        return Normalizer({"observation": (tuple(values["mean"].tolist()),
+                                           tuple(std.tolist()))})
 
     def _state(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        parts = [batch[STATE_KEY]]
-        if ENVIRONMENT_KEY in self.config.input_features:
-            parts.append(batch[ENVIRONMENT_KEY])
-        joined = torch.cat(parts, dim=-1)
-        if joined.dim() == 3:  # (B, n_obs_steps = 1, obs)
-            joined = joined[:, -1]
-        state = torch.empty_like(joined)
-        state[:, self._order().to(joined.device)] = joined
+        state = self.stored.join(batch)
+        if state.dim() == 3:  # (B, n_obs_steps = 1, obs)
+            state = state[:, -1]
         return state
 
     def _image(self, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
@@ -152,10 +152,11 @@ class NDPPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, torch.Tensor]):
         """The behaviour-cloning loss: masked MSE of the next ``k`` actions, and its value."""
-        actions = batch[ACTION_KEY]
+        actions = batch[ACTION_KEY][:, :HISTORY + self.model.k]  # the window may be longer
         pad = batch.get(f"{ACTION_KEY}_is_pad")
         if pad is None:
             pad = torch.zeros(actions.shape[:2], dtype=torch.bool, device=actions.device)
+        pad = pad[:, :HISTORY + self.model.k]
         rest = torch.as_tensor(self.model.rest_action(), device=actions.device)
         rest = rest.expand(len(actions), -1)
         previous = torch.where(pad[:, HISTORY - 1, None], rest, actions[:, HISTORY - 1])
@@ -184,8 +185,8 @@ class NDPPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, torch.Tensor], **kwargs) -> torch.Tensor:
         """The next action ``(B, act)``: one DMP plan every ``k`` steps, queued in between."""
-        observation = {"observation.state": self._state(batch)}
+        observation = {"state": self._state(batch)}
         image = self._image(batch)
         if image is not None:
-            observation["observation.image"] = image
+            observation["image"] = image
         return self.model.select_action(observation)

@@ -1,7 +1,7 @@
 """The pre / post processors of ``--policy.type=ndp``: batching, device, normalisation.
 
 Built from LeRobot's own processor steps. Which features are normalised follows the policy's
-``y`` (:func:`ndp_il.lerobot.configuration_ndp.NDPConfig.resolve_y`): mean / std of the
+``y`` (:func:`ndp_il.lerobot.configuration_ndp.NDPConfig.resolve`): mean / std of the
 state, environment state and action from the dataset's statistics for ``y = a``; identity
 for the task's ``y`` (the network normalises its own input there). The post-processor undoes
 the action's normalisation and returns the action on the CPU.

@@ -47,6 +47,7 @@ class CNNDMPPolicy(RobotPolicy):
 
     config_class = CNNDMPPolicyConfig
     sample_unit = "episodes"
+    integrates_actions = True
 
     def __init__(self, config: CNNDMPPolicyConfig, task: str | None = None, normalizer=None,
                  camera=None, *, spec=None, layout=None):

@@ -70,10 +70,11 @@ class NDPPolicy(RobotPolicy):
     """``s -> (g, w)`` -> ``k`` DMP targets -> ``k`` actions."""
 
     config_class = NDPPolicyConfig
+    integrates_actions = True
 
     def __init__(self, config: NDPPolicyConfig, task: str | None = None, normalizer=None,
                  camera=None, *, spec=None, layout=None):
-        spec = policy_spec_of(config, task, spec, layout)
+        spec = policy_spec_of(config, task, spec, layout, integrates_actions=True)
         k = config.k or spec.default_k
         m = config.m or min(7 * k, MAX_STEPS)
         if m < k:

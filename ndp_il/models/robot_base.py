@@ -20,8 +20,10 @@ Inputs (``inputs`` option): ``state`` feeds the whole normalised ``s`` to an MLP
 ``image`` feeds the camera frame through :class:`~ndp_il.models.backbones.CameraEncoder` and
 only the robot's own entries of ``s`` (``PolicySpec.robot_index``: objects and goals must come
 from the image). ``auto`` takes ``image`` when the training dataset has a camera stream. A
-batch / observation is a dict: ``state (B, obs)``, ``previous_action`` and ``action_before``
-``(B, act)`` and, for image policies, ``image (B, 3, 64, 64)`` in [0, 1].
+batch / observation is a dict with the keys of
+:data:`~ndp_il.envs.observation_layout.BATCH_KEYS`: ``state (B, obs)`` (the whole ``s``, not a
+dataset's ``observation.state``, which is the robot's part), ``previous_action`` and
+``action_before`` ``(B, act)`` and, for image policies, ``image (B, 3, 64, 64)`` in [0, 1].
 
 Gripper (``gripper`` option). ``binary`` sends the sign of the predicted absolute command
 (the action entry after the stepped ones: the Jaco finger command) as -1 / +1; ``continuous``
@@ -54,7 +56,7 @@ __all__ = ["GRIPPER_MODES", "INPUTS", "Y_CHOICES", "RobotPolicy", "frame_tensor"
 
 
 def policy_spec_of(config, task: str | None = None, spec: PolicySpec | None = None,
-                   layout: dict | None = None) -> PolicySpec:
+                   layout: dict | None = None, *, integrates_actions: bool = True) -> PolicySpec:
     """The spec a policy with ``config`` is built for: ``spec`` (a checkpoint's) or resolved.
 
     Resolved from the config's ``y`` option, the dataset's task (None: none) and its
@@ -62,7 +64,8 @@ def policy_spec_of(config, task: str | None = None, spec: PolicySpec | None = No
     """
     if spec is not None:
         return spec
-    return resolve_policy_spec(getattr(config, "y", "auto"), task, layout)
+    return resolve_policy_spec(getattr(config, "y", "auto"), task, layout,
+                               integrates_actions=integrates_actions)
 
 
 def frame_tensor(frame: np.ndarray) -> torch.Tensor:
@@ -79,13 +82,15 @@ class RobotPolicy(Policy):
     # "steps": StepChunks; "episodes": EpisodePaths (ndp_il.training.robot_data)
     sample_unit = "steps"
     requires_images = False
+    integrates_actions = False  # a DMP over the actions (NDP, CNN-DMP): no actions as steps
     image_side = CAMERA_SIDE  # the data module resizes camera frames to this square
 
     def __init__(self, config, task: str | None = None, normalizer: Normalizer | None = None,
                  camera: str | None = None, *, spec: PolicySpec | None = None,
                  layout: dict | None = None):
         super().__init__()
-        self.spec = policy_spec_of(config, task, spec, layout)
+        self.spec = policy_spec_of(config, task, spec, layout,
+                                   integrates_actions=self.integrates_actions)
         if hasattr(config, "y"):  # the checkpoint records the y in effect, not "auto"
             config = dataclasses.replace(config, y=self.spec.y_source)
         self.config = config
@@ -199,11 +204,12 @@ class RobotPolicy(Policy):
 
     @torch.no_grad()
     def select_action(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The next action ``(B, act)`` for ``observation["observation.state"] (B, obs)``.
+        """The next action ``(B, act)`` for ``observation["state"] (B, obs)``, the whole ``s``.
 
-        Image policies also read ``observation["observation.image"] (B, 3, 64, 64)``.
+        Image policies also read ``observation["image"] (B, 3, 64, 64)`` (the keys are
+        :data:`~ndp_il.envs.observation_layout.BATCH_KEYS`).
         """
-        state = observation["observation.state"]
+        state = observation["state"]
         if not self._queue:
             previous, before = self._previous, self._before
             if previous is None or previous.shape[0] != state.shape[0]:
@@ -211,7 +217,7 @@ class RobotPolicy(Policy):
                 previous = before = rest.expand(state.shape[0], -1).clone()
             inputs = {"state": state, "previous_action": previous, "action_before": before}
             if self.uses_images:
-                inputs["image"] = observation["observation.image"]
+                inputs["image"] = observation["image"]
             self._queue = list(self.act_chunk(self.predict_chunk(inputs)).unbind(1))
         action = self._queue.pop(0)
         # a_{t-2}: the action before the previous one, or the previous one while only one
@@ -241,9 +247,9 @@ class RobotPolicy(Policy):
 
         def act(obs: np.ndarray) -> np.ndarray:
             state = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=device)[None]
-            observation = {"observation.state": state}
+            observation = {"state": state}
             if self.uses_images and not self._queue:
-                observation["observation.image"] = frame_tensor(env.render()).to(device)
+                observation["image"] = frame_tensor(env.render()).to(device)
             return self.select_action(observation)[0].cpu().numpy()
 
         return act

@@ -36,6 +36,8 @@ class TrainConfig(StrictConfig):
     a priori: ``executed`` is what the policy sees at rollout, ``labels`` keeps the training
     chunks smooth, and a DMP started with a noisy velocity cannot follow smooth labels at once
     (measured in docs/imitation.md). Data without executed actions is the same either way.
+    ``camera`` (robots): the camera an image policy reads, by name or feature key (None: the
+    dataset's only one; a dataset of two or more must name one).
     """
 
     epochs: int = option(71, low=1, high=1_000_000)
@@ -50,6 +52,7 @@ class TrainConfig(StrictConfig):
     device: str = "cpu"
     mixed_precision: str = option("no", choices=("no", "bf16", "fp16"))
     previous_actions: str = option("executed", choices=PREVIOUS_ACTIONS)
+    camera: str | None = None
 
 
 # Options a resumed run may change: more epochs, another device or precision (how the same

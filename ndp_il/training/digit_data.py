@@ -134,7 +134,7 @@ class DigitDataModule:
                      if held_out is not None and len(held_out) else None)
         self.eval_train_samples = eval_train_samples
 
-    def model_context(self) -> dict:
+    def model_context(self, model_name: str | None = None, model_config=None) -> dict:
         """Digit models need nothing from the data to be built."""
         return {}
 

@@ -88,6 +88,8 @@ def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfi
         if config.previous_actions != "executed":
             raise NdpError("--previous-actions is for robot datasets (a digit has no actions "
                            "before its frame)")
+        if config.camera is not None:
+            raise NdpError("--camera is for robot datasets (a digit dataset has one image)")
         return DigitDataModule(dataset, normalizer, eval_train_samples=config.eval_train_samples,
                                validation_fraction=config.validation_fraction,
                                train_limit=config.train_limit)
@@ -98,7 +100,7 @@ def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfi
     from ndp_il.training.robot_data import RobotDataModule
 
     return RobotDataModule(dataset, normalizer, max_episodes=episodes,
-                           previous_actions=config.previous_actions)
+                           previous_actions=config.previous_actions, camera=config.camera)
 
 
 def _run_episodes(saved: dict, dataset: Path) -> int | None:
@@ -207,7 +209,8 @@ def _prepare(model_name: str, dataset: str | Path, out: str | Path, config: Trai
 
     data = data_module(dataset, normalizer, config, episodes)
     seed_everything(config.seed)
-    model = build_model(model_name, model_config, kind, **data.model_context())
+    model = build_model(model_name, model_config, kind,
+                        **data.model_context(model_name, model_config))
     train_data = data.training_data(model)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     if saved_state is not None:
@@ -269,6 +272,9 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
                "train_samples": len(train_data),
                **data.describe()}
 
+    use = getattr(data, "feature_use", None)
+    if use is not None and progress and procs.is_main and start_epoch == 0:
+        print(f"note: {use.summary(model_name)}", flush=True)
     n_batches = (len(train_data) + config.batch_size - 1) // config.batch_size
     bar = tqdm(total=(config.epochs - start_epoch) * n_batches, desc=f"train {model_name}",
                unit="batch", disable=not progress or not procs.is_main)

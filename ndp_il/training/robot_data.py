@@ -29,7 +29,9 @@ import numpy as np
 import torch
 
 from ndp_il.core.errors import NdpError
+from ndp_il.data.reader import read_layout
 from ndp_il.data.robot_dataset import RobotDemos, load_camera_frames, load_robot_dataset
+from ndp_il.data.robot_features import FeatureUse, choose_features
 from ndp_il.models.normalizer import Normalizer
 from ndp_il.training.config import PREVIOUS_ACTIONS
 
@@ -166,14 +168,21 @@ class RobotDataModule:
         max_episodes: use the first this many episodes (None: all).
         previous_actions: ``executed`` or ``labels``, the per-step samples' previous actions
             (:class:`~ndp_il.training.config.TrainConfig`).
+        camera: the camera an image policy reads (``--camera``; None: the only one).
+
+    Which features a model reads is :func:`ndp_il.data.robot_features.choose_features`' (the
+    LeRobot plugin asks it too), decided in :meth:`model_context` and recorded by
+    :meth:`describe`.
     """
 
     kind = "robot"
 
     def __init__(self, dataset: str | Path, normalizer: Normalizer | None = None, *,
                  validation_fraction: float = 0.1, max_episodes: int | None = None,
-                 previous_actions: str = "executed"):
+                 previous_actions: str = "executed", camera: str | None = None):
         self.dataset, self.max_episodes = Path(dataset), max_episodes
+        self.camera_choice = camera
+        self.feature_use: FeatureUse | None = None
         self.previous_actions = previous_actions
         self.validation_fraction = validation_fraction
         self._split(load_robot_dataset(dataset, max_episodes=max_episodes))
@@ -190,22 +199,48 @@ class RobotDataModule:
         self.train_demos = demos.subset(range(n - n_val))
         self.val_demos = demos.subset(range(n - n_val, n))
 
-    def model_context(self) -> dict:
-        """What building a policy needs from the data: task, normaliser, camera stream."""
+    def choose_features(self, model_name: str, model_config=None) -> FeatureUse:
+        """Which features ``model_name`` reads of this dataset, or a one-line refusal."""
+        from ndp_il.envs.registry import task_spec
+        from ndp_il.models import model_class
+
+        cls = model_class(model_name, "robot")
+        config = cls.config_class.from_dict(model_config)
+        inputs = getattr(config, "inputs", "image" if cls.requires_images else "state")
+        spec = None if self.demos.task is None else task_spec(self.demos.task)
+        self.feature_use = choose_features(
+            read_layout(self.dataset).features, spec, model=model_name,
+            dmp=cls.integrates_actions, inputs=inputs, y=getattr(config, "y", "auto"),
+            camera=self.camera_choice, camera_option="--camera")
+        self.demos.camera = self.feature_use.camera
+        return self.feature_use
+
+    def model_context(self, model_name: str | None = None, model_config=None) -> dict:
+        """What building a policy needs from the data: task, normaliser, camera stream.
+
+        With ``model_name`` the features it reads are chosen first (:meth:`choose_features`).
+        """
+        if model_name is not None:
+            self.choose_features(model_name, model_config)
         return {"task": self.demos.task, "normalizer": self.normalizer,
                 "camera": self.demos.camera, "layout": self.demos.layout}
 
     def describe(self) -> dict:
         """What the checkpoint records about the data."""
-        return {"task": self.demos.task, "demo_seeds": self.demos.demo_seeds,
-                "train_episodes": len(self.train_demos), "val_episodes": len(self.val_demos),
-                "camera": self.demos.camera, "layout": self.demos.layout}
+        record = {"task": self.demos.task, "demo_seeds": self.demos.demo_seeds,
+                  "train_episodes": len(self.train_demos), "val_episodes": len(self.val_demos),
+                  "camera": self.demos.camera, "layout": self.demos.layout}
+        if self.feature_use is not None:
+            record["features"] = {"used": list(self.feature_use.used),
+                                  "ignored": dict(self.feature_use.ignored)}
+        return record
 
     def training_data(self, model) -> StepChunks | EpisodePaths:
         """The data hook and the target hook: the model's samples, with its targets."""
         if getattr(model, "uses_images", False) and self.demos.images is None:
             self.demos.images = load_camera_frames(self.dataset, model.image_side,
-                                                   max_episodes=self.max_episodes)
+                                                   max_episodes=self.max_episodes,
+                                                   camera=self.demos.camera)
             self._split(self.demos)
         self.train = samples(self.train_demos, model, self.previous_actions)
         self.val = (samples(self.val_demos, model, self.previous_actions)
