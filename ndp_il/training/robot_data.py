@@ -164,7 +164,7 @@ class RobotDataModule:
             (:func:`ndp_il.data.robot_dataset.load_robot_dataset`).
         normalizer: the run's normaliser (a resumed run); None fits it on the train frames.
         validation_fraction: share of the episodes held out for the validation loss (at least
-            one episode when there are two or more).
+            one episode when there are two or more; 0: none, all of them train).
         max_episodes: use the first this many episodes (None: all).
         previous_actions: ``executed`` or ``labels``, the per-step samples' previous actions
             (:class:`~ndp_il.training.config.TrainConfig`).
@@ -195,7 +195,8 @@ class RobotDataModule:
     def _split(self, demos: RobotDemos) -> None:
         self.demos = demos
         n = len(demos)
-        n_val = 0 if n < 2 else max(1, math.floor(self.validation_fraction * n))
+        n_val = 0 if n < 2 or self.validation_fraction == 0 else \
+            max(1, math.floor(self.validation_fraction * n))
         self.train_demos = demos.subset(range(n - n_val))
         self.val_demos = demos.subset(range(n - n_val, n))
 
