@@ -39,6 +39,28 @@ def random_dmp_inputs(b, d, n, dtype=torch.float64, seed=0, weight_scale=50.0):
 import pytest  # noqa: E402
 
 
+def wait_until(condition, timeout: float, what: str, process=None, interval: float = 0.2):
+    """Poll ``condition()`` until it is true (returned), instead of sleeping a fixed time.
+
+    Fails with a message naming ``what`` (the condition waited for) after ``timeout`` seconds,
+    or at once, with its exit status and stderr, when ``process`` (a ``Popen``) ends first.
+    """
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if process is not None and process.poll() is not None:
+            out, err = process.communicate()
+            raise AssertionError(f"the process ended (exit status {process.returncode}) "
+                                 f"before {what}: {err or out}")
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting until {what}")
+        time.sleep(interval)
+
+
 def _over_limit(signum, frame):
     raise HungTestError(f"the test ran over {TEST_LIMIT_S} s (the suite's watchdog): a hang")
 

@@ -155,8 +155,15 @@ def test_load_act_shapes_and_evaluate(tiny_expert) -> None:
     with pytest.raises(NdpError, match="expects observations"):
         expert.act(np.zeros(5))
     result = evaluate_expert(expert, "pick", episodes=2, seed=0)
-    assert 0.0 <= result["success_rate"] <= 1.0 and result["episodes"] == 2
+    per_episode = result["per_episode"]
+    assert result["episodes"] == 2 and [e["seed"] for e in per_episode] == [0, 1]
+    assert all(e["steps"] == TASK_SPECS["pick"].max_steps for e in per_episode)  # no early end
+    assert result["success_rate"] == sum(e["success"] for e in per_episode) / 2
+    assert result["mean_return"] == pytest.approx(np.mean([e["return"] for e in per_episode]))
     assert np.isfinite(result["mean_return"])
+    # an episode depends on its seed only: again, or alone, it gives the same result
+    assert evaluate_expert(expert, "pick", episodes=2, seed=0)["per_episode"] == per_episode
+    assert evaluate_expert(expert, "pick", episodes=1, seed=1)["per_episode"] == per_episode[1:]
 
 
 def test_errors(tiny_expert, tmp_path) -> None:
@@ -220,7 +227,8 @@ def test_shipped_expert_loads_with_card(task: str) -> None:
         assert key in card, key
     ev = card["evaluation"]
     assert ev["episodes"] == 100 and ev["seed"] == 10_000
-    assert 0.0 <= ev["success_rate"] <= 1.0 and np.isfinite(ev["mean_return"])
+    # docs/table1.md: the shipped experts succeed at 0.91-1.00 on their card's 100 episodes
+    assert 0.9 <= ev["success_rate"] <= 1.0 and np.isfinite(ev["mean_return"])
     assert round(ev["success_rate"] * 100) == pytest.approx(ev["success_rate"] * 100)
     for name in ("model.zip", "vecnormalize.pkl", "card.json"):
         assert (SHIPPED_DIR / task / name).stat().st_size < 1_000_000

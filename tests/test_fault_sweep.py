@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import wait_until
 
 from ndp_il.cli import build_parser, main
 from ndp_il.cli.args import iter_parsers, options_of
@@ -626,6 +627,14 @@ def _wait_for_temporary(parent: Path, name: str, process: subprocess.Popen,
     raise AssertionError(f"no temporary of {name} appeared")
 
 
+def _flushed_episodes(dataset: Path) -> int:
+    """Episodes of ``dataset`` as of its last flush (0 while it has none or none is readable)."""
+    try:
+        return int(json.loads((dataset / "meta" / "info.json").read_text())["total_episodes"])
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
 def _stderr_lines(text: str) -> list[str]:
     return [line for line in text.replace("\r", "\n").splitlines()
             if line.strip() and "%|" not in line]
@@ -635,15 +644,18 @@ def _stderr_lines(text: str) -> list[str]:
 @pytest.mark.parametrize("signal_name", ["SIGINT", "SIGKILL"])
 def test_a_stopped_collect_overwrite_keeps_the_old_dataset(workspace, tmp_path, signal_name):
     import signal
-    import time
+
+    from ndp_il.core.atomic import wait_for_output
 
     out = tmp_path / "robot"
     shutil.copytree(workspace / "robot", out)
     before = tree_hash(out)
     process = _cli_process("collect", "--task", "pick", "--episodes", "500", "--out", str(out),
                            "--overwrite", "--seed", "40")
-    _wait_for_temporary(tmp_path, "robot", process)
-    time.sleep(1.0)  # into the loop: episodes of the new collection exist
+    temporary = _wait_for_temporary(tmp_path, "robot", process)
+    # into the loop: episodes of the new collection exist (its first flush is on disk)
+    wait_until(lambda: _flushed_episodes(temporary / "robot") > 0, 120,
+               "the new collection flushed its first episodes", process)
     process.send_signal(getattr(signal, signal_name))
     _, err = process.communicate(timeout=120)
     assert tree_hash(out) == before, "the old dataset changed"
@@ -654,7 +666,8 @@ def test_a_stopped_collect_overwrite_keeps_the_old_dataset(workspace, tmp_path, 
         assert sorted(p.name for p in tmp_path.iterdir()) == ["robot"]
     else:  # nothing can clean up after SIGKILL: the next write of the output does
         assert process.returncode == -signal.SIGKILL
-        time.sleep(1.0)  # the background writer flushes what it was sent, then ends
+        # the background writer flushes what it was sent, then ends (and frees the output)
+        assert wait_for_output(out, 120), "the killed collection's dataset writer never ended"
         assert main(["collect", "--task", "pick", "--episodes", "1", "--max-steps", "3",
                      "--out", str(out), "--overwrite", "--seed", "9"]) == 0
         assert sorted(p.name for p in tmp_path.iterdir()) == ["robot"]
@@ -665,14 +678,16 @@ def test_a_stopped_collect_overwrite_keeps_the_old_dataset(workspace, tmp_path, 
 @pytest.mark.parametrize("signal_name", ["SIGTERM", "SIGKILL"])
 def test_a_signal_ends_eval_workers_quietly(workspace, tmp_path, signal_name):
     import signal
-    import time
 
     video = tmp_path / "video"
     process = _cli_process("eval", "--checkpoint", str(workspace / "robot_ck"), "--episodes",
                            "400", "--workers", "2", "--video", str(video), "--video-episodes",
                            "1")
-    _wait_for_temporary(tmp_path, "video", process)
-    time.sleep(8.0)  # the spawned workers are up and running episodes
+    temporary = _wait_for_temporary(tmp_path, "video", process)
+    # the spawned workers are up (the pool waits for all of them before the first episode)
+    # and running episodes: the first episode's video is written
+    wait_until(lambda: any((temporary / "video").glob("episode_*.mp4")), 180,
+               "a worker wrote the first episode's video", process)
     process.send_signal(getattr(signal, signal_name))
     _, err = process.communicate(timeout=120)  # returns once every worker closed stderr
     assert "Traceback" not in err and "BrokenPipeError" not in err, err

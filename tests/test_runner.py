@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from conftest import wait_until
 
 from ndp_il.core.errors import NdpError
 from ndp_il.envs.runner import LoadedPolicy, RunOptions, ScriptedSource, run_episodes
@@ -99,13 +100,13 @@ def _replies_then_dies(job: int) -> int:
 
 @pytest.mark.slow
 def test_a_worker_that_dies_between_episodes_is_an_error_at_the_next_send():
-    import time
-
     from ndp_il.envs.runner import _WorkerPool
 
     def jobs():
         yield 1
-        time.sleep(1.0)  # the worker's timer has fired: its end of the pipe is closed
+        # the worker's timer has fired: it has ended, so its end of the pipe is closed
+        wait_until(lambda: not pool.workers[0].process.is_alive(), 30,
+                   "the episode worker ended on its timer")
         yield 2
 
     with _WorkerPool(_replies_then_dies, ScriptedSource("pick"), RunOptions(), workers=1) as pool:

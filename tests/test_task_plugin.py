@@ -10,6 +10,7 @@ import json
 import os
 import textwrap
 
+import numpy as np
 import pytest
 
 from ndp_il.cli import main
@@ -189,6 +190,15 @@ def test_expert_collect_train_eval_and_report_accept_a_plugin_task(toy_plugin, t
     assert main(["expert", "train", "--task", "toy", "--out", str(expert), "--steps", "2048",
                  "--n-envs", "1", "--warm-rounds", "2", "--eval-episodes", "0",
                  "--no-progress", "--seed", "0"]) == 0
+    from ndp_il.envs.runner import evaluate_policy
+    from ndp_il.evaluation.robots import DEFAULT_EVAL_SEED
+    from ndp_il.experts import evaluate_expert, load_expert
+
+    # warm-started from the spec's teacher (which reaches every goal), the expert reaches the
+    # goal; standing still (the target at the origin) does not on these seeds
+    trained = evaluate_expert(load_expert(expert), "toy", episodes=3, seed=DEFAULT_EVAL_SEED)
+    still = evaluate_policy("toy", lambda s: np.zeros(3, np.float32), 3, DEFAULT_EVAL_SEED)
+    assert trained["success_rate"] >= 2 / 3 and still["success_rate"] == 0.0, (trained, still)
     demos = tmp_path / "demos"
     assert main(["collect", "--task", "toy", "--episodes", "6", "--out", str(demos),
                  "--seed", "0"]) == 0
@@ -201,11 +211,18 @@ def test_expert_collect_train_eval_and_report_accept_a_plugin_task(toy_plugin, t
     config = json.loads((ck / "config.json").read_text())
     assert config["model_config"]["k"] == 4  # the spec's default replanning interval
     report = tmp_path / "eval.json"
-    assert main(["eval", "--checkpoint", str(ck), "--episodes", "3", "--workers", "1",
-                 "--out", str(report)]) == 0
+    evaluate = ["eval", "--checkpoint", str(ck), "--episodes", "3", "--workers", "1"]
+    assert main([*evaluate, "--out", str(report)]) == 0
     result = json.loads(report.read_text())
     assert result["task"] == "toy" and result["episodes"] == 3
-    assert 0.0 <= result["success_rate"] <= 1.0
+    per_episode = result["per_episode"]
+    assert [e["seed"] for e in per_episode] == [DEFAULT_EVAL_SEED + i for i in range(3)]
+    assert all(e["steps"] == 20 for e in per_episode)  # the spec's max_steps: no early end
+    assert result["success_rate"] == sum(e["success"] for e in per_episode) / 3
+    assert result["mean_return"] == pytest.approx(np.mean([e["return"] for e in per_episode]))
+    again = tmp_path / "eval-again.json"  # the same checkpoint and seeds: the same episodes
+    assert main([*evaluate, "--out", str(again)]) == 0
+    assert json.loads(again.read_text())["per_episode"] == per_episode
     grid = tmp_path / "grid"
     assert main(["report", "--grid", str(grid), "--tasks", "toy", "--models", "mlp", "ndp",
                  "--train-seeds", "0", "--demo-episodes", "4", "--episodes", "3",
