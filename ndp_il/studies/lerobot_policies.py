@@ -119,7 +119,8 @@ _DIFFUSION_SMALL = {"down_dims": "[64,128,256]", "diffusion_step_embed_dim": "64
 CONFIGS: dict[tuple[str, str], PolicyConfig] = {
     ("ndp", "state"): PolicyConfig(
         "ndp-default", {},
-        "the plugin's defaults = Table 1's NDP: MLP 2x256, k=5, 5 basis functions, Adam 1e-3"),
+        "the plugin's defaults = Table 1's NDP: MLP 2x256, the task's k (5 on Throw and "
+        "Pick), 5 basis functions, Adam 1e-3"),
     ("ndp", "camera"): PolicyConfig(
         "ndp-default", {},
         "the plugin's defaults with its image encoder (frames resized to 64x64)"),
