@@ -47,6 +47,22 @@ def test_the_label_is_the_clean_expert_action_and_the_executed_one_adds_the_nois
     np.testing.assert_array_equal(chunks.previous_action[1].numpy(), demos.executed[0][0])
 
 
+def test_the_policy_is_asked_once_per_step_and_its_answer_is_the_label(tmp_path):
+    calls = []
+
+    def policy(s):  # a function of the state: a label of the visited state
+        calls.append(np.array(s))
+        return np.tanh(np.asarray(s[:7], dtype=np.float32))
+
+    collect("pick", tmp_path / "d", 2, policy, progress=False, action_noise=SCALE,
+            max_steps=6, background_writer=False)
+    demos = load_robot_dataset(tmp_path / "d")
+    assert len(calls) == sum(len(a) for a in demos.actions) == 12
+    labels = np.concatenate(demos.actions)
+    np.testing.assert_array_equal(labels, np.tanh(np.stack(calls)[:, :7]))
+    assert np.abs(np.concatenate(demos.executed) - labels).max() > 1e-3
+
+
 @pytest.mark.slow
 def test_same_seed_same_dataset_and_any_worker_count(tmp_path):
     dart(tmp_path / "a", seed=3)

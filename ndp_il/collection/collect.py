@@ -389,7 +389,7 @@ def collect(task: str, out: str | Path, episodes: int | None,
             records the clean ``a`` (the policy's label of the visited state) and
             ``executed_action`` what was executed. None: as recorded on a resume, else 0 (no
             noise). ``policy`` must be an :class:`~ndp_il.collection.sources.ExpertSource` or
-            a function of ``s`` alone (it labels the recorded states again).
+            a function of ``s`` alone (its clean action of each step is the label).
         background_writer: write in a worker process
             (:class:`~ndp_il.data.writer_process.BackgroundWriter`), overlapping writing
             with simulation; the files are the same. None: where it pays for the worker's
@@ -667,9 +667,8 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
     sink: LeRobotWriter | BackgroundWriter = writer
     try:  # until the collection loop's own clean-up takes over
         noise = meta.get("action_noise") or None
-        labels = None
         if noise:  # DART: the runner executes noisy actions, the clean ones are the labels
-            labels = _labeller(source)
+            _check_labeller(source)
             source = NoisySource(source, tuple(noise))
         image_name, seed, only_success = setup.image_name, setup.seed, setup.only_success
         max_steps, stop_after_success = setup.max_steps, setup.stop_after_success
@@ -730,9 +729,9 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
                 if only_success and not episode.success:
                     continue
                 recorded = episode_frames(episode, spec, features, image_name)
-                if labels is not None:  # DART: the clean action labels, the noisy executed
-                    recorded[EXECUTED_KEY] = recorded["action"]
-                    recorded["action"] = labels(np.asarray(episode.states, dtype=np.float32))
+                if noise:  # DART: the clean action labels (asked once per step), the noisy
+                    recorded[EXECUTED_KEY] = recorded["action"]  # executed
+                    recorded["action"] = np.asarray(episode.labels, dtype=np.float32)
                 with signals_deferred():  # in the dataset and in the record, or in neither
                     sink.add_episode(recorded, spec.description)
                     meta["episode_seeds"].append(episode.seed)
@@ -837,16 +836,15 @@ def check_action_noise(noise: float | Sequence[float] | None,
     return values if any(values) else []
 
 
-def _labeller(source):
-    """The clean labels of recorded states: the expert's (batched), or the function's."""
-    if isinstance(source, ExpertSource):
-        expert = source.load()
-        return lambda states: np.asarray(expert.act(states), dtype=np.float32)
-    if isinstance(source, LoadedPolicy):
-        return lambda states: np.stack([np.asarray(source.act(s), dtype=np.float32)
-                                        for s in states])
-    raise NdpError("--action-noise needs an expert (or a function of the state) to label the "
-                   "visited states")
+def _check_labeller(source) -> None:
+    """Refuse (one line) a DART source whose clean action is not a label of the state alone.
+
+    An expert or a function of ``s`` labels a visited state whatever happened before; a
+    policy with memory (a checkpoint's plan queue) would label it with its own history.
+    """
+    if not isinstance(source, ExpertSource | LoadedPolicy):
+        raise NdpError("--action-noise needs an expert (or a function of the state) to label "
+                       "the visited states")
 
 
 def _gave_up(attempt: int, done: int, episodes: int, replacing: Path | None) -> str:

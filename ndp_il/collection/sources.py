@@ -3,7 +3,9 @@
 :class:`NoisySource` executes a source's action plus Gaussian noise (DART, Laskey et al.
 2017: ``collect --action-noise S``): ``a_exec = clip(a + S n, -1, 1)``, ``n ~ N(0, I)`` drawn
 from a generator seeded by the episode's reset seed alone, so any worker count gives the same
-episodes; ``collect`` records the clean ``a`` as the label beside ``a_exec``.
+episodes; ``collect`` records the clean ``a`` as the label beside ``a_exec``. The label is
+the ``a`` computed for the step (``ActingPolicy.label``), so the expert is asked once per
+step, and any source can be perturbed.
 
 The source names the expert (a task's shipped one, or a folder) instead of holding it, so it
 pickles small into worker processes (``collect --workers W``) and each process loads the
@@ -97,7 +99,8 @@ class NoisySource:
 
         def act(s):
             a = np.asarray(clean.act(s), dtype=np.float32)
+            state["label"] = a
             noise = state["rng"].standard_normal(a.shape) * scale
             return np.clip(a + noise, -1.0, 1.0).astype(np.float32)
 
-        return ActingPolicy(act, clean.reset, begin)
+        return ActingPolicy(act, clean.reset, begin, label=lambda: state["label"])

@@ -30,7 +30,8 @@ class Episode:
     """The frames of one rolled-out episode: ``s_t``, ``a_t``, ``r_t`` and ``is_success``.
 
     ``images`` and ``sim_states`` (the MuJoCo state ``[qpos, qvel]`` at ``s_t``) are filled only
-    when :func:`run_episode` is asked to record them.
+    when :func:`run_episode` is asked to record them; ``labels`` (the clean action behind each
+    executed ``a_t``: DART's) only for a policy that gives them.
     """
 
     seed: int
@@ -41,6 +42,7 @@ class Episode:
     successes: list[bool] = field(default_factory=list)
     images: list[np.ndarray] = field(default_factory=list)
     sim_states: list[np.ndarray] = field(default_factory=list)
+    labels: list[np.ndarray] = field(default_factory=list)
 
     @property
     def success(self) -> bool:
@@ -58,7 +60,8 @@ class Episode:
 
 def run_episode(env, policy: ActFn, seed: int, *, success_at_any_step: bool,
                 max_steps: int | None = None, stop_after_success: int | None = None,
-                render: bool = False, record_sim_state: bool = False) -> Episode:
+                render: bool = False, record_sim_state: bool = False,
+                label: Callable[[], np.ndarray] | None = None) -> Episode:
     """Run one episode of ``policy`` in ``env`` from ``reset(seed=seed)``.
 
     Args:
@@ -72,6 +75,9 @@ def run_episode(env, policy: ActFn, seed: int, *, success_at_any_step: bool,
             run to the end).
         render: Also record ``env.render()`` frames (before each step).
         record_sim_state: Also record the simulator state ``[qpos, qvel]`` (before each step).
+        label: Gives the clean action behind the action ``policy`` just returned (DART's
+            label, computed with it: the expert is asked once per step); recorded as
+            ``labels``.
 
     Raises:
         NdpError: If the policy returns a non-finite action.
@@ -91,6 +97,8 @@ def run_episode(env, policy: ActFn, seed: int, *, success_at_any_step: bool,
         if record_sim_state:
             episode.sim_states.append(sim_state(env))
         episode.actions.append(action)
+        if label is not None:
+            episode.labels.append(np.asarray(label(), dtype=np.float32).reshape(action.shape))
         obs, reward, terminated, truncated, info = env.step(action)
         episode.rewards.append(float(reward))
         episode.successes.append(bool(info.get("is_success", False)))

@@ -55,12 +55,15 @@ class ActingPolicy:
     """A policy built for one env: ``act(s) -> a``; ``reset()`` and ``begin(seed)`` per episode.
 
     ``begin`` receives the episode's reset seed: a policy whose randomness is the episode's
-    (DART's noise) then gives the same episode in any worker.
+    (DART's noise) then gives the same episode in any worker. ``label`` (None: none) gives the
+    clean action behind the action ``act`` last returned (DART's label), recorded in
+    :attr:`~ndp_il.envs.rollout.Episode.labels`.
     """
 
     act: ActFn
     reset: Callable[[], Any] = lambda: None
     begin: Callable[[int], Any] = lambda seed: None
+    label: Callable[[], Any] | None = None
 
 
 class PolicySource(Protocol):
@@ -176,7 +179,8 @@ class _EpisodeRunner:
                            max_steps=self.options.max_steps,
                            stop_after_success=self.options.stop_after_success,
                            render=self.recording.render,
-                           record_sim_state=self.recording.sim_state)
+                           record_sim_state=self.recording.sim_state,
+                           label=self.policy.label)
 
     def episode(self, seed: int, video: str | None = None) -> dict[str, Any]:
         env = self.env
