@@ -72,7 +72,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from ndp_il.collection.shards import (
     ATTEMPTS_PER_EPISODE,
@@ -93,6 +92,7 @@ from ndp_il.core.atomic import (
 )
 from ndp_il.core.children import start_fork_server, worth_children
 from ndp_il.core.errors import NdpError
+from ndp_il.core.progress import progress_bar
 from ndp_il.core.signals import signals_deferred, sigterm_as_ctrl_c
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
 from ndp_il.data.robot_dataset import EXECUTED_KEY
@@ -708,8 +708,8 @@ def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicyS
         _abandon_setup(sink, env, out, new=not resume)
         raise
     began, frames, successes, attempts_now = time.perf_counter(), 0, 0, 0
-    bar = tqdm(total=episodes, initial=done, desc=f"collect {task}", unit="episode",
-               disable=not progress)
+    bar = progress_bar(total=episodes, initial=done, desc=f"collect {task}", unit="episode",
+                       disable=not progress)
     pending = 0
 
     def write_meta() -> None:

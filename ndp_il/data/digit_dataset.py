@@ -21,10 +21,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from ndp_il.core.atomic import FOLDER, atomic_output, check_free_space, check_output
 from ndp_il.core.errors import NdpError
+from ndp_il.core.progress import progress_bar
 from ndp_il.data.digits import IMAGE_SIZE, N_POINTS, DigitStyle, synthesise
 from ndp_il.data.reader import (
     DatasetLayout,
@@ -107,8 +107,8 @@ def write_digit_dataset(out: str | Path, *, num: int = 12_000, seed: int = 0,
         writer = LeRobotWriter.create(tmp, fps=DIGIT_FPS, features=DIGIT_FEATURES,
                                       robot_type="pen_tracer", repo_id=f"local/{out.name}")
         try:
-            with tqdm(total=num, desc="synthesising digits", unit="digit",
-                      disable=not progress) as bar:
+            with progress_bar(total=num, desc="synthesising digits", unit="digit",
+                              disable=not progress) as bar:
                 for start in range(0, num, chunk):
                     batch = synthesise(min(chunk, num - start), seed=seed, style=style,
                                        start=start)

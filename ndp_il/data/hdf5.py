@@ -104,10 +104,10 @@ from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
-from tqdm.auto import tqdm
 
 from ndp_il.core.atomic import FILE, FOLDER, NO_SPACE, atomic_output
 from ndp_il.core.errors import NdpError
+from ndp_il.core.progress import progress_bar
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
     PROJECT_META,
@@ -122,6 +122,8 @@ from ndp_il.data.episodes import (
 from ndp_il.data.reader import DatasetLayout, parse_range, read_layout
 
 if TYPE_CHECKING:
+    from tqdm import tqdm
+
     from ndp_il.data.writer import LeRobotWriter
 
 FORMAT = "ndp_il.hdf5.v1"
@@ -400,8 +402,8 @@ def export_hdf5(dataset_root: str | Path, out_file: str | Path, overwrite: bool 
             handle = h5py.File(tmp, "w", libver=LIBVER)
         except OSError as err:
             raise NdpError(f"cannot create {out}: {err}") from None
-        with handle as h5, tqdm(total=layout.num_episodes, desc="exporting episodes",
-                                unit="episode", disable=not progress) as bar:
+        with handle as h5, progress_bar(total=layout.num_episodes, desc="exporting episodes",
+                                        unit="episode", disable=not progress) as bar:
             data = h5.create_group("data")
             total, episode_tasks = _write_episodes(data, plan, tmp, out, bar)
             _finish_export(h5, data, plan, total, episode_tasks)
@@ -1010,8 +1012,8 @@ def _write_demos(writer: LeRobotWriter, data: h5py.Group, demos: list[str], plan
         writer.meta.update_chunk_settings(**plan.chunk_settings)
     if plan.tasks_table:  # same task_index values as the exported dataset
         writer.meta.save_episode_tasks(plan.tasks_table)
-    with warnings.catch_warnings(), tqdm(total=len(demos), desc="importing demos",
-                                         unit="demo", disable=not progress) as bar:
+    with warnings.catch_warnings(), progress_bar(total=len(demos), desc="importing demos",
+                                                 unit="demo", disable=not progress) as bar:
         # lerobot's histogram of bool features warns that it converts them to uint8
         warnings.filterwarnings("ignore", message="Converting input from bool",
                                 category=RuntimeWarning)

@@ -541,9 +541,9 @@ def evaluate_policy(task: str, policy: ActFn, episodes: int, seed: int, *,
         raise NdpError(f"episodes must be >= 1, got {episodes}")
     bar = None
     if progress:
-        from tqdm.auto import tqdm
+        from ndp_il.core.progress import progress_bar
 
-        bar = tqdm(total=episodes, desc=f"eval {task}", unit="ep")
+        bar = progress_bar(total=episodes, desc=f"eval {task}", unit="ep")
     source = LoadedPolicy(task, policy, reset or (lambda: None))
     try:
         per_episode = run_episodes(source, [seed + i for i in range(episodes)], workers=workers,

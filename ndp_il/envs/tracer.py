@@ -445,9 +445,9 @@ class PenTracer:
         y = _check_trajectories(trajectories_px)
         starts = range(0, y.shape[0], max(1, chunk_size))
         if progress:
-            from tqdm import tqdm
+            from ndp_il.core.progress import progress_bar
 
-            starts = tqdm(starts, desc="tracing", unit="chunk")
+            starts = progress_bar(starts, desc="tracing", unit="chunk")
         results: list[TraceResult] = []
         for s in starts:
             results.extend(self._run(y[s:s + chunk_size]))

@@ -246,9 +246,9 @@ def evaluate_source(source, record: dict[str, Any], *, episodes: int = 100,
                          stop_after_success=0 if stop_at_success else None)
     bar = None
     if progress:
-        from tqdm.auto import tqdm
+        from ndp_il.core.progress import progress_bar
 
-        bar = tqdm(total=episodes, desc=f"eval {record['model']} on {task}", unit="ep")
+        bar = progress_bar(total=episodes, desc=f"eval {record['model']} on {task}", unit="ep")
     began = time.perf_counter()
     try:
         results = run_episodes(source, seeds, workers=workers, options=options, videos=videos,

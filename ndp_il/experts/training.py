@@ -91,10 +91,10 @@ def _make_callbacks(task: str, out_dir: Path, total: int, start: int, checkpoint
 
         def _on_training_start(self) -> None:
             if progress:
-                from tqdm.auto import tqdm
+                from ndp_il.core.progress import progress_bar
 
-                self.bar = tqdm(total=total, initial=start, desc=f"ppo {task}", unit="step",
-                                mininterval=5.0)
+                self.bar = progress_bar(total=total, initial=start, desc=f"ppo {task}",
+                                        unit="step", mininterval=5.0)
 
         def _on_step(self) -> bool:
             for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):

@@ -366,9 +366,9 @@ class CompoundingStudy:
         steps = self.steps()
         bar = None
         if progress:
-            from tqdm.auto import tqdm
+            from ndp_il.core.progress import progress_bar
 
-            bar = tqdm(total=len(steps), desc=f"study {self.out.name}", unit="step")
+            bar = progress_bar(total=len(steps), desc=f"study {self.out.name}", unit="step")
         failures: list[str] = []
         began = time.perf_counter()
         with ThreadPoolExecutor(self.s.jobs) as pool:

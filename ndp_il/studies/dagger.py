@@ -396,9 +396,9 @@ def _run(out: Path, settings: DaggerSettings, *, resume: bool, progress: bool) -
 
 
 def _bar(progress: bool, total: int, desc: str):
-    from tqdm.auto import tqdm
+    from ndp_il.core.progress import progress_bar
 
-    return tqdm(total=total, desc=desc, unit="ep", disable=not progress)
+    return progress_bar(total=total, desc=desc, unit="ep", disable=not progress)
 
 
 def _round_record(out: Path, settings: DaggerSettings, k: int, metrics: list[dict],

@@ -27,7 +27,8 @@ import json
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
+
+from ndp_il.core.progress import progress_bar
 
 # name -> synth-digits options (the training distribution: rotation 0-8 deg, |scale - 1| 0-0.1,
 # stroke 2.6 px, no noise)
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     models = parse_checkpoints(args.checkpoints)
     sets = {}
-    for name, options in tqdm(SETS.items(), desc="test sets", unit="set"):
+    for name, options in progress_bar(SETS.items(), desc="test sets", unit="set"):
         root = out / "sets" / name.replace(" ", "_")
         if not root.exists():
             write_digit_dataset(root, num=args.num, seed=args.seed, test_fraction=0.0,
@@ -80,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         sets[name] = load_digit_dataset(root)["train"]
     results: dict[str, dict[str, list[float]]] = {}
     for model, paths in models.items():
-        for path in tqdm(paths, desc=f"predict {model}", unit="checkpoint"):
+        for path in progress_bar(paths, desc=f"predict {model}", unit="checkpoint"):
             loaded, normalizer, _ = load_model(path, "cpu")
             for name, arrays in sets.items():
                 px2 = float(predict_split(loaded, normalizer, arrays).error_px2.mean())

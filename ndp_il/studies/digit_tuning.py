@@ -48,8 +48,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
+from ndp_il.core.progress import progress_bar
 from ndp_il.studies.table1 import write_text
 from ndp_il.studies.table2 import finished_epochs
 
@@ -146,9 +146,9 @@ def run_each(function, jobs: list[tuple], args: argparse.Namespace, desc: str) -
     thread with ``--in-process`` (ndp-il sets signal handlers).
     """
     if args.in_process:
-        return [function(*job) for job in tqdm(jobs, desc=desc, unit="run")]
+        return [function(*job) for job in progress_bar(jobs, desc=desc, unit="run")]
     with ThreadPoolExecutor(max_workers=args.jobs) as pool, \
-            tqdm(total=len(jobs), desc=desc, unit="run") as bar:
+            progress_bar(total=len(jobs), desc=desc, unit="run") as bar:
         futures = [pool.submit(function, *job) for job in jobs]
         results = []
         for future in futures:

@@ -375,9 +375,10 @@ class Grid:
             steps += [("video", r) for r in first_seed.values()]
         bar = None
         if progress:
-            from tqdm.auto import tqdm
+            from ndp_il.core.progress import progress_bar
 
-            bar = tqdm(total=len(steps), desc=f"study {Path(self.s.out).name}", unit="step")
+            bar = progress_bar(total=len(steps), desc=f"study {Path(self.s.out).name}",
+                               unit="step")
         rows, expert_reports, failures, skipped = [], [], [], 0
         began = time.perf_counter()
         with ThreadPoolExecutor(max(1, self.s.jobs)) as pool:

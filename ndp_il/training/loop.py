@@ -32,12 +32,12 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from ndp_il.core.atomic import FOLDER, check_output
 from ndp_il.core.errors import NdpError
 from ndp_il.core.inputs import dataset_record, peek_dataset
 from ndp_il.core.processes import is_main_process
+from ndp_il.core.progress import progress_bar
 from ndp_il.core.seeding import seed_everything
 from ndp_il.data.robot_dataset import dataset_kind
 from ndp_il.models import build_model, model_class
@@ -270,8 +270,9 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
                **data.describe()}
 
     n_batches = (len(train_data) + config.batch_size - 1) // config.batch_size
-    bar = tqdm(total=(config.epochs - start_epoch) * n_batches, desc=f"train {model_name}",
-               unit="batch", disable=not progress or not procs.is_main)
+    bar = progress_bar(total=(config.epochs - start_epoch) * n_batches,
+                       desc=f"train {model_name}", unit="batch",
+                       disable=not progress or not procs.is_main)
     model.train()
     last_saved_epoch, last_saved_at = start_epoch, time.perf_counter()
     try:
