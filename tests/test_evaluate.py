@@ -60,6 +60,27 @@ def test_comparison_table_and_figure(tiny_checkpoints, tiny_digits, tmp_path):
 
 
 @pytest.mark.slow
+def test_the_figure_title_sits_above_the_column_titles(tiny_checkpoints, tiny_digits, tmp_path,
+                                                       monkeypatch):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figures, save = [], Figure.savefig
+    monkeypatch.setattr(Figure, "savefig",
+                        lambda fig, *args, **kwargs: (figures.append(fig),
+                                                      save(fig, *args, **kwargs))[1])
+    figure_traced_digits(tiny_checkpoints, tiny_digits, tmp_path / "fig.png", count=10)
+    (fig,) = figures  # ten rows, as the demo draws: the height at which the title hit them
+    FigureCanvasAgg(fig).draw()
+    renderer = fig.canvas.get_renderer()
+    title = fig._suptitle.get_window_extent(renderer)
+    headings = [ax.title.get_window_extent(renderer) for ax in fig.axes if ax.get_title()]
+    assert len(headings) == 1 + len(tiny_checkpoints)
+    assert not any(title.overlaps(heading) for heading in headings)
+    assert all(title.y0 >= heading.y1 for heading in headings)
+
+
+@pytest.mark.slow
 def test_robot_limits_are_reported_with_how_often_they_saturate(tiny_checkpoints, tiny_digits):
     plain = evaluate_checkpoint(tiny_checkpoints["cnn"], tiny_digits, trace_limit=3)
     limited = evaluate_checkpoint(tiny_checkpoints["cnn"], tiny_digits, trace_limit=3,

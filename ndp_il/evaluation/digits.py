@@ -230,7 +230,9 @@ def figure_traced_digits(checkpoints: dict[str, str | Path], dataset: str | Path
         prediction = predict_split(model, normalizer, subset)
         traced[name] = (trace_predictions(prediction.predicted_px, subset.trajectory)["traced_px"],
                         prediction.error_px2)
-    fig = Figure(figsize=(1.9 * (1 + len(names)), 1.9 * len(rows)))
+    # constrained layout keeps the suptitle above the column titles at any height (tight_layout
+    # ignores it, and at 0.98 of a ten-row figure's height it ran into them)
+    fig = Figure(figsize=(1.9 * (1 + len(names)), 1.9 * len(rows)), layout="constrained")
     axes = fig.subplots(len(rows), 1 + len(names))
     axes = np.atleast_2d(axes)
     for r in range(len(rows)):
@@ -253,7 +255,6 @@ def figure_traced_digits(checkpoints: dict[str, str | Path], dataset: str | Path
         ax.set_ylim(39.5, -0.5)
     fig.suptitle("held-out digits: demonstration (grey), traced by the MuJoCo pen robot (orange);"
                  " number = px^2 of the prediction", fontsize=8)
-    fig.tight_layout()
     with atomic_output(out, overwrite=overwrite, kind=FILE,
                        inputs=[*checkpoints.values(), dataset]) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
