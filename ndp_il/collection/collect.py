@@ -439,13 +439,68 @@ def _is_empty(folder: Path) -> bool:
     return folder.is_dir() and not any(folder.iterdir())
 
 
+@dataclass(frozen=True)
+class CollectionPlan:
+    """A checked collection request: what :func:`collect` will do, before anything is written.
+
+    Built by :func:`plan_collection` from the options and, on a resume, the recorded ones
+    (a given option that contradicts the record is refused there); :func:`collect` then
+    opens or creates the dataset and runs the loop over it.
+
+    Attributes:
+        spec: The task.
+        out: The folder written (a temporary one beside ``replacing`` for ``--overwrite``).
+        replacing: The dataset ``out`` will replace, or None.
+        resume: Whether an existing collection is continued.
+        source: The policy as a runner source (DART's noisy one where ``noise`` is set).
+        noise: DART's scales per action entry, or None.
+        seed: The seed of attempt 0 (a shard: the first of its block).
+        episodes: The episodes the dataset should hold.
+        only_success: Keep successful episodes only.
+        max_steps: The cap on steps per episode.
+        stop_after_success: Steps run after the first success (None: to the end).
+        video: Whether a camera stream is recorded.
+        camera: The camera asked for (a resume: the recorded one; None: the env's default).
+        image_format: The stream's format (None: no stream, or the default).
+        shard: The shard's seed block, or None.
+        max_attempts: The attempts the dataset may have made in all.
+        flush_every: Episodes between flushes.
+        workers: Processes rolling out episodes.
+        background_writer: Whether a worker process writes.
+        progress: Show a progress bar.
+        policy_name: Recorded in ``meta/ndp_il.json``.
+        recorded: A resume's ``meta/ndp_il.json`` (None: a new collection).
+    """
+
+    spec: TaskSpec
+    out: Path
+    replacing: Path | None
+    resume: bool
+    source: Any
+    noise: tuple[float, ...] | None
+    seed: int
+    episodes: int
+    only_success: bool
+    max_steps: int
+    stop_after_success: int | None
+    video: bool
+    camera: str | None
+    image_format: str | None
+    shard: ShardPlan | None
+    max_attempts: int
+    flush_every: int
+    workers: int
+    background_writer: bool
+    progress: bool
+    policy_name: str
+    recorded: dict | None = None
+
+
 @dataclass
 class _Setup:
-    """What the collection loop needs, from a new or a resumed dataset.
+    """The opened collection: its writer, env, features and record (``meta/ndp_il.json``).
 
-    ``seed`` is the seed of attempt 0; ``episodes`` the number the dataset should hold;
-    ``max_attempts`` the attempts it may make in all (None: 20 per episode; a shard's block);
-    ``camera`` the camera rendered (None: no stream).
+    ``camera`` is the camera rendered (None: no stream), ``image_name`` its feature's name.
     """
 
     writer: LeRobotWriter
@@ -453,12 +508,6 @@ class _Setup:
     features: dict[str, dict]
     meta: dict
     image_name: str | None
-    seed: int
-    only_success: bool
-    max_steps: int
-    stop_after_success: int | None
-    episodes: int
-    max_attempts: int | None
     camera: str | None
 
 
@@ -489,11 +538,88 @@ def _settle_shard(meta: dict, shard: Shard | str | None, episodes: int | None,
     return plan
 
 
-def _open_resumed(task: str, out: Path, video: bool | None, camera: str | None,
-                  image_format: str | None, given: dict, episodes: int | None,
-                  shard: Shard | str | None) -> _Setup:
-    """Reopen a collection: its recorded options (given ones must match), files repaired."""
+def plan_collection(task: str, out: str | Path, episodes: int | None,
+                    policy: ActFn | PolicySource | None, *, seed: int | None = None,
+                    video: bool | None = None, camera: str | None = None,
+                    image_format: str | None = None, only_success: bool | None = None,
+                    max_steps: int | None = None, stop_after_success: int | None = None,
+                    flush_every: int = 10, max_attempts: int | None = None,
+                    progress: bool = True, policy_name: str = "",
+                    background_writer: bool | None = None, workers: int = 1,
+                    shard: Shard | str | None = None,
+                    action_noise: float | Sequence[float] | None = None,
+                    resume: bool = False, overwrite: bool = False,
+                    replacing: Path | None = None) -> CollectionPlan:
+    """Every check of a :func:`collect` request, and the plan it gives; nothing is written.
+
+    The arguments are :func:`collect`'s (``replacing``: the dataset ``out`` will replace). A
+    resume reads ``out``'s record and features (read only) and settles the options against
+    them.
+
+    Raises:
+        NdpError: The first bad or contradictory option, in one line.
+    """
     spec = task_spec(task)
+    out = Path(out)
+    _check_request(spec, episodes, policy, seed, video, camera, image_format, max_steps,
+                   stop_after_success, resume, overwrite, workers, shard)
+    source = _policy_source(task, policy, workers, video)
+    if stop_after_success == -1:
+        stop_after_success = None
+    given = {"seed": seed, "only_success": only_success, "max_steps": max_steps,
+             "stop_after_success": stop_after_success,
+             "action_noise": check_action_noise(action_noise, spec.act_dim)}
+    recorded = None
+    if resume:
+        recorded, settled, plan, video, camera, image_format = _resumed_request(
+            task, out, video, camera, image_format, given, episodes, shard)
+        seed = int(settled["seed"])
+        only_success = bool(settled["only_success"])
+        max_steps = int(settled["max_steps"] or spec.max_steps)
+        stop_after_success = settled["stop_after_success"]
+        noise = recorded.get("action_noise") or None
+        target = (plan.episodes if plan is not None else episodes if episodes is not None
+                  else int(recorded.get("episodes", DEFAULT_EPISODES)))
+    else:
+        seed = 0 if seed is None else seed
+        only_success = bool(only_success)
+        target = DEFAULT_EPISODES if episodes is None else episodes
+        plan = None if shard is None else plan_shard(parse_shard(shard), target, seed,
+                                                     only_success)
+        max_steps = max_steps or spec.max_steps
+        if stop_after_success is None:
+            stop_after_success = spec.stop_after_success
+        noise = given["action_noise"] or None
+        video = bool(video)
+        if video:
+            image_format = image_format or "video"
+        check_output(out, overwrite=overwrite, kind=FOLDER)
+        if plan is not None:  # attempt 0: the first seed of the shard's block
+            seed, target = plan.first_seed, plan.episodes
+    if noise:  # DART: the runner executes noisy actions, the clean ones are the labels
+        _check_labeller(source)
+        source = NoisySource(source, tuple(noise))
+    if plan is not None:  # a shard: its seed block bounds the attempts
+        if max_attempts is not None and max_attempts > plan.max_attempts:
+            raise NdpError(f"max_attempts {max_attempts} runs past the shard's seed block "
+                           f"({plan.max_attempts} attempts)")
+        max_attempts = max_attempts or plan.max_attempts
+    if background_writer is None:  # where writing in a second process pays for its start
+        background_writer = worth_children(target * max_steps)
+    return CollectionPlan(
+        spec=spec, out=out, replacing=replacing, resume=resume, source=source,
+        noise=None if not noise else tuple(noise), seed=seed, episodes=target,
+        only_success=only_success, max_steps=max_steps, stop_after_success=stop_after_success,
+        video=bool(video), camera=camera, image_format=image_format, shard=plan,
+        max_attempts=max_attempts or ATTEMPTS_PER_EPISODE * target, flush_every=flush_every,
+        workers=workers, background_writer=bool(background_writer), progress=progress,
+        policy_name=policy_name, recorded=recorded)
+
+
+def _resumed_request(task: str, out: Path, video: bool | None, camera: str | None,
+                     image_format: str | None, given: dict, episodes: int | None,
+                     shard: Shard | str | None):
+    """A resume's record, settled options, shard, stream, camera and format (read only)."""
     if not out.exists():
         raise NdpError(f"cannot resume: {out} does not exist")
     merged = _merged_record(out)
@@ -508,17 +634,18 @@ def _open_resumed(task: str, out: Path, video: bool | None, camera: str | None,
         raise NdpError(f"--action-noise contradicts the collection being resumed ({out} was "
                        f"collected without action noise)")
     settled = _settle(given, meta)
-    drop_unfinished_files(out)
-    _check_resumable(out)
-    features = read_layout(out).features
+    try:
+        features = read_layout(out).features
+    except NdpError:
+        _check_resumable(out)  # what is wrong, in a resume's words
+        raise
     camera_key = next((k for k in features if k.startswith(CAMERA_PREFIX)), None)
     if video is not None and bool(camera_key) != video:
         given_text = "--video" if video else "video=False"
         raise NdpError(f"{given_text} contradicts the collection being resumed: {out} was "
                        f"collected {'with' if camera_key else 'without'} video; resume it "
                        f"without {given_text} (it keeps its own)")
-    video = camera_key is not None
-    if not video and (camera is not None or image_format is not None):
+    if camera_key is None and (camera is not None or image_format is not None):
         option = "--camera" if camera is not None else "--image-format"
         raise NdpError(f"{option} contradicts the collection being resumed: {out} was "
                        f"collected without video")
@@ -531,26 +658,28 @@ def _open_resumed(task: str, out: Path, video: bool | None, camera: str | None,
     if image_format is not None and image_format != recorded_format:
         raise NdpError(f"--image-format {image_format} contradicts the collection being "
                        f"resumed (image_format {recorded_format})")
-    seed = int(settled["seed"])
+    return meta, settled, plan, camera_key is not None, recorded_camera, recorded_format
+
+
+def _reopen(plan: CollectionPlan) -> _Setup:
+    """Open a planned resume: unfinished files dropped, the dataset valid, the record true."""
+    out, meta = plan.out, dict(plan.recorded)
+    drop_unfinished_files(out)
+    _check_resumable(out)
+    features = read_layout(out).features
+    camera_key = next((k for k in features if k.startswith(CAMERA_PREFIX)), None)
     writer = LeRobotWriter.open(out)
     _reconcile_meta(out, meta, writer.meta.total_episodes)
-    if video:
-        env, camera = make_camera_env(task, seed, recorded_camera, legacy="camera" not in meta)
+    if plan.video:
+        env, camera = make_camera_env(plan.spec.name, plan.seed, plan.camera,
+                                      legacy="camera" not in meta)
     else:
-        env, camera = make_env(task, seed=seed), None
+        env, camera = make_env(plan.spec.name, seed=plan.seed), None
     meta.setdefault("camera", camera)
-    meta.setdefault("image_format", recorded_format)
-    if plan is not None:
-        target, max_attempts = plan.episodes, plan.max_attempts
-    else:
-        target = episodes if episodes is not None else int(meta.get("episodes",
-                                                                   DEFAULT_EPISODES))
-        max_attempts = None
-    meta["episodes"] = target
-    return _Setup(writer, env, features, meta, image_name, seed,
-                  bool(settled["only_success"]), int(settled["max_steps"] or spec.max_steps),
-                  settled["stop_after_success"], target, max_attempts,
-                  camera if video else None)
+    meta.setdefault("image_format", plan.image_format)
+    meta["episodes"] = plan.episodes
+    image_name = camera_key.removeprefix(CAMERA_PREFIX) if camera_key else None
+    return _Setup(writer, env, features, meta, image_name, camera if plan.video else None)
 
 
 def _merged_record(root: Path) -> list | None:
@@ -562,41 +691,29 @@ def _merged_record(root: Path) -> list | None:
     return merged.get("sources", []) if isinstance(merged, dict) else None
 
 
-def _create_new(task: str, out: Path, video: bool, camera: str | None,
-                image_format: str | None, given: dict, overwrite: bool, policy_name: str,
-                replacing: Path | None, episodes: int | None,
-                shard: Shard | str | None) -> _Setup:
-    """Start a collection: the defaults of options not given, the features, an empty dataset."""
-    spec = task_spec(task)
-    seed = 0 if given["seed"] is None else given["seed"]
-    only_success = bool(given["only_success"])
-    target = DEFAULT_EPISODES if episodes is None else episodes
-    plan = None if shard is None else plan_shard(parse_shard(shard), target, seed, only_success)
-    max_steps = given["max_steps"] or spec.max_steps
-    stop_after_success = given["stop_after_success"]
-    if stop_after_success is None:
-        stop_after_success = spec.stop_after_success
-    check_output(out, overwrite=overwrite, kind=FOLDER)
-    if video:
-        env, camera = make_camera_env(task, seed, camera)
-        env.reset(seed=seed)
+def _create_new(plan: CollectionPlan) -> _Setup:
+    """Create a planned collection's empty dataset, its features and its record."""
+    spec, out = plan.spec, plan.out
+    task = spec.name
+    if plan.video:
+        env, camera = make_camera_env(task, plan.seed, plan.camera)
+        env.reset(seed=plan.seed)
         image_shape = env.render().shape
-        image_format = image_format or "video"
     else:
-        env, image_shape = make_env(task, seed=seed), None
+        env, camera, image_shape = make_env(task, seed=plan.seed), None, None
     features = robot_features(spec, sim_state_names(env), camera, image_shape,
-                              image_format or "video")
-    if given.get("action_noise"):
+                              plan.image_format or "video")
+    if plan.noise:
         features[EXECUTED_KEY] = {"dtype": "float32", "shape": (spec.act_dim,),
                                   "names": list(spec.action_names)}
-    meta = {"kind": "robot", "task": task, "description": spec.description, "seed": seed,
-            "policy": policy_name, "only_success": only_success, "max_steps": max_steps,
-            "stop_after_success": stop_after_success, "camera": camera,
-            "image_format": image_format, "episodes": target, "next_attempt": 0,
-            "episode_seeds": [], "attempts_succeeded": 0,
-            "action_noise": given.get("action_noise")}
-    if plan is not None:  # seed: the first of the shard's block
-        meta.update(seed=plan.first_seed, episodes=plan.episodes, shard=plan.record())
+    meta = {"kind": "robot", "task": task, "description": spec.description, "seed": plan.seed,
+            "policy": plan.policy_name, "only_success": plan.only_success,
+            "max_steps": plan.max_steps, "stop_after_success": plan.stop_after_success,
+            "camera": camera, "image_format": plan.image_format, "episodes": plan.episodes,
+            "next_attempt": 0, "episode_seeds": [], "attempts_succeeded": 0,
+            "action_noise": None if plan.noise is None else list(plan.noise)}
+    if plan.shard is not None:
+        meta["shard"] = plan.shard.record()
     try:
         if out.exists():  # an empty folder (a non-empty one is replaced by collect())
             out.rmdir()
@@ -609,14 +726,12 @@ def _create_new(task: str, out: Path, video: bool, camera: str | None,
         shutil.rmtree(out, ignore_errors=True)
         reason = (err.reason if isinstance(err, DatasetWriteError)
                   else describe_write_failure(err))
-        raise NdpError(_failure_message(reason, 0, out, True, None, replacing)) from None
+        raise NdpError(_failure_message(reason, 0, out, True, None, plan.replacing)) from None
     except BaseException:  # Ctrl-C or a kill while the dataset is made: none is left
         env.close()
         shutil.rmtree(out, ignore_errors=True)
         raise
-    return _Setup(writer, env, features, meta, camera, int(meta["seed"]), only_success,
-                  max_steps, stop_after_success, int(meta["episodes"]),
-                  None if plan is None else plan.max_attempts, camera)
+    return _Setup(writer, env, features, meta, camera, camera)
 
 
 def _policy_source(task: str, policy: ActFn | PolicySource | None, workers: int,
@@ -632,70 +747,42 @@ def _policy_source(task: str, policy: ActFn | PolicySource | None, workers: int,
 
 
 def _collect(task: str, out: Path, episodes: int | None, policy: ActFn | PolicySource | None,
-             *, seed: int | None, video: bool | None, camera: str | None,
-             image_format: str | None,
-             only_success: bool | None, max_steps: int | None,
-             stop_after_success: int | None, flush_every: int, max_attempts: int | None,
-             progress: bool, policy_name: str, background_writer: bool | None, workers: int,
-             shard: Shard | str | None, action_noise: float | Sequence[float] | None = None,
-             resume: bool = False, overwrite: bool = False,
-             replacing: Path | None = None) -> dict:
-    """:func:`collect` into ``out`` (``replacing``: the dataset ``out`` will replace)."""
-    spec = task_spec(task)
-    _check_request(spec, episodes, policy, seed, video, camera, image_format, max_steps,
-                   stop_after_success, resume, overwrite, workers, shard)
-    source = _policy_source(task, policy, workers, video)
-    if background_writer is None:  # where writing in a second process pays for its start
-        background_writer = worth_children(
-            (episodes or 100) * (max_steps or spec.max_steps or 500))
-    if background_writer or workers > 1:  # its imports overlap the dataset's and env's set-up
+             **options) -> dict:
+    """:func:`collect` into ``out``: plan (every check), open or create, run."""
+    plan = plan_collection(task, out, episodes, policy, **options)
+    if plan.background_writer or plan.workers > 1:  # its imports overlap the set-up below
         start_fork_server()
-    out = Path(out)
-    if stop_after_success == -1:
-        stop_after_success = None
-    given = {"seed": seed, "only_success": only_success, "max_steps": max_steps,
-             "stop_after_success": stop_after_success,
-             "action_noise": check_action_noise(action_noise, spec.act_dim)}
+    setup = _reopen(plan) if plan.resume else _create_new(plan)
+    return _run(plan, setup)
 
-    if resume:
-        setup = _open_resumed(task, out, video, camera, image_format, given, episodes, shard)
-    else:
-        setup = _create_new(task, out, video, camera, image_format, given, overwrite,
-                            policy_name, replacing, episodes, shard)
+
+def _run(plan: CollectionPlan, setup: _Setup) -> dict:
+    """The collection loop of an opened plan: episodes in seed order, flushed, recorded."""
+    spec, out, replacing, resume = plan.spec, plan.out, plan.replacing, plan.resume
+    task, episodes, seed, only_success = spec.name, plan.episodes, plan.seed, plan.only_success
     writer, env, features, meta = setup.writer, setup.env, setup.features, setup.meta
-    video = setup.camera is not None  # a resume's recorded stream
+    image_name, noise, flush_every = setup.image_name, plan.noise, plan.flush_every
+    max_attempts, progress = plan.max_attempts, plan.progress
     sink: LeRobotWriter | BackgroundWriter = writer
     try:  # until the collection loop's own clean-up takes over
-        noise = meta.get("action_noise") or None
-        if noise:  # DART: the runner executes noisy actions, the clean ones are the labels
-            _check_labeller(source)
-            source = NoisySource(source, tuple(noise))
-        image_name, seed, only_success = setup.image_name, setup.seed, setup.only_success
-        max_steps, stop_after_success = setup.max_steps, setup.stop_after_success
-        episodes = setup.episodes
-        if setup.max_attempts is not None:  # a shard: its seed block
-            if max_attempts is not None and max_attempts > setup.max_attempts:
-                raise NdpError(f"max_attempts {max_attempts} runs past the shard's seed block "
-                               f"({setup.max_attempts} attempts)")
-            max_attempts = max_attempts or setup.max_attempts
-
         done = done_before = writer.meta.total_episodes
         frames_before = writer.meta.total_frames
-        if background_writer:
+        if plan.background_writer:
             sink = BackgroundWriter(writer, output=replacing or out)  # it holds out's lock too
         attempt = int(meta["next_attempt"])
-        max_attempts = max_attempts or ATTEMPTS_PER_EPISODE * episodes
         # the runner: episodes of seed + attempt, in order, from this process or from workers;
         # without --only-success every attempt is kept, so exactly the missing ones are asked for
         # (none run ahead and are dropped)
         last = max_attempts if only_success else min(max_attempts, attempt + episodes - done)
         stream = recorded_episodes(
-            source, (seed + a for a in range(attempt, max(attempt, last))), workers=workers,
-            options=RunOptions(stop_after_success=stop_after_success, max_steps=max_steps),
-            recording=Recording(render=video, camera=setup.camera,
+            plan.source, (seed + a for a in range(attempt, max(attempt, last))),
+            workers=plan.workers,
+            options=RunOptions(stop_after_success=plan.stop_after_success,
+                               max_steps=plan.max_steps),
+            recording=Recording(render=setup.camera is not None, camera=setup.camera,
                                 sim_state="sim_state" in features),
-            env=env if workers == 1 else None)
-    except BaseException:  # a bad option, Ctrl-C or a kill while setting up
+            env=env if plan.workers == 1 else None)
+    except BaseException:  # Ctrl-C or a kill while setting up
         _abandon_setup(sink, env, out, new=not resume)
         raise
     began, frames, successes, attempts_now = time.perf_counter(), 0, 0, 0
