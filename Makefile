@@ -26,10 +26,12 @@ test: $(STAMP)
 	OMP_NUM_THREADS=1 $(PYTHON) -m pytest -q -n $(TEST_JOBS) --dist loadfile --durations=15
 
 # the one-minute tier: every module's logic, without the tests marked slow (training runs,
-# subprocess CLIs, whole-episode rollouts, the notebook); `make test` (CI) runs them all
+# subprocess CLIs, whole-episode rollouts, the notebook), on TEST_JOBS processes as `make
+# test`; `make test` (CI) runs them all
 test-fast: $(STAMP)
 	$(VENV)/bin/ruff check ndp_il tests tools
-	$(PYTHON) -m pytest -q -m "not slow"
+	OMP_NUM_THREADS=1 $(PYTHON) -m pytest -q -m "not slow" -n $(TEST_JOBS) --dist load \
+		--durations=10
 
 bench: $(STAMP)
 	$(PYTHON) tools/bench_dmp.py

@@ -14,8 +14,6 @@ import os
 import signal
 from pathlib import Path
 
-import torch
-
 TEST_LIMIT_S = int(os.environ.get("NDP_IL_TEST_LIMIT_S", "900"))
 HARD_LIMIT_S = int(os.environ.get("NDP_IL_TEST_HARD_LIMIT_S", "120"))
 WATCHDOG_DIR = Path(__file__).resolve().parent.parent / ".pytest_watchdog"
@@ -27,7 +25,10 @@ class HungTestError(Exception):
 
 
 
-def random_dmp_inputs(b, d, n, dtype=torch.float64, seed=0, weight_scale=50.0):
+def random_dmp_inputs(b, d, n, dtype=None, seed=0, weight_scale=50.0):
+    import torch  # here, so that the watchdog's own tests start a bare pytest quickly
+
+    dtype = torch.float64 if dtype is None else dtype
     gen = torch.Generator().manual_seed(seed)
     w = torch.randn(b, d, n, generator=gen, dtype=dtype) * weight_scale
     g = torch.randn(b, d, generator=gen, dtype=dtype)

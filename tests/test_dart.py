@@ -97,12 +97,13 @@ def test_a_resume_keeps_the_noise_and_refuses_another(tmp_path):
     ("a", "must be numbers"), ("nan", "must be finite"),
     ("1e9", "--action-noise scale 1e+09 is above 1: actions live in [-1, 1]"),
     ("0.1,0.1,0.1,2,0.1,0.1,0.1", "--action-noise scale 2 is above 1")])
-def test_bad_noise_is_one_line(value, message, tmp_path):
-    run = subprocess.run([sys.executable, "-m", "ndp_il.cli", "collect", "--task", "pick",
-                          "--episodes", "1", "--out", str(tmp_path / "x"), "--action-noise",
-                          value], env=ENV, capture_output=True, text=True)
-    assert run.returncode == 2 and message in run.stderr
-    assert len(run.stderr.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+def test_bad_noise_is_one_line(value, message, tmp_path, capsys):
+    from ndp_il.cli import main
+
+    assert main(["collect", "--task", "pick", "--episodes", "1", "--out", str(tmp_path / "x"),
+                 "--action-noise", value]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and not (tmp_path / "x").exists()
 
 
 @pytest.mark.slow
