@@ -124,7 +124,7 @@ def test_the_shard_seed_rule():
     picky = [plan_shard(Shard(i, 3), 10, 100, only_success=True) for i in range(3)]
     assert [(p.first_seed, p.end_seed) for p in picky] == [(100, 160), (160, 220), (220, 300)]
     assert picky[2].max_attempts == 20 * 4
-    with pytest.raises(NdpError, match="needs --episodes of at least 3"):
+    with pytest.raises(NdpError, match="needs episodes of at least 3"):
         plan_shard(Shard(0, 3), 2, 0, only_success=False)
     with pytest.raises(NdpError, match="beyond 2147483647"):
         plan_shard(Shard(1, 2), 10, 2**31 - 5, only_success=False)
@@ -156,11 +156,11 @@ def test_shards_hold_their_seed_blocks_and_record_them(tmp_path):
                              "first_seed": 32, "end_seed": 35}
     summary = collect("pick", tmp_path / "s1", None, policy, resume=True, **options)
     assert summary["episodes"] == 3  # the shard's own count, not 100
-    with pytest.raises(NdpError, match="--shard 0/2 contradicts"):
+    with pytest.raises(NdpError, match="^shard 0/2 contradicts"):
         collect("pick", tmp_path / "s1", None, policy, resume=True, shard="0/2", **options)
-    with pytest.raises(NdpError, match="--episodes 6 contradicts the shard"):
+    with pytest.raises(NdpError, match="^episodes 6 contradicts the shard"):
         collect("pick", tmp_path / "s1", 6, policy, resume=True, **options)
-    with pytest.raises(NdpError, match="--seed 31 contradicts"):
+    with pytest.raises(NdpError, match="^seed 31 contradicts"):
         collect("pick", tmp_path / "s1", None, policy, resume=True,
                 **{**options, "seed": 31})
 

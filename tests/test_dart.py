@@ -77,7 +77,7 @@ def test_same_seed_same_dataset_and_any_worker_count(tmp_path):
 @pytest.mark.slow
 def test_a_resume_keeps_the_noise_and_refuses_another(tmp_path):
     dart(tmp_path / "d", episodes=1)
-    with pytest.raises(NdpError, match="--action-noise .* contradicts the collection"):
+    with pytest.raises(NdpError, match="^action_noise .* contradicts the collection"):
         dart(tmp_path / "d", episodes=2, resume=True, action_noise=0.2)
     collect("pick", tmp_path / "d", 2, ExpertSource("pick"), progress=False, resume=True)
     resumed = load_robot_dataset(tmp_path / "d")
@@ -173,3 +173,17 @@ def test_previous_actions_of_a_digit_run_are_refused(tiny_digits, tmp_path):
     assert run.returncode == 2 and not (tmp_path / "ck").exists()
     assert "--previous-actions is for robot datasets" in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1
+
+
+def test_the_library_names_parameters_and_the_command_line_its_flags(tmp_path, capsys):
+    from ndp_il.cli import main
+    from ndp_il.core.errors import OptionError
+
+    with pytest.raises(OptionError) as caught:
+        dart(tmp_path / "x", action_noise=2.0)
+    assert str(caught.value).startswith("action_noise scale 2 is above 1")
+    assert caught.value.options == ("action_noise",)
+    assert main(["collect", "--task", "pick", "--episodes", "1", "--out", str(tmp_path / "y"),
+                 "--action-noise", "2"]) == 2
+    assert capsys.readouterr().err.strip().startswith(
+        "ndp-il collect: error: --action-noise scale 2 is above 1")
