@@ -205,7 +205,7 @@ def collection(small_collection, tmp_path):
     ("info", r"not a valid dataset \(meta/info.json is missing\)"),
     ("episodes", r"not a valid dataset \(no episode metadata"),
     ("data", r"not a valid dataset \(.*data/chunk-000/file-000.parquet"),
-    ("empty", r"holds no episodes yet; start again with --overwrite"),
+    ("empty", r"holds no episodes yet; start again with overwrite=True"),
 ])
 def test_resume_refuses_a_damaged_dataset_in_one_line(collection, monkeypatch, damage,
                                                       message):
@@ -260,18 +260,18 @@ collect("pick", r"{tmp_path / 'killed'}", 5, policy, seed=4, max_steps=5, flush_
 
 # -------------------------------------------------------------------------- resume options
 @pytest.mark.parametrize(("options", "message"), [
-    ({"seed": 5}, "--seed 5 contradicts the collection being resumed (seed 4)"),
-    ({"max_steps": 7}, "--max-steps 7 contradicts the collection being resumed (max_steps 5)"),
+    ({"seed": 5}, "seed 5 contradicts the collection being resumed (seed 4)"),
+    ({"max_steps": 7}, "max_steps 7 contradicts the collection being resumed (max_steps 5)"),
     ({"only_success": True},
-     "--only-success on contradicts the collection being resumed (only_success off)"),
+     "only_success on contradicts the collection being resumed (only_success off)"),
     ({"stop_after_success": 3},
-     "--stop-after-success 3 contradicts the collection being resumed (stop_after_success "
+     "stop_after_success 3 contradicts the collection being resumed (stop_after_success "
      "off)"),
-    ({"overwrite": True}, "--resume and --overwrite contradict each other"),
-    ({"video": True}, "--video contradicts the collection being resumed: "),
-    ({"video": True}, "was collected without video; resume it without --video"),
-    ({"camera": "side"}, "--camera contradicts the collection being resumed: "),
-    ({"image_format": "png"}, "--image-format contradicts the collection being resumed: "),
+    ({"overwrite": True}, "resume=True and overwrite=True contradict each other"),
+    ({"video": True}, "video=True contradicts the collection being resumed: "),
+    ({"video": True}, "was collected without video; resume it without video=True"),
+    ({"camera": "side"}, "camera contradicts the collection being resumed: "),
+    ({"image_format": "png"}, "image_format contradicts the collection being resumed: "),
 ])
 def test_resume_refuses_contradicting_options(collection, options, message):
     before = (collection / "meta/ndp_il.json").read_bytes()
@@ -292,16 +292,16 @@ def test_resume_takes_the_recorded_options_and_accepts_equal_ones(collection):
 
 
 @pytest.mark.parametrize(("options", "message"), [
-    ({"seed": -1}, "--seed must be >= 0, got -1"),
-    ({"max_steps": 0}, "--max-steps must be between 1 and 50 (the episode length of pick), "
+    ({"seed": -1}, "seed must be >= 0, got -1"),
+    ({"max_steps": 0}, "max_steps must be between 1 and 50 (the episode length of pick), "
                        "got 0"),
-    ({"max_steps": 51}, "--max-steps must be between 1 and 50"),
+    ({"max_steps": 51}, "max_steps must be between 1 and 50"),
     ({"stop_after_success": -7},
-     "--stop-after-success must be >= 0 (or -1 for the default), got -7"),
-    ({"camera": "side"}, "--camera side needs --video"),
-    ({"image_format": "png"}, "--image-format png needs --video"),
+     "stop_after_success must be >= 0 (or -1 for the default), got -7"),
+    ({"camera": "side"}, "camera side needs video=True"),
+    ({"image_format": "png"}, "image_format png needs video=True"),
     ({"video": True, "image_format": "gif"},
-     "--image-format must be one of video, png, got 'gif'"),
+     "image_format must be one of video, png, got 'gif'"),
     ({"video": True, "camera": "nosuchcam"},
      "unknown camera 'nosuchcam'; choose one of side, front, wide"),
 ])

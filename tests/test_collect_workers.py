@@ -132,8 +132,8 @@ def test_the_shard_seed_rule():
 
 @pytest.mark.parametrize(("text", "fragment"), [
     ("0/0", "the number of shards must be at least 1"), ("3/2", "must be below 2"),
-    ("2/2", "must be below 2"), ("a/b", "--shard must be I/N"), ("-1/2", "--shard must be I/N"),
-    ("1", "--shard must be I/N"), ("", "--shard must be I/N")])
+    ("2/2", "must be below 2"), ("a/b", "^shard must be I/N"), ("-1/2", "^shard must be I/N"),
+    ("1", "^shard must be I/N"), ("", "^shard must be I/N")])
 def test_bad_shards_are_one_line(text, fragment):
     with pytest.raises(NdpError, match=fragment) as caught:
         parse_shard(text)

@@ -182,7 +182,6 @@ def test_the_library_names_parameters_and_the_command_line_its_flags(tmp_path, c
     with pytest.raises(OptionError) as caught:
         dart(tmp_path / "x", action_noise=2.0)
     assert str(caught.value).startswith("action_noise scale 2 is above 1")
-    assert caught.value.options == ("action_noise",)
     assert main(["collect", "--task", "pick", "--episodes", "1", "--out", str(tmp_path / "y"),
                  "--action-noise", "2"]) == 2
     assert capsys.readouterr().err.strip().startswith(

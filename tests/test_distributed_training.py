@@ -96,7 +96,7 @@ def test_bf16_is_accelerates_cpu_autocast_and_fp16_on_the_cpu_is_one_line(tiny_d
     assert all(torch.isfinite(torch.tensor(record))) and record[-1] < record[0]
     saved = json.loads((tmp_path / "bf16" / "config.json").read_text())
     assert saved["train_config"]["mixed_precision"] == "bf16"
-    with pytest.raises(NdpError, match="--mixed-precision fp16 needs CUDA"):
+    with pytest.raises(NdpError, match="mixed_precision=.fp16. needs CUDA"):
         train("ndp", tiny_digits, tmp_path / "fp16",
               TrainConfig(epochs=1, mixed_precision="fp16"), progress=False)
     assert not (tmp_path / "fp16").exists()

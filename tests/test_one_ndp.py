@@ -10,7 +10,7 @@ import torch
 from conftest import reach_episodes, write_lerobot_dataset
 
 from ndp_il.cli import main
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, as_lerobot_flag, message
 from ndp_il.core.seeding import seed_everything
 from ndp_il.models import build_model
 from ndp_il.models.ndp_policy import NDPPolicyConfig
@@ -153,7 +153,8 @@ def _both_refuse(root, capsys, train_args=(), **plugin_options):
     assert len(ours) == 1, ours
     with pytest.raises(NdpError) as refused:
         _plugin_policy(root, **plugin_options)
-    return ours[0].removeprefix("ndp-il train: error: "), str(refused.value)
+    # the plugin's words are lerobot's flags (its one-line hook words them so)
+    return ours[0].removeprefix("ndp-il train: error: "), message(refused.value, as_lerobot_flag)
 
 
 def test_two_cameras_are_refused_naming_each_faces_option(tmp_path, capsys):

@@ -405,7 +405,7 @@ def test_robomimic_validates_on_the_valid_mask(pick, tmp_path, robomimic_globals
 
 @pytest.mark.parametrize("fraction", [0.9, 1.0, 0.0, -0.5])
 def test_bad_valid_fractions_are_refused_in_one_line(pick, tmp_path, fraction, capsys):
-    with pytest.raises(NdpError, match="valid-fraction") as err:
+    with pytest.raises(NdpError, match="^valid_fraction") as err:
         export_hdf5(pick, tmp_path / "x.hdf5", valid_fraction=fraction)
     assert "\n" not in str(err.value) and not (tmp_path / "x.hdf5").exists()
     status = main(["dataset", "export", str(pick), "--out", str(tmp_path / "x.hdf5"),

@@ -35,7 +35,7 @@ from ndp_il.cli.args import Parser, guard_output, iter_parsers, print_stdout_clo
 from ndp_il.cli.dmp_demo import KERNEL_NAMES
 from ndp_il.cli.train import MODEL_NAMES
 from ndp_il.core.atomic import lock_output
-from ndp_il.core.errors import NdpError, OptionError, flag
+from ndp_il.core.errors import NdpError, as_flag, message
 from ndp_il.core.lifeline import end_with_parent, wants_lifeline
 from ndp_il.core.processes import is_main_process, launched_by_ndp_il, process_count
 from ndp_il.core.signals import sigterm_as_ctrl_c
@@ -102,7 +102,7 @@ ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errn
 
 def _one_line(err: BaseException) -> str:
     """The first line of ``err``'s message; options named as this command line's flags."""
-    text = (err.worded(flag) if isinstance(err, OptionError) else str(err)).strip()
+    text = message(err, as_flag).strip()
     if isinstance(err, OSError) and err.strerror:
         text = f"{err.strerror}: {err.filename}" if err.filename else err.strerror
     return text.splitlines()[0] if text else type(err).__name__

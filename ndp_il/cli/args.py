@@ -149,7 +149,7 @@ def guard_output(args: argparse.Namespace) -> list[tuple[str, str]]:
             continue
         option = "--" + dest.replace("_", "-")
         check_output(value, overwrite=args.overwrite, kind=kind, inputs=_inputs(args, spec),
-                     option=option)
+                     option_name=dest)
         outputs.append((str(value), option))
     for i, (a, option_a) in enumerate(outputs):
         for b, option_b in outputs[i + 1:]:

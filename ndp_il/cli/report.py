@@ -80,7 +80,7 @@ def check_grid_folder(grid: str) -> None:
     if grid == "":
         raise NdpError("--grid is empty")
     path = Path(grid)
-    check_output(path, kind=FOLDER, resume=path.exists(), option="--grid")
+    check_output(path, kind=FOLDER, resume=path.exists(), option_name="grid")
     what = is_dataset_or_checkpoint(path)
     if what:
         raise NdpError(f"--grid {grid} is a dataset or checkpoint (a {what}); a grid is a "
@@ -161,7 +161,7 @@ def _write_plan(args: argparse.Namespace, settings) -> int:
     plan = Path(args.plan)
     if plan.exists() or plan.is_symlink():
         raise NdpError(f"--plan {plan} exists: give a new folder (a plan is written whole)")
-    check_output(plan, kind=FOLDER, option="--plan")
+    check_output(plan, kind=FOLDER, option_name="plan")
     check_existing_demos(settings, args.tasks)
     check_grid_settings(settings, record=True)  # every machine's steps then agree with it
     runs = plan_runs(args.tasks, args.models, args.train_seeds)

@@ -91,7 +91,7 @@ from ndp_il.core.atomic import (
     replace_text,
 )
 from ndp_il.core.children import start_fork_server, worth_children
-from ndp_il.core.errors import NdpError, OptionError
+from ndp_il.core.errors import NdpError, OptionError, param
 from ndp_il.core.progress import progress_bar
 from ndp_il.core.signals import signals_deferred, sigterm_as_ctrl_c
 from ndp_il.data.reader import INFO_FILE, read_columns, read_layout, vector_frames
@@ -171,10 +171,11 @@ def _recorded_image_format(features: dict, camera_key: str | None) -> str | None
 
 def _check_image_format(image_format: str | None, video: bool) -> None:
     if image_format is not None and image_format not in IMAGE_FORMATS:
-        raise OptionError(f"{{image_format}} must be one of {', '.join(IMAGE_FORMATS)}, got "
+        raise OptionError(f"{param('image_format')} must be one of {', '.join(IMAGE_FORMATS)}, "
+                          f"got "
                        f"{image_format!r}")
     if image_format is not None and not video:
-        raise OptionError(f"{{image_format}} {image_format} needs {{video}}")
+        raise OptionError(f"{param('image_format')} {image_format} needs {param('video', True)}")
 
 
 def episode_frames(episode: Episode, spec: TaskSpec, features: dict[str, dict],
@@ -271,7 +272,7 @@ def _check_resumable(out: Path) -> None:
         total = None
     if total == 0:
         raise OptionError(f"cannot resume: {out} holds no episodes yet; start again with "
-                       f"{{overwrite}}")
+                          f"{param('overwrite', True)}")
     problems = validate_dataset(out)
     if problems:
         raise NdpError(f"cannot resume: {out} is not a valid dataset ({problems[0]})")
@@ -300,7 +301,7 @@ def _settle(given: dict[str, object], meta: dict) -> dict[str, object]:
         elif value is None or value == meta[key]:
             settled[key] = meta[key]
         else:
-            raise OptionError(f"{{{key}}} {_show(value)} contradicts the "
+            raise OptionError(f"{param(key)} {_show(value)} contradicts the "
                               f"collection being resumed ({key} {_show(meta[key])})")
     return settled
 
@@ -308,12 +309,14 @@ def _settle(given: dict[str, object], meta: dict) -> dict[str, object]:
 def _check_options(spec, seed: int | None, max_steps: int | None,
                    stop_after_success: int | None) -> None:
     if seed is not None and seed < 0:
-        raise OptionError(f"{{seed}} must be >= 0, got {seed}")
+        raise OptionError(f"{param('seed')} must be >= 0, got {seed}")
     if max_steps is not None and not 1 <= max_steps <= spec.max_steps:
-        raise OptionError(f"{{max_steps}} must be between 1 and {spec.max_steps} (the episode "
+        raise OptionError(f"{param('max_steps')} must be between 1 and {spec.max_steps} (the "
+                          f"episode "
                        f"length of {spec.name}), got {max_steps}")
     if stop_after_success is not None and stop_after_success < -1:
-        raise OptionError(f"{{stop_after_success}} must be >= 0 (or -1 for the default), got "
+        raise OptionError(f"{param('stop_after_success')} must be >= 0 (or -1 for the default), "
+                          f"got "
                        f"{stop_after_success}")
 
 
@@ -326,7 +329,7 @@ def _failure_message(reason: str, kept: int, out: Path, removed: bool,
     else:
         noun = "episode" if kept == 1 else "episodes"
         message = (f"writing the dataset failed ({reason}); {kept} {noun} kept in {out}, "
-                   f"continue with {{resume}}")
+                   f"continue with {param('resume', True)}")
     if rollback_problem:
         message += (f" (rolling back failed too: {rollback_problem}; check it with "
                     f"`ndp-il dataset validate {out}`)")
@@ -521,18 +524,22 @@ def _settle_shard(meta: dict, shard: Shard | str | None, episodes: int | None,
     record = meta.get("shard")
     if record is None:
         if shard is not None:
-            raise OptionError(f"{{shard}} {shard} contradicts the collection being resumed (not a "
+            raise OptionError(f"{param('shard')} {shard} contradicts the collection being resumed "
+                              f"(not a "
                            f"shard)")
         return None
     plan = recorded_plan(record)
     if shard is not None and parse_shard(shard) != plan.shard:
-        raise OptionError(f"{{shard}} {shard} contradicts the collection being resumed (shard "
+        raise OptionError(f"{param('shard')} {shard} contradicts the collection being resumed "
+                          f"(shard "
                        f"{plan.shard})")
     if episodes is not None and episodes != plan.total_episodes:
-        raise OptionError(f"{{episodes}} {episodes} contradicts the shard being resumed (episodes "
+        raise OptionError(f"{param('episodes')} {episodes} contradicts the shard being resumed "
+                          f"(episodes "
                        f"{plan.total_episodes} over all shards: its seed block depends on it)")
     if given["seed"] is not None and given["seed"] != plan.base_seed:
-        raise OptionError(f"{{seed}} {given['seed']} contradicts the collection being resumed "
+        raise OptionError(f"{param('seed')} {given['seed']} contradicts the collection being "
+                          f"resumed "
                        f"(seed {plan.base_seed})")
     given["seed"] = None  # meta's seed is the block's first seed
     return plan
@@ -631,7 +638,8 @@ def _resumed_request(task: str, out: Path, video: bool | None, camera: str | Non
         raise OptionError(f"{out} holds task {meta.get('task')!r}, not {task!r}")
     plan = _settle_shard(meta, shard, episodes, given)
     if given.get("action_noise") and "action_noise" not in meta:
-        raise OptionError(f"{{action_noise}} contradicts the collection being resumed ({out} was "
+        raise OptionError(f"{param('action_noise')} contradicts the collection being resumed "
+                          f"({out} was "
                        f"collected without action noise)")
     settled = _settle(given, meta)
     try:
@@ -641,22 +649,23 @@ def _resumed_request(task: str, out: Path, video: bool | None, camera: str | Non
         raise
     camera_key = next((k for k in features if k.startswith(CAMERA_PREFIX)), None)
     if video is not None and bool(camera_key) != video:
-        given_text = "{video}" if video else "video=False"
+        given_text = param("video", True) if video else param("video", False)
         raise OptionError(f"{given_text} contradicts the collection being resumed: {out} was "
                        f"collected {'with' if camera_key else 'without'} video; resume it "
                        f"without {given_text} (it keeps its own)")
     if camera_key is None and (camera is not None or image_format is not None):
-        option = "{camera}" if camera is not None else "{image_format}"
-        raise OptionError(f"{option} contradicts the collection being resumed: {out} was "
+        named = param("camera") if camera is not None else param("image_format")
+        raise OptionError(f"{named} contradicts the collection being resumed: {out} was "
                        f"collected without video")
     image_name = camera_key.removeprefix(CAMERA_PREFIX) if camera_key else None
     recorded_camera = meta.get("camera", image_name)
     if camera is not None and camera != recorded_camera:
-        raise OptionError(f"{{camera}} {camera} contradicts the collection being resumed "
+        raise OptionError(f"{param('camera')} {camera} contradicts the collection being resumed "
                        f"(camera {recorded_camera})")
     recorded_format = _recorded_image_format(features, camera_key)
     if image_format is not None and image_format != recorded_format:
-        raise OptionError(f"{{image_format}} {image_format} contradicts the collection being "
+        raise OptionError(f"{param('image_format')} {image_format} contradicts the collection "
+                          f"being "
                        f"resumed (image_format {recorded_format})")
     return meta, settled, plan, camera_key is not None, recorded_camera, recorded_format
 
@@ -874,18 +883,19 @@ def _check_request(spec: TaskSpec, episodes: int | None, policy: ActFn | PolicyS
                    workers: int, shard: Shard | str | None) -> None:
     """Refuse contradictory or out-of-range options before anything is opened."""
     if episodes is not None and episodes < 1:
-        raise OptionError(f"{{episodes}} must be at least 1, got {episodes}")
+        raise OptionError(f"{param('episodes')} must be at least 1, got {episodes}")
     if policy is None:
         raise NdpError("no policy given")
     if resume and overwrite:
-        raise OptionError("{resume} and {overwrite} contradict each other")
+        raise OptionError(f"{param('resume', True)} and {param('overwrite', True)} contradict "
+                          f"each other")
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
-        raise OptionError(f"{{workers}} must be an integer >= 1, got {workers!r}")
+        raise OptionError(f"{param('workers')} must be an integer >= 1, got {workers!r}")
     if shard is not None:
         parse_shard(shard)
     _check_options(spec, seed, max_steps, stop_after_success)
     if camera is not None and not video and not resume:  # a resume checks the recorded one
-        raise OptionError(f"{{camera}} {camera} needs {{video}}")
+        raise OptionError(f"{param('camera')} {camera} needs {param('video', True)}")
     _check_image_format(image_format, bool(video) or resume)
 
 
@@ -908,15 +918,17 @@ def check_action_noise(noise: float | Sequence[float] | None,
     try:
         values = [float(v) for v in values]
     except (TypeError, ValueError):
-        raise OptionError(f"{{action_noise}} must be numbers, got {noise!r}") from None
+        raise OptionError(f"{param('action_noise')} must be numbers, got {noise!r}") from None
     if len(values) not in (1, act_dim):
-        raise OptionError(f"{{action_noise}} takes one scale or one per action entry ({act_dim}), "
+        raise OptionError(f"{param('action_noise')} takes one scale or one per action entry "
+                          f"({act_dim}), "
                        f"got {len(values)}")
     if not all(math.isfinite(v) and v >= 0 for v in values):
-        raise OptionError(f"{{action_noise}} scales must be finite and >= 0, got {noise!r}")
+        raise OptionError(f"{param('action_noise')} scales must be finite and >= 0, got {noise!r}")
     too_big = [v for v in values if v > MAX_ACTION_NOISE]
     if too_big:
-        raise OptionError(f"{{action_noise}} scale {too_big[0]:g} is above {MAX_ACTION_NOISE:g}: "
+        raise OptionError(f"{param('action_noise')} scale {too_big[0]:g} is above "
+                          f"{MAX_ACTION_NOISE:g}: "
                        f"actions live in [-1, 1], so clipping would turn the noise into "
                        f"+-1 actions; give scales from 0 to {MAX_ACTION_NOISE:g}")
     values = values * act_dim if len(values) == 1 else values
@@ -930,7 +942,8 @@ def _check_labeller(source) -> None:
     policy with memory (a checkpoint's plan queue) would label it with its own history.
     """
     if not isinstance(source, ExpertSource | LoadedPolicy):
-        raise OptionError("{action_noise} needs an expert (or a function of the state) to label "
+        raise OptionError(f"{param('action_noise')} needs an expert (or a function of the state) "
+                          f"to label "
                        "the visited states")
 
 
@@ -938,7 +951,7 @@ def _gave_up(attempt: int, done: int, episodes: int, replacing: Path | None) -> 
     """The message of an ``--only-success`` collection that ran out of attempts."""
     kept_old = f"; the existing {replacing} is kept" if replacing else ""
     return (f"gave up after {attempt} attempts: {done} of {episodes} episodes collected "
-            f"(success rate too low for {{only_success}}){kept_old}")
+            f"(success rate too low for {param('only_success', True)}){kept_old}")
 
 
 def _abandon_setup(sink: LeRobotWriter | BackgroundWriter, env: Any, out: Path,

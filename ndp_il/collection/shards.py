@@ -30,7 +30,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from ndp_il.core.errors import NdpError, OptionError
+from ndp_il.core.errors import NdpError, OptionError, param
 from ndp_il.core.seeding import MAX_SEED
 
 ATTEMPTS_PER_EPISODE = 20
@@ -60,13 +60,14 @@ def parse_shard(text: str | Shard) -> Shard:
         text = str(text)
     found = _SHARD.match(str(text))
     if not found:
-        raise OptionError(f"{{shard}} must be I/N (shard I of N, counted from 0, e.g. 0/4), got "
+        raise OptionError(f"{param('shard')} must be I/N (shard I of N, counted from 0, e.g. "
+                          f"0/4), got "
                        f"{text!r}")
     index, count = int(found.group(1)), int(found.group(2))
     if count < 1:
-        raise OptionError(f"{{shard}} {text}: the number of shards must be at least 1")
+        raise OptionError(f"{param('shard')} {text}: the number of shards must be at least 1")
     if index >= count:
-        raise OptionError(f"{{shard}} {text}: the shard index must be below {count} (0 to "
+        raise OptionError(f"{param('shard')} {text}: the shard index must be below {count} (0 to "
                        f"{count - 1})")
     return Shard(index, count)
 
@@ -118,7 +119,8 @@ def plan_shard(shard: Shard, total_episodes: int, base_seed: int,
             past the largest seed.
     """
     if total_episodes < shard.count:
-        raise OptionError(f"{{shard}} {shard} needs {{episodes}} of at least {shard.count} (the "
+        raise OptionError(f"{param('shard')} {shard} needs {param('episodes')} of at least "
+                          f"{shard.count} (the "
                        f"total over all shards; each shard holds at least one), got "
                        f"{total_episodes}")
     per = ATTEMPTS_PER_EPISODE if only_success else 1
@@ -127,7 +129,8 @@ def plan_shard(shard: Shard, total_episodes: int, base_seed: int,
     plan = ShardPlan(shard, total_episodes, base_seed, per, first, end - first,
                      base_seed + per * first, base_seed + per * end)
     if plan.end_seed - 1 > MAX_SEED:
-        raise OptionError(f"{{shard}} {shard} of {{episodes}} {total_episodes} from {{seed}} "
+        raise OptionError(f"{param('shard')} {shard} of {param('episodes')} {total_episodes} "
+                          f"from {param('seed')} "
                        f"{base_seed} needs seeds up to {plan.end_seed - 1}, beyond {MAX_SEED}")
     return plan
 

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, param
 
 FILE, FOLDER = "file", "folder"
 TMP_MARK = ".ndp-"
@@ -217,7 +217,7 @@ def describe_write_failure(err: BaseException, path: str | os.PathLike | None = 
 
 def check_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str | None = None,
                  inputs: Iterable[str | os.PathLike | None] = (), resume: bool = False,
-                 option: str = "--out") -> Path:
+                 option_name: str = "out") -> Path:
     """Check that ``path`` may be written; return it as a Path.
 
     Args:
@@ -226,24 +226,25 @@ def check_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str 
         kind: ``"file"``, ``"folder"``, or None (either).
         inputs: the command's input paths (None entries are skipped).
         resume: the output is continued in place: it must exist (and be of ``kind``).
-        option: the option's name, for messages.
+        option_name: the option's parameter name, for messages (the CLI words it as a flag).
 
     Raises:
         NdpError: when any rule of the module doc is broken.
     """
+    named = param(option_name)
     out = Path(path)
     if str(path) == "":
-        raise NdpError(f"{option} is empty")
+        raise NdpError(f"{named} is empty")
     absolute = Path(os.path.abspath(out))
     ancestor = _existing_ancestor(absolute)
     name_max = _limit(ancestor, "PC_NAME_MAX", 255)
     path_max = _limit(ancestor, "PC_PATH_MAX", 4096)
     for part in absolute.parts:
         if len(os.fsencode(part)) > name_max:
-            raise NdpError(f"{option}: the name {part[:40]}... is too long "
+            raise NdpError(f"{named}: the name {part[:40]}... is too long "
                            f"({len(os.fsencode(part))} bytes; the file system allows {name_max})")
     if len(os.fsencode(str(absolute))) >= path_max - 100:  # room for the temporary names
-        raise NdpError(f"{option}: the path is too long ({len(os.fsencode(str(absolute)))} "
+        raise NdpError(f"{named}: the path is too long ({len(os.fsencode(str(absolute)))} "
                        f"bytes; the file system allows {path_max})")
     if _exists(absolute):
         is_folder = absolute.is_dir() and not absolute.is_symlink()
@@ -252,7 +253,8 @@ def check_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str 
             raise NdpError(f"output {out} is {what}; this command writes a {kind} and never "
                            f"replaces {what} with one")
         if not overwrite and not resume and not _is_empty_folder(absolute):
-            raise NdpError(f"output {out} already exists (pass --overwrite to replace it)")
+            raise NdpError(f"output {out} already exists (pass {param('overwrite', True)} to "
+                           f"replace it)")
     elif resume:
         raise NdpError(f"cannot resume: {out} does not exist")
     resolved = Path(os.path.realpath(absolute))
@@ -261,36 +263,37 @@ def check_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str 
             continue
         source = Path(os.path.realpath(os.path.abspath(given)))
         if resolved == source:
-            raise NdpError(f"{option} {out} is the input {given}; refusing to overwrite it")
+            raise NdpError(f"{named} {out} is the input {given}; refusing to overwrite it")
         if source in resolved.parents:
-            raise NdpError(f"{option} {out} is inside the input {given}; refusing to write "
+            raise NdpError(f"{named} {out} is inside the input {given}; refusing to write "
                            f"into it")
         if resolved in source.parents:
-            raise NdpError(f"{option} {out} contains the input {given}; refusing to replace it")
+            raise NdpError(f"{named} {out} contains the input {given}; refusing to replace it")
     for parent in resolved.parents:
         what = is_dataset_or_checkpoint(parent) if parent.is_dir() else None
         if what:
-            raise NdpError(f"{option} {out} is inside the {what} {parent}; refusing to write "
+            raise NdpError(f"{named} {out} is inside the {what} {parent}; refusing to write "
                            f"into it")
     if overwrite and not resume and absolute.is_dir() and not absolute.is_symlink():
         foreign = foreign_files(absolute)
         if foreign:
             shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more"
                                                if len(foreign) > 3 else "")
-            raise NdpError(f"{option} {out} holds files ndp-il did not write ({shown}); "
-                           f"--overwrite never deletes them: choose a new or empty folder")
+            raise NdpError(f"{named} {out} holds files ndp-il did not write ({shown}); "
+                           f"{param('overwrite', True)} never deletes them: choose a new or empty "
+                           f"folder")
     ancestor = _existing_ancestor(resolved)
     if not ancestor.is_dir():
-        raise NdpError(f"{option} {out}: {ancestor} is not a folder")
+        raise NdpError(f"{named} {out}: {ancestor} is not a folder")
     try:
         read_only = bool(os.statvfs(ancestor).f_flag & os.ST_RDONLY)
     except OSError:
         read_only = False
     if read_only:
-        raise NdpError(f"{option} {out}: {ancestor} is on a read-only file system")
+        raise NdpError(f"{named} {out}: {ancestor} is on a read-only file system")
     if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise NdpError(f"{option} {out}: no permission to write in {ancestor}")
-    _probe_write(ancestor, out, option)
+        raise NdpError(f"{named} {out}: no permission to write in {ancestor}")
+    _probe_write(ancestor, out, named)
     return out
 
 
@@ -458,7 +461,8 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, kind: str
             write_manifest(tmp)
         if _exists(final):
             if not overwrite and not _is_empty_folder(final):  # appeared while writing
-                raise NdpError(f"output {final} already exists (pass --overwrite to replace it)")
+                raise NdpError(f"output {final} already exists (pass {param('overwrite', True)} to "
+                           f"replace it)")
             if (final.is_dir() and not final.is_symlink()) != written_folder:
                 raise NdpError(f"output {final} changed kind while it was being written")
             if not _exchange(tmp, final):

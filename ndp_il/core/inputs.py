@@ -21,7 +21,7 @@ import json
 import os
 from pathlib import Path
 
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, param
 
 INFO_FILE = "meta/info.json"
 STATS_FILE = "meta/stats.json"
@@ -127,7 +127,7 @@ def trained_dataset(config: dict, checkpoint: str | os.PathLike, *,
     """
     recorded = config.get("dataset")
     if not recorded:
-        raise NdpError(f"checkpoint {checkpoint} records no dataset; pass --dataset")
+        raise NdpError(f"checkpoint {checkpoint} records no dataset; pass {param('dataset')}")
     expected = config.get("dataset_fingerprint")
     if not same_content and (Path(recorded) / INFO_FILE).is_file():
         return Path(recorded)
@@ -141,7 +141,8 @@ def trained_dataset(config: dict, checkpoint: str | os.PathLike, *,
     changed = [c for c in candidates if (c / INFO_FILE).is_file()]
     if changed:
         raise NdpError(f"checkpoint {checkpoint} was trained on the dataset {recorded}, but "
-                       f"{changed[0]} has changed since (another fingerprint); pass --dataset "
+                       f"{changed[0]} has changed since (another fingerprint); pass "
+                       f"{param('dataset')} "
                        f"to evaluate on it anyway")
     raise NdpError(f"checkpoint {checkpoint} was trained on the dataset {recorded}, which is "
-                   f"gone; pass --dataset to point at it")
+                   f"gone; pass {param('dataset')} to point at it")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import random
 from typing import TYPE_CHECKING
 
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import OptionError, param
 
 if TYPE_CHECKING:
     import torch
@@ -19,10 +19,10 @@ if TYPE_CHECKING:
 MAX_SEED = 2**31 - 1
 
 
-def check_seed(seed: int, option: str = "--seed") -> int:
+def check_seed(seed: int, name: str = "seed") -> int:
     """Return ``seed`` if it is an integer in ``[0, MAX_SEED]``, else raise NdpError."""
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_SEED:
-        raise NdpError(f"{option} must be an integer from 0 to {MAX_SEED}, got {seed!r}")
+        raise OptionError(f"{param(name)} must be an integer from 0 to {MAX_SEED}, got {seed!r}")
     return seed
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ndp_il.core.atomic import FOLDER, atomic_output, check_free_space, check_output
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, OptionError, param
 from ndp_il.core.progress import progress_bar
 from ndp_il.data.digits import IMAGE_SIZE, N_POINTS, DigitStyle, synthesise
 from ndp_il.data.reader import (
@@ -71,7 +71,7 @@ def digit_episode(image: np.ndarray, trajectory: np.ndarray, label: int) -> dict
 def split_sizes(num: int, test_fraction: float) -> tuple[int, int]:
     """``(train, test)`` episode counts; the test episodes are the last ones."""
     if not 0.0 <= test_fraction < 1.0:
-        raise NdpError(f"--test-fraction must be in [0, 1), got {test_fraction}")
+        raise OptionError(f"{param('test_fraction')} must be in [0, 1), got {test_fraction}")
     test = int(round(num * test_fraction))
     return num - test, test
 
@@ -96,11 +96,11 @@ def write_digit_dataset(out: str | Path, *, num: int = 12_000, seed: int = 0,
         The dataset path.
     """
     if num < 1:
-        raise NdpError(f"--num must be at least 1, got {num}")
+        raise OptionError(f"{param('num')} must be at least 1, got {num}")
     n_train, n_test = split_sizes(num, test_fraction)
     out = Path(out)
     check_output(out, overwrite=overwrite, kind=FOLDER)
-    check_free_space(out, num * BYTES_PER_DIGIT, f"--num {num}")
+    check_free_space(out, num * BYTES_PER_DIGIT, f"{param('num')} {num}")
     from ndp_il.data.writer import LeRobotWriter  # lerobot (~10 s to import): writing only
 
     with atomic_output(out, overwrite=overwrite, kind=FOLDER) as tmp:

@@ -106,7 +106,7 @@ import h5py
 import numpy as np
 
 from ndp_il.core.atomic import FILE, FOLDER, NO_SPACE, atomic_output
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, OptionError, param
 from ndp_il.core.progress import progress_bar
 from ndp_il.data.episodes import (
     DEFAULT_KEYS,
@@ -245,11 +245,12 @@ def _split_masks(splits: Mapping[str, str], num_episodes: int,
         ranges["train"] = range(0, num_episodes)
     if valid_fraction is not None:
         if not 0 < valid_fraction < 1:
-            raise NdpError(f"--valid-fraction must be between 0 and 1 (exclusive), got "
+            raise OptionError(f"{param('valid_fraction')} must be between 0 and 1 (exclusive), got "
                            f"{valid_fraction}")
         held_out = math.ceil(valid_fraction * num_episodes)
         if held_out >= num_episodes:
-            raise NdpError(f"--valid-fraction {valid_fraction} holds out {held_out} of the "
+            raise OptionError(f"{param('valid_fraction')} {valid_fraction} holds out {held_out} of "
+                              f"the "
                            f"{num_episodes} episodes and leaves none for training")
         ranges["train"] = range(0, num_episodes - held_out)
         ranges["valid"] = range(num_episodes - held_out, num_episodes)
@@ -928,7 +929,7 @@ def import_hdf5(file: str | Path, out_root: str | Path, overwrite: bool = False,
     """
     path = Path(file)
     if fps is not None and fps <= 0:
-        raise NdpError(f"--fps must be positive, got {fps}")
+        raise OptionError(f"{param('fps')} must be positive, got {fps}")
     out = Path(out_root)
     with _open_hdf5(path) as h5:
         data, demos, env_args, own = _import_source(h5, path, task)

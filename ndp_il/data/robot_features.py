@@ -28,7 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, param
 from ndp_il.envs.observation_layout import (
     ACTION_KEY,
     CAMERA_PREFIX,
@@ -78,7 +78,7 @@ def cameras_of(features: Mapping[str, Any]) -> list[str]:
 
 def choose_features(features: Mapping[str, Any], spec=None, *, model: str, dmp: bool,
                     inputs: str, y: str = "auto", camera: str | None = None,
-                    camera_option: str = "--camera") -> FeatureUse:
+                    camera_option: str | None = None) -> FeatureUse:
     """Decide which features ``model`` reads (see the module docstring).
 
     Args:
@@ -90,7 +90,8 @@ def choose_features(features: Mapping[str, Any], spec=None, *, model: str, dmp: 
         y: The model's ``y`` option (``auto``, ``task``, ``action``).
         camera: The camera to read (a feature key or the name after ``observation.images.``),
             or None: the only one.
-        camera_option: How the user names a camera on this face, for the message.
+        camera_option: The marked option that names a camera on this face (:func:`param`),
+            for the message; None: ``param('camera')``.
 
     Raises:
         NdpError: One line naming the feature and the problem.
@@ -104,6 +105,7 @@ def choose_features(features: Mapping[str, Any], spec=None, *, model: str, dmp: 
         _check_float_vector(key, features[key])
     layout = ObservationLayout.of_dataset(features, spec)
     cameras = cameras_of(features)
+    camera_option = camera_option or param("camera")
     chosen = _camera(cameras, camera, camera_option)
     images = inputs == "image" or (inputs == "auto" and bool(cameras))
     ignored = {}

@@ -42,7 +42,7 @@ import numpy as np
 import pyarrow as pa
 
 from ndp_il.core.atomic import FOLDER, TMP_MARK, atomic_output, replace_text
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, OptionError, param
 from ndp_il.data.episodes import STATS_FILE, episode_feature, iter_episodes
 from ndp_il.data.fast_stats import (
     QUANTILE_KEYS,
@@ -270,7 +270,8 @@ def recompute_stats(root: str | Path, out: str | Path | None = None, *, in_place
             dataset whose statistics cannot be computed (:func:`compute_stats`).
     """
     if (out is None) == (not in_place):
-        raise NdpError("give either an output folder (--out) or in_place (--in-place), "
+        raise OptionError(f"give either an output folder ({param('out')}) or "
+                          f"{param('in_place', True)}, "
                        "not both or neither")
     root = Path(root)
     text = stats_text(compute_stats(root))

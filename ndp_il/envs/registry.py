@@ -43,7 +43,7 @@ if TYPE_CHECKING:  # gymnasium (0.8 s) loads with the first env: the names stay 
     import gymnasium as gym
     import numpy as np
 
-from ndp_il.core.errors import NdpError  # noqa: E402
+from ndp_il.core.errors import NdpError, param  # noqa: E402
 
 TASKS: tuple[str, ...] = ("throw", "pick", "push", "soccer", "faucet")
 """The paper's five tasks, in the order of its Table 1 (:func:`task_names` adds registered
@@ -460,7 +460,7 @@ def scripted_teacher(task: str) -> Teacher:
     spec = task_spec(task)
     if spec.teacher is None:
         raise NdpError(f"task {task!r} has no scripted teacher (its expert trains with "
-                       "--warm-start none)")
+                       f"{param('warm_start', 'none')})")
     script = spec.teacher()
 
     def teacher(env: gym.Env, s: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from ndp_il.core.children import start_fork_server, worth_children
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, OptionError, param
 from ndp_il.envs.runner import ActingPolicy, RunOptions, run_episodes
 
 DEFAULT_EVAL_SEED = 1_000_000
@@ -143,7 +143,7 @@ def check_seeds(seed: int, episodes: int, demo_seeds) -> None:
     low, high = int(demo_seeds[0]), int(demo_seeds[1])
     if seed < high and low < seed + episodes:
         raise NdpError(f"evaluation seeds {seed}..{seed + episodes - 1} overlap the "
-                       f"demonstration seeds {low}..{high - 1}; choose --seed >= {high} "
+                       f"demonstration seeds {low}..{high - 1}; choose {param('seed')} >= {high} "
                        f"(default {DEFAULT_EVAL_SEED})")
 
 
@@ -189,11 +189,12 @@ def evaluate_robot_checkpoint(checkpoint: str | Path, *, task: str | None = None
     if trained_on is None:  # trained on data of no task: the task is named and must fit
         if task is None:
             raise NdpError(f"{checkpoint} was trained on a dataset of no task: name the task "
-                           f"to evaluate it in (--task)")
+                           f"to evaluate it in ({param('task')})")
         order = task_observation_order(config.get("layout") or {}, task)
         trained_on = task
     elif task is not None and task != trained_on:
-        raise NdpError(f"--task {task} contradicts the checkpoint, a policy for {trained_on} "
+        raise OptionError(f"{param('task')} {task} contradicts the checkpoint, a policy for "
+                          f"{trained_on} "
                        f"(observations and actions differ between tasks)")
     camera = config.get("camera")
     source = CheckpointSource(str(checkpoint), trained_on, device,
@@ -222,7 +223,7 @@ def evaluate_source(source, record: dict[str, Any], *, episodes: int = 100,
     overlap its ``demo_seeds`` are refused.
     """
     if episodes < 1:
-        raise NdpError(f"--episodes must be >= 1, got {episodes}")
+        raise OptionError(f"{param('episodes')} must be >= 1, got {episodes}")
     check_seeds(seed, episodes, record.get("demo_seeds"))
     check = getattr(source, "check", None)
     if check is not None:  # the policy loads and fits the task, here, before any episode

@@ -44,7 +44,7 @@ import numpy as np
 import torch
 
 from ndp_il.core.atomic import FOLDER, atomic_output
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, OptionError, param
 from ndp_il.envs.registry import task_spec
 from ndp_il.experts.card import (
     CHECKPOINT_FILES,
@@ -197,8 +197,8 @@ def _run_folder(out: Path, resume: bool, overwrite: bool) -> Any:
     """The context that yields the folder to train in (a temporary one when replacing)."""
     replacing = not resume and out.exists() and any(out.iterdir())
     if replacing and not overwrite:
-        raise NdpError(f"output {out} already exists (pass --resume to continue it or "
-                       f"--overwrite to replace it)")
+        raise OptionError(f"output {out} already exists (pass {param('resume', True)} to continue "
+                          f"it or {param('overwrite', True)} to replace it)")
     # a replacement is built beside the old expert and swapped in only when complete
     # (atomic_output): a failure or a kill, even SIGKILL, leaves the old expert as it was
     return atomic_output(out, overwrite=True, kind=FOLDER) if replacing else \

@@ -80,7 +80,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, OptionError, as_lerobot_flag, message, param
 from ndp_il.envs.observation_layout import ObservationLayout
 from ndp_il.envs.registry import TaskSpec, make_camera_env, task_names, task_spec
 
@@ -125,7 +125,8 @@ def _check_noise_scale(noise_scale: float) -> float:
 def _known_task(task: str | None) -> TaskSpec:
     """The spec of ``task``; an unknown name is one line naming the choices (:class:`NdpError`)."""
     if task not in task_names():
-        raise NdpError(f"unknown --env.task {task!r} for --env.type={ENV_TYPE}; choose from "
+        raise OptionError(f"unknown {param('env.task')} {task!r} for "
+                          f"{param('env.type', ENV_TYPE)}; choose from "
                        f"{', '.join(task_names())}")
     return task_spec(task)
 
@@ -274,7 +275,8 @@ class NdpIlEnvConfig(EnvConfig):
         if self.fps is None:
             self.fps = rate
         elif self.fps != rate:
-            raise NdpError(f"--env.fps {self.fps!r} is not the {spec.name} task's control rate; "
+            raise OptionError(f"{param('env.fps')} {self.fps!r} is not the {spec.name} task's "
+                              f"control rate; "
                            f"leave it out or give {rate}")
         self.episode_length = _check_episode_length(spec, self.episode_length)
         self.noise_scale = _check_noise_scale(self.noise_scale)
@@ -349,10 +351,10 @@ def _check_evaluated_policy(task: str, camera: str | None) -> None:
         return
     wanted = check_policy_features(config, task)
     if wanted is not None and camera is None:
-        raise NdpError(f"the policy at {path} reads camera {wanted!r}: pass --env.camera="
-                       f"{wanted}")
+        raise NdpError(f"the policy at {path} reads camera {wanted!r}: pass "
+                       f"{param('env.camera', wanted)}")
     if wanted is not None and camera != wanted:
-        raise NdpError(f"the policy at {path} reads camera {wanted!r}, not --env.camera "
+        raise NdpError(f"the policy at {path} reads camera {wanted!r}, not {param('env.camera')} "
                        f"{camera!r}")
 
 
@@ -385,7 +387,7 @@ def _install_one_line_errors() -> None:
         if found is None:
             previous(kind, error, trace)
             return
-        text = str(found).strip().splitlines()
+        text = message(found, as_lerobot_flag).strip().splitlines()
         print(f"{program}: error: {text[0] if text else type(found).__name__}",
               file=sys.stderr, flush=True)
         raise SystemExit(2)  # Python exits with it; 2 as ndp-il's and argparse's input errors

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, param
 from ndp_il.envs.observation_layout import (
     CAMERA_PREFIX,
     ENVIRONMENT_KEY,
@@ -250,7 +250,7 @@ def evaluate_lerobot_policy(folder: str | Path, *, task: str | None, device: str
                        f"a policy type, model.safetensors)")
     if task is None:
         raise NdpError(f"{folder} is a LeRobot policy ({config['type']}): name the task to "
-                       f"evaluate it in (--task)")
+                       f"evaluate it in ({param('task')})")
     camera = check_policy_features(config, task)
     source = LeRobotPolicySource(str(folder), task, device, camera)
     root = training_dataset(folder)  # read once: for the seeds, and why they are missing

@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+from ndp_il.core.errors import param
 from ndp_il.data.robot_features import choose_features
 from ndp_il.envs.observation_layout import ObservationLayout
 from ndp_il.envs.policy_spec import PolicySpec, resolve_policy_spec
@@ -105,7 +106,7 @@ class NDPPolicy(PreTrainedPolicy):
                    if key in config.input_features or key == ACTION_KEY}
         use = choose_features(offered, None if config.task is None else task_spec(config.task),
                               model="ndp", dmp=True, inputs=config.inputs, y=config.y,
-                              camera_option="--policy.input_features")
+                              camera_option=param("policy.input_features"))
         config.input_features = {key: value for key, value in config.input_features.items()
                                  if key in use.used}
         log.info(use.summary("ndp", features))

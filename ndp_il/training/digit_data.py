@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import torch
 
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, OptionError, param
 from ndp_il.data.digit_dataset import DigitArrays, load_digit_dataset
 from ndp_il.models.normalizer import Normalizer
 
@@ -117,7 +117,7 @@ class DigitDataModule:
         if validation_fraction > 0:
             count = int(round(len(train) * validation_fraction))
             if not 0 < count < len(train):
-                raise NdpError(f"--validation-fraction {validation_fraction} of "
+                raise OptionError(f"{param('validation_fraction')} {validation_fraction} of "
                                f"{len(train)} training digits leaves no validation or no "
                                f"training digit")
             held_out = train.subset(range(len(train) - count, len(train)))
@@ -125,7 +125,7 @@ class DigitDataModule:
             self.held_out_key = "valid_px2"
         if train_limit:
             if train_limit > len(train):
-                raise NdpError(f"--train-limit {train_limit} exceeds the {len(train)} "
+                raise OptionError(f"{param('train_limit')} {train_limit} exceeds the {len(train)} "
                                f"training digits of {dataset}")
             train = train.subset(range(train_limit))
         self.normalizer = normalizer or fit_position_normalizer(train.trajectory)

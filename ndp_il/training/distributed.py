@@ -33,7 +33,7 @@ from typing import Any
 
 import torch
 
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import OptionError, param
 from ndp_il.core.processes import process_count
 
 MIXED_PRECISION = ("no", "bf16", "fp16")
@@ -123,10 +123,11 @@ def check_processes(device: str, mixed_precision: str = "no") -> None:
         NdpError: For an unknown mode, or fp16 on the CPU (accelerate has no CPU fp16).
     """
     if mixed_precision not in MIXED_PRECISION:
-        raise NdpError(f"unknown --mixed-precision {mixed_precision!r}; choose one of "
+        raise OptionError(f"unknown {param('mixed_precision')} {mixed_precision!r}; choose one of "
                        f"{', '.join(MIXED_PRECISION)}")
     if mixed_precision == "fp16" and not device.startswith("cuda"):
-        raise NdpError("--mixed-precision fp16 needs CUDA; on the CPU accelerate offers bf16")
+        raise OptionError(f"{param('mixed_precision', 'fp16')} needs CUDA; on the CPU accelerate "
+                          f"offers bf16")
 
 
 def launch_processes(device: str, mixed_precision: str = "no") -> Processes:

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from ndp_il.core.atomic import FOLDER, check_output
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, OptionError, param
 from ndp_il.core.inputs import dataset_record, peek_dataset
 from ndp_il.core.processes import is_main_process
 from ndp_il.core.progress import progress_bar
@@ -65,7 +65,7 @@ HELD_OUT_KEYS = (("test_px2", "test px^2"), ("valid_px2", "validation px^2"),
 def resolve_device(name: str) -> torch.device:
     """``cpu`` or ``cuda[:i]``; a clear error when CUDA is asked for but absent."""
     if name.startswith("cuda") and not torch.cuda.is_available():
-        raise NdpError(f"--device {name} requested but CUDA is not available here")
+        raise OptionError(f"{param('device', name)} requested but CUDA is not available here")
     if not (name == "cpu" or name.startswith("cuda")):
         raise NdpError(f"unknown device {name!r}; use cpu or cuda")
     return torch.device(name)
@@ -86,15 +86,18 @@ def data_module(dataset: Path, normalizer: Normalizer | None, config: TrainConfi
         from ndp_il.training.digit_data import DigitDataModule
 
         if config.previous_actions != "executed":
-            raise NdpError("--previous-actions is for robot datasets (a digit has no actions "
+            raise OptionError(f"{param('previous_actions')} is for robot datasets (a digit has no "
+                              f"actions "
                            "before its frame)")
         if config.camera is not None:
-            raise NdpError("--camera is for robot datasets (a digit dataset has one image)")
+            raise OptionError(f"{param('camera')} is for robot datasets (a digit dataset has one "
+                              f"image)")
         return DigitDataModule(dataset, normalizer, eval_train_samples=config.eval_train_samples,
                                validation_fraction=config.validation_fraction,
                                train_limit=config.train_limit)
     if config.validation_fraction or config.train_limit:
-        raise NdpError("--validation-fraction and --train-limit are for digit datasets (a "
+        raise OptionError(f"{param('validation_fraction')} and {param('train_limit')} are for "
+                          f"digit datasets (a "
                        "robot run holds out a share of its episodes for the validation loss "
                        "already; collect fewer demonstrations for a smaller set)")
     from ndp_il.training.robot_data import RobotDataModule
@@ -153,16 +156,18 @@ def _resume(out: Path, model_name: str, model_config: dict | None, config: Train
     for key, value in (model_config or {}).items():
         old = saved["model_config"].get(key)
         if key not in saved["model_config"] or old != value:
-            raise NdpError(f"--model-config {key}={json.dumps(value)} contradicts the run "
+            raise OptionError(f"{param('model_config')} {key}={json.dumps(value)} contradicts the "
+                              f"run "
                            f"being resumed ({key}={json.dumps(old)})")
     resume_config(saved, config.to_dict())  # refuses options that contradict the run
     saved_dataset = Path(saved.get("dataset", ""))
     if saved_dataset.resolve() != dataset.resolve():
-        raise NdpError(f"--dataset {dataset} contradicts the run being resumed "
+        raise OptionError(f"{param('dataset')} {dataset} contradicts the run being resumed "
                        f"({saved_dataset})")
     state = read_train_state(out, int(saved.get("epoch", -1)))
     if config.epochs < int(state["epoch"]):
-        raise NdpError(f"--epochs {config.epochs} is fewer than the {int(state['epoch'])} "
+        raise OptionError(f"{param('epochs')} {config.epochs} is fewer than the "
+                          f"{int(state['epoch'])} "
                        f"epochs {out} already holds")
     return saved, state, read_metrics(out)[:int(state["epoch"])]
 
@@ -192,8 +197,9 @@ def _prepare(model_name: str, dataset: str | Path, out: str | Path, config: Trai
     dataset, out = Path(dataset), Path(out)
     model_class(model_name)
     if resume and overwrite:
-        raise NdpError("--resume and --overwrite contradict each other: --resume continues "
-                       "the run in --out, --overwrite starts it over")
+        raise OptionError(f"{param('resume', True)} and {param('overwrite', True)} contradict "
+                          f"each other: {param('resume')} continues the run in {param('out')}, "
+                          f"{param('overwrite')} starts it over")
     check_output(out, overwrite=overwrite, kind=FOLDER, inputs=[dataset], resume=resume)
     kind = dataset_kind(dataset)
     model_class(model_name, kind)  # a model that cannot use this dataset: one line

@@ -212,7 +212,7 @@ class RobotDataModule:
         self.feature_use = choose_features(
             read_layout(self.dataset).features, spec, model=model_name,
             dmp=cls.integrates_actions, inputs=inputs, y=getattr(config, "y", "auto"),
-            camera=self.camera_choice, camera_option="--camera")
+            camera=self.camera_choice)
         self.demos.camera = self.feature_use.camera
         return self.feature_use
 
