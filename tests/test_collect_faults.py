@@ -30,7 +30,7 @@ from ndp_il.data.reader import read_columns, read_layout, vector_frames
 from ndp_il.data.validate import validate_dataset
 
 KEPT = re.compile(r"^writing the dataset failed \(No space left on device\); (\d+) episodes? "
-                  r"kept in (.+), continue with --resume$")
+                  r"kept in (.+), continue with resume=True$")
 
 
 def policy(obs):
@@ -343,7 +343,7 @@ def test_the_camera_is_recorded_and_kept_on_resume(tmp_path):
     assert json.loads((out / "meta/ndp_il.json").read_text())["camera"] == "front"
     assert "observation.images.front" in read_layout(out).features
     with pytest.raises(NdpError, match=re.escape(
-            "--camera side contradicts the collection being resumed (camera front)")):
+            "camera side contradicts the collection being resumed (camera front)")):
         collect("pick", out, 2, policy, video=True, camera="side", resume=True, progress=False)
     collect("pick", out, 2, policy, video=True, resume=True, progress=False)
     assert read_layout(out).num_episodes == 2
@@ -357,7 +357,7 @@ def test_the_image_format_is_recorded_and_kept_on_resume(tmp_path):
     assert json.loads((out / "meta/ndp_il.json").read_text())["image_format"] == "png"
     assert read_layout(out).features["observation.images.side"]["dtype"] == "image"
     with pytest.raises(NdpError, match=re.escape(
-            "--image-format video contradicts the collection being resumed (image_format "
+            "image_format video contradicts the collection being resumed (image_format "
             "png)")):
         collect("pick", out, 2, policy, video=True, image_format="video", resume=True,
                 progress=False)
@@ -413,7 +413,7 @@ def test_a_failed_metadata_write_keeps_the_episodes_and_resume_reconciles(tmp_pa
     out = tmp_path / "ds"
     with pytest.raises(NdpError, match=re.escape(
             f"writing the dataset failed (No space left on device); 2 episodes kept in {out}, "
-            f"continue with --resume")):
+            f"continue with resume=True")):
         collect("pick", out, 6, policy, seed=1, max_steps=5, flush_every=2, progress=False)
     assert read_layout(out).num_episodes == 2
     monkeypatch.undo()

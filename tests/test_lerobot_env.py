@@ -299,7 +299,7 @@ def test_a_policy_of_another_task_is_one_line_from_lerobot_eval(act_policy, tmp_
 @pytest.mark.parametrize("camera", [None, "side"])
 def test_lerobot_eval_refuses_a_camera_policy_without_its_camera(act_policy, tmp_path,
                                                                  monkeypatch, camera):
-    from ndp_il.core.errors import NdpError
+    from ndp_il.core.errors import NdpError, as_lerobot_flag, message
     from ndp_il.lerobot.env import NdpIlEnvConfig
 
     folder = tmp_path / "camera_policy"  # the ACT policy as if trained with a camera
@@ -315,7 +315,8 @@ def test_lerobot_eval_refuses_a_camera_policy_without_its_camera(act_policy, tmp
                 f"the policy at {folder} reads camera 'front', not --env.camera 'side'")
     with pytest.raises(NdpError) as caught:
         NdpIlEnvConfig(task="pick", camera=camera)
-    assert str(caught.value) == expected
+    assert message(caught.value, as_lerobot_flag) == expected  # lerobot-eval's one line
+    assert "--" not in str(caught.value)  # in Python, the config's field: env.camera
     assert NdpIlEnvConfig(task="pick", camera="front").camera == "front"  # its camera: fine
     monkeypatch.setattr(sys, "argv", ["lerobot-train", f"--policy.path={folder}"])
     assert NdpIlEnvConfig(task="pick").camera is None  # only lerobot-eval checks the path

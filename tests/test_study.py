@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shlex
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -148,6 +150,11 @@ def test_report_collects_trains_evaluates_and_resumes_without_redoing(capsys, tm
     assert sorted(r["name"] for r in results["runs"]) == ["mlp-seed0", "mlp-seed1"]
     assert {r["eval_seed"] for r in results["runs"]} == {1_000_000}
     assert results["experts"]["pick"] == 1.0
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                          cwd=Path(__file__).parent).stdout.strip()
+    assert results["provenance"]["command"] == shlex.join(["ndp-il", *argv])
+    assert results["provenance"]["commit"] == head and results["commits"] == [head]
+    assert {r["commit"] for r in results["runs"]} == {head}  # each evaluation's own commit
     assert (grid / "pick" / "expert.eval.json").is_file()
     assert (grid / "table1.png").stat().st_size > 0
     assert "(n=2)" in (grid / "table1.md").read_text()

@@ -106,6 +106,9 @@ def run_eval(args: argparse.Namespace) -> int:
     else:
         report = _eval_digits(args, device)
     if args.out:
+        from ndp_il.core.provenance import provenance
+
+        report["provenance"] = provenance(args.argv)
         write_json(args.out, report, overwrite=args.overwrite,
                    inputs=[args.checkpoint, args.dataset])
         print(f"wrote {args.out}")

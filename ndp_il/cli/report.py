@@ -123,7 +123,7 @@ def run_report(args: argparse.Namespace) -> int:
         if not args.no_run:
             out.mkdir(parents=True, exist_ok=True)
             Grid(settings).run(runs, progress=not args.no_progress)
-        results = write_report(settings, runs, args.models)
+        results = write_report(settings, runs, args.models, argv=args.argv)
     stem = "table1" if args.noise_scale == 1.0 else f"table1_noise{args.noise_scale:g}"
     print((out / f"{stem}.md").read_text(), end="")
     missing = results["missing"]

@@ -67,7 +67,7 @@ from ndp_il.core.atomic import (
     lock_output,
     replace_text,
 )
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, param
 from ndp_il.core.inputs import peek_dataset
 
 PROJECT_META = "meta/ndp_il.json"
@@ -183,7 +183,8 @@ def _check_alike(first: _Source, other: _Source) -> None:
                        f"{other.info.get('robot_type')!r}")
     if _camera(first) != _camera(other):
         raise NdpError(f"{a} has {_camera(first)} but {b} {_camera(other)}: merge datasets "
-                       f"collected with the same --video / --camera / --image-format")
+                       f"collected with the same {param('video')} / {param('camera')} / "
+                       f"{param('image_format')}")
     fa, fb = first.info["features"], other.info["features"]
     if set(fa) != set(fb):
         only_a, only_b = sorted(set(fa) - set(fb)), sorted(set(fb) - set(fa))
@@ -234,7 +235,8 @@ def check_sources(paths: Sequence[str | os.PathLike]) -> list[_Source]:
             raise NdpError(f"{before.root} ({before.describe_seeds()}) and {after.root} "
                            f"({after.describe_seeds()}) overlap: a merge needs disjoint seed "
                            f"ranges (aggregate_datasets concatenates datasets and cannot "
-                           f"interleave their episodes); collect the parts with --shard I/N")
+                           f"interleave their episodes); collect the parts with "
+                           f"{param('shard', 'I/N')}")
     return ordered
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, param
 from ndp_il.data.episodes import read_project_meta, read_tasks
 from ndp_il.data.reader import check_features, read_columns, read_layout, vector_frames
 from ndp_il.envs.observation_layout import (
@@ -261,7 +261,7 @@ def load_camera_frames(root: str | Path, side: int, *, max_episodes: int | None 
         camera = next((k for k in layout.features if k.startswith(CAMERA_PREFIX)), None)
     if camera is None:
         raise NdpError(f"{root} has no camera stream (observation.images.*); collect it "
-                       f"with --video")
+                       f"with {param('video', True)}")
     count = layout.num_episodes if max_episodes is None else min(max_episodes,
                                                                  layout.num_episodes)
     frames = []

@@ -112,7 +112,7 @@ def choose_features(features: Mapping[str, Any], spec=None, *, model: str, dmp: 
     if images:
         if not cameras:
             raise NdpError(f"model {model!r} with image inputs needs a dataset with a camera "
-                           f"stream (collect --video); this one has state only")
+                           f"stream (collect with {param('video', True)}); this one has state only")
         if chosen is None:
             raise NdpError(f"the dataset has {len(cameras)} cameras ({', '.join(cameras)}) and "
                            f"{model} reads one: name it with {camera_option}")

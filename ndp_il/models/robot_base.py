@@ -43,7 +43,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, param
 from ndp_il.envs.policy_spec import Y_CHOICES, PolicySpec, resolve_policy_spec
 from ndp_il.models.backbones import CAMERA_SIDE, CameraEncoder, mlp
 from ndp_il.models.normalizer import Normalizer
@@ -101,7 +101,8 @@ class RobotPolicy(Policy):
             choice = "image" if camera is not None else "state"
         if choice == "image" and camera is None:
             raise NdpError(f"model {self.model_name!r} with image inputs needs a dataset with a "
-                           f"camera stream (collect --video); this one has state only")
+                           f"camera stream (collect with {param('video', True)}); this one has "
+                           f"state only")
         self.uses_images = choice == "image"
         obs, act = self.spec.obs_dim, self.spec.act_dim
         mean, std = torch.zeros(obs), torch.ones(obs)

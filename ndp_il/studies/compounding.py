@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 from ndp_il.core.errors import NdpError
+from ndp_il.core.provenance import provenance
 from ndp_il.studies.table1 import (
     MODEL_LABELS,
     Grid,
@@ -589,7 +590,7 @@ def plot_curve(results: dict, task: str, path: Path) -> bool:
 
 def write_report(settings: CompoundingSettings) -> dict:
     """``compounding.md``, ``results.json`` and the curves from what is on disk."""
-    results = collect_results(settings)
+    results = {**collect_results(settings), "provenance": provenance()}
     out = Path(settings.out)
     write_text(out / "results.json", json.dumps(results, indent=2) + "\n")
     write_text(out / "compounding.md", compounding_markdown(results))

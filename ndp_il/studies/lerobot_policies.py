@@ -74,6 +74,7 @@ from pathlib import Path
 from typing import Any
 
 from ndp_il.core.errors import NdpError
+from ndp_il.core.provenance import provenance
 from ndp_il.evaluation.robots import DEFAULT_EVAL_SEED, wilson_interval
 from ndp_il.studies.table1 import StudySettings, collect_command, save_png, write_text
 
@@ -705,7 +706,8 @@ def write_report(s: Settings, failures: dict[tuple[str, str], str]) -> dict[str,
                "configs": {f"{p}/{k}": {"name": c.name, "summary": c.summary,
                                         "options": c.options} for (p, k), c in CONFIGS.items()},
                "runs": rows, "not_run": missing,
-               "table1": [r for t in s.tasks for r in table1_rows(t)]}
+               "table1": [r for t in s.tasks for r in table1_rows(t)],
+               "provenance": provenance()}
     out = Path(s.out)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "results.json", json.dumps(results, indent=2) + "\n")

@@ -50,6 +50,7 @@ from typing import Any
 
 from ndp_il.core.errors import NdpError
 from ndp_il.core.lifeline import LIFELINE_ENV
+from ndp_il.core.provenance import provenance
 from ndp_il.envs.registry import TASK_SPECS, TASKS, task_names, task_spec
 
 MODELS = ("mlp", "ndp", "cnn-dmp")
@@ -423,7 +424,8 @@ def row_of(run: Run, report: dict) -> dict:
             **({"k": run.model_config["k"]} if "k" in run.model_config else {}),
             "success_rate": report["success_rate"], "success_ci95": report["success_ci95"],
             "mean_return": report["mean_return"], "episodes": report["episodes"],
-            "eval_seed": report["seed"], "noise_scale": report.get("noise_scale", 1.0)}
+            "eval_seed": report["seed"], "noise_scale": report.get("noise_scale", 1.0),
+            "commit": (report.get("provenance") or {}).get("commit")}
 
 
 def summarise(rows: list[dict], key: str = "model") -> dict[str, dict[str, dict]]:
@@ -579,8 +581,13 @@ def expert_rates(settings: StudySettings, tasks) -> dict[str, float]:
     return rates
 
 
-def write_report(settings: StudySettings, runs: list[Run], models: list[str]) -> dict:
-    """``table1.md``, ``table1.png`` and ``results.json`` from the reports on disk."""
+def write_report(settings: StudySettings, runs: list[Run], models: list[str],
+                 argv: list[str] | None = None) -> dict:
+    """``table1.md``, ``table1.png`` and ``results.json`` from the reports on disk.
+
+    ``results.json`` names the command (``ndp-il`` with ``argv``), the machine and the commit
+    it was written at, and each run the commit its evaluation ran at (``commits``: them all).
+    """
     rows, missing = collect_rows(settings, runs)
     if not rows:
         raise NdpError(f"no finished runs in {settings.out}: run the grid first "
@@ -600,7 +607,9 @@ def write_report(settings: StudySettings, runs: list[Run], models: list[str]) ->
                "runs": rows, "experts": experts, "summary": summary,
                "paper": {t: {"nn": PAPER[t][0], "ndp": PAPER[t][1]} for t in tasks
                          if t in PAPER},
-               "missing": [f"{r.task}/{r.name}" for r in missing]}
+               "missing": [f"{r.task}/{r.name}" for r in missing],
+               "provenance": provenance(argv),
+               "commits": sorted({r["commit"] for r in rows if r["commit"]})}
     if "ndp" in models and "mlp" in models:
         results["targets"] = targets(summary, experts)
     write_text(out / f"{stem.replace('table1', 'results')}.json", json.dumps(results, indent=2))
