@@ -138,3 +138,24 @@ def test_every_bar_of_the_package_comes_from_progress_bar():
     found = [str(path.relative_to(PACKAGE)) for path in sorted(PACKAGE.rglob("*.py"))
              if path.name != "progress.py" and calls.search(path.read_text())]
     assert found == [], "make the bar with ndp_il.core.progress.progress_bar"
+
+
+def test_the_package_sets_a_postfix_before_the_update_that_writes_the_line():
+    """A log line shows the postfix of its own count: callers set it first, then update."""
+    for path in PACKAGE.rglob("*.py"):
+        text = path.read_text()
+        late = re.findall(r"bar\.update\(1\)\n\s*bar\.set_postfix\(", text)
+        assert not late, f"{path}: set_postfix after update shows the previous step's postfix"
+
+
+def test_a_postfix_set_without_refresh_reaches_the_next_line(monkeypatch):
+    clock = Clock()
+    monkeypatch.setattr(progress, "monotonic", clock)
+    stream = io.StringIO()
+    bar = LineBar(total=3, desc="study", unit="step", file=stream)
+    clock.now += 11
+    bar.set_postfix(elapsed="11s", refresh=False)
+    bar.update(1)
+    bar.close()
+    assert lines_of(stream)[1].startswith("study:  33%| 1/3") and "elapsed=11s" in \
+        lines_of(stream)[1]

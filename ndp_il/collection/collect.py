@@ -841,8 +841,8 @@ def _run(plan: CollectionPlan, setup: _Setup) -> dict:
                         sink.flush()
                     write_meta()
                     pending = 0
-                bar.update(1)
-                bar.set_postfix(success=f"{successes / attempts_now:.2f}")
+                bar.set_postfix(success=f"{successes / attempts_now:.2f}", refresh=False)
+                bar.update(1)  # after the postfix: a log's line shows both
     except DatasetWriteError as err:
         failure, kept, writer_failed = err, err.kept, True
     except _MetaWriteError as err:  # the dataset itself is intact

@@ -382,9 +382,10 @@ class CompoundingStudy:
                 except (NdpError, OSError, KeyError, IndexError) as err:
                     failures.append(f"{kind} {item}: {err}")
                     print(f"failed: {kind} {item}: {err}", file=sys.stderr, flush=True)
-                if bar is not None:
+                if bar is not None:  # the postfix first: a log's line shows it with the count
+                    bar.set_postfix(elapsed=f"{time.perf_counter() - began:.0f}s",
+                                    refresh=False)
                     bar.update(1)
-                    bar.set_postfix(elapsed=f"{time.perf_counter() - began:.0f}s")
         if bar is not None:
             bar.close()
         if failures:

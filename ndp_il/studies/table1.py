@@ -398,9 +398,10 @@ class Grid:
                         rows.append(row_of(item, result))
                     elif kind == "expert":
                         expert_reports.append(result)
-                if bar is not None:
+                if bar is not None:  # the postfix first: a log's line shows it with the count
+                    bar.set_postfix(elapsed=f"{time.perf_counter() - began:.0f}s",
+                                    refresh=False)
                     bar.update(1)
-                    bar.set_postfix(elapsed=f"{time.perf_counter() - began:.0f}s")
         if bar is not None:
             bar.close()
         if failures:
