@@ -134,7 +134,7 @@ def test_ndp_chunk_is_the_dmp_through_the_inverse_controller(pick_checkpoints):
     # by hand: y in action units, the Euler reference loop, then the controller
     u0 = torch.cat([state[:, 18:24] / 0.1, state[:, 24:25]], 1)
     du = torch.cat([previous[:, :6], torch.zeros(3, 1)], 1)
-    g, w = policy.dmp_parameters({"state": state}, u0)
+    g, w, _ = policy.dmp_parameters({"state": state}, u0)
     path = step_rollout(w.double(), g.double(), u0.double(), (du * 5).double(), m=35, k=5,
                         method="reference", scale_forcing=False).y
     steps = torch.diff(torch.cat([u0.double()[:, None, :6], path[..., :6]], 1), dim=1)

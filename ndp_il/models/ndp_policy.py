@@ -17,6 +17,13 @@ Decisions:
   (a segment moves at most ``k`` units), and the forcing term is not multiplied by
   ``(g - y0)`` (``scale_forcing=False``), which would vanish on segments whose start and goal
   nearly coincide (a hold, a grasp).
+- The design choices studied on validation episodes (``tools/run_ndp_design.py``,
+  docs/table1.md) are options: ``start`` (the DMP's start velocity: ``observed`` from the
+  previous actions, ``zero``, or ``predicted`` by the network), ``goal`` (``relative`` to
+  ``u0`` or ``absolute``), ``target`` (the loss on the next ``k`` ``actions`` or on the DMP's
+  ``positions``, the commanded path of the demonstrated actions) and ``ensemble`` (ACT's
+  temporal ensembling: replan every step and average the plans that cover a step, the
+  oldest weighted ``exp(-ensemble * i)`` highest; None replans every ``k`` steps).
 - ``k = None`` takes the task's default (:attr:`~ndp_il.envs.registry.TaskSpec.default_k`,
   chosen on validation seeds; 5 for data of no task);
 - ``y``: the task's DMP state, or ``y = a`` for any LeRobot dataset
@@ -45,6 +52,13 @@ from ndp_il.models.robot_base import (
     policy_spec_of,
 )
 
+START_CHOICES = ("observed", "zero", "predicted")
+"""The DMP's start velocity ``du``: from the previous actions, zero, or a network output."""
+GOAL_CHOICES = ("relative", "absolute")
+"""The goal ``g``: ``u0 + k * head_g`` (a segment's reach) or ``k * head_g`` itself."""
+TARGET_CHOICES = ("actions", "positions")
+"""What the loss compares: the next ``k`` actions, or the DMP's path with theirs."""
+
 
 @dataclass(frozen=True)
 class NDPPolicyConfig(StrictConfig):
@@ -63,6 +77,10 @@ class NDPPolicyConfig(StrictConfig):
     inputs: str = option("auto", choices=INPUTS)
     gripper: str = option("auto", choices=GRIPPER_MODES)
     y: str = option("auto", choices=Y_CHOICES)
+    start: str = option("observed", choices=START_CHOICES)
+    goal: str = option("relative", choices=GOAL_CHOICES)
+    target: str = option("actions", choices=TARGET_CHOICES)
+    ensemble: float | None = option(None, low=0.0)
 
 
 @register_model("ndp", "robot")
@@ -84,26 +102,33 @@ class NDPPolicy(RobotPolicy):
         super().__init__(dataclasses.replace(config, k=k, m=m), task, normalizer, camera,
                          spec=spec)
         self.k, self.m = k, m
+        self.ensemble = config.ensemble
         dim = self.spec.y.dim
-        self.net = self.trunk(dim * (1 + config.n_basis))
+        extra = dim if config.start == "predicted" else 0  # the start velocity's head
+        self.net = self.trunk(dim * (1 + config.n_basis) + extra)
 
     @property
     def chunk(self) -> int:  # noqa: D102
         return self.k
 
     def dmp_parameters(self, inputs: dict[str, torch.Tensor], u0: torch.Tensor):
-        """``g (B, dim)`` and ``w (B, dim, N)`` in action units."""
+        """``g (B, dim)``, ``w (B, dim, N)`` and the predicted ``du (B, dim)`` or None."""
         c, dim = self.config, self.spec.y.dim
         out = self.net(self.features(inputs))
-        g = u0 + self.k * out[:, :dim]
-        w = (c.w_scale * self.k) * out[:, dim:].view(len(u0), dim, c.n_basis)
-        return g, w
+        g = self.k * out[:, :dim] + (u0 if c.goal == "relative" else 0.0)
+        end = dim * (1 + c.n_basis)
+        w = (c.w_scale * self.k) * out[:, dim:end].view(len(u0), dim, c.n_basis)
+        return g, w, (out[:, end:] if c.start == "predicted" else None)
 
     def targets(self, inputs: dict[str, torch.Tensor]):
         """``(u0, u_1..u_k)``: the DMP's start and its ``k`` sub-sampled targets ``(B, k, dim)``."""
         c = self.config
         u0, du = self.dmp_start(inputs)
-        g, w = self.dmp_parameters(inputs, u0)
+        g, w, predicted = self.dmp_parameters(inputs, u0)
+        if c.start == "zero":
+            du = torch.zeros_like(du)
+        elif predicted is not None:
+            du = predicted
         traj = step_rollout(w, g, u0, du * (self.k / c.tau), m=self.m, k=self.k,
                             alpha_z=c.alpha_z, alpha_x=c.alpha_x, tau=c.tau, kernel=c.kernel,
                             scale_forcing=False)
@@ -114,7 +139,11 @@ class NDPPolicy(RobotPolicy):
         return self.spec.y.actions(u0, path)
 
     def loss(self, batch):
-        """Masked MSE of the next ``k`` actions."""
-        prediction = self.predict_chunk(batch)
-        loss = masked_mse(prediction, self.to_units(batch["actions"]), batch["mask"])
+        """Masked MSE of the next ``k`` actions, or of the DMP's path with theirs."""
+        demonstrated = self.to_units(batch["actions"])
+        if self.config.target == "positions":
+            u0, path = self.targets(batch)
+            loss = masked_mse(path, self.spec.y.path(u0, demonstrated), batch["mask"])
+            return loss, {"position_mse": float(loss.detach())}
+        loss = masked_mse(self.predict_chunk(batch), demonstrated, batch["mask"])
         return loss, {"action_mse": float(loss.detach())}

@@ -83,6 +83,7 @@ class RobotPolicy(Policy):
     sample_unit = "steps"
     requires_images = False
     integrates_actions = False  # a DMP over the actions (NDP, CNN-DMP): no actions as steps
+    ensemble: float | None = None  # temporal ensembling's coefficient (None: a plan queue)
     image_side = CAMERA_SIDE  # the data module resizes camera frames to this square
 
     def __init__(self, config, task: str | None = None, normalizer: Normalizer | None = None,
@@ -136,6 +137,7 @@ class RobotPolicy(Policy):
         self.binary_command = gripper == "binary" or (gripper == "auto"
                                                       and self.spec.binary_command)
         self._queue: list[torch.Tensor] = []
+        self._plans: list[torch.Tensor] = []  # temporal ensembling: the plans, newest first
         self._previous: torch.Tensor | None = None
         self._before: torch.Tensor | None = None
 
@@ -200,6 +202,7 @@ class RobotPolicy(Policy):
     def reset(self) -> None:
         """Empty the action queue and forget the previous actions."""
         self._queue = []
+        self._plans = []
         self._previous = None
         self._before = None
 
@@ -210,22 +213,48 @@ class RobotPolicy(Policy):
         Image policies also read ``observation["image"] (B, 3, 64, 64)`` (the keys are
         :data:`~ndp_il.envs.observation_layout.BATCH_KEYS`).
         """
-        state = observation["state"]
-        if not self._queue:
-            previous, before = self._previous, self._before
-            if previous is None or previous.shape[0] != state.shape[0]:
-                rest = torch.as_tensor(self.rest_action(), device=state.device)
-                previous = before = rest.expand(state.shape[0], -1).clone()
-            inputs = {"state": state, "previous_action": previous, "action_before": before}
-            if self.uses_images:
-                inputs["image"] = observation["image"]
-            self._queue = list(self.act_chunk(self.predict_chunk(inputs)).unbind(1))
-        action = self._queue.pop(0)
+        if self.ensemble is not None:
+            action = self._ensembled_action(observation)
+        else:
+            if not self._queue:
+                plan = self.act_chunk(self.predict_chunk(self._plan_inputs(observation)))
+                self._queue = list(plan.unbind(1))
+            action = self._queue.pop(0)
         # a_{t-2}: the action before the previous one, or the previous one while only one
         # is known (the velocity is 0 until two actions are)
         self._before = action if self._previous is None else self._previous
         self._previous = action
         return action
+
+    def _plan_inputs(self, observation: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """A plan's inputs: the observation and the two previous actions (rest at the start)."""
+        state = observation["state"]
+        previous, before = self._previous, self._before
+        if previous is None or previous.shape[0] != state.shape[0]:
+            rest = torch.as_tensor(self.rest_action(), device=state.device)
+            previous = before = rest.expand(state.shape[0], -1).clone()
+        inputs = {"state": state, "previous_action": previous, "action_before": before}
+        if self.uses_images:
+            inputs["image"] = observation["image"]
+        return inputs
+
+    def _ensembled_action(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
+        """ACT's temporal ensembling: a plan every step, the plans covering it averaged.
+
+        The plan made ``j`` steps ago covers this step with its entry ``j`` (``j < k``); with
+        ``n`` such plans, the oldest is weighted ``exp(0)`` and each newer one ``exp(-m)``
+        times the one before (ACT's ``w_i = exp(-m i)``, ``i = 0`` the oldest). The average is
+        taken in action units, then clipped and the switch made binary.
+        """
+        plan = self.predict_chunk(self._plan_inputs(observation))
+        if self._plans and self._plans[0].shape[0] != plan.shape[0]:
+            self._plans = []
+        self._plans = [plan, *self._plans][:self.chunk]
+        covering = torch.stack([p[:, age] for age, p in enumerate(self._plans)])
+        ages = torch.arange(len(self._plans) - 1, -1, -1, device=plan.device)
+        weights = torch.exp(-self.ensemble * ages.to(plan.dtype))
+        mean = (weights[:, None, None] * covering).sum(0) / weights.sum()
+        return self.act_chunk(mean[:, None])[:, 0]
 
     def observe_executed(self, action: torch.Tensor) -> None:
         """Remember ``action (B, act)``, what the robot executed, as ``a_{t-1}``.
@@ -249,7 +278,7 @@ class RobotPolicy(Policy):
         def act(obs: np.ndarray) -> np.ndarray:
             state = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=device)[None]
             observation = {"state": state}
-            if self.uses_images and not self._queue:
+            if self.uses_images and (not self._queue or self.ensemble is not None):
                 observation["image"] = frame_tensor(env.render()).to(device)
             return self.select_action(observation)[0].cpu().numpy()
 
