@@ -73,6 +73,8 @@ class Run:
     seed: int
     name: str
     model_config: dict = field(default_factory=dict, hash=False, compare=False)
+    train_args: tuple[str, ...] = field(default=(), hash=False, compare=False)
+    """More ``ndp-il train`` options of this run (``("--previous-actions", "labels")``)."""
 
 
 @dataclass
@@ -271,7 +273,7 @@ def train_command(s: StudySettings, run: Run, resume: bool = False) -> list[str]
         command += ["--model-config", json.dumps(run.model_config)]
     if s.previous_actions != "executed":
         command += ["--previous-actions", s.previous_actions]
-    return command
+    return [*command, *run.train_args]
 
 
 def eval_command(s: StudySettings, run: Run) -> list[str]:

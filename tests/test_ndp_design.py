@@ -1,0 +1,97 @@
+"""The NDP design study: its variants per task, the commands it builds, a tiny resumable run."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ndp_il.cli import build_parser
+from ndp_il.core.errors import NdpError
+from ndp_il.models.ndp_policy import NDPPolicyConfig
+from ndp_il.studies.ndp_design import (
+    VARIANT_NAMES,
+    DesignSettings,
+    check_settings,
+    describe,
+    matched_hidden,
+    parameter_count,
+    plan,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _configs(task):
+    return {r.name.rsplit("-seed", 1)[0]: r for r in plan(DesignSettings(tasks=(task,)))}
+
+
+def test_each_variant_changes_one_thing_and_a_default_duplicate_is_not_run():
+    push, throw = _configs("push"), _configs("throw")  # default k: 1 and 5
+    assert push["default"].model_config == {} and push["nn"].model == "mlp"
+    assert push["m-1k"].model_config == {"m": 1} and throw["m-3k"].model_config == {"m": 15}
+    assert push["k-5"].model_config == {"k": 5} and "k-5" not in throw  # k = 5 is throw's own
+    assert push["ensemble"].model_config == {"k": 5, "ensemble": 0.01}
+    assert throw["start-labels"].train_args == ("--previous-actions", "labels")
+    for run in push.values():  # every option is one the policy's config accepts
+        if run.model == "ndp":
+            NDPPolicyConfig.from_dict(run.model_config)
+    assert set(push) == set(VARIANT_NAMES)
+
+
+def test_the_capacity_variant_has_the_nn_s_parameter_count():
+    config = matched_hidden("pick")
+    nn, ndp = parameter_count("pick", "mlp", {}), parameter_count("pick", "ndp", config)
+    assert abs(ndp - nn) / nn < 0.02 and config["hidden"] < 256
+    assert parameter_count("pick", "ndp", {}) > 1.05 * nn  # the default is larger
+
+
+def test_every_planned_command_parses_with_ndp_il_s_parser():
+    parser = build_parser()
+    rows = describe(DesignSettings())
+    assert {row["demos"] for row in rows} == {100, 10}
+    for row in rows:
+        with contextlib.redirect_stderr(io.StringIO()):
+            args = parser.parse_args(row["command"])
+        assert args.epochs == (71 if row["demos"] == 100 else 710)  # the same gradient steps
+        if row["name"].startswith("start-labels"):
+            assert args.previous_actions == "labels"
+
+
+@pytest.mark.parametrize(("options", "fragment"), [
+    ({"variants": ("default", "bigger")}, "unknown variant 'bigger'; choose from default, nn"),
+    ({"eval_seed": 1_000}, "validation seeds 1000..1049 must lie between"),
+    ({"eval_seed": 999_990}, "must lie between the demonstrations' and Table 1's"),
+    ({"seeds": ()}, "give at least one seed"),
+])
+def test_bad_settings_are_one_line(options, fragment):
+    with pytest.raises(NdpError, match=fragment):
+        check_settings(DesignSettings(**options))
+
+
+@pytest.mark.slow
+def test_a_tiny_study_writes_its_report_and_a_rerun_redoes_nothing(tmp_path):
+    argv = [sys.executable, str(ROOT / "tools/run_ndp_design.py"), "--out", str(tmp_path / "d"),
+            "--demos", str(tmp_path / "demos"), "--tasks", "pick", "--variants", "default",
+            "nn", "ensemble", "--demo-counts", "3", "--episodes", "2", "--epochs", "1"]
+    first = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert first.returncode == 0, first.stderr[-2000:]
+    results = json.loads((tmp_path / "d/results.json").read_text())
+    assert sorted(r["variant"] for r in results["runs"]) == ["default", "ensemble", "nn"]
+    assert {r["eval_seed"] for r in results["runs"]} == {500_000}  # validation, never eval
+    assert results["missing"] == [] and results["provenance"]["command"].startswith("python")
+    assert (tmp_path / "d/design.png").stat().st_size > 0
+    assert "| ensemble |" in (tmp_path / "d/design.md").read_text()
+    run = tmp_path / "d/demos3/pick/ensemble-seed0"
+    stamp = {p.name: p.stat().st_mtime_ns for p in run.iterdir()}
+    again = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == stamp  # not retrained
+    bad = subprocess.run([*argv[:2], "--variants", "bigger"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0
+    assert "unknown variant 'bigger'" in bad.stderr
