@@ -183,3 +183,18 @@ def test_impulse_responses_hold_no_subnormal_numbers(dtype):
     k = impulse_responses(300, 30, dtype=dtype)
     assert not ((k != 0) & (k.abs() < floor)).any()
     assert torch.equal(k[k.abs() >= floor], raw[raw.abs() >= floor])  # nothing else changed
+
+
+def test_responses_first_made_in_inference_mode_still_train():
+    """LeRobot acts under inference mode; the cached responses must not be inference tensors."""
+    from ndp_il.dmp.rollout import fast_rollout, impulse_responses
+
+    impulse_responses.cache_clear()
+    w = torch.randn(2, 3, 4)
+    g, y0 = torch.randn(2, 3), torch.randn(2, 3)
+    with torch.inference_mode():
+        fast_rollout(w, g, y0, n_steps=17)
+    assert not impulse_responses(17, 4).is_inference()
+    trained = w.clone().requires_grad_()
+    fast_rollout(trained, g, y0, n_steps=17).square().sum().backward()
+    assert trained.grad is not None and torch.isfinite(trained.grad).all()

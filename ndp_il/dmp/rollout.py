@@ -132,6 +132,12 @@ def reference_rollout(w, g, y0, dy0=None, *, n_steps: int = 300, alpha_z=25.0, b
 def _impulse_responses_float64(n_steps: int, n_basis: int, alpha_z: float, beta_z: float,
                                alpha_x: float, tau: float, kernel: str) -> torch.Tensor:
     """Impulse responses in float64 on the CPU, shape ``(3, T + 1, N + 3)``; see below."""
+    with torch.inference_mode(False), torch.no_grad():  # cached: never an inference tensor
+        return _euler_responses(n_steps, n_basis, alpha_z, beta_z, alpha_x, tau, kernel)
+
+
+def _euler_responses(n_steps: int, n_basis: int, alpha_z: float, beta_z: float,
+                     alpha_x: float, tau: float, kernel: str) -> torch.Tensor:
     n_feat = N_STATE_FEATURES + n_basis
     dt = tau / n_steps
     phi = forcing_basis(n_steps, n_basis, alpha_x=alpha_x, tau=tau, kernel=kernel)
@@ -161,12 +167,17 @@ def impulse_responses(n_steps: int, n_basis: int, *, alpha_z: float = 25.0, beta
     ``tiny / eps`` of ``dtype`` (the decayed tails of early responses; the responses peak at 1)
     are set to zero: they add nothing a sum in ``dtype`` can hold, and they are, or multiply
     into, subnormal numbers, which slow CPU matrix products several-fold.
+
+    The cached tensors are made outside inference mode even when the first call comes from
+    inside it (a LeRobot ``select_action`` runs under ``torch.inference_mode()``): an inference
+    tensor could not be saved for the backward pass of a later training step.
     """
     check_kernel(kernel)
     beta = alpha_z / 4.0 if beta_z is None else beta_z
-    base = _impulse_responses_float64(int(n_steps), int(n_basis), float(alpha_z), float(beta),
-                                      float(alpha_x), float(tau), kernel)
-    return drop_negligible(base.to(dtype=dtype), dtype).to(device=device)
+    with torch.inference_mode(False), torch.no_grad():
+        base = _impulse_responses_float64(int(n_steps), int(n_basis), float(alpha_z),
+                                          float(beta), float(alpha_x), float(tau), kernel)
+        return drop_negligible(base.to(dtype=dtype), dtype).to(device=device)
 
 
 def negligible_magnitude(dtype: torch.dtype) -> float:
