@@ -95,3 +95,26 @@ def test_a_tiny_study_writes_its_report_and_a_rerun_redoes_nothing(tmp_path):
     bad = subprocess.run([*argv[:2], "--variants", "bigger"], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0
     assert "unknown variant 'bigger'" in bad.stderr
+
+
+def test_a_committed_results_file_restores_its_finished_runs(tmp_path):
+    from ndp_il.studies.ndp_design import restore
+    from ndp_il.studies.table1 import collect_rows
+
+    s = DesignSettings(out=tmp_path / "d", tasks=("pick",), variants=("default", "nn"))
+    row = {"task": "pick", "name": "nn-seed0", "demos": 10, "success_rate": 0.7,
+           "success_ci95": [0.5, 0.8], "mean_return": 3.0, "episodes": 50,
+           "eval_seed": 500_000, "commit": "abc"}
+    committed = tmp_path / "committed.json"
+    committed.write_text(json.dumps({"settings": {"episodes": 50, "eval_seed": 500_000,
+                                                  "epochs": 71}, "runs": [row]}))
+    assert restore(s, committed) == 1 and restore(s, committed) == 0  # kept, not rewritten
+    rows, missing = collect_rows(s.grid(10), plan(s))
+    assert [(r["name"], r["success_rate"], r["commit"]) for r in rows] == [("nn-seed0", 0.7,
+                                                                            "abc")]
+    assert [r.name for r in missing] == ["default-seed0"]  # still to run
+    with pytest.raises(NdpError, match="measured with episodes 50, not 30"):
+        restore(DesignSettings(out=tmp_path / "e", episodes=30), committed)
+    committed.write_text("[]")
+    with pytest.raises(NdpError, match="not a design results file"):
+        restore(s, committed)

@@ -4,6 +4,7 @@
     python tools/run_ndp_design.py --tasks throw push --variants default nn ensemble
     python tools/run_ndp_design.py --dry-run               # the planned runs, nothing run
     python tools/run_ndp_design.py --no-run                # the report from what is finished
+    python tools/run_ndp_design.py --resume-from docs/results/ndp_design.json  # next session
 
 Run it again to continue a stopped study: finished runs are kept.
 """
@@ -21,6 +22,7 @@ from ndp_il.studies.ndp_design import (
     DesignSettings,
     check_settings,
     describe,
+    restore,
     run_study,
     write_report,
 )
@@ -44,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--dry-run", action="store_true", help="print the planned runs")
     parser.add_argument("--no-run", action="store_true", help="only write the report")
+    parser.add_argument("--resume-from", default=None,
+                        help="a committed results.json: its finished runs are not run again")
     args = parser.parse_args(argv)
     settings = DesignSettings(out=Path(args.out), demos=Path(args.demos),
                               tasks=tuple(args.tasks), variants=tuple(args.variants),
@@ -52,6 +56,9 @@ def main(argv: list[str] | None = None) -> int:
                               epochs=args.epochs, jobs=args.jobs, demo_seed=args.seed)
     try:
         check_settings(settings)
+        if args.resume_from:
+            print(f"restored {restore(settings, Path(args.resume_from))} finished runs from "
+                  f"{args.resume_from}")
         if args.dry_run:
             for row in describe(settings):
                 print(json.dumps(row))

@@ -26,7 +26,8 @@ demonstrations' and from Table 1's evaluation seeds, which never choose anything
 
 Layout of ``--out``: ``demos<n>/<task>/<variant>-seed<s>{,.eval.json,.log}`` (a Table 1 grid
 per size), ``design.md``, ``design.png`` and ``results.json`` (every run, the summary per size,
-variant and task, the provenance). A finished run is never redone; a stopped study continues.
+variant and task, the provenance). A finished run is never redone; a stopped study continues,
+also in another session from its committed results file (:func:`restore`).
 """
 
 from __future__ import annotations
@@ -188,6 +189,41 @@ def plan(s: DesignSettings) -> list[Run]:
                 runs.append(Run(task, variant.model, seed, f"{variant.name}-seed{seed}",
                                 config, variant.train_args))
     return runs
+
+
+def restore(s: DesignSettings, results_file: Path) -> int:
+    """Put the finished runs of a committed ``results.json`` back as evaluation reports.
+
+    A study longer than a session goes on in the next one from its committed results file:
+    each run it lists (same settings; refused otherwise) gets its report back in ``--out``,
+    with the figures and the commit it was measured at, so the grid skips it. Returns the
+    number of reports written (existing ones are kept).
+    """
+    try:
+        record = json.loads(Path(results_file).read_text())
+        settings = record["settings"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
+        raise NdpError(f"--resume-from {results_file}: not a design results file ({err})") \
+            from None
+    for key, ours in (("episodes", s.episodes), ("eval_seed", s.eval_seed),
+                      ("epochs", s.epochs)):
+        if settings.get(key) != ours:
+            raise NdpError(f"--resume-from {results_file} was measured with {key} "
+                           f"{settings.get(key)}, not {ours}")
+    written = 0
+    for row in record.get("runs", []):
+        report = s.grid(int(row["demos"])).out / row["task"] / f"{row['name']}.eval.json"
+        if report.is_file():
+            continue
+        report.parent.mkdir(parents=True, exist_ok=True)
+        write_text(report, json.dumps({
+            "success_rate": row["success_rate"], "success_ci95": row["success_ci95"],
+            "mean_return": row["mean_return"], "episodes": row["episodes"],
+            "seed": row["eval_seed"], "noise_scale": row.get("noise_scale", 1.0),
+            "provenance": {"commit": row.get("commit")},
+            "restored_from": str(results_file)}, indent=2))
+        written += 1
+    return written
 
 
 def run_study(s: DesignSettings, progress: bool = True) -> dict:
