@@ -90,4 +90,36 @@ def main(argv: list[str] | None = None) -> int:
     subprocess.run([sys.executable, "-m", "ndp_il.cli", "compare", "--checkpoints", *checkpoints,
                     "--dataset", args.dataset, "--out", str(Path(args.out) / "compare"),
                     "--trace-limit", str(args.trace_limit), "--overwrite"], check=True)
+    results = summarise_compare(Path(args.out) / "compare" / "reports.json")
+    results["settings"] = {"dataset": args.dataset, "seeds": list(args.seeds),
+                           "models": list(args.models), "epochs": args.epochs,
+                           "trace_limit": args.trace_limit, "device": args.device}
+    (Path(args.out) / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {Path(args.out) / 'results.json'}")
     return 0
+
+
+def summarise_compare(reports_file: Path) -> dict:
+    """Table 2's ``results.json`` from ``ndp-il compare``'s ``reports.json``.
+
+    Per model: the train and test px^2 of every seed and their mean and (population) std,
+    the paper's figures, and the provenance (commit, command, machine) of this summary.
+    """
+    import numpy as np
+
+    from ndp_il.core.provenance import provenance
+    from ndp_il.evaluation.digits import PAPER_TABLE2
+
+    reports = json.loads(Path(reports_file).read_text())["reports"]
+    summary: dict[str, dict] = {}
+    for report in reports:
+        cell = summary.setdefault(report["model"], {"test_px2": [], "train_px2": [],
+                                                     "checkpoints": []})
+        cell["test_px2"].append(float(report["test"]["px2"]))
+        cell["train_px2"].append(float(report["train"]["px2"]) if "train" in report else None)
+        cell["checkpoints"].append(report["checkpoint"])
+    for model, cell in summary.items():
+        test = np.asarray(cell["test_px2"])
+        cell.update(mean=float(test.mean()), std=float(test.std()), n=int(test.size),
+                    paper_test_px2=PAPER_TABLE2.get(model, (None, None))[1])
+    return {"summary": summary, "provenance": provenance()}

@@ -1,0 +1,121 @@
+"""The README's result tables, rendered from the committed results files they quote.
+
+Each table in ``README.md`` sits between two markers naming its results file::
+
+    <!-- results: table1 docs/results/table1.json -->
+    | task | expert | NN | NDP | ... |
+    <!-- end results -->
+
+:func:`render` builds a table's lines from its file (mean +- std over training seeds, two
+decimals, the highest model mean per task in bold) and a line naming the commit, command and
+machine that measured it; ``tools/update_readme_results.py`` rewrites the blocks and
+``tests/test_docs.py`` checks that every block equals its rendering, so the README cannot
+drift from what was measured.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+from ndp_il.core.errors import NdpError
+
+MARKER = re.compile(r"<!-- results: (?P<kind>[a-z0-9_]+) (?P<path>\S+) -->\n"
+                    r"(?P<body>.*?)<!-- end results -->", re.S)
+"""One results block of the README: its kind, its results file and its lines."""
+
+TABLE1_MODELS = (("mlp", "NN"), ("ndp", "NDP"), ("cnn-dmp", "CNN-DMP"))
+"""The Table 1 columns: the grid's model name and the paper's label."""
+
+
+def _mean_std(cell: dict | None, bold: bool) -> str:
+    if cell is None:
+        return "-"
+    mean = f"**{cell['mean']:.2f}**" if bold else f"{cell['mean']:.2f}"
+    return f"{mean} +- {cell['std']:.2f}"
+
+
+def _short(commit: str | None) -> str:
+    return commit[:7] if commit else "an uncommitted checkout"
+
+
+def render_table1(results: dict) -> str:
+    """The README's Table 1 from a ``ndp-il report`` ``results.json``."""
+    summary, experts, paper = results["summary"], results["experts"], results.get("paper", {})
+    models = [(m, label) for m, label in TABLE1_MODELS
+              if any(m in cells for cells in summary.values())]
+    lines = ["| task | expert | " + " | ".join(label for _, label in models) +
+             " | paper NN | paper NDP |",
+             "|---|---:|" + "---:|" * (len(models) + 2)]
+    for task, cells in summary.items():
+        means = [round(cells[m]["mean"], 2) for m, _ in models if m in cells]
+        best = max(means) if means else None
+        row = [_mean_std(cells.get(m), m in cells and round(cells[m]["mean"], 2) == best)
+               for m, _ in models]
+        expert = f"{experts[task]:.2f}" if task in experts else "-"
+        known = paper.get(task)
+        paper_cells = (["-", "-"] if known is None else
+                       [f"{known[m][0]:.3f} +- {known[m][1]:.3f}" for m in ("nn", "ndp")])
+        lines.append(f"| {task} | {expert} | " + " | ".join(row + paper_cells) + " |")
+    seeds = sorted({r["seed"] for r in results["runs"]})
+    record = results.get("provenance") or {}
+    commits = results.get("commits") or [record.get("commit")]
+    missing = results.get("missing") or []
+    lines += ["", f"Training seeds {', '.join(map(str, seeds))}; measured at commit "
+              f"{', '.join(_short(c) for c in commits)} by `{record.get('command')}` on "
+              f"{record.get('machine')}" +
+              (f"; {len(missing)} runs not finished" if missing else "") + "."]
+    return "\n".join(lines) + "\n"
+
+
+TABLE2_MODELS = (("ndp", "NDP"), ("cnn", "CNN"), ("cnn-dmp", "CNN-DMP"))
+"""The Table 2 rows: the model name and the paper's label."""
+
+
+def render_table2(results: dict) -> str:
+    """The README's Table 2 from ``tools/run_table2.py``'s ``results.json`` (test px^2)."""
+    summary = results["summary"]
+    lines = ["| model | ours | paper |", "|---|---:|---:|"]
+    for model, label in TABLE2_MODELS:
+        if model in summary:
+            cell = summary[model]
+            paper = cell.get("paper_test_px2")
+            lines.append(f"| {label} | {cell['mean']:.2f} +- {cell['std']:.2f} | "
+                         f"{'-' if paper is None else f'{paper:.2f}'} |")
+    record = results.get("provenance") or {}
+    seeds = (results.get("settings") or {}).get("seeds", [])
+    lines += ["", f"Training seeds {', '.join(map(str, seeds))}; measured at commit "
+              f"{_short(record.get('commit'))} by `{record.get('command')}` on "
+              f"{record.get('machine')}."]
+    return "\n".join(lines) + "\n"
+
+
+RENDERERS: dict[str, Callable[[dict], str]] = {"table1": render_table1, "table2": render_table2}
+"""How each kind of results block is rendered from its results file."""
+
+
+def blocks(readme: str) -> list[re.Match]:
+    """The results blocks of a README's text."""
+    return list(MARKER.finditer(readme))
+
+
+def render(kind: str, path: Path) -> str:
+    """The lines of a ``kind`` block from the results file at ``path``."""
+    if kind not in RENDERERS:
+        raise NdpError(f"unknown results block {kind!r}; known: {', '.join(RENDERERS)}")
+    try:
+        results = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise NdpError(f"results file {path}: {err}") from None
+    return RENDERERS[kind](results)
+
+
+def updated(readme: str, root: Path) -> str:
+    """``readme`` with every results block rendered again from its file (under ``root``)."""
+    def again(found: re.Match) -> str:
+        body = render(found["kind"], root / found["path"])
+        return f"<!-- results: {found['kind']} {found['path']} -->\n{body}<!-- end results -->"
+
+    return MARKER.sub(again, readme)
