@@ -9,7 +9,7 @@ import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "ndp_il"
-STAGES = ["core", "dmp", "envs", "data", "models", "experts", "collection", "training",
+STAGES = ["core", "dmp", "envs", "data", "models", "experts", "rl", "collection", "training",
           "evaluation", "lerobot", "studies", "cli"]
 """From the ground floor up (ARCHITECTURE.md draws the same order)."""
 

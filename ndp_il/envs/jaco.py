@@ -409,11 +409,19 @@ class JacoPickEnv(JacoEnv):
     default_camera = "side"
     default_max_delta = 0.1
 
+    def reward_for(self, cube: np.ndarray, finger_com: np.ndarray) -> float:
+        """The step reward with the cube centre at ``cube`` and the fingers' at ``finger_com``.
+
+        RL's stale-world reward (:mod:`ndp_il.rl.stale_reward`) passes the cube of a chunk's
+        start with the fingers' live centre.
+        """
+        near = float(np.linalg.norm(np.asarray(cube) - np.asarray(finger_com))) < PICK_NEAR
+        return float(cube[2]) if near else 0.0
+
     def _score(self) -> tuple[float, bool]:
         cube = self.cube_pos
         near = float(np.linalg.norm(cube - self.finger_com)) < PICK_NEAR
-        reward = float(cube[2]) if near else 0.0
-        return reward, bool(near and cube[2] > PICK_HEIGHT)
+        return self.reward_for(cube, self.finger_com), bool(near and cube[2] > PICK_HEIGHT)
 
 
 class JacoThrowEnv(JacoEnv):
@@ -453,9 +461,9 @@ class JacoThrowEnv(JacoEnv):
         """Where a cube resting in the bin has its centre: plate centre + half the cube."""
         return self.bin_pos + np.array([0.0, 0.0, BIN_PLATE + CUBE_HALF])
 
-    def cube_in_bin(self) -> bool:
-        """Whether the cube centre is inside the bin's inner footprint and below its wall top."""
-        rel = self.cube_pos - self.bin_pos
+    def cube_in_bin(self, cube: np.ndarray | None = None) -> bool:
+        """Whether the cube centre (or ``cube``) is inside the bin's footprint, below its top."""
+        rel = (self.cube_pos if cube is None else np.asarray(cube, np.float64)) - self.bin_pos
         c, s = math.cos(self.bin_yaw), math.sin(self.bin_yaw)
         u, v = c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]
         return bool(abs(u) < BIN_HALF and abs(v) < BIN_HALF
@@ -478,9 +486,17 @@ class JacoThrowEnv(JacoEnv):
         return {"cube_in_bin": self.cube_in_bin(),
                 "cube_to_bin": float(np.linalg.norm(self.bin_target - self.cube_pos))}
 
+    def reward_for(self, cube: np.ndarray, finger_com: np.ndarray | None = None) -> float:
+        """The step reward with the cube centre at ``cube`` (the fingers do not enter it).
+
+        RL's stale-world reward (:mod:`ndp_il.rl.stale_reward`) passes the cube of a chunk's
+        start: Throw's reward reads the world only.
+        """
+        if self.cube_in_bin(cube):
+            return THROW_REWARD
+        dist = float(np.linalg.norm(self.bin_target - np.asarray(cube, np.float64)))
+        return THROW_REWARD * (1.0 - min(1.0, dist / self._d0))
+
     def _score(self) -> tuple[float, bool]:
-        in_bin = self.cube_in_bin()
-        dist = float(np.linalg.norm(self.bin_target - self.cube_pos))
-        reward = THROW_REWARD if in_bin else THROW_REWARD * (1.0 - min(1.0, dist / self._d0))
         at_rest = float(np.linalg.norm(self.cube_vel)) < THROW_REST_SPEED
-        return reward, bool(in_bin and at_rest)
+        return self.reward_for(self.cube_pos), bool(self.cube_in_bin() and at_rest)
