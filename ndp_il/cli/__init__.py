@@ -28,6 +28,7 @@ from ndp_il.cli import (
     evaluate,
     expert,
     report,
+    rl,
     synth_digits,
     train,
 )
@@ -55,6 +56,7 @@ COMMANDS: dict[str, tuple[Callable, Callable]] = {
     "report": (report.add_report, report.run_report),
     "dagger": (dagger.add_dagger, dagger.run_dagger),
     "dmp-demo": (dmp_demo.add_dmp_demo, dmp_demo.run_dmp_demo),
+    "rl": (rl.add_rl, rl.run_rl),
 }
 """Command name -> (declare its options, run it): one module of this package per command."""
 
