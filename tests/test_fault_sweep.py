@@ -511,6 +511,7 @@ OUTPUT_COMMANDS = {
     "expert train": "--task pick --steps 10",
     "expert plot": "--task pick",
     "expert eval": "--task pick --episodes 1",
+    "rl train": "--task throw --algo ndp --steps 10",
 }
 
 

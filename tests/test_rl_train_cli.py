@@ -61,3 +61,17 @@ def test_a_resume_with_other_options_is_one_line_and_leaves_the_run(tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "--k 5 (given 3)" in err
     assert (sorted(p.name for p in out.iterdir()), (out / "metrics.csv").read_text()) == before
+
+
+def test_the_parser_names_match_the_library_and_stay_torch_free():
+    import subprocess
+    import sys
+
+    from ndp_il.cli.rl import ALGO_NAMES, DEVICE_NAMES
+    from ndp_il.rl.settings import ALGOS, DEVICES
+
+    assert (ALGO_NAMES, DEVICE_NAMES) == (ALGOS, DEVICES)
+    check = ("import sys; from ndp_il.cli import build_parser; build_parser(); "
+             "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
