@@ -174,6 +174,10 @@ def train_rl(task: str, algo: str, steps: int, seed: int, out: str | os.PathLike
     command = command or f"train_rl({task!r}, {algo!r}, steps={steps}, seed={seed})"
     if resume:
         record = check_resume(final, settings)
+        if record.get("env_kwargs") != (env_kwargs or None) or record["n_envs"] != n_envs:
+            raise OptionError(f"cannot resume {final} with other options: it was started "
+                              f"with env options {record.get('env_kwargs')} and "
+                              f"{record['n_envs']} envs")
     elif final.exists() and (not final.is_dir() or any(final.iterdir())) and not overwrite:
         raise OptionError(f"output {final} already exists (pass {param('resume', True)} to "
                           f"continue it or {param('overwrite', True)} to replace it)")
@@ -201,7 +205,8 @@ def _train(settings: RLSettings, run_dir: Path, record: dict | None, command: st
         run_dir.mkdir(parents=True, exist_ok=True)
         record_written(run_dir, files=("settings.json", "metrics.csv"), folders=(CHECKPOINT,))
         record = {"settings": _settings_record(settings), "commands": [command],
-                  "provenance": provenance(), "n_envs": n_envs}
+                  "provenance": provenance(), "n_envs": n_envs,
+                  "env_kwargs": env_kwargs or None}
         model = new_model(settings, venv)
         window: dict[str, Any] = {"episodes": 0, "success": [], "return": [], "training": [],
                                   "wall_time_s": 0.0}
