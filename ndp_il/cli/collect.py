@@ -33,8 +33,9 @@ def add_collect(subparsers) -> argparse.ArgumentParser:
     add_output(p, OutputSpec(FOLDER, inputs=("expert",), resume="resume",
                              default="datasets/{task}"), "dataset folder")
     p.add_argument("--expert", default=None,
-                   help="expert folder (default: the task's shipped expert, whatever folders "
-                        "the current directory holds)")
+                   help="expert folder, or an `ndp-il rl train` run folder (its deterministic "
+                        "policy) (default: the task's shipped expert, whatever folders the "
+                        "current directory holds)")
     p.add_argument("--video", action="store_true", default=None,
                    help="add a camera stream (default: off; a resumed collection keeps its "
                         "own, with its camera and image format)")
@@ -110,14 +111,20 @@ def run_collect(args: argparse.Namespace) -> int:
     from ndp_il.collection.collect import collect
     from ndp_il.collection.sources import ExpertSource
     from ndp_il.experts import load_expert
+    from ndp_il.rl.acting import RLSource, is_rl_run
 
-    # a task name is the shipped expert; only --expert names a folder (a folder called
-    # like the task in the current directory is not taken for one)
-    expert = load_expert(Path(args.expert) if args.expert else args.task)
-    if expert.task != args.task:
-        raise NdpError(f"expert {args.expert} is for task {expert.task!r}, not {args.task!r}")
-    source = ExpertSource(args.task, str(args.expert) if args.expert else None)
-    source.remember(expert)  # this process uses the one loaded (workers load their own)
+    if args.expert and is_rl_run(args.expert):  # an rl train run: its deterministic policy
+        source = RLSource(str(args.expert), args.task)
+        source.check()  # loads it here once; refuses a run on another task
+    else:
+        # a task name is the shipped expert; only --expert names a folder (a folder called
+        # like the task in the current directory is not taken for one)
+        expert = load_expert(Path(args.expert) if args.expert else args.task)
+        if expert.task != args.task:
+            raise NdpError(f"expert {args.expert} is for task {expert.task!r}, not "
+                           f"{args.task!r}")
+        source = ExpertSource(args.task, str(args.expert) if args.expert else None)
+        source.remember(expert)  # this process uses the one loaded (workers load their own)
     summary = collect(args.task, args.out, args.episodes, source,
                       seed=args.seed, video=args.video, camera=args.camera,
                       image_format=args.image_format, only_success=args.only_success,

@@ -1,4 +1,9 @@
-"""``ndp-il eval``: a digit checkpoint's px^2 and tracing, or a robot policy's rollouts."""
+"""``ndp-il eval``: a digit checkpoint's px^2 and tracing, or a robot policy's rollouts.
+
+A robot policy is a behaviour-cloning checkpoint, a LeRobot policy folder or an ``ndp-il rl
+train`` run folder (:func:`ndp_il.rl.acting.evaluate_rl_run`: its latest policy, the
+Gaussian's mean).
+"""
 
 from __future__ import annotations
 
@@ -90,9 +95,11 @@ def run_eval(args: argparse.Namespace) -> int:
     """Run ``ndp-il eval``."""
     from ndp_il.core.inputs import peek_checkpoint, peek_dataset
     from ndp_il.lerobot.evaluate import lerobot_policy_config
+    from ndp_il.rl.acting import is_rl_run
 
     lerobot_policy = lerobot_policy_config(args.checkpoint) is not None
-    kind = "robot" if lerobot_policy else peek_checkpoint(args.checkpoint)["kind"]
+    rl_run = not lerobot_policy and is_rl_run(args.checkpoint)
+    kind = "robot" if lerobot_policy or rl_run else peek_checkpoint(args.checkpoint)["kind"]
     _refuse_other_kind(args, kind)
     if args.dataset is not None:
         peek_dataset(args.dataset)
@@ -102,7 +109,7 @@ def run_eval(args: argparse.Namespace) -> int:
 
     device = resolve_device(args.device)
     if kind == "robot":
-        report = _eval_robot(args, str(device), lerobot_policy)
+        report = _eval_robot(args, str(device), lerobot_policy, rl_run)
     else:
         report = _eval_digits(args, device)
     if args.out:
@@ -115,7 +122,8 @@ def run_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _eval_robot(args: argparse.Namespace, device: str, lerobot_policy: bool = False) -> dict:
+def _eval_robot(args: argparse.Namespace, device: str, lerobot_policy: bool = False,
+                rl_run: bool = False) -> dict:
     from pathlib import Path
 
     from ndp_il.core.atomic import atomic_output
@@ -123,6 +131,8 @@ def _eval_robot(args: argparse.Namespace, device: str, lerobot_policy: bool = Fa
 
     if lerobot_policy:  # a LeRobot pretrained_model folder (lerobot-train's checkpoint)
         from ndp_il.lerobot.evaluate import evaluate_lerobot_policy as evaluate_robot_checkpoint
+    if rl_run:  # an ndp-il rl train run folder: its latest policy, deterministic
+        from ndp_il.rl.acting import evaluate_rl_run as evaluate_robot_checkpoint
 
     options = {"task": args.task, "episodes": args.episodes, "workers": args.workers,
                "device": device, "noise_scale": args.noise_scale,

@@ -58,6 +58,11 @@ def add_rl(subparsers) -> argparse.ArgumentParser:
                    help="value heads: k (one per sub-step, default) or 1 (one shared value)")
     t.add_argument("--fresh-reward", action="store_true",
                    help="sub-step rewards read the live world, not the chunk-start one")
+    t.add_argument("--eval-every", type=int_in(0), default=20_000,
+                   help="validate the deterministic policy every N environment steps "
+                        "(default 20000; 0: never) into eval.csv")
+    t.add_argument("--eval-episodes", type=int_in(1, 100_000), default=20,
+                   help="validation episodes (seeds 2000000 + i; default 20)")
     t.add_argument("--device", choices=DEVICE_NAMES, default="cpu", help="torch device")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     for name in HIDDEN_INTS:
@@ -86,7 +91,8 @@ def run_rl(args: argparse.Namespace) -> int:
                       resume=args.resume, overwrite=args.overwrite,
                       progress=not args.no_progress, command=shlex.join(["ndp-il", *args.argv]),
                       env_kwargs=env_kwargs, k=args.k, critic_heads=args.critic_heads,
-                      fresh_reward=args.fresh_reward, device=args.device, **options)
+                      fresh_reward=args.fresh_reward, device=args.device,
+                      eval_every=args.eval_every, eval_episodes=args.eval_episodes, **options)
     row = result["metrics"]
     tail = (f": success {row['success_rate']}, mean return {row['mean_return']}, loss "
             f"{row.get('loss', '')}" if row else "")

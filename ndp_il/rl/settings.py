@@ -54,6 +54,9 @@ DEFAULT_DMP: tuple[int, float] = (5, 25.0)
 class RLSettings(StrictConfig):
     """Every option of an RL run, recorded in its folder (``settings.json``).
 
+    ``eval_every`` control steps (0: never) the deterministic policy is validated on
+    ``eval_episodes`` episodes (:func:`ndp_il.rl.acting.validate`).
+
     ``k``, ``n_basis`` and ``alpha_z`` of None take the algorithm's and task's defaults
     (:meth:`resolved`); a run's file records the resolved values.
     """
@@ -87,6 +90,8 @@ class RLSettings(StrictConfig):
     hidden: int = option(PPO_HYPERPARAMETERS["hidden"][0], low=1, high=4096)
     log_std_init: float = option(0.0, low=-20.0, high=2.0)
     checkpoint_every: int = option(5, low=1)
+    eval_every: int = option(20_000, low=0)
+    eval_episodes: int = option(20, low=1, high=100_000)
     device: str = option("cpu", choices=DEVICES)
 
     def resolved(self) -> RLSettings:

@@ -13,6 +13,11 @@ folder holds:
   mean_return`` (over the last 100 finished episodes: the task's success rule and return),
   ``training_return`` (the reward PPO saw, stale where it is), SB3's losses (``loss,
   policy_loss, value_loss, entropy_loss, approx_kl, clip_fraction, std``) and ``time_s``;
+- ``eval.csv``: the periodic validation (``steps, success_rate, mean_return, episodes``):
+  the deterministic policy (the Gaussian's mean) on ``eval_episodes`` validation episodes
+  (seeds :data:`~ndp_il.rl.acting.VALIDATION_SEED` ``+ i``) with the training statistics
+  frozen, at step 0, after the first update at or past every multiple of ``eval_every``
+  control steps (every sub-step one step) and at the end;
 - ``checkpoint/``: ``model.zip`` (SB3: weights and optimiser), ``vecnormalize.pkl`` (the
   statistics) and ``state.pkl`` (the RNG states of torch, NumPy and Python, each env's
   :meth:`~ndp_il.rl.chunk_env.ChunkEnv.snapshot`, VecNormalize's running returns, SB3's last
@@ -21,8 +26,9 @@ folder holds:
 
 A stopped or killed run resumes (``resume=True``, the same settings; other ones are refused in
 one line) from its checkpoint: the envs replay their episodes, the RNGs continue, and
-``metrics.csv`` drops rows after the checkpoint, so on CPU the resumed run ends with the
-weights and metrics of the uninterrupted one.
+``metrics.csv`` and ``eval.csv`` drop rows after the checkpoint, so on CPU the resumed run
+ends with the weights, metrics and validation rows of the uninterrupted one (validation puts
+the RNG states back, so it never changes what training does).
 """
 
 from __future__ import annotations
@@ -48,6 +54,8 @@ from ndp_il.rl.settings import RLSettings
 
 CHECKPOINT = "checkpoint"
 """The checkpoint folder of a run."""
+EVAL_COLUMNS: tuple[str, ...] = ("steps", "success_rate", "mean_return", "episodes")
+"""The columns of ``eval.csv``."""
 METRICS_COLUMNS: tuple[str, ...] = (
     "update", "steps", "episodes", "success_rate", "mean_return", "training_return", "loss",
     "policy_loss", "value_loss", "entropy_loss", "approx_kl", "clip_fraction", "std", "time_s")
@@ -203,7 +211,8 @@ def _train(settings: RLSettings, run_dir: Path, record: dict | None, command: st
         np.random.seed(settings.seed)
         torch.manual_seed(settings.seed)
         run_dir.mkdir(parents=True, exist_ok=True)
-        record_written(run_dir, files=("settings.json", "metrics.csv"), folders=(CHECKPOINT,))
+        record_written(run_dir, files=("settings.json", "metrics.csv", "eval.csv"),
+                       folders=(CHECKPOINT,))
         record = {"settings": _settings_record(settings), "commands": [command],
                   "provenance": provenance(), "n_envs": n_envs,
                   "env_kwargs": env_kwargs or None}
@@ -212,17 +221,26 @@ def _train(settings: RLSettings, run_dir: Path, record: dict | None, command: st
                                   "wall_time_s": 0.0}
         with open(run_dir / "metrics.csv", "w", newline="") as f:
             csv.writer(f).writerow(METRICS_COLUMNS)
+        with open(run_dir / "eval.csv", "w", newline="") as f:
+            csv.writer(f).writerow(EVAL_COLUMNS)
+        if settings.eval_every:
+            _write_eval(run_dir, model, settings, env_kwargs)
     else:
         record["commands"] = [*record["commands"], command]
         model, window = _load_checkpoint(run_dir, venv, settings)
     replace_text(run_dir / "settings.json", json.dumps(record, indent=2) + "\n")
-    callback = _callback(settings, run_dir, window, progress, stop_after, t0, final)
+    callback = _callback(settings, run_dir, window, progress, stop_after, t0, final,
+                         env_kwargs)
     remaining = settings.steps - int(model.num_timesteps)
     try:
         if remaining > 0:
             model.learn(total_timesteps=remaining, callback=callback,
                         reset_num_timesteps=False, log_interval=None)
             callback.after_update()
+            evaluated = read_eval(run_dir)
+            if settings.eval_every and (not evaluated or int(evaluated[-1]["steps"])
+                                        != int(model.num_timesteps)):
+                _write_eval(run_dir, model, settings, env_kwargs)  # the final policy
             _save_checkpoint(model, run_dir, callback.window_state())
     except _StoppedAfterCheckpointError:
         pass
@@ -240,8 +258,31 @@ def read_metrics(run_dir: str | os.PathLike) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def read_eval(run_dir: str | os.PathLike) -> list[dict[str, str]]:
+    """The rows of a run's ``eval.csv`` (strings, as written; none for a run without one)."""
+    path = Path(run_dir) / "eval.csv"
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _write_eval(run_dir: Path, model: Any, settings: RLSettings,
+                env_kwargs: dict | None) -> dict[str, float]:
+    """Validate the current policy (:func:`ndp_il.rl.acting.validate`); append its row."""
+    from ndp_il.rl.acting import validate
+
+    result = validate(model.policy, model.get_env(), settings.task, settings.eval_episodes,
+                      max_steps=(env_kwargs or {}).get("max_steps"))
+    row = {**result, "steps": int(model.num_timesteps)}
+    with open(run_dir / "eval.csv", "a", newline="") as f:
+        csv.writer(f).writerow([_cell(row[c]) for c in EVAL_COLUMNS])
+    return result
+
+
 def _callback(settings: RLSettings, run_dir: Path, window: dict[str, Any], progress: bool,
-              stop_after: int | None, t0: float, final: Path) -> Any:
+              stop_after: int | None, t0: float, final: Path,
+              env_kwargs: dict | None = None) -> Any:
     from stable_baselines3.common.callbacks import BaseCallback
 
     batch_steps = None
@@ -258,6 +299,7 @@ def _callback(settings: RLSettings, run_dir: Path, window: dict[str, Any], progr
             self.wall = float(window["wall_time_s"])
             self.bar: Any = None
             self.written = -1
+            self.validation: dict[str, float] | None = None
 
         def window_state(self) -> dict[str, Any]:
             return {"episodes": self.episodes, "success": list(self.success),
@@ -309,9 +351,14 @@ def _callback(settings: RLSettings, run_dir: Path, window: dict[str, Any], progr
                    "time_s": round(self.wall + time.time() - t0, 1)}
             with open(run_dir / "metrics.csv", "a", newline="") as f:
                 csv.writer(f).writerow([_cell(row.get(c)) for c in METRICS_COLUMNS])
+            every, steps = settings.eval_every, int(self.model.num_timesteps)
+            if every and steps // every > (steps - batch_steps) // every:
+                self.validation = _write_eval(run_dir, self.model, settings, env_kwargs)
             if self.bar is not None:
+                shown = {"val": _cell(self.validation["success_rate"], 2)} \
+                    if self.validation else {}
                 self.bar.set_postfix(success=_cell(row["success_rate"], 2),
-                                     ret=_cell(row["mean_return"], 1))
+                                     ret=_cell(row["mean_return"], 1), **shown)
             return updates
 
         def close(self) -> None:
@@ -351,15 +398,16 @@ def _save_checkpoint(model: Any, run_dir: Path, window: dict[str, Any]) -> None:
 
 
 def _drop_rows_after(run_dir: Path, steps: int) -> None:
-    """Keep the metrics rows up to ``steps`` (a resume drops what came after its checkpoint)."""
-    rows = read_metrics(run_dir)
-    kept = [r for r in rows if int(r["steps"]) <= steps]
-    if len(kept) == len(rows):
-        return
-    with open(run_dir / "metrics.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(METRICS_COLUMNS)
-        writer.writerows([[r[c] for c in METRICS_COLUMNS] for r in kept])
+    """Keep the metrics and eval rows up to ``steps`` (a resume drops what followed them)."""
+    for name, columns, rows in (("metrics.csv", METRICS_COLUMNS, read_metrics(run_dir)),
+                                ("eval.csv", EVAL_COLUMNS, read_eval(run_dir))):
+        kept = [r for r in rows if int(r["steps"]) <= steps]
+        if len(kept) == len(rows):
+            continue
+        with open(run_dir / name, "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(columns)
+            writer.writerows([[r[c] for c in columns] for r in kept])
 
 
 def _load_checkpoint(run_dir: Path, venv: Any, settings: RLSettings) -> tuple[Any, dict]:
