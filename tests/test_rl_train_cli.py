@@ -67,10 +67,13 @@ def test_the_parser_names_match_the_library_and_stay_torch_free():
     import subprocess
     import sys
 
-    from ndp_il.cli.rl import ALGO_NAMES, DEVICE_NAMES
-    from ndp_il.rl.settings import ALGOS, DEVICES
+    from ndp_il.cli.rl import ALGO_NAMES, DEVICE_NAMES, DMP_MODE_NAMES, KERNEL_NAMES
+    from ndp_il.dmp.basis import KERNELS
+    from ndp_il.dmp.layer import MODES
+    from ndp_il.rl.settings import ALGOS, DEVICES, DMP_MODES
 
     assert (ALGO_NAMES, DEVICE_NAMES) == (ALGOS, DEVICES)
+    assert DMP_MODE_NAMES == DMP_MODES == MODES and KERNEL_NAMES == KERNELS
     check = ("import sys; from ndp_il.cli import build_parser; build_parser(); "
              "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)

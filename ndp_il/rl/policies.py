@@ -18,7 +18,11 @@ read ``s_c`` only (:class:`ChunkStartFeatures`): the actor's and the critic's. P
   :meth:`~ndp_il.envs.registry.DMPState.start`) is integrated for ``m`` steps by
   :func:`ndp_il.dmp.step_rollout` (behaviour cloning's NDP's call and constants), and
   :meth:`~ndp_il.envs.registry.DMPState.actions` turns its ``k`` states into the means.
-  PPO-multi: the head is the ``k`` means themselves. PPO: ``k = 1``.
+  PPO-multi: the head is the ``k`` means themselves. PPO: ``k = 1``. The DMP's ``mode``
+  (:data:`ndp_il.dmp.layer.MODES`, the ablations): ``full``; ``only_g`` (the head is
+  ``head_g`` alone, ``w = 0``: only the goal is learned); ``learned_alpha`` (``alpha_z`` a
+  learned parameter of the policy, starting at the task's value, clamped to
+  :data:`ALPHA_BOUNDS` as behaviour cloning's :class:`~ndp_il.dmp.layer.DMPLayer`).
 - **critic**: ``critic_heads`` linear value heads; with ``k`` heads sample ``j`` reads head
   ``j`` (the multi-action critic), with 1 every sample reads the one.
 
@@ -43,6 +47,9 @@ from torch import nn
 
 from ndp_il.dmp import step_rollout
 from ndp_il.envs.registry import task_spec
+
+ALPHA_BOUNDS: tuple[float, float] = (0.5, 30.0)
+"""The clamp range of a learned ``alpha_z`` (:class:`ndp_il.dmp.layer.DMPLayer`'s)."""
 
 
 class ChunkStartFeatures(BaseFeaturesExtractor):
@@ -93,8 +100,10 @@ class ChunkPolicy(MultiInputActorCriticPolicy):
         if not isinstance(self.action_dist, DiagGaussianDistribution):
             raise ValueError("ChunkPolicy needs a continuous (Box) action space")
         act = int(np.prod(self.action_space.shape))
+        mode = self.dmp.get("mode", "full")
         if self.algo == "ndp":
-            outputs = self.dmp_state.dim * (1 + int(self.dmp["n_basis"]))
+            outputs = self.dmp_state.dim * (1 + (0 if mode == "only_g"
+                                                 else int(self.dmp["n_basis"])))
         else:
             outputs = self.k * act
         self.action_net = nn.Linear(self.mlp_extractor.latent_dim_pi, outputs)
@@ -102,6 +111,8 @@ class ChunkPolicy(MultiInputActorCriticPolicy):
         if self.ortho_init:  # SB3's gains for its own heads
             self.action_net.apply(partial(self.init_weights, gain=0.01))
             self.value_net.apply(partial(self.init_weights, gain=1.0))
+        if self.algo == "ndp" and mode == "learned_alpha":
+            self.alpha_z = nn.Parameter(torch.tensor(float(self.dmp["alpha_z"])))
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1),
                                               **self.optimizer_kwargs)
 
@@ -123,10 +134,17 @@ class ChunkPolicy(MultiInputActorCriticPolicy):
         y0, du = state.start(obs["start_state"], obs["previous_action"], obs["action_before"])
         dim, n_basis = state.dim, int(d["n_basis"])
         g = y0 + self.k * head[:, :dim]
-        w = (d["w_scale"] * self.k) * head[:, dim:].reshape(batch, dim, n_basis)
+        mode = d.get("mode", "full")
+        if mode == "only_g":
+            w = head.new_zeros((batch, dim, n_basis))
+        else:
+            w = (d["w_scale"] * self.k) * head[:, dim:].reshape(batch, dim, n_basis)
+        learned = mode == "learned_alpha"
+        alpha_z = self.alpha_z.clamp(*ALPHA_BOUNDS) if learned else d["alpha_z"]
         traj = step_rollout(w, g, y0, du * (self.k / d["tau"]), m=int(d["m"]), k=self.k,
-                            alpha_z=d["alpha_z"], alpha_x=d["alpha_x"], tau=d["tau"],
-                            kernel=d["kernel"], scale_forcing=False)
+                            alpha_z=alpha_z, alpha_x=d["alpha_x"], tau=d["tau"],
+                            kernel=d["kernel"], scale_forcing=False,
+                            method="reference" if learned else "auto")
         return state.actions(y0, traj.y)
 
     @staticmethod

@@ -19,8 +19,9 @@ entropy 0, observation and return normalisation, [100, 100] tanh networks). ``N`
 ``alpha_z`` per task (:data:`TASK_DMP`) are the authors' code's (Throw 5 / 5, Push 6 / 10,
 Soccer 6 / 15, Faucet 6 / 5); the paper gives no Pick value and its authors ran no Pick, so
 Pick takes behaviour cloning's defaults (5 / 25); a task plugin too. ``k = 5`` and
-``m = 35`` as the paper; ``alpha_x = 1``, ``tau = 1`` and ``w_scale = 50`` as behaviour
-cloning's NDP (:class:`ndp_il.models.ndp_policy.NDPPolicyConfig`; ``w = w_scale k head_w``
+``m = 35`` as the paper; ``dmp_mode`` (``full``; ``only_g``: ``w = 0``, only ``g``
+learned; ``learned_alpha``: ``alpha_z`` learned) for the ablations; ``alpha_x = 1``,
+``tau = 1`` and ``w_scale = 50`` as behaviour cloning's NDP (:class:`ndp_il.models.ndp_policy.NDPPolicyConfig`; ``w = w_scale k head_w``
 and ``g = y0 + k head_g``, in action units).
 """
 
@@ -36,6 +37,8 @@ from ndp_il.experts.ppo import PPO_HYPERPARAMETERS
 
 ALGOS: tuple[str, ...] = ("ndp", "ppo-multi", "ppo")
 """The ``--algo`` choices."""
+DMP_MODES: tuple[str, ...] = ("full", "only_g", "learned_alpha")
+"""The ``--dmp-mode`` choices (:data:`ndp_il.dmp.layer.MODES`)."""
 DEVICES: tuple[str, ...] = ("cpu", "cuda", "auto")
 """The ``--device`` choices (``auto``: cuda when available)."""
 TASK_DMP: dict[str, tuple[int, float]] = {
@@ -73,6 +76,7 @@ class RLSettings(StrictConfig):
     tau: float = option(1.0, low=0.0, low_open=True)
     w_scale: float = option(50.0, low=0.0, low_open=True)
     kernel: str = option("gaussian", choices=KERNELS)
+    dmp_mode: str = option("full", choices=DMP_MODES)
     critic_heads: int | None = option(None, low=1, high=MAX_STEPS)
     fresh_reward: bool = False
     learning_rate: float = option(PPO_HYPERPARAMETERS["learning_rate"], low=0.0, low_open=True)
@@ -117,6 +121,9 @@ class RLSettings(StrictConfig):
         if self.algo == "ndp" and self.m < k:
             raise OptionError(f"{param('m')} must be >= {param('k')} (one DMP state per "
                               f"sub-step at most), got m={self.m}, k={k}")
+        if self.dmp_mode != "full" and self.algo != "ndp":
+            raise OptionError(f"{param('dmp_mode')} {self.dmp_mode} is an NDP option; "
+                              f"{param('algo')} {self.algo} has no DMP")
         if self.batch_size > self.n_steps:
             raise OptionError(f"{param('batch_size')} {self.batch_size} is larger than the "
                               f"rollout ({param('n_steps')} {self.n_steps})")

@@ -92,7 +92,8 @@ def policy_kwargs(settings: RLSettings) -> dict[str, Any]:
     s = settings
     return {"algo": s.algo, "task": s.task, "k": s.k, "critic_heads": s.critic_heads,
             "dmp": {"m": s.m, "n_basis": s.n_basis, "alpha_z": s.alpha_z, "alpha_x": s.alpha_x,
-                    "tau": s.tau, "w_scale": s.w_scale, "kernel": s.kernel},
+                    "tau": s.tau, "w_scale": s.w_scale, "kernel": s.kernel,
+                    "mode": s.dmp_mode},
             "net_arch": {"pi": [s.hidden, s.hidden], "vf": [s.hidden, s.hidden]},
             "activation_fn": torch.nn.Tanh, "log_std_init": s.log_std_init,
             "optimizer_kwargs": {"eps": s.adam_eps}}
