@@ -21,8 +21,9 @@ Soccer 6 / 15, Faucet 6 / 5); the paper gives no Pick value and its authors ran 
 Pick takes behaviour cloning's defaults (5 / 25); a task plugin too. ``k = 5`` and
 ``m = 35`` as the paper; ``dmp_mode`` (``full``; ``only_g``: ``w = 0``, only ``g``
 learned; ``learned_alpha``: ``alpha_z`` learned) for the ablations; ``alpha_x = 1``,
-``tau = 1`` and ``w_scale = 50`` as behaviour cloning's NDP (:class:`ndp_il.models.ndp_policy.NDPPolicyConfig`; ``w = w_scale k head_w``
-and ``g = y0 + k head_g``, in action units).
+``tau = 1`` and ``w_scale = 50`` as behaviour cloning's NDP
+(:class:`ndp_il.models.ndp_policy.NDPPolicyConfig`; ``w = w_scale k head_w`` and
+``g = y0 + k head_g``, in action units).
 """
 
 from __future__ import annotations

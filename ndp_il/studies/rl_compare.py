@@ -35,7 +35,8 @@ Folder layout of ``out``::
     ablate:  rl_ablate_<dimension>.png  rl_ablation.md  results.json
 
 Run names: ``<algo>-seed<s>`` (compare, and the ablations' default NDP, shared by every
-dimension), ``ndp-<dimension><value>-seed<s>`` (an ablation variant).
+dimension), ``ndp-<dimension><value>-seed<s>`` (an ablation variant; ``ndp-learned_alpha-`` and
+``ndp-goal_only-seed<s>`` for the two of one value).
 """
 
 from __future__ import annotations
@@ -188,8 +189,9 @@ def plan_ablation(tasks, dimensions, seeds) -> list[RLRun]:
                 for value in values:
                     if value == default_value(task, dim):
                         continue
-                    runs.append(RLRun(task, "ndp", int(seed), f"ndp-{dim}{value}-seed{seed}",
-                                      f"{dim}={value}", (option, str(value)), (dim,)))
+                    runs.append(RLRun(task, "ndp", int(seed),
+                                      f"ndp-{_variant(dim, value, '')}-seed{seed}",
+                                      _variant(dim, value), (option, str(value)), (dim,)))
     return runs
 
 
@@ -457,9 +459,16 @@ def ablation_markdown(s: RLGridSettings, rows: list[dict], missing: list[RLRun],
     return "\n".join(lines) + "\n"
 
 
+def _variant(dimension: str, value: Any, between: str = "=") -> str:
+    """A variant's group (``n_basis=10``; ``goal_only``: a dimension of one value) or name."""
+    if len(DIMENSIONS[dimension][1]) == 1 and not isinstance(value, int):
+        return dimension
+    return f"{dimension}{between}{value}"
+
+
 def ablation_groups(dimension: str) -> list[str]:
     """The groups drawn for ``dimension``: the default NDP, then each value tried."""
-    return [DEFAULT_GROUP, *(f"{dimension}={v}" for v in DIMENSIONS[dimension][1])]
+    return [DEFAULT_GROUP, *(_variant(dimension, v) for v in DIMENSIONS[dimension][1])]
 
 
 def write_report(s: RLGridSettings, runs: list[RLRun], groups: list[str],
