@@ -1,7 +1,7 @@
 """``ndp-il eval``: a digit checkpoint's px^2 and tracing, or a robot policy's rollouts.
 
 A robot policy is a behaviour-cloning checkpoint, a LeRobot policy folder or an ``ndp-il rl
-train`` run folder (:func:`ndp_il.rl.acting.evaluate_rl_run`: its latest policy, the
+train`` run folder (:func:`ndp_il.evaluation.rl_runs.evaluate_rl_run`: its latest policy, the
 Gaussian's mean).
 """
 
@@ -132,7 +132,7 @@ def _eval_robot(args: argparse.Namespace, device: str, lerobot_policy: bool = Fa
     if lerobot_policy:  # a LeRobot pretrained_model folder (lerobot-train's checkpoint)
         from ndp_il.lerobot.evaluate import evaluate_lerobot_policy as evaluate_robot_checkpoint
     if rl_run:  # an ndp-il rl train run folder: its latest policy, deterministic
-        from ndp_il.rl.acting import evaluate_rl_run as evaluate_robot_checkpoint
+        from ndp_il.evaluation.rl_runs import evaluate_rl_run as evaluate_robot_checkpoint
 
     options = {"task": args.task, "episodes": args.episodes, "workers": args.workers,
                "device": device, "noise_scale": args.noise_scale,

@@ -14,7 +14,8 @@ a_{t-2})``, and executes them one per step; ``reset()`` starts an episode (rest 
 
 :class:`RLSource` names a run folder (``settings.json`` + ``checkpoint/``) as a
 :class:`~ndp_il.envs.runner.PolicySource`, so the one episode runner scores it
-(:func:`evaluate_rl_run`, what ``ndp-il eval --checkpoint RUN`` calls) and ``ndp-il collect
+(:func:`ndp_il.evaluation.rl_runs.evaluate_rl_run`, what ``ndp-il eval --checkpoint RUN``
+calls) and ``ndp-il collect
 --expert RUN`` rolls it out, in any number of worker processes, each loading it once.
 
 Seed blocks. Training episode ``e`` of env ``r`` resets with
@@ -36,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from ndp_il.core.errors import NdpError, OptionError, param
+from ndp_il.core.errors import NdpError, param
 from ndp_il.envs.runner import ActingPolicy
 
 VALIDATION_SEED = 2_000_000
@@ -222,36 +223,6 @@ def check_training_seeds(folder: str | os.PathLike, seed: int, episodes: int) ->
     if used:
         raise NdpError(f"evaluation seed {used[0]} was a training episode's reset seed of "
                        f"{folder}; choose another {param('seed')}")
-
-
-def evaluate_rl_run(folder: str | os.PathLike, *, task: str | None = None,
-                    episodes: int = 100, seed: int | None = None, device: str = "cpu",
-                    **options: Any) -> dict[str, Any]:
-    """Score an RL run's final (latest) policy as ``ndp-il eval`` scores any checkpoint.
-
-    The options are :func:`~ndp_il.evaluation.robots.evaluate_robot_checkpoint`'s; the policy
-    acts deterministically (the Gaussian's mean) with the run's frozen statistics.
-
-    Raises:
-        NdpError: Not an RL run, a contradicting ``task``, or seeds a training episode used.
-    """
-    from ndp_il.evaluation.robots import DEFAULT_EVAL_SEED, evaluate_source
-
-    record = run_record(folder)
-    settings = record["settings"]
-    if task is not None and task != settings["task"]:
-        raise OptionError(f"{param('task')} {task} contradicts the checkpoint, an RL run on "
-                          f"{settings['task']}")
-    seed = DEFAULT_EVAL_SEED if seed is None else int(seed)
-    check_training_seeds(folder, seed, episodes)
-    with open(Path(folder) / CHECKPOINT / "state.pkl", "rb") as f:
-        steps = int(pickle.load(f)["num_timesteps"])  # noqa: S301 - our own file
-    about = {"model": f"rl-{settings['algo']}", "checkpoint": str(folder),
-             "algo": settings["algo"], "train_seed": settings["seed"], "steps": steps,
-             "finished": steps >= int(settings["steps"]), "demo_seeds": None,
-             "seed_overlap_checked": True}
-    return evaluate_source(RLSource(str(folder), settings["task"], device), about,
-                           episodes=episodes, seed=seed, **options)
 
 
 @dataclass

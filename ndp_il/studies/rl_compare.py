@@ -53,6 +53,7 @@ from typing import Any
 
 from ndp_il.core.errors import NdpError
 from ndp_il.core.provenance import provenance
+from ndp_il.dmp.basis import KERNELS
 from ndp_il.envs.registry import task_names
 from ndp_il.studies import table1
 from ndp_il.studies.table1 import _RUN_LINE, COST_ORDER, _shell, save_png, write_text
@@ -71,17 +72,11 @@ DEFAULT_GROUP = "default"
 """The ablations' group of the default NDP (every dimension's reference)."""
 
 
-def _kernels() -> tuple[str, ...]:
-    from ndp_il.cli.rl import KERNEL_NAMES
-
-    return KERNEL_NAMES
-
-
 DIMENSIONS: dict[str, tuple[str, tuple[Any, ...]]] = {
     "n_basis": ("--n-basis", (2, 6, 10, 15, 20)),
     "k": ("--k", (3, 5, 7, 10, 15)),
     "m": ("--m", (15, 25, 35, 45)),
-    "kernel": ("--kernel", _kernels()),
+    "kernel": ("--kernel", KERNELS),
     "learned_alpha": ("--dmp-mode", ("learned_alpha",)),
     "goal_only": ("--dmp-mode", ("only_g",)),
     "critic_heads": ("--critic-heads", (1,)),
