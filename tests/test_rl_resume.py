@@ -7,7 +7,7 @@ from stable_baselines3 import PPO
 from ndp_il.core.errors import OptionError
 from ndp_il.rl.training import read_metrics, train_rl
 
-TINY = {"n_steps": 64, "batch_size": 32, "n_epochs": 2, "checkpoint_every": 1}
+TINY = {"n_steps": 64, "batch_size": 32, "n_epochs": 2, "checkpoint_every": 1, "eval_every": 0}
 
 
 def without_time(rows):

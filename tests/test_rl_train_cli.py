@@ -8,7 +8,7 @@ import pytest
 from ndp_il.cli import main
 
 TINY = ["--steps", "128", "--n-steps", "64", "--batch-size", "32", "--n-epochs", "2",
-        "--no-progress"]
+        "--eval-every", "0", "--no-progress"]
 
 
 @pytest.mark.parametrize(("task", "algo"), [("throw", "ndp"), ("push", "ndp"),
