@@ -117,6 +117,9 @@ def test_every_docs_page_is_linked_from_the_index_or_the_readme():
     assert not orphans, f"not linked from docs/index.md or README.md: {orphans}"
 
 
+RESULTS_BLOCK = re.compile(r"<!-- results: .*?<!-- end results -->", re.S)
+
+
 @pytest.mark.parametrize("page", PROSE_PAGES, ids=lambda p: str(p.relative_to(REPO)))
 def test_prose_carries_no_history(page):
     """No issue numbers anywhere on the page, and no commit hashes in running text (hex inside
@@ -125,7 +128,8 @@ def test_prose_carries_no_history(page):
     raw = page.read_text(encoding="utf-8")
     problems = [f"line {raw.count(chr(10), 0, m.start()) + 1}: {m.group(0)!r}"
                 for m in ISSUE.finditer(raw)]
-    prose = strip_code(raw)
+    # a results block names the commit that measured it, by design (studies/readme_results.py)
+    prose = RESULTS_BLOCK.sub(lambda m: "\n" * m.group(0).count("\n"), strip_code(raw))
     problems += [f"line {prose.count(chr(10), 0, m.start()) + 1}: {m.group(0)!r} (a commit hash?)"
                  for m in HEX.finditer(prose)
                  if re.search(r"\d", m.group(0)) and re.search(r"[a-f]", m.group(0), re.I)]

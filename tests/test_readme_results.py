@@ -29,8 +29,9 @@ def test_table1_bolds_the_best_mean_and_names_commit_command_and_machine():
     assert lines[2] == ("| throw | 0.91 | 0.26 +- 0.13 | **0.40** +- 0.07 | 0.528 +- 0.262 | "
                         "0.642 +- 0.246 |")
     assert lines[3] == "| pick | 1.00 | **0.95** +- 0.04 | **0.95** +- 0.03 | - | - |"  # a tie
-    assert lines[-1] == ("Training seeds 0, 1; measured at commit 0123456 by `ndp-il report "
-                         "--grid g` on Linux x86_64, 2 cores.")
+    assert lines[-2:] == ["Training seeds 0, 1; measured at commit 0123456 by `ndp-il report "
+                          "--grid g` on Linux x86_64, 2", "cores."]  # wrapped at 100
+    assert all(len(line) <= 100 for line in lines[-2:])
 
 
 def test_unfinished_runs_are_said():
@@ -44,7 +45,7 @@ def test_a_block_is_rewritten_from_its_file_and_the_rest_is_kept(tmp_path):
               "after\n")
     new = updated(readme, tmp_path)
     assert new.startswith("intro\n<!-- results: table1 r.json -->\n| task |")
-    assert new.endswith("2 cores.\n<!-- end results -->\nafter\n")
+    assert new.endswith("2\ncores.\n<!-- end results -->\nafter\n")
     assert updated(new, tmp_path) == new and "| stale |" not in new
     assert [(b["kind"], b["path"]) for b in blocks(new)] == [("table1", "r.json")]
 
@@ -73,7 +74,7 @@ def test_table2_summarises_compare_s_reports_per_model(tmp_path):
     lines = render("table2", _write(tmp_path / "t2.json", results)).splitlines()
     assert lines[:4] == ["| model | ours | paper |", "|---|---:|---:|",
                          "| NDP | 0.38 +- 0.02 | 0.74 |", "| CNN | 0.24 +- 0.01 | 10.59 |"]
-    assert lines[-1].startswith("Training seeds 0, 1; measured at commit ")
+    assert " ".join(lines[5:]).startswith("Training seeds 0, 1; measured at commit ")
 
 
 def _write(path, data):
@@ -81,3 +82,12 @@ def _write(path, data):
     return path
 
 
+def test_every_readme_table_equals_its_committed_results_file():
+    readme = (ROOT / "README.md").read_text()
+    found = blocks(readme)
+    assert [b["kind"] for b in found] == ["table1"]
+    for block in found:
+        assert (ROOT / block["path"]).is_file(), block["path"]
+        assert block["body"] == render(block["kind"], ROOT / block["path"]), (
+            f"README's {block['kind']} table differs from {block['path']}: run "
+            f"python tools/update_readme_results.py")

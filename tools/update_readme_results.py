@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from ndp_il.core.atomic import replace_text
+from ndp_il.core.errors import NdpError
 from ndp_il.studies.readme_results import updated
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -26,8 +27,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="unused: nothing here is random")
     args = parser.parse_args(argv)
     readme = Path(args.readme)
-    text = readme.read_text()
-    new = updated(text, ROOT)
+    try:
+        text = readme.read_text()
+        new = updated(text, ROOT)
+    except (NdpError, OSError) as err:
+        print(f"update_readme_results: error: {err}", file=sys.stderr)
+        return 2
     if args.check:
         print("README tables match their results files" if new == text else
               "README tables differ from their results files: run this tool")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import re
+import textwrap
 from collections.abc import Callable
 from pathlib import Path
 
@@ -28,6 +29,8 @@ MARKER = re.compile(r"<!-- results: (?P<kind>[a-z0-9_]+) (?P<path>\S+) -->\n"
 
 TABLE1_MODELS = (("mlp", "NN"), ("ndp", "NDP"), ("cnn-dmp", "CNN-DMP"))
 """The Table 1 columns: the grid's model name and the paper's label."""
+PAPER_TASK_ORDER = ("throw", "pick", "push", "soccer", "faucet")
+"""The paper's row order; other tasks follow in their results file's order."""
 
 
 def _mean_std(cell: dict | None, bold: bool) -> str:
@@ -49,7 +52,10 @@ def render_table1(results: dict) -> str:
     lines = ["| task | expert | " + " | ".join(label for _, label in models) +
              " | paper NN | paper NDP |",
              "|---|---:|" + "---:|" * (len(models) + 2)]
-    for task, cells in summary.items():
+    tasks = sorted(summary, key=lambda t: PAPER_TASK_ORDER.index(t)
+                   if t in PAPER_TASK_ORDER else len(PAPER_TASK_ORDER))
+    for task in tasks:
+        cells = summary[task]
         means = [round(cells[m]["mean"], 2) for m, _ in models if m in cells]
         best = max(means) if means else None
         row = [_mean_std(cells.get(m), m in cells and round(cells[m]["mean"], 2) == best)
@@ -63,11 +69,16 @@ def render_table1(results: dict) -> str:
     record = results.get("provenance") or {}
     commits = results.get("commits") or [record.get("commit")]
     missing = results.get("missing") or []
-    lines += ["", f"Training seeds {', '.join(map(str, seeds))}; measured at commit "
-              f"{', '.join(_short(c) for c in commits)} by `{record.get('command')}` on "
-              f"{record.get('machine')}" +
-              (f"; {len(missing)} runs not finished" if missing else "") + "."]
+    lines += ["", *_wrapped(f"Training seeds {', '.join(map(str, seeds))}; measured at commit "
+                            f"{', '.join(_short(c) for c in commits)} by "
+                            f"`{record.get('command')}` on {record.get('machine')}" +
+                            (f"; {len(missing)} runs not finished" if missing else "") + ".")]
     return "\n".join(lines) + "\n"
+
+
+def _wrapped(text: str) -> list[str]:
+    """A provenance sentence as README lines of at most 100 characters."""
+    return textwrap.wrap(text, width=100, break_long_words=False, break_on_hyphens=False)
 
 
 TABLE2_MODELS = (("ndp", "NDP"), ("cnn", "CNN"), ("cnn-dmp", "CNN-DMP"))
@@ -86,9 +97,9 @@ def render_table2(results: dict) -> str:
                          f"{'-' if paper is None else f'{paper:.2f}'} |")
     record = results.get("provenance") or {}
     seeds = (results.get("settings") or {}).get("seeds", [])
-    lines += ["", f"Training seeds {', '.join(map(str, seeds))}; measured at commit "
-              f"{_short(record.get('commit'))} by `{record.get('command')}` on "
-              f"{record.get('machine')}."]
+    lines += ["", *_wrapped(f"Training seeds {', '.join(map(str, seeds))}; measured at commit "
+                            f"{_short(record.get('commit'))} by `{record.get('command')}` on "
+                            f"{record.get('machine')}.")]
     return "\n".join(lines) + "\n"
 
 
