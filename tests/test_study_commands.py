@@ -431,6 +431,13 @@ def test_the_table2_study_builds_commands_that_parse(parser, tmp_path, monkeypat
     def run(command, check=False, **kwargs):
         assert command[:3] == PROGRAM, command
         seen.append(parse(parser, command[3:]))
+        if seen[-1].command == "compare":  # what the real compare leaves for the summary
+            folder = Path(seen[-1].out)
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / "reports.json").write_text(json.dumps({"reports": [
+                {"model": Path(c).name.rsplit("-seed", 1)[0], "checkpoint": c,
+                 "test": {"px2": 0.5}, "train": {"px2": 0.25}}
+                for c in seen[-1].checkpoints]}))
         return subprocess.CompletedProcess(command, 0)
 
     monkeypatch.setattr(table2, "subprocess", types.SimpleNamespace(run=run,
@@ -448,6 +455,9 @@ def test_the_table2_study_builds_commands_that_parse(parser, tmp_path, monkeypat
         assert a.seed == int(Path(a.out).name.rsplit("-seed", 1)[1])
         assert a.resume == (Path(a.out).name == "cnn-seed0") != a.overwrite
     [compare] = [a for a in seen if a.command == "compare"]
+    results = json.loads((out / "results.json").read_text())  # Table 2's results file
+    assert set(results["summary"]) == set(DIGIT_MODELS) and results["settings"]["seeds"] == [0, 1]
+    assert results["provenance"]["commit"]
     assert sorted(compare.checkpoints) == sorted(
         str(out / f"{m}-seed{s}") for m in DIGIT_MODELS for s in (0, 1))
     assert (compare.dataset, compare.trace_limit, compare.overwrite) == (dataset, 9, True)
