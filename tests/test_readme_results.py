@@ -85,7 +85,7 @@ def _write(path, data):
 def test_every_readme_table_equals_its_committed_results_file():
     readme = (ROOT / "README.md").read_text()
     found = blocks(readme)
-    assert [b["kind"] for b in found] == ["table1"]
+    assert [b["kind"] for b in found] == ["table1", "table2"]
     for block in found:
         assert (ROOT / block["path"]).is_file(), block["path"]
         assert block["body"] == render(block["kind"], ROOT / block["path"]), (

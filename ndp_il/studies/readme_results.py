@@ -93,8 +93,9 @@ def render_table2(results: dict) -> str:
         if model in summary:
             cell = summary[model]
             paper = cell.get("paper_test_px2")
-            lines.append(f"| {label} | {cell['mean']:.2f} +- {cell['std']:.2f} | "
-                         f"{'-' if paper is None else f'{paper:.2f}'} |")
+            ours = (f"{cell['mean']:.2f}" if cell.get("n", 2) == 1 else  # one seed: no spread
+                    f"{cell['mean']:.2f} +- {cell['std']:.2f}")
+            lines.append(f"| {label} | {ours} | {'-' if paper is None else f'{paper:.2f}'} |")
     record = results.get("provenance") or {}
     seeds = (results.get("settings") or {}).get("seeds", [])
     lines += ["", *_wrapped(f"Training seeds {', '.join(map(str, seeds))}; measured at commit "
