@@ -32,6 +32,7 @@ also in another session from its committed results file (:func:`restore`).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Callable
@@ -100,12 +101,21 @@ def parameter_count(task: str, model: str, config: dict) -> int:
     return sum(p.numel() for p in policy.parameters())
 
 
-def matched_hidden(task: str) -> dict:
-    """NDP's hidden width whose parameter count is nearest the NN's (same depth)."""
+@functools.cache
+def _matched_width(task: str) -> int:
     target = parameter_count(task, "mlp", {})
-    best = min(range(8, 1025, 4),
+    return min(range(8, 1025, 4),
                key=lambda h: abs(parameter_count(task, "ndp", {"hidden": h}) - target))
-    return {"hidden": best}
+
+
+def matched_hidden(task: str) -> dict:
+    """NDP's hidden width whose parameter count is nearest the NN's (same depth).
+
+    Searched once per task (about 250 policies are built): :func:`plan` is called by the
+    check, the run, the report and the dry run alike.
+    """
+    return {"hidden": _matched_width(task)}
+
 
 
 VARIANTS: tuple[Variant, ...] = (
