@@ -195,8 +195,8 @@ class FakeNdpIl:
 def fake_cli(parser, monkeypatch):
     """Table 1's and the compounding study's steps go to a :class:`FakeNdpIl`."""
     fake = FakeNdpIl(parser)
-    monkeypatch.setattr(table1, "_cli", fake)
-    monkeypatch.setattr(compounding, "_cli", fake)
+    monkeypatch.setattr(table1, "run_cli", fake)
+    monkeypatch.setattr(compounding, "run_cli", fake)
     # the fake datasets have metadata only: what they hold is not this test's question
     monkeypatch.setattr(table1, "check_demos", lambda *args, **kwargs: None)
     return fake

@@ -42,6 +42,7 @@ import time
 from pathlib import Path
 
 from ndp_il.envs.registry import task_spec
+from ndp_il.studies.study_steps import write_text
 from ndp_il.studies.table1 import (
     COST_ORDER,
     MODEL_LABELS,
@@ -54,7 +55,6 @@ from ndp_il.studies.table1 import (
     plot_bars,
     summarise,
     write_report,
-    write_text,
 )
 
 DEMO_COUNTS = (10, 30, 100)

@@ -53,15 +53,13 @@ from typing import Any
 
 from ndp_il.core.errors import NdpError
 from ndp_il.core.provenance import provenance
+from ndp_il.studies.study_steps import run_cli, save_png, write_text
 from ndp_il.studies.table1 import (
     MODEL_LABELS,
     Grid,
     Run,
     StudySettings,
-    _cli,
     collect_command,
-    save_png,
-    write_text,
 )
 from ndp_il.training.config import PREVIOUS_ACTIONS
 
@@ -202,7 +200,7 @@ class CompoundingStudy:
                 if (path / "meta" / "info.json").is_file():
                     command.append("--resume")
                 try:
-                    _cli(command, Path(grid.s.out) / task / "collect.log")
+                    run_cli(command, Path(grid.s.out) / task / "collect.log")
                 except NdpError as err:
                     if "success rate too low" not in str(err):
                         raise
@@ -228,7 +226,7 @@ class CompoundingStudy:
                 except UnusableNoiseError as err:
                     return {"success_rate": None, "unusable": str(err)}
                 folder = grid.train(run)
-                _cli(["eval", "--checkpoint", str(folder), "--episodes",
+                run_cli(["eval", "--checkpoint", str(folder), "--episodes",
                       str(self.s.validation_episodes), "--seed", str(self.s.validation_seed),
                       "--workers", "1", "--stop-at-success", "--out", str(report)],
                      folder.with_suffix(".log"))
@@ -280,7 +278,7 @@ class CompoundingStudy:
                     command += ["--previous-actions", self.s.previous_actions]
                 if record is not None or folder.exists():
                     command.append("--resume")
-                _cli(command, folder.with_suffix(".log"))
+                run_cli(command, folder.with_suffix(".log"))
                 record = _read(folder / "dagger.json")
         if record is None:
             raise NdpError(f"{folder}/dagger.json is missing after ndp-il dagger")
@@ -294,7 +292,7 @@ class CompoundingStudy:
         with self._lock(f"dagger-eval:{report}"):
             if not report.is_file():
                 checkpoint = folder / record["rounds"][round_index]["checkpoint"]
-                _cli(["eval", "--checkpoint", str(checkpoint), "--episodes",
+                run_cli(["eval", "--checkpoint", str(checkpoint), "--episodes",
                       str(self.s.episodes), "--seed", str(self.s.eval_seed), "--workers", "1",
                       "--stop-at-success", "--out", str(report)], folder.with_suffix(".log"))
         return json.loads(report.read_text())

@@ -40,7 +40,7 @@ import numpy as np
 
 from ndp_il.core.atomic import FOLDER, atomic_output
 from ndp_il.studies.digit_tuning import DEFAULT_SETTING, add_run_options, run_each, run_ndp_il
-from ndp_il.studies.table1 import save_png, write_text
+from ndp_il.studies.study_steps import save_png, write_text
 from ndp_il.studies.table2 import finished_epochs
 
 MODELS = ("ndp", "cnn", "cnn-dmp")

@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     from ndp_il.data.digit_dataset import load_digit_dataset, write_digit_dataset
     from ndp_il.data.digits import DigitStyle
     from ndp_il.evaluation.digits import predict_split
-    from ndp_il.studies.table1 import write_text
+    from ndp_il.studies.study_steps import write_text
     from ndp_il.training.checkpoint import load_model
 
     out = Path(args.out)
@@ -114,7 +114,7 @@ def plot(results: dict[str, dict[str, list[float]]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ndp_il.studies.table1 import save_png
+    from ndp_il.studies.study_steps import save_png
 
     names = list(SETS)
     width = 0.8 / max(1, len(results))

@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from ndp_il.core.progress import progress_bar
-from ndp_il.studies.table1 import write_text
+from ndp_il.studies.study_steps import write_text
 from ndp_il.studies.table2 import finished_epochs
 
 MODELS = ("ndp", "cnn", "cnn-dmp")

@@ -76,7 +76,8 @@ from typing import Any
 from ndp_il.core.errors import NdpError
 from ndp_il.core.provenance import provenance
 from ndp_il.evaluation.robots import DEFAULT_EVAL_SEED, wilson_interval
-from ndp_il.studies.table1 import StudySettings, collect_command, save_png, write_text
+from ndp_il.studies.study_steps import save_png, write_text
+from ndp_il.studies.table1 import StudySettings, collect_command
 
 POLICIES = ("ndp", "act", "diffusion")
 POLICY_LABELS = {"ndp": "NDP (plugin)", "act": "ACT", "diffusion": "Diffusion"}
@@ -390,7 +391,7 @@ def _progress_line(log: Path, offset: int) -> str:
 
 def _last_line(log: Path) -> str:
     """The last line of a log that is not a progress bar or a warning (its error)."""
-    from ndp_il.studies.table1 import last_log_line
+    from ndp_il.studies.study_steps import last_log_line
 
     return last_log_line(log, skip=lambda line: "warn" in line.lower())
 

@@ -44,15 +44,14 @@ from ndp_il.core.config import MAX_STEPS
 from ndp_il.core.errors import NdpError
 from ndp_il.core.provenance import provenance
 from ndp_il.envs.registry import task_spec
+from ndp_il.studies.study_steps import save_png, write_text
 from ndp_il.studies.table1 import (
     TASKS,
     Grid,
     Run,
     StudySettings,
     collect_rows,
-    save_png,
     summarise,
-    write_text,
 )
 
 ACT_ENSEMBLE = 0.01

@@ -19,7 +19,7 @@ stopped and a finished run is never redone:
 2. then ``ndp-il eval`` of the run folder into ``<run>.eval.json``.
 
 Every step is a ``python -m ndp_il.cli`` subprocess with one torch thread
-(:func:`ndp_il.studies.table1._cli`), ``jobs`` at a time. The settings the results depend on
+(:func:`ndp_il.studies.study_steps.run_cli`), ``jobs`` at a time. The settings the results depend on
 (:data:`RESULT_SETTINGS`) are recorded in ``grid.json`` by the first run and a later one with
 other values is refused in one line. ``--plan DIR`` writes the same steps as independent shell
 lines (``stage1.txt``: one line per run; ``stage2.txt``: the report) with Table 1's line
@@ -55,8 +55,14 @@ from ndp_il.core.errors import NdpError
 from ndp_il.core.provenance import provenance
 from ndp_il.dmp.basis import KERNELS
 from ndp_il.envs.registry import task_names
-from ndp_il.studies import table1
-from ndp_il.studies.table1 import _RUN_LINE, COST_ORDER, _shell, save_png, write_text
+from ndp_il.studies.study_steps import (
+    RUN_LINE_SCRIPT,
+    run_cli,
+    save_png,
+    shell_line,
+    write_text,
+)
+from ndp_il.studies.table1 import COST_ORDER
 
 ALGO_LABELS = {"ppo": "PPO", "ppo-multi": "PPO-multi", "ndp": "NDP"}
 SETTINGS_FILE = "grid.json"
@@ -257,8 +263,8 @@ class RLGrid:
         if not report.is_file():
             folder, log = run_folder(self.s, run), report.parent / f"{run.name}.log"
             resume = (folder / "checkpoint" / "state.pkl").is_file()
-            table1._cli(train_command(self.s, run, resume=resume), log)
-            table1._cli(eval_command(self.s, run), log)
+            run_cli(train_command(self.s, run, resume=resume), log)
+            run_cli(eval_command(self.s, run), log)
         return json.loads(report.read_text())
 
     def run(self, runs: list[RLRun], progress: bool = True) -> int:
@@ -537,10 +543,10 @@ def plan_stages(s: RLGridSettings, runs: list[RLRun], report_args: list[str],
         folder, report = run_folder(s, run), report_path(s, run)
         log = report.parent / f"{run.name}.log"
         state = folder / "checkpoint" / "state.pkl"
-        train = (f"if [ -f {q(str(state))} ]; then {_shell(train_command(s, run, True), log)}; "
-                 f"else {_shell(train_command(s, run), log)}; fi")
+        train = (f"if [ -f {q(str(state))} ]; then {shell_line(train_command(s, run, True), log)}; "
+                 f"else {shell_line(train_command(s, run), log)}; fi")
         stage1.append(f"[ -f {q(str(report))} ] || (mkdir -p {q(str(folder.parent))} && "
-                      f"({train}) && {_shell(eval_command(s, run), log)})")
+                      f"({train}) && {shell_line(eval_command(s, run), log)})")
     return stage1, [shlex.join(["ndp-il", *report_args, "--no-run"])]
 
 
@@ -550,7 +556,7 @@ def write_plan(s: RLGridSettings, runs: list[RLRun], report_args: list[str], fol
     stages = plan_stages(s, runs, report_args)
     for name, lines in zip(PLAN_FILES[:2], stages, strict=True):
         (folder / name).write_text("\n".join(lines) + "\n")
-    scripts = {"run_line.sh": _RUN_LINE,
+    scripts = {"run_line.sh": RUN_LINE_SCRIPT,
                "slurm.sh": _SLURM.format(plan=shlex.quote(str(final.resolve())),
                                          n1=len(stages[0]))}
     for name, text in scripts.items():

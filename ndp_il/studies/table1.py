@@ -39,7 +39,6 @@ from __future__ import annotations
 import json
 import os
 import shlex
-import subprocess
 import sys
 import threading
 import time
@@ -49,9 +48,15 @@ from pathlib import Path
 from typing import Any
 
 from ndp_il.core.errors import NdpError
-from ndp_il.core.lifeline import LIFELINE_ENV
 from ndp_il.core.provenance import provenance
 from ndp_il.envs.registry import TASK_SPECS, TASKS, task_names, task_spec
+from ndp_il.studies.study_steps import (
+    RUN_LINE_SCRIPT,
+    run_cli,
+    save_png,
+    shell_line,
+    write_text,
+)
 
 MODELS = ("mlp", "ndp", "cnn-dmp")
 MODEL_LABELS = {"mlp": "NN (mlp)", "ndp": "NDP", "cnn-dmp": "CNN-DMP", "cnn": "CNN",
@@ -139,33 +144,6 @@ def plan_runs(tasks, models, seeds, k_values: dict[str, list[int]] | None = None
             else:
                 runs += [Run(task, model, seed, f"{model}-seed{seed}") for model in models]
     return runs
-
-
-def last_log_line(log: Path, skip=lambda line: line.startswith("$ ndp-il")) -> str:
-    """The last line of a step's log that is not a progress bar nor ``skip``ped (its error)."""
-    try:
-        text = log.read_text(errors="replace").replace("\r", "\n")
-    except OSError:
-        return ""
-    lines = [line.strip() for line in text.splitlines()
-             if line.strip() and "%|" not in line and not skip(line)]
-    return lines[-1][:300] if lines else ""
-
-
-
-def _cli(args: list[str], log: Path) -> None:
-    """Run ``ndp-il ARGS`` with one torch thread, appending its output to ``log``."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", **{LIFELINE_ENV: "1"})
-    log.parent.mkdir(parents=True, exist_ok=True)
-    with open(log, "a") as handle:
-        handle.write(f"$ ndp-il {' '.join(args)}\n")
-        handle.flush()
-        result = subprocess.run([sys.executable, "-m", "ndp_il.cli", *args], env=env,
-                                stdout=handle, stderr=subprocess.STDOUT)
-    if result.returncode != 0:
-        last = last_log_line(log)
-        raise NdpError(f"ndp-il {args[0]} failed (exit {result.returncode}"
-                       f"{': ' + last if last else ''}); see {log}")
 
 
 class _SkippedError(NdpError):
@@ -303,7 +281,7 @@ class Grid:
         path = Path(self.s.demos) / task
         with self._lock(f"collect:{task}"):
             if not (path / "meta" / "info.json").is_file():
-                _cli(collect_command(self.s, task), Path(self.s.out) / task / "collect.log")
+                run_cli(collect_command(self.s, task), Path(self.s.out) / task / "collect.log")
             self._check_demos(path)
         return path
 
@@ -315,7 +293,7 @@ class Grid:
         """The shipped expert's report on the evaluation seeds."""
         report = Path(self.s.out) / task / f"expert{self.s.suffix}"
         if not report.is_file():
-            _cli(expert_command(self.s, task), report.with_suffix("").with_suffix(".log"))
+            run_cli(expert_command(self.s, task), report.with_suffix("").with_suffix(".log"))
         return json.loads(report.read_text())
 
     def train(self, run: Run) -> Path:
@@ -326,7 +304,7 @@ class Grid:
         if done >= self.s.epochs:
             return folder
         self.dataset(run.task)
-        _cli(train_command(self.s, run, resume=done > 0), folder.with_suffix(".log"))
+        run_cli(train_command(self.s, run, resume=done > 0), folder.with_suffix(".log"))
         return folder
 
     def evaluate(self, run: Run) -> dict:
@@ -347,7 +325,7 @@ class Grid:
 
     def _train_and_eval(self, run: Run, folder: Path, report: Path) -> None:
         self.train(run)
-        _cli(eval_command(self.s, run), folder.with_suffix(".log"))
+        run_cli(eval_command(self.s, run), folder.with_suffix(".log"))
 
     def video(self, run: Run) -> Path | None:
         """MP4s of the first ``videos`` evaluation episodes of ``run`` (None: none asked)."""
@@ -355,7 +333,7 @@ class Grid:
             return None
         folder = Path(self.s.out) / "videos" / run.task / run.model
         if not folder.is_dir():
-            _cli(["eval", "--checkpoint", str(Path(self.s.out) / run.task / run.name),
+            run_cli(["eval", "--checkpoint", str(Path(self.s.out) / run.task / run.name),
                   "--episodes", str(self.s.videos), "--seed", str(self.s.eval_seed),
                   "--workers", "1", "--noise-scale", f"{self.s.noise_scale:g}",
                   "--video", str(folder), "--video-episodes", str(self.s.videos)],
@@ -547,21 +525,6 @@ def plot_bars(summary: dict, groups: list[str], path: Path, title: str,
     save_png(fig, path, dpi=110)
 
 
-def save_png(fig, path: Path, dpi: int = 120) -> None:
-    """Save a matplotlib figure as ``path`` through a temporary file and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=dpi)
-    os.replace(tmp, path)
-
-
-def write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def collect_rows(settings: StudySettings, runs: list[Run]) -> tuple[list[dict], list[Run]]:
     """The finished runs' rows (reports on disk) and the runs still missing."""
     rows, missing = [], []
@@ -622,14 +585,6 @@ def write_report(settings: StudySettings, runs: list[Run], models: list[str],
 PLAN_FILES = ("stage1.txt", "stage2.txt", "stage3.txt", "run_line.sh", "slurm.sh")
 """What :func:`write_plan` writes: three stage files, a line runner and a SLURM submitter."""
 
-_RUN_LINE = """#!/usr/bin/env bash
-# run_line.sh STAGE_FILE [N]: run line N of a stage file (default: $SLURM_ARRAY_TASK_ID).
-set -euo pipefail
-line=$(sed -n "${2:-$SLURM_ARRAY_TASK_ID}p" "$1")
-[ -n "$line" ] || { echo "run_line.sh: no line ${2:-$SLURM_ARRAY_TASK_ID} in $1" >&2; exit 2; }
-exec bash -c "$line"
-"""
-
 _SLURM = """#!/usr/bin/env bash
 # Submit the grid's plan as SLURM job arrays: stage 1 (demonstrations and the expert's scores,
 # one job per task), stage 2 (one job per training run, after stage 1 succeeded), stage 3 (the
@@ -642,11 +597,6 @@ two=$($SBATCH --parsable --array=1-{n2} --dependency=afterok:$one \\
       "$plan/run_line.sh" "$plan/stage2.txt")
 $SBATCH --dependency=afterany:$two "$plan/run_line.sh" "$plan/stage3.txt" 1
 """
-
-
-def _shell(args: list[str], log: Path) -> str:
-    """One ``ndp-il`` command as a shell line, its output appended to ``log``."""
-    return f"{shlex.join(['ndp-il', *args])} >> {shlex.quote(str(log))} 2>&1"
 
 
 def plan_stages(s: StudySettings, runs: list[Run], report_args: list[str],
@@ -664,8 +614,8 @@ def plan_stages(s: StudySettings, runs: list[Run], report_args: list[str],
     for task in dict.fromkeys(r.task for r in runs):
         info = Path(s.demos) / task / "meta" / "info.json"
         expert = out / task / f"expert{s.suffix}"
-        collect = _shell(collect_command(s, task), out / task / "collect.log")
-        score = _shell(expert_command(s, task), expert.with_suffix("").with_suffix(".log"))
+        collect = shell_line(collect_command(s, task), out / task / "collect.log")
+        score = shell_line(expert_command(s, task), expert.with_suffix("").with_suffix(".log"))
         stage1.append(f"mkdir -p {q(str(out / task))} && ([ -f {q(str(info))} ] || {collect}) "
                       f"&& ([ -f {q(str(expert))} ] || {score})")
     stage2 = []
@@ -673,8 +623,8 @@ def plan_stages(s: StudySettings, runs: list[Run], report_args: list[str],
         folder = out / run.task / run.name
         report = folder.parent / f"{run.name}{s.suffix}"
         log = folder.with_suffix(".log")
-        stage2.append(f"[ -f {q(str(report))} ] || ({_shell(train_command(s, run), log)} && "
-                      f"{_shell(eval_command(s, run), log)})")
+        stage2.append(f"[ -f {q(str(report))} ] || ({shell_line(train_command(s, run), log)} && "
+                      f"{shell_line(eval_command(s, run), log)})")
     return stage1, stage2, [shlex.join(["ndp-il", "report", *report_args])]
 
 
@@ -689,7 +639,7 @@ def write_plan(s: StudySettings, runs: list[Run], report_args: list[str], folder
     for name, lines in zip(PLAN_FILES[:3], stages, strict=True):
         (folder / name).write_text("\n".join(lines) + "\n")
     final = final.resolve()
-    scripts = {"run_line.sh": _RUN_LINE,
+    scripts = {"run_line.sh": RUN_LINE_SCRIPT,
                "slurm.sh": _SLURM.format(plan=shlex.quote(str(final)), n1=len(stages[0]),
                                          n2=len(stages[1]))}
     for name, text in scripts.items():
