@@ -15,9 +15,11 @@ from ndp_il.cli import build_parser
 from ndp_il.core.errors import NdpError
 from ndp_il.models.ndp_policy import NDPPolicyConfig
 from ndp_il.studies.ndp_design import (
+    ONE_AT_A_TIME,
     VARIANT_NAMES,
     DesignSettings,
     check_settings,
+    combined,
     describe,
     matched_hidden,
     parameter_count,
@@ -41,7 +43,29 @@ def test_each_variant_changes_one_thing_and_a_default_duplicate_is_not_run():
     for run in push.values():  # every option is one the policy's config accepts
         if run.model == "ndp":
             NDPPolicyConfig.from_dict(run.model_config)
-    assert set(push) == set(VARIANT_NAMES)
+    assert set(push) == set(ONE_AT_A_TIME)
+
+
+def test_a_combination_merges_its_parts_options_and_is_run_only_when_asked_for():
+    both = combined("loss-positions", "ensemble")
+    assert both.name == "loss-positions+ensemble" and both.name in VARIANT_NAMES
+    assert both.config("push") == {"target": "positions", "k": 5, "ensemble": 0.01}
+    assert combined("k-5").config("throw") is None  # k = 5 is throw's own
+    assert combined("start-labels", "m-3k").config("throw") == {"m": 15}
+    assert combined("start-labels", "k-5").train_args == ("--previous-actions", "labels")
+    assert both.name not in _configs("push")
+
+
+def test_confirmed_variants_get_more_seeds_with_the_default_and_the_nn_beside_them():
+    settings = DesignSettings(tasks=("push",), variants=("default", "n-basis-3"),
+                              confirm=("loss-positions+ensemble",), confirm_seeds=(1, 2))
+    names = {r.name for r in plan(settings)}
+    assert names == {"default-seed0", "n-basis-3-seed0", "nn-seed0",
+                     "loss-positions+ensemble-seed0",
+                     *(f"{v}-seed{s}" for v in ("default", "nn", "loss-positions+ensemble")
+                       for s in (1, 2))}
+    with pytest.raises(NdpError, match="unknown variant 'bogus'"):
+        check_settings(DesignSettings(confirm=("bogus",)))
 
 
 def test_the_capacity_variant_has_the_nn_s_parameter_count():

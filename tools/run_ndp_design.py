@@ -18,6 +18,7 @@ from pathlib import Path
 
 from ndp_il.core.errors import NdpError
 from ndp_il.studies.ndp_design import (
+    ONE_AT_A_TIME,
     VARIANT_NAMES,
     DesignSettings,
     check_settings,
@@ -35,7 +36,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--demos", default="datasets/demos_design",
                         help="folder of n<count>/<task> demonstration sets (collected if missing)")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
-    parser.add_argument("--variants", nargs="+", default=list(VARIANT_NAMES))
+    parser.add_argument("--variants", nargs="+", default=list(ONE_AT_A_TIME),
+                        help=f"default: every single change; also: "
+                             f"{', '.join(n for n in VARIANT_NAMES if n not in ONE_AT_A_TIME)}")
+    parser.add_argument("--confirm", nargs="+", default=[],
+                        help="variants also trained with --confirm-seeds (the default and the "
+                             "NN beside them)")
+    parser.add_argument("--confirm-seeds", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--demo-counts", type=int, nargs="+", default=[100, 10])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds")
     parser.add_argument("--seed", type=int, default=0, help="first demonstration seed")
@@ -52,6 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     settings = DesignSettings(out=Path(args.out), demos=Path(args.demos),
                               tasks=tuple(args.tasks), variants=tuple(args.variants),
                               demo_counts=tuple(args.demo_counts), seeds=tuple(args.seeds),
+                              confirm=tuple(args.confirm),
+                              confirm_seeds=tuple(args.confirm_seeds),
                               episodes=args.episodes, eval_seed=args.eval_seed,
                               epochs=args.epochs, jobs=args.jobs, demo_seed=args.seed)
     try:

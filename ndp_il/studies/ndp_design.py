@@ -24,6 +24,10 @@ demonstrations' and from Table 1's evaluation seeds, which never choose anything
   step with weights ``exp(-0.01 i)``, ACT's coefficient) over plans of ``k = 5`` steps, and
   ``k = 5`` without it where the task's default ``k`` differs (the ensembling's own effect).
 
+After the one-at-a-time grid, :data:`COMBINED_VARIANTS` put its front-runners together, and
+``confirm`` trains chosen variants (with the default and the NN beside them) on more training
+seeds, so what is adopted rests on more than one seed.
+
 Layout of ``--out``: ``demos<n>/<task>/<variant>-seed<s>{,.eval.json,.log}`` (a Table 1 grid
 per size), ``design.md``, ``design.png`` and ``results.json`` (every run, the summary per size,
 variant and task, the provenance). A finished run is never redone; a stopped study continues,
@@ -141,7 +145,41 @@ VARIANTS: tuple[Variant, ...] = (
     Variant("ensemble", "ensemble", f"temporal ensembling of k = {ENSEMBLE_K} plans "
             f"(exp(-{ACT_ENSEMBLE} i))", config=_ensemble),
 )
+SINGLE_VARIANTS = {v.name: v for v in VARIANTS}
+
+
+def combined(*names: str) -> Variant:
+    """The changes of several single variants at once (their options merged, left to right).
+
+    Equal to the default on a task (None) only where every part is.
+    """
+    parts = [SINGLE_VARIANTS[name] for name in names]
+
+    def config(task: str) -> dict | None:
+        configs = [part.config(task) for part in parts]
+        if all(c is None for c in configs) and not any(p.train_args for p in parts):
+            return None
+        merged: dict = {}
+        for c in configs:
+            merged.update(c or {})
+        return merged
+
+    return Variant("+".join(names), "combined", " and ".join(p.summary for p in parts),
+                   config=config,
+                   train_args=tuple(a for p in parts for a in p.train_args))
+
+
+COMBINED_VARIANTS: tuple[Variant, ...] = (
+    combined("loss-positions", "start-predicted"),
+    combined("loss-positions", "ensemble"),
+    combined("loss-positions", "start-predicted", "ensemble"),
+    combined("loss-positions", "n-basis-10"),
+)
+"""The front-runners of the one-at-a-time grid together (run after it: ``--variants``)."""
+VARIANTS = VARIANTS + COMBINED_VARIANTS
 VARIANT_NAMES = tuple(v.name for v in VARIANTS)
+ONE_AT_A_TIME = tuple(SINGLE_VARIANTS)
+"""The study's default grid: every single change (the combinations are asked for by name)."""
 
 
 @dataclass
@@ -151,9 +189,12 @@ class DesignSettings:
     out: Path = Path("runs/ndp_design")
     demos: Path = Path("datasets/demos_design")
     tasks: tuple[str, ...] = TASKS
-    variants: tuple[str, ...] = VARIANT_NAMES
+    variants: tuple[str, ...] = ONE_AT_A_TIME
     demo_counts: tuple[int, ...] = (100, 10)
     seeds: tuple[int, ...] = (0,)
+    confirm: tuple[str, ...] = ()
+    """Variants also trained with ``confirm_seeds`` (with the default and the NN beside them)."""
+    confirm_seeds: tuple[int, ...] = (1, 2)
     episodes: int = 50
     eval_seed: int = 500_000
     epochs: int = 71
@@ -172,7 +213,7 @@ class DesignSettings:
 
 def check_settings(s: DesignSettings) -> None:
     """Refuse unknown names and validation seeds that meet the demonstrations' (one line)."""
-    unknown = sorted(set(s.variants) - set(VARIANT_NAMES))
+    unknown = sorted((set(s.variants) | set(s.confirm)) - set(VARIANT_NAMES))
     if unknown:
         raise NdpError(f"unknown variant {unknown[0]!r}; choose from {', '.join(VARIANT_NAMES)}")
     for task in s.tasks:
@@ -187,11 +228,14 @@ def check_settings(s: DesignSettings) -> None:
 
 def plan(s: DesignSettings) -> list[Run]:
     """The runs of one demonstration count: each variant that differs on each task."""
-    chosen = [v for v in VARIANTS if v.name in s.variants]
+    confirmed = set(s.confirm) | ({"default", "nn"} if s.confirm else set())
+    chosen = [v for v in VARIANTS if v.name in set(s.variants) | confirmed]
     runs = []
     for task in s.tasks:
-        for seed in s.seeds:
+        for seed in dict.fromkeys((*s.seeds, *s.confirm_seeds)):
             for variant in chosen:
+                if seed not in s.seeds and variant.name not in confirmed:
+                    continue
                 config = variant.config(task)
                 if config is None:  # the same as the default on this task
                     continue
@@ -262,12 +306,13 @@ def write_report(s: DesignSettings, argv: list[str] | None = None) -> dict:
     summary = {str(n): summarise(rows, key="variant") for n, rows in sizes.items()}
     results = {"settings": {"tasks": list(s.tasks), "variants": list(s.variants),
                             "demo_counts": list(s.demo_counts), "seeds": list(s.seeds),
+                            "confirm": list(s.confirm), "confirm_seeds": list(s.confirm_seeds),
                             "episodes": s.episodes, "eval_seed": s.eval_seed,
                             "epochs": s.epochs},
                "variants": {v.name: {"dimension": v.dimension, "summary": v.summary,
                                      "model": v.model, "train_args": list(v.train_args),
                                      "config": {t: v.config(t) for t in s.tasks}}
-                            for v in VARIANTS if v.name in s.variants},
+                            for v in VARIANTS if v.name in set(s.variants) | set(s.confirm)},
                "runs": [r for rows in sizes.values() for r in rows],
                "summary": summary, "missing": missing, "provenance": provenance(argv),
                "commits": sorted({r["commit"] for rows in sizes.values() for r in rows
@@ -280,7 +325,11 @@ def write_report(s: DesignSettings, argv: list[str] | None = None) -> dict:
 
 
 def _mean(cell: dict | None) -> str:
-    return "-" if cell is None else f"{cell['mean']:.2f}"
+    if cell is None:
+        return "-"
+    if cell["n"] == 1:
+        return f"{cell['mean']:.2f}"
+    return f"{cell['mean']:.2f} +- {cell['std']:.2f} ({cell['n']})"
 
 
 def design_markdown(results: dict) -> str:
@@ -303,7 +352,8 @@ def design_markdown(results: dict) -> str:
                          f" | {mean} | {wins if name != 'nn' else '-'} |")
         lines.append("")
     lines.append("A variant equal to the default on a task (m = 7k, k = 5 where it is the "
-                 "default) shows the default's figure there.")
+                 "default) shows the default's figure there. A cell over several training "
+                 "seeds reads mean +- std (seeds); the rest are one seed.")
     if results["missing"]:
         lines.append(f"{len(results['missing'])} runs not finished.")
     return "\n".join(lines) + "\n"
