@@ -198,3 +198,21 @@ def test_responses_first_made_in_inference_mode_still_train():
     trained = w.clone().requires_grad_()
     fast_rollout(trained, g, y0, n_steps=17).square().sum().backward()
     assert trained.grad is not None and torch.isfinite(trained.grad).all()
+
+
+@pytest.mark.parametrize("alpha_z,n_steps", [(25.0, 6), (25.0, 7), (50.0, 12), (50.0, 13),
+                                              (10.0, 2), (10.0, 3)])
+def test_the_euler_stability_rule_says_which_integrations_diverge(alpha_z, n_steps):
+    from ndp_il.dmp.rollout import euler_factor, is_euler_stable, rollout_states
+
+    g, y = torch.ones(1, 1, dtype=torch.float64), torch.zeros(1, 1, dtype=torch.float64)
+    w, dy = torch.zeros(1, 1, 3, dtype=torch.float64), None
+    # T steps chained 50 times from the state the last left off at (no forcing: w = 0)
+    for _ in range(50):
+        path = rollout_states(w, g, y, dy, n_steps=n_steps, alpha_z=alpha_z,
+                              method="reference")
+        y, dy = path.y[:, -1], path.dy[:, -1]
+    error = float((y - g).abs())
+    assert (error < 1e-3) == is_euler_stable(alpha_z, n_steps), error
+    assert is_euler_stable(alpha_z, n_steps) == (n_steps > alpha_z / 4)
+    assert euler_factor(alpha_z, n_steps) == pytest.approx(1 - alpha_z / (2 * n_steps))

@@ -15,12 +15,15 @@ from ndp_il.cli import build_parser
 from ndp_il.core.errors import NdpError
 from ndp_il.models.ndp_policy import NDPPolicyConfig
 from ndp_il.studies.ndp_design import (
+    DIVERGES,
     ONE_AT_A_TIME,
     VARIANT_NAMES,
     DesignSettings,
     check_settings,
     combined,
     describe,
+    design_cell,
+    design_markdown,
     matched_hidden,
     parameter_count,
     plan,
@@ -36,14 +39,32 @@ def _configs(task):
 def test_each_variant_changes_one_thing_and_a_default_duplicate_is_not_run():
     push, throw = _configs("push"), _configs("throw")  # default k: 1 and 5
     assert push["default"].model_config == {} and push["nn"].model == "mlp"
-    assert push["m-1k"].model_config == {"m": 1} and throw["m-3k"].model_config == {"m": 15}
+    assert throw["m-3k"].model_config == {"m": 15} and throw["m-15k"].model_config == {"m": 75}
+    assert throw["alpha-z-50"].model_config == {"alpha_z": 50.0}  # m = 35 > 50 / 4
     assert push["k-5"].model_config == {"k": 5} and "k-5" not in throw  # k = 5 is throw's own
     assert push["ensemble"].model_config == {"k": 5, "ensemble": 0.01}
     assert throw["start-labels"].train_args == ("--previous-actions", "labels")
     for run in push.values():  # every option is one the policy's config accepts
         if run.model == "ndp":
             NDPPolicyConfig.from_dict(run.model_config)
-    assert set(push) == set(ONE_AT_A_TIME)
+    # m Euler steps diverge unless m > alpha_z / 4: m = 1, 3 and alpha_z = 50 at m = 7 on push
+    assert set(ONE_AT_A_TIME) - set(push) == {"m-1k", "m-3k", "alpha-z-50"}
+    assert set(ONE_AT_A_TIME) - set(throw) == {"m-1k", "k-5"}  # m = 5
+
+
+def test_a_diverging_variant_reads_div_in_the_report_not_the_default_s_figure():
+    settings = DesignSettings(tasks=("push",), variants=("default", "nn", "m-1k"))
+    cell = {"rates": [0.9], "mean": 0.9, "std": 0.0, "n": 1}
+    results = {"settings": {"tasks": ["push"]}, "missing": [],
+               "variants": {"default": {"config": {"push": {}}},
+                            "nn": {"config": {"push": {}}},
+                            "m-1k": {"config": {"push": {"m": 1}}, "diverges": ["push"]}},
+               "summary": {"100": {"push": {"default": cell, "nn": cell}}}}
+    assert design_cell(results, results["summary"]["100"], "m-1k", "push") == DIVERGES
+    row = next(line for line in design_markdown(results).splitlines()
+               if line.startswith("| m-1k"))
+    assert row == "| m-1k | div. | 0.00 | 0 |"
+    assert [r.name for r in plan(settings)] == ["default-seed0", "nn-seed0"]
 
 
 def test_a_combination_merges_its_parts_options_and_is_run_only_when_asked_for():

@@ -200,6 +200,8 @@ BAD_CONFIGS = [
     ("ndp", {"k": "five"}, "NDPPolicyConfig.k must be an integer"),
     ("ndp", {"m": -3}, "NDPPolicyConfig.m must be an integer >= 1"),
     ("ndp", {"k": 10, "m": 5}, "m must be >= k"),
+    ("ndp", {"m": 5}, "NDPPolicyConfig: m=5 Euler steps per plan diverge with alpha_z=25"),
+    ("ndp", {"alpha_z": 50.0, "m": 12}, "m must exceed alpha_z / 4 = 12.5"),
     ("ndp", {"n_basis": 5000}, "NDPPolicyConfig.n_basis must be an integer >= 1 and <= 1000"),
     ("ndp", {"w_scale": 0}, "NDPPolicyConfig.w_scale must be a number > 0"),
     ("ndp", {"alpha_z": "stiff"}, "NDPPolicyConfig.alpha_z must be a number"),

@@ -38,6 +38,23 @@ import torch
 from ndp_il.dmp.basis import activations, centres, check_kernel, forcing_basis, widths
 
 METHODS: tuple[str, ...] = ("auto", "reference", "fast")
+
+
+def euler_factor(alpha_z: float, n_steps: int) -> float:
+    """What one Euler step multiplies the unforced error ``(y - g, z)`` by: ``1 - alpha_z / (2 T)``.
+
+    With ``beta_z = alpha_z / 4`` the step's matrix ``[[1, dt / tau], [-alpha_z beta_z dt / tau,
+    1 - alpha_z dt / tau]]`` has the double eigenvalue ``1 - alpha_z dt / (2 tau)``, and
+    ``dt = tau / T`` makes it independent of ``tau``. The integration diverges unless
+    ``|factor| < 1``, i.e. ``T > alpha_z / 4``, and its sign flips every step (the discrete
+    system rings though the continuous one is critically damped) unless ``T > alpha_z / 2``.
+    """
+    return 1.0 - alpha_z / (2.0 * n_steps)
+
+
+def is_euler_stable(alpha_z: float, n_steps: int) -> bool:
+    """True when ``n_steps`` Euler steps of ``alpha_z`` (``beta_z = alpha_z / 4``) converge."""
+    return abs(euler_factor(alpha_z, n_steps)) < 1.0
 N_STATE_FEATURES = 3  # y0, dy0, g come before the N weight features in ``u``
 
 

@@ -39,9 +39,10 @@ from dataclasses import dataclass
 import torch
 
 from ndp_il.core.config import MAX_BASIS, MAX_STEPS, StrictConfig, option
-from ndp_il.core.errors import NdpError
+from ndp_il.core.errors import NdpError, OptionError
 from ndp_il.dmp import step_rollout
 from ndp_il.dmp.basis import KERNELS
+from ndp_il.dmp.rollout import euler_factor, is_euler_stable
 from ndp_il.models.registry import register_model
 from ndp_il.models.robot_base import (
     GRIPPER_MODES,
@@ -98,6 +99,12 @@ class NDPPolicy(RobotPolicy):
         if m < k:
             raise NdpError(f"NDPPolicyConfig.m must be >= k (one target per integration step "
                            f"at most), got m={m}, k={k}")
+        if not is_euler_stable(config.alpha_z, m):
+            raise OptionError(
+                f"NDPPolicyConfig: m={m} Euler steps per plan diverge with alpha_z="
+                f"{config.alpha_z:g} (each step multiplies the error by "
+                f"{euler_factor(config.alpha_z, m):.2f}): m must exceed alpha_z / 4 = "
+                f"{config.alpha_z / 4:g}")
         # the checkpoint records the k and m in effect, not "the default"
         super().__init__(dataclasses.replace(config, k=k, m=m), task, normalizer, camera,
                          spec=spec)

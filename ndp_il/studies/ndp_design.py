@@ -47,7 +47,9 @@ from typing import Any
 from ndp_il.core.config import MAX_STEPS
 from ndp_il.core.errors import NdpError
 from ndp_il.core.provenance import provenance
+from ndp_il.dmp.rollout import is_euler_stable
 from ndp_il.envs.registry import task_spec
+from ndp_il.models.ndp_policy import NDPPolicyConfig
 from ndp_il.studies.study_steps import save_png, write_text
 from ndp_il.studies.table1 import (
     TASKS,
@@ -226,8 +228,28 @@ def check_settings(s: DesignSettings) -> None:
                        f"between the demonstrations' and Table 1's evaluation seeds (1000000)")
 
 
+def diverges(variant: Variant, task: str) -> bool:
+    """True where the variant's DMP integration diverges on ``task``, so the NDP refuses it.
+
+    ``m`` Euler steps with stiffness ``alpha_z`` converge only for ``m > alpha_z / 4``
+    (:func:`ndp_il.dmp.rollout.euler_factor`); the study's first runs of such variants scored
+    0.00 on every task they met, which is what made the NDP check it.
+    """
+    config = variant.config(task)
+    if variant.model != "ndp" or config is None:
+        return False
+    defaults = NDPPolicyConfig()
+    k = config.get("k") or _k(task)
+    m = config.get("m") or min(7 * k, MAX_STEPS)
+    return not is_euler_stable(config.get("alpha_z", defaults.alpha_z), m)
+
+
 def plan(s: DesignSettings) -> list[Run]:
-    """The runs of one demonstration count: each variant that differs on each task."""
+    """The runs of one demonstration count: each variant that differs on each task.
+
+    A variant equal to the default on a task, or one whose integration diverges there
+    (:func:`diverges`), is not run.
+    """
     confirmed = set(s.confirm) | ({"default", "nn"} if s.confirm else set())
     chosen = [v for v in VARIANTS if v.name in set(s.variants) | confirmed]
     runs = []
@@ -237,7 +259,7 @@ def plan(s: DesignSettings) -> list[Run]:
                 if seed not in s.seeds and variant.name not in confirmed:
                     continue
                 config = variant.config(task)
-                if config is None:  # the same as the default on this task
+                if config is None or diverges(variant, task):
                     continue
                 runs.append(Run(task, variant.model, seed, f"{variant.name}-seed{seed}",
                                 config, variant.train_args))
@@ -311,7 +333,8 @@ def write_report(s: DesignSettings, argv: list[str] | None = None) -> dict:
                             "epochs": s.epochs},
                "variants": {v.name: {"dimension": v.dimension, "summary": v.summary,
                                      "model": v.model, "train_args": list(v.train_args),
-                                     "config": {t: v.config(t) for t in s.tasks}}
+                                     "config": {t: v.config(t) for t in s.tasks},
+                                     "diverges": [t for t in s.tasks if diverges(v, t)]}
                             for v in VARIANTS if v.name in set(s.variants) | set(s.confirm)},
                "runs": [r for rows in sizes.values() for r in rows],
                "summary": summary, "missing": missing, "provenance": provenance(argv),
@@ -324,9 +347,22 @@ def write_report(s: DesignSettings, argv: list[str] | None = None) -> dict:
     return results
 
 
-def _mean(cell: dict | None) -> str:
-    if cell is None:
-        return "-"
+DIVERGES = "div."
+"""A cell whose DMP integration diverges: the NDP refuses the variant there (no run)."""
+
+
+def design_cell(results: dict, summary: dict, name: str, task: str) -> dict | str | None:
+    """The variant's figures on ``task`` (the default's where it is the same), or DIVERGES."""
+    if task in results["variants"][name].get("diverges", []):
+        return DIVERGES
+    if results["variants"][name]["config"].get(task, {}) is None:
+        return summary.get(task, {}).get("default")
+    return summary.get(task, {}).get(name)
+
+
+def _mean(cell: dict | str | None) -> str:
+    if cell is None or isinstance(cell, str):
+        return cell or "-"
     if cell["n"] == 1:
         return f"{cell['mean']:.2f}"
     return f"{cell['mean']:.2f} +- {cell['std']:.2f} ({cell['n']})"
@@ -340,20 +376,20 @@ def design_markdown(results: dict) -> str:
                   "", "| variant | " + " | ".join(tasks) + " | mean | >= NN |",
                   "|---|" + "---:|" * (len(tasks) + 2)]
         for name in results["variants"]:
-            cells = [summary.get(t, {}).get(name) or (summary.get(t, {}).get("default")
-                                                       if name != "nn" else None)
-                     for t in tasks]
-            known = [c["mean"] for c in cells if c is not None]
+            cells = [design_cell(results, summary, name, t) for t in tasks]
+            known = [0.0 if c == DIVERGES else c["mean"] for c in cells if c is not None]
             nn = [summary.get(t, {}).get("nn") for t in tasks]
             wins = sum(1 for c, r in zip(cells, nn, strict=True)
-                       if c is not None and r is not None and c["mean"] >= r["mean"])
+                       if isinstance(c, dict) and r is not None and c["mean"] >= r["mean"])
             mean = f"{sum(known) / len(known):.2f}" if len(known) == len(tasks) else "-"
             lines.append(f"| {name} | " + " | ".join(_mean(c) for c in cells) +
                          f" | {mean} | {wins if name != 'nn' else '-'} |")
         lines.append("")
     lines.append("A variant equal to the default on a task (m = 7k, k = 5 where it is the "
                  "default) shows the default's figure there. A cell over several training "
-                 "seeds reads mean +- std (seeds); the rest are one seed.")
+                 "seeds reads mean +- std (seeds); the rest are one seed. "
+                 f"{DIVERGES}: m Euler steps with this alpha_z diverge (m <= alpha_z / 4), "
+                 "so the NDP refuses the variant there; it counts 0 in the mean.")
     if results["missing"]:
         lines.append(f"{len(results['missing'])} runs not finished.")
     return "\n".join(lines) + "\n"
@@ -376,10 +412,11 @@ def plot_design(results: dict, path: Path) -> None:
         grid = np.full((len(names), len(tasks)), np.nan)
         for i, name in enumerate(names):
             for j, task in enumerate(tasks):
-                cell = summary.get(task, {}).get(name) or (
-                    summary.get(task, {}).get("default") if name != "nn" else None)
-                if cell is not None:
+                cell = design_cell(results, summary, name, task)
+                if isinstance(cell, dict):
                     grid[i, j] = cell["mean"]
+                elif cell == DIVERGES:
+                    ax.text(j, i, DIVERGES, ha="center", va="center", fontsize=7)
         ax.imshow(grid, vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto")
         for (i, j), value in np.ndenumerate(grid):
             if not np.isnan(value):
