@@ -17,6 +17,7 @@ from ndp_il.models.ndp_policy import NDPPolicyConfig
 from ndp_il.studies.ndp_design import (
     DIVERGES,
     ONE_AT_A_TIME,
+    STUDY_BASELINE,
     VARIANT_NAMES,
     DesignSettings,
     check_settings,
@@ -38,11 +39,13 @@ def _configs(task):
 
 def test_each_variant_changes_one_thing_and_a_default_duplicate_is_not_run():
     push, throw = _configs("push"), _configs("throw")  # default k: 1 and 5
-    assert push["default"].model_config == {} and push["nn"].model == "mlp"
-    assert throw["m-3k"].model_config == {"m": 15} and throw["m-15k"].model_config == {"m": 75}
-    assert throw["alpha-z-50"].model_config == {"alpha_z": 50.0}  # m = 35 > 50 / 4
-    assert push["k-5"].model_config == {"k": 5} and "k-5" not in throw  # k = 5 is throw's own
-    assert push["ensemble"].model_config == {"k": 5, "ensemble": 0.01}
+    assert push["default"].model_config == STUDY_BASELINE and push["nn"].model_config == {}
+    base = STUDY_BASELINE  # every NDP variant spells out the NDP it changes one thing of
+    assert throw["m-3k"].model_config == {**base, "m": 15}
+    assert throw["m-15k"].model_config == {**base, "m": 75}
+    assert throw["alpha-z-50"].model_config == {**base, "alpha_z": 50.0}  # m = 35 > 50 / 4
+    assert push["k-5"].model_config == {**base, "k": 5} and "k-5" not in throw  # throw's own
+    assert push["ensemble"].model_config == {**base, "k": 5, "ensemble": 0.01}
     assert throw["start-labels"].train_args == ("--previous-actions", "labels")
     for run in push.values():  # every option is one the policy's config accepts
         if run.model == "ndp":

@@ -147,6 +147,11 @@ VARIANTS: tuple[Variant, ...] = (
     Variant("ensemble", "ensemble", f"temporal ensembling of k = {ENSEMBLE_K} plans "
             f"(exp(-{ACT_ENSEMBLE} i))", config=_ensemble),
 )
+STUDY_BASELINE: dict[str, Any] = {"n_basis": 5, "alpha_z": 25.0, "start": "observed",
+                                  "goal": "relative", "target": "actions", "ensemble": None}
+"""The NDP every variant changes one thing from, spelled out: the study's ``default`` keeps
+meaning the NDP it started from when the package's defaults change (what it adopts)."""
+
 SINGLE_VARIANTS = {v.name: v for v in VARIANTS}
 
 
@@ -261,6 +266,8 @@ def plan(s: DesignSettings) -> list[Run]:
                 config = variant.config(task)
                 if config is None or diverges(variant, task):
                     continue
+                if variant.model == "ndp":
+                    config = {**STUDY_BASELINE, **config}
                 runs.append(Run(task, variant.model, seed, f"{variant.name}-seed{seed}",
                                 config, variant.train_args))
     return runs
@@ -330,7 +337,7 @@ def write_report(s: DesignSettings, argv: list[str] | None = None) -> dict:
                             "demo_counts": list(s.demo_counts), "seeds": list(s.seeds),
                             "confirm": list(s.confirm), "confirm_seeds": list(s.confirm_seeds),
                             "episodes": s.episodes, "eval_seed": s.eval_seed,
-                            "epochs": s.epochs},
+                            "epochs": s.epochs, "baseline": STUDY_BASELINE},
                "variants": {v.name: {"dimension": v.dimension, "summary": v.summary,
                                      "model": v.model, "train_args": list(v.train_args),
                                      "config": {t: v.config(t) for t in s.tasks},
