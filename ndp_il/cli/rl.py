@@ -45,7 +45,9 @@ def add_rl(subparsers) -> argparse.ArgumentParser:
                            description="SB3 PPO with the paper's settings; each control step "
                                        "is one PPO sample, NDP and PPO-multi plan every --k "
                                        "steps. Checkpoints, metrics.csv and settings.json go "
-                                       "to --out; --resume continues a stopped run.")
+                                       "to --out (and TensorBoard scalars to OUT/tensorboard "
+                                       "where tensorboard is installed); --resume continues "
+                                       "a stopped run.")
     t.add_argument("--task", required=True, choices=task_names(), metavar="TASK",
                    help=" | ".join(task_names()))
     t.add_argument("--algo", required=True, choices=ALGO_NAMES, help=" | ".join(ALGO_NAMES))

@@ -22,13 +22,22 @@ folder holds:
   statistics) and ``state.pkl`` (the RNG states of torch, NumPy and Python, each env's
   :meth:`~ndp_il.rl.chunk_env.ChunkEnv.snapshot`, VecNormalize's running returns, SB3's last
   observation, the metrics' episode window), written every ``checkpoint_every`` updates and
-  at the end (swapped in whole: :func:`ndp_il.core.atomic.atomic_output`).
+  at the end (swapped in whole: :func:`ndp_il.core.atomic.atomic_output`);
+- ``tensorboard/`` (only where the ``tensorboard`` package is importable; nothing, and no
+  message, otherwise): the same numbers as TensorBoard scalars against the control steps:
+  ``rollout/success_rate``, ``rollout/mean_return``, ``rollout/training_return``,
+  ``rollout/episodes`` and ``time/time_s`` of every metrics row, every ``train/`` value SB3
+  logged in the update (its losses, ``approx_kl``, ``clip_fraction``, ``std``,
+  ``explained_variance``, ...) and ``eval/success_rate``, ``eval/mean_return`` of every
+  validation row (:data:`BOARD_TAGS`).
 
 A stopped or killed run resumes (``resume=True``, the same settings; other ones are refused in
 one line) from its checkpoint: the envs replay their episodes, the RNGs continue, and
 ``metrics.csv`` and ``eval.csv`` drop rows after the checkpoint, so on CPU the resumed run
 ends with the weights, metrics and validation rows of the uninterrupted one (validation puts
-the RNG states back, so it never changes what training does).
+the RNG states back, so it never changes what training does). The resumed run's TensorBoard
+file starts by purging the scalars after the checkpoint's step (TensorBoard's restart
+marker), so TensorBoard too shows each step once.
 """
 
 from __future__ import annotations
@@ -66,10 +75,50 @@ _SB3_LOSSES = {"loss": "train/loss", "policy_loss": "train/policy_gradient_loss"
                "std": "train/std"}
 WINDOW = 100
 """Episodes the success rate and mean return of a metrics row average over."""
+TENSORBOARD = "tensorboard"
+"""The TensorBoard folder of a run (written only where ``tensorboard`` is importable)."""
+_WRITTEN = ("settings.json", "metrics.csv", "eval.csv")  # the run's files, for overwrite
+BOARD_TAGS: dict[str, str] = {
+    "success_rate": "rollout/success_rate", "mean_return": "rollout/mean_return",
+    "training_return": "rollout/training_return", "episodes": "rollout/episodes",
+    "time_s": "time/time_s"}
+"""The TensorBoard tag of each metrics column it shows (SB3's ``train/`` values keep SB3's
+names; a validation row is ``eval/success_rate`` and ``eval/mean_return``)."""
 
 
 class _StoppedAfterCheckpointError(Exception):
     """Raised by the callback after a checkpoint when a run is asked to stop there."""
+
+
+class _Board:
+    """A run's TensorBoard scalars in ``OUT/tensorboard``; nothing without ``tensorboard``."""
+
+    def __init__(self) -> None:
+        self.writer: Any = None
+
+    def open(self, folder: Path, resumed_at: int | None = None) -> None:
+        """Start an events file (a resume first purges the steps after ``resumed_at``)."""
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:  # tensorboard is not installed: metrics.csv alone
+            return
+        self.writer = SummaryWriter(str(folder), purge_step=None if resumed_at is None
+                                    else resumed_at + 1)
+
+    def add(self, scalars: dict[str, Any], step: int) -> None:
+        """Write ``{tag: value}`` at ``step`` (None values are left out) and flush."""
+        if self.writer is None:
+            return
+        for tag, value in scalars.items():
+            if value is not None:
+                self.writer.add_scalar(tag, float(value), global_step=int(step))
+        self.writer.flush()
+
+    def close(self) -> None:
+        """Close the events file."""
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
 
 
 def make_vec_env(settings: RLSettings, n_envs: int = 1, env_kwargs: dict | None = None):
@@ -206,34 +255,38 @@ def _train(settings: RLSettings, run_dir: Path, record: dict | None, command: st
            final: Path) -> dict[str, Any]:
     torch.set_num_threads(1)
     venv = make_vec_env(settings, n_envs, env_kwargs)
+    board, callback = _Board(), None
     t0 = time.time()
-    if record is None:
-        random.seed(settings.seed)
-        np.random.seed(settings.seed)
-        torch.manual_seed(settings.seed)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        record_written(run_dir, files=("settings.json", "metrics.csv", "eval.csv"),
-                       folders=(CHECKPOINT,))
-        record = {"settings": _settings_record(settings), "commands": [command],
-                  "provenance": provenance(), "n_envs": n_envs,
-                  "env_kwargs": env_kwargs or None}
-        model = new_model(settings, venv)
-        window: dict[str, Any] = {"episodes": 0, "success": [], "return": [], "training": [],
-                                  "wall_time_s": 0.0}
-        with open(run_dir / "metrics.csv", "w", newline="") as f:
-            csv.writer(f).writerow(METRICS_COLUMNS)
-        with open(run_dir / "eval.csv", "w", newline="") as f:
-            csv.writer(f).writerow(EVAL_COLUMNS)
-        if settings.eval_every:
-            _write_eval(run_dir, model, settings, env_kwargs)
-    else:
-        record["commands"] = [*record["commands"], command]
-        model, window = _load_checkpoint(run_dir, venv, settings)
-    replace_text(run_dir / "settings.json", json.dumps(record, indent=2) + "\n")
-    callback = _callback(settings, run_dir, window, progress, stop_after, t0, final,
-                         env_kwargs)
-    remaining = settings.steps - int(model.num_timesteps)
     try:
+        if record is None:
+            random.seed(settings.seed)
+            np.random.seed(settings.seed)
+            torch.manual_seed(settings.seed)
+            run_dir.mkdir(parents=True, exist_ok=True)
+            record_written(run_dir, files=_WRITTEN, folders=(CHECKPOINT, TENSORBOARD))
+            record = {"settings": _settings_record(settings), "commands": [command],
+                      "provenance": provenance(), "n_envs": n_envs,
+                      "env_kwargs": env_kwargs or None}
+            model = new_model(settings, venv)
+            window: dict[str, Any] = {"episodes": 0, "success": [], "return": [],
+                                      "training": [], "wall_time_s": 0.0}
+            with open(run_dir / "metrics.csv", "w", newline="") as f:
+                csv.writer(f).writerow(METRICS_COLUMNS)
+            with open(run_dir / "eval.csv", "w", newline="") as f:
+                csv.writer(f).writerow(EVAL_COLUMNS)
+            board.open(run_dir / TENSORBOARD)
+            if settings.eval_every:
+                _write_eval(run_dir, model, settings, env_kwargs, board)
+        else:
+            record["commands"] = [*record["commands"], command]
+            # a run started before runs had a TensorBoard folder: overwrite may replace it
+            record_written(run_dir, files=_WRITTEN, folders=(CHECKPOINT, TENSORBOARD))
+            model, window = _load_checkpoint(run_dir, venv, settings)
+            board.open(run_dir / TENSORBOARD, resumed_at=int(model.num_timesteps))
+        replace_text(run_dir / "settings.json", json.dumps(record, indent=2) + "\n")
+        callback = _callback(settings, run_dir, window, progress, stop_after, t0, final,
+                             env_kwargs, board)
+        remaining = settings.steps - int(model.num_timesteps)
         if remaining > 0:
             model.learn(total_timesteps=remaining, callback=callback,
                         reset_num_timesteps=False, log_interval=None)
@@ -241,12 +294,14 @@ def _train(settings: RLSettings, run_dir: Path, record: dict | None, command: st
             evaluated = read_eval(run_dir)
             if settings.eval_every and (not evaluated or int(evaluated[-1]["steps"])
                                         != int(model.num_timesteps)):
-                _write_eval(run_dir, model, settings, env_kwargs)  # the final policy
+                _write_eval(run_dir, model, settings, env_kwargs, board)  # the final policy
             _save_checkpoint(model, run_dir, callback.window_state())
     except _StoppedAfterCheckpointError:
         pass
     finally:
-        callback.close()
+        if callback is not None:
+            callback.close()
+        board.close()
         venv.close()
     rows = read_metrics(run_dir)
     return {"out": str(final), "steps": int(model.num_timesteps),
@@ -268,8 +323,8 @@ def read_eval(run_dir: str | os.PathLike) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def _write_eval(run_dir: Path, model: Any, settings: RLSettings,
-                env_kwargs: dict | None) -> dict[str, float]:
+def _write_eval(run_dir: Path, model: Any, settings: RLSettings, env_kwargs: dict | None,
+                board: _Board) -> dict[str, float]:
     """Validate the current policy (:func:`ndp_il.rl.acting.validate`); append its row."""
     from ndp_il.rl.acting import validate
 
@@ -278,15 +333,18 @@ def _write_eval(run_dir: Path, model: Any, settings: RLSettings,
     row = {**result, "steps": int(model.num_timesteps)}
     with open(run_dir / "eval.csv", "a", newline="") as f:
         csv.writer(f).writerow([_cell(row[c]) for c in EVAL_COLUMNS])
+    board.add({"eval/success_rate": row["success_rate"],
+               "eval/mean_return": row["mean_return"]}, row["steps"])
     return result
 
 
 def _callback(settings: RLSettings, run_dir: Path, window: dict[str, Any], progress: bool,
               stop_after: int | None, t0: float, final: Path,
-              env_kwargs: dict | None = None) -> Any:
+              env_kwargs: dict | None = None, board: _Board | None = None) -> Any:
     from stable_baselines3.common.callbacks import BaseCallback
 
     batch_steps = None
+    board = board or _Board()
 
     class RLCallback(BaseCallback):
         """Episode window, one metrics row per update, checkpoints, the progress bar."""
@@ -352,9 +410,14 @@ def _callback(settings: RLSettings, run_dir: Path, window: dict[str, Any], progr
                    "time_s": round(self.wall + time.time() - t0, 1)}
             with open(run_dir / "metrics.csv", "a", newline="") as f:
                 csv.writer(f).writerow([_cell(row.get(c)) for c in METRICS_COLUMNS])
+            board.add({**{tag: row[column] for column, tag in BOARD_TAGS.items()},
+                       **{key: value for key, value in logged.items()
+                          if key.startswith("train/")}},
+                      row["steps"])
             every, steps = settings.eval_every, int(self.model.num_timesteps)
             if every and steps // every > (steps - batch_steps) // every:
-                self.validation = _write_eval(run_dir, self.model, settings, env_kwargs)
+                self.validation = _write_eval(run_dir, self.model, settings, env_kwargs,
+                                              board)
             if self.bar is not None:
                 shown = {"val": _cell(self.validation["success_rate"], 2)} \
                     if self.validation else {}
