@@ -68,7 +68,7 @@ def test_the_position_loss_compares_the_dmp_path_with_the_demonstrated_one():
     by_hand = ((path - demonstrated) ** 2).mean(-1)[batch["mask"]].mean()
     torch.testing.assert_close(loss, by_hand)
     assert set(logs) == {"position_mse"}
-    steps = _policy().loss(batch)[0]  # the action loss differs on the same batch
+    steps = _policy(target="actions").loss(batch)[0]  # the action loss differs on it
     assert not torch.isclose(steps, loss)
 
 
@@ -114,7 +114,7 @@ def test_temporal_ensembling_averages_the_plans_that_cover_a_step(monkeypatch):
 
 
 def test_without_ensembling_the_policy_replans_every_k_steps(monkeypatch):
-    policy = _policy()
+    policy = _policy(ensemble=None)
     calls = []
     original = policy.predict_chunk
     monkeypatch.setattr(policy, "predict_chunk", lambda inputs: calls.append(1) or
@@ -123,6 +123,15 @@ def test_without_ensembling_the_policy_replans_every_k_steps(monkeypatch):
     for _ in range(2 * policy.chunk):
         policy.select_action({"state": torch.zeros(1, OBS)})
     assert len(calls) == 2
+
+
+def test_the_default_ndp_trains_on_positions_and_blends_plans_of_at_least_five_steps():
+    push = NDPPolicy(NDPPolicyConfig(), task="push")  # push's own k is 1
+    assert (push.config.target, push.ensemble, push.k, push.m) == ("positions", 0.01, 5, 35)
+    assert NDPPolicy(NDPPolicyConfig(), task="throw").k == 5
+    plain = NDPPolicy(NDPPolicyConfig.from_dict({"ensemble": None}), task="push")
+    assert (plain.ensemble, plain.k, plain.m) == (None, 1, 7)  # the paper's NDP: every k steps
+    assert NDPPolicy(NDPPolicyConfig(k=3), task="push").k == 3  # a k given is kept
 
 
 @pytest.mark.parametrize(("options", "fragment"), [

@@ -112,7 +112,7 @@ def test_a_task_dataset_gives_the_same_losses_and_the_tasks_k(pick_demos):
     np.testing.assert_allclose(plugin, ndp_il, rtol=1e-4)
 
 
-def test_the_plugin_on_push_replans_every_step_as_ndp_il_does(tmp_path):
+def test_the_plugin_on_push_plans_as_ndp_il_does(tmp_path):
     from ndp_il.collection.collect import collect
     from ndp_il.envs.registry import task_spec
     from ndp_il.envs.runner import ScriptedSource
@@ -120,13 +120,14 @@ def test_the_plugin_on_push_replans_every_step_as_ndp_il_does(tmp_path):
     root = tmp_path / "push"
     collect("push", root, 2, ScriptedSource("push"), seed=0, max_steps=8, progress=False)
     policy, _, _ = _plugin_policy(root, hidden=8)
-    assert policy.config.k == task_spec("push").default_k == 1
-    assert policy.config.m == 7
+    # push replans every step (its k is 1); ensembling blends plans of 5 steps (m = 7k)
+    assert task_spec("push").default_k == 1 and policy.config.ensemble == 0.01
+    assert policy.config.k == 5 and policy.config.m == 35
     model, _ = _ndp_il_face(root, hidden=8)
     assert model.k == policy.config.k and model.m == policy.config.m
     policy.save_pretrained(tmp_path / "saved")
     saved = json.loads((tmp_path / "saved" / "config.json").read_text())
-    assert (saved["k"], saved["task"], saved["y"]) == (1, "push", "task")
+    assert (saved["k"], saved["task"], saved["y"]) == (5, "push", "task")
 
 
 # -- the same datasets accepted and refused, with the same reasons -------------------------

@@ -140,7 +140,9 @@ def test_ndp_chunk_is_the_dmp_through_the_inverse_controller(pick_checkpoints):
     steps = torch.diff(torch.cat([u0.double()[:, None, :6], path[..., :6]], 1), dim=1)
     expected = torch.cat([steps, path[..., 6:]], -1)
     torch.testing.assert_close(chunk.double(), expected, rtol=1e-4, atol=1e-4)
+    # without ensembling (the default blends a plan per step: test_ndp_design_options.py),
     # after reset (previous action 0) the queue plays the chunk, clipped, for k steps
+    policy.ensemble = None
     policy.reset()
     first = [policy.select_action({"state": state[:1]}) for _ in range(5)]
     plan = policy.predict_chunk({"state": state[:1],

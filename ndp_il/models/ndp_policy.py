@@ -9,10 +9,19 @@ and sub-samples ``k`` targets ``u_1 .. u_k``; the task's inverse controller
 
 Decisions:
 
-- Trained end to end on the demonstrated next ``k`` *actions* (masked MSE), not on ``y``
-  targets: the actions are what the expert did and what is scored, the controller is exact in
-  action units, and Meta-World's hand lags its mocap target, so demonstrated hand positions are
-  not the commanded ones.
+- Trained end to end on the DMP's *positions* against the commanded path of the demonstrated
+  next ``k`` actions (``target="positions"``, masked MSE): the path the demonstrated actions
+  command from ``u0`` (:meth:`~ndp_il.envs.registry.DMPState.path`), not the measured
+  positions, because Meta-World's hand lags its mocap target. A path error at step ``j``
+  carries every earlier step's error, so a drift the action loss spreads thin counts in full;
+  the design study chose it on validation episodes over the loss on the actions themselves
+  (docs/table1.md).
+- Plans are blended as ACT blends action chunks (``ensemble=0.01``): a plan every step, each
+  step's action the ``exp(-0.01 i)``-weighted mean of the plans covering it, with plans of at
+  least :data:`ENSEMBLE_MIN_K` steps so several overlap (``k`` = 5 on tasks whose own ``k`` is
+  1). Chosen with the positions loss on the same validation episodes: each helped where the
+  other did not (Push, Pick against Throw) and together they had the best mean. ``ensemble =
+  None`` replans every ``k`` steps, the paper's NDP.
 - ``g = u0 + k * head_g`` and ``w = w_scale * k * head_w``: the goal is relative to the start
   (a segment moves at most ``k`` units), and the forcing term is not multiplied by
   ``(g - y0)`` (``scale_forcing=False``), which would vanish on segments whose start and goal
@@ -25,7 +34,8 @@ Decisions:
   temporal ensembling: replan every step and average the plans that cover a step, the
   oldest weighted ``exp(-ensemble * i)`` highest; None replans every ``k`` steps).
 - ``k = None`` takes the task's default (:attr:`~ndp_il.envs.registry.TaskSpec.default_k`,
-  chosen on validation seeds; 5 for data of no task);
+  chosen on validation seeds for plans every ``k`` steps; 5 for data of no task), at least
+  :data:`ENSEMBLE_MIN_K` when ensembling (:func:`plan_length`);
 - ``y``: the task's DMP state, or ``y = a`` for any LeRobot dataset
   (:mod:`ndp_il.envs.policy_spec`): then the targets and the loss are in normalised actions;
   ``m = None`` takes ``7 k`` (the paper's RL setting: k = 5 with 35 integration steps).
@@ -58,6 +68,10 @@ START_CHOICES = ("observed", "zero", "predicted")
 GOAL_CHOICES = ("relative", "absolute")
 """The goal ``g``: ``u0 + k * head_g`` (a segment's reach) or ``k * head_g`` itself."""
 TARGET_CHOICES = ("actions", "positions")
+ACT_ENSEMBLE = 0.01
+"""Temporal ensembling's coefficient: ACT's default ``temporal_ensemble_coeff``."""
+ENSEMBLE_MIN_K = 5
+"""The shortest plan when ensembling, so that several plans cover each step."""
 """What the loss compares: the next ``k`` actions, or the DMP's path with theirs."""
 
 
@@ -80,8 +94,15 @@ class NDPPolicyConfig(StrictConfig):
     y: str = option("auto", choices=Y_CHOICES)
     start: str = option("observed", choices=START_CHOICES)
     goal: str = option("relative", choices=GOAL_CHOICES)
-    target: str = option("actions", choices=TARGET_CHOICES)
-    ensemble: float | None = option(None, low=0.0)
+    target: str = option("positions", choices=TARGET_CHOICES)
+    ensemble: float | None = option(ACT_ENSEMBLE, low=0.0)
+
+
+def plan_length(config: NDPPolicyConfig, default_k: int) -> int:
+    """The ``k`` in effect: the config's, else the task's, at least ENSEMBLE_MIN_K if ensembling."""
+    if config.k is not None:
+        return config.k
+    return max(default_k, ENSEMBLE_MIN_K) if config.ensemble is not None else default_k
 
 
 @register_model("ndp", "robot")
@@ -94,7 +115,7 @@ class NDPPolicy(RobotPolicy):
     def __init__(self, config: NDPPolicyConfig, task: str | None = None, normalizer=None,
                  camera=None, *, spec=None, layout=None):
         spec = policy_spec_of(config, task, spec, layout, integrates_actions=True)
-        k = config.k or spec.default_k
+        k = plan_length(config, spec.default_k)
         m = config.m or min(7 * k, MAX_STEPS)
         if m < k:
             raise NdpError(f"NDPPolicyConfig.m must be >= k (one target per integration step "

@@ -4,7 +4,8 @@ Notation as in :mod:`ndp_il.models.ndp_policy`: the network maps ``s`` to the go
 the weights ``w`` of ``N`` basis functions, the DMP (``alpha_z``, ``m`` Euler steps over the
 ``k`` control steps of a plan) starts at the robot's ``u0`` with velocity ``du``.
 
-Each variant changes one thing from today's default NDP (``ndp`` with no options) and is
+Each variant changes one thing from the NDP the study started from (:data:`STUDY_BASELINE`,
+the package's default until the study chose the positions loss and temporal ensembling) and is
 trained like Table 1 (:mod:`ndp_il.studies.table1`'s grid: 71 epochs on 100 demonstrations,
 the epochs scaled by ``100 / n`` at ``n`` demonstrations so every size takes the same gradient
 steps) on each task, at 100 demonstrations and at 10 (the first 10 of the same seeds), and
@@ -49,7 +50,7 @@ from ndp_il.core.errors import NdpError
 from ndp_il.core.provenance import provenance
 from ndp_il.dmp.rollout import is_euler_stable
 from ndp_il.envs.registry import task_spec
-from ndp_il.models.ndp_policy import NDPPolicyConfig
+from ndp_il.models.ndp_policy import ACT_ENSEMBLE, ENSEMBLE_MIN_K, NDPPolicyConfig
 from ndp_il.studies.study_steps import save_png, write_text
 from ndp_il.studies.table1 import (
     TASKS,
@@ -60,9 +61,7 @@ from ndp_il.studies.table1 import (
     summarise,
 )
 
-ACT_ENSEMBLE = 0.01
-"""ACT's temporal ensembling coefficient ``m`` (its default ``temporal_ensemble_coeff``)."""
-ENSEMBLE_K = 5
+ENSEMBLE_K = ENSEMBLE_MIN_K
 """The plan length of the ensembling variant where a task replans every step by default."""
 
 
@@ -124,8 +123,8 @@ def matched_hidden(task: str) -> dict:
 
 
 VARIANTS: tuple[Variant, ...] = (
-    Variant("default", "default", "today's NDP: N=5, alpha_z=25, m=7k, executed start, "
-            "relative goal, action loss, a plan every k steps"),
+    Variant("default", "default", "the NDP the study started from (STUDY_BASELINE): N=5, "
+            "alpha_z=25, m=7k, executed start, relative goal, action loss, a plan every k steps"),
     Variant("nn", "reference", "the NN (mlp), Table 1's baseline", model="mlp"),
     Variant("capacity", "capacity", "NDP with the NN's parameter count", config=matched_hidden),
     *(Variant(f"n-basis-{n}", "n_basis", f"N = {n} basis functions",
