@@ -1,7 +1,8 @@
 """NDP as a LeRobot policy plugin (``--policy.type=ndp``): lerobot's own trainer trains it on a
-collected and on a foreign dataset, ``from_pretrained`` loads it, it replans every ``k`` steps
-through ndp-il's NDP, ``ndp-il eval`` scores a LeRobot checkpoint, and ``lerobot-eval`` and
-``ndp-il eval`` agree episode by episode."""
+collected and on a foreign dataset, ``from_pretrained`` loads it, it blends a plan per step
+(or, without ensembling, replans every ``k`` steps) through ndp-il's NDP, ``ndp-il eval``
+scores a LeRobot checkpoint, and ``lerobot-eval`` and ``ndp-il eval`` agree episode by
+episode."""
 
 import json
 import os
@@ -67,13 +68,23 @@ def test_lerobot_train_trains_the_plugin_on_a_foreign_dataset_and_it_loads_and_a
     policy.reset()
     actions = [policy.select_action(batch) for _ in range(9)]
     assert actions[0].shape == (2, 3) and all(torch.isfinite(a).all() for a in actions)
-    # one DMP plan per k = 4 steps: the queue refills at steps 0, 4 and 8 only
+    # by default a plan every step through LeRobot's select_action, the last k = 4 blended
+    made, plan = [], policy.model.predict_chunk
+    policy.model.predict_chunk = lambda inputs: made.append(1) or plan(inputs)
+    policy.reset()
+    for _ in range(9):
+        policy.select_action(batch)
+    assert len(made) == 9 and len(policy.model._plans) == 4 and not policy.model._queue
+    # without ensembling (--policy.ensemble=null) one DMP plan per k = 4 steps: the queue
+    # refills at steps 0, 4 and 8 only
+    policy.model.ensemble = None
     replans = []
     policy.reset()
     for _ in range(9):
         replans.append(not policy.model._queue)
         policy.select_action(batch)
     assert replans == [True, False, False, False, True, False, False, False, True]
+    assert len(made) == 9 + 3
     chunk = policy.predict_action_chunk(batch)
     assert chunk.shape == (2, 4, 3)
 

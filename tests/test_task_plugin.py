@@ -206,8 +206,9 @@ def test_expert_collect_train_eval_and_report_accept_a_plugin_task(toy_plugin, t
     assert info["robot_type"] == "toy" and info["total_episodes"] == 6
     assert info["features"]["observation.environment_state"]["names"] == ["goal_x", "goal_y"]
     ck = tmp_path / "ck"
+    # plans every k steps (no ensembling, which would make plans of at least 5 steps)
     assert main(["train", "--model", "ndp", "--dataset", str(demos), "--out", str(ck),
-                 "--epochs", "2", "--seed", "0"]) == 0
+                 "--epochs", "2", "--seed", "0", "--model-config", '{"ensemble": null}']) == 0
     config = json.loads((ck / "config.json").read_text())
     assert config["model_config"]["k"] == 4  # the spec's default replanning interval
     report = tmp_path / "eval.json"
