@@ -34,6 +34,16 @@ def test_table1_bolds_the_best_mean_and_names_commit_command_and_machine():
     assert all(len(line) <= 100 for line in lines[-2:])
 
 
+def test_runs_of_several_commits_say_which_model_ran_at_which():
+    results = _results()
+    results["runs"] = [{"seed": 0, "model": "mlp", "commit": "aaaaaaa111"},
+                       {"seed": 0, "model": "ndp", "commit": "bbbbbbb222"},
+                       {"seed": 1, "model": "ndp", "commit": "bbbbbbb222"}]
+    results["commits"] = ["aaaaaaa111", "bbbbbbb222"]
+    text = " ".join(render_table1(results).splitlines()[-2:])
+    assert "measured at commits aaaaaaa (NN), bbbbbbb (NDP) by `ndp-il report" in text
+
+
 def test_unfinished_runs_are_said():
     assert render_table1(_results(missing=["push/ndp-seed0"])).splitlines()[-1].endswith(
         "; 1 runs not finished.")

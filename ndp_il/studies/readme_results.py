@@ -67,13 +67,26 @@ def render_table1(results: dict) -> str:
         lines.append(f"| {task} | {expert} | " + " | ".join(row + paper_cells) + " |")
     seeds = sorted({r["seed"] for r in results["runs"]})
     record = results.get("provenance") or {}
-    commits = results.get("commits") or [record.get("commit")]
     missing = results.get("missing") or []
-    lines += ["", *_wrapped(f"Training seeds {', '.join(map(str, seeds))}; measured at commit "
-                            f"{', '.join(_short(c) for c in commits)} by "
+    lines += ["", *_wrapped(f"Training seeds {', '.join(map(str, seeds))}; measured at "
+                            f"{_commits_of(results, record, models)} by "
                             f"`{record.get('command')}` on {record.get('machine')}" +
                             (f"; {len(missing)} runs not finished" if missing else "") + ".")]
     return "\n".join(lines) + "\n"
+
+
+def _commits_of(results: dict, record: dict, models: list[tuple[str, str]]) -> str:
+    """``commit X`` or, where the runs span commits, which models ran at which commit."""
+    by_commit: dict[str, list[str]] = {}
+    for model, label in models:
+        for commit in sorted({r.get("commit") or "" for r in results["runs"]
+                              if r.get("model") == model}):
+            by_commit.setdefault(commit, []).append(label)
+    if len(by_commit) <= 1:
+        commits = results.get("commits") or [record.get("commit")]
+        return f"commit {', '.join(_short(c) for c in commits)}"
+    return "commits " + ", ".join(f"{_short(c or None)} ({', '.join(labels)})"
+                                  for c, labels in by_commit.items())
 
 
 def _wrapped(text: str) -> list[str]:
