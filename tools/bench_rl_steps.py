@@ -71,9 +71,12 @@ def main(argv: list[str] | None = None) -> int:
           f"seeds x {args.budget:,} steps): {total:.1f} h on one core, "
           f"{total / 2:.1f} h with 2 jobs")
     if args.json:
+        from ndp_il.core.provenance import provenance
+
         Path(args.json).write_text(json.dumps({"rows": rows, "updates": args.updates,
                                                "budget": args.budget, "seeds": args.seeds,
-                                               "one_core_hours": total}, indent=2) + "\n")
+                                               "one_core_hours": total,
+                                               "provenance": provenance()}, indent=2) + "\n")
     return 0
 
 
