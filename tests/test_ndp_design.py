@@ -12,19 +12,22 @@ from pathlib import Path
 import pytest
 
 from ndp_il.cli import build_parser
-from ndp_il.core.errors import NdpError
-from ndp_il.models.ndp_policy import NDPPolicyConfig
+from ndp_il.core.errors import NdpError, OptionError
+from ndp_il.models.ndp_policy import NDPPolicy, NDPPolicyConfig
 from ndp_il.studies.ndp_design import (
     DIVERGES,
     ONE_AT_A_TIME,
     STUDY_BASELINE,
+    TASKS,
     VARIANT_NAMES,
+    VARIANTS,
     DesignSettings,
     check_settings,
     combined,
     describe,
     design_cell,
     design_markdown,
+    diverges,
     matched_hidden,
     parameter_count,
     plan,
@@ -53,6 +56,21 @@ def test_each_variant_changes_one_thing_and_a_default_duplicate_is_not_run():
     # m Euler steps diverge unless m > alpha_z / 4: m = 1, 3 and alpha_z = 50 at m = 7 on push
     assert set(ONE_AT_A_TIME) - set(push) == {"m-1k", "m-3k", "alpha-z-50"}
     assert set(ONE_AT_A_TIME) - set(throw) == {"m-1k", "k-5"}  # m = 5
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_the_study_skips_exactly_the_variants_the_ndp_refuses(task):
+    for variant in VARIANTS:
+        config = variant.config(task)
+        if variant.model != "ndp" or config is None:
+            continue
+        ndp = NDPPolicyConfig.from_dict({**STUDY_BASELINE, **config})
+        try:
+            NDPPolicy(ndp, task=task)
+            refused = False
+        except OptionError as error:
+            refused = "diverge" in str(error)
+        assert refused == diverges(variant, task), (variant.name, task)
 
 
 def test_a_diverging_variant_reads_div_in_the_report_not_the_default_s_figure():

@@ -105,6 +105,11 @@ def plan_length(config: NDPPolicyConfig, default_k: int) -> int:
     return max(default_k, ENSEMBLE_MIN_K) if config.ensemble is not None else default_k
 
 
+def integration_steps(config: NDPPolicyConfig, k: int) -> int:
+    """The ``m`` in effect for plans of ``k`` steps: the config's, else ``7 k`` (capped)."""
+    return config.m or min(7 * k, MAX_STEPS)
+
+
 @register_model("ndp", "robot")
 class NDPPolicy(RobotPolicy):
     """``s -> (g, w)`` -> ``k`` DMP targets -> ``k`` actions."""
@@ -116,7 +121,7 @@ class NDPPolicy(RobotPolicy):
                  camera=None, *, spec=None, layout=None):
         spec = policy_spec_of(config, task, spec, layout, integrates_actions=True)
         k = plan_length(config, spec.default_k)
-        m = config.m or min(7 * k, MAX_STEPS)
+        m = integration_steps(config, k)
         if m < k:
             raise NdpError(f"NDPPolicyConfig.m must be >= k (one target per integration step "
                            f"at most), got m={m}, k={k}")

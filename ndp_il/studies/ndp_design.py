@@ -50,7 +50,13 @@ from ndp_il.core.errors import NdpError
 from ndp_il.core.provenance import provenance
 from ndp_il.dmp.rollout import is_euler_stable
 from ndp_il.envs.registry import task_spec
-from ndp_il.models.ndp_policy import ACT_ENSEMBLE, ENSEMBLE_MIN_K, NDPPolicyConfig
+from ndp_il.models.ndp_policy import (
+    ACT_ENSEMBLE,
+    ENSEMBLE_MIN_K,
+    NDPPolicyConfig,
+    integration_steps,
+    plan_length,
+)
 from ndp_il.studies.study_steps import save_png, write_text
 from ndp_il.studies.table1 import (
     TASKS,
@@ -60,9 +66,6 @@ from ndp_il.studies.table1 import (
     collect_rows,
     summarise,
 )
-
-ENSEMBLE_K = ENSEMBLE_MIN_K
-"""The plan length of the ensembling variant where a task replans every step by default."""
 
 
 @dataclass(frozen=True)
@@ -77,23 +80,29 @@ class Variant:
     train_args: tuple[str, ...] = ()
 
 
+def _baseline() -> NDPPolicyConfig:
+    return NDPPolicyConfig.from_dict(STUDY_BASELINE)
+
+
 def _k(task: str) -> int:
-    return task_spec(task).default_k
+    """The study baseline's plan length on ``task`` (the NDP's own rule)."""
+    return plan_length(_baseline(), task_spec(task).default_k)
 
 
 def _m(factor: int) -> Callable[[str], dict | None]:
     def config(task: str) -> dict | None:
-        m = min(factor * _k(task), MAX_STEPS)
-        return None if m == min(7 * _k(task), MAX_STEPS) else {"m": m}
+        k = _k(task)
+        m = min(factor * k, MAX_STEPS)
+        return None if m == integration_steps(_baseline(), k) else {"m": m}
     return config
 
 
 def _other_k(task: str) -> dict | None:
-    return None if _k(task) == ENSEMBLE_K else {"k": ENSEMBLE_K}
+    return None if _k(task) == ENSEMBLE_MIN_K else {"k": ENSEMBLE_MIN_K}
 
 
 def _ensemble(task: str) -> dict:
-    return {"k": max(_k(task), ENSEMBLE_K), "ensemble": ACT_ENSEMBLE}
+    return {"k": max(_k(task), ENSEMBLE_MIN_K), "ensemble": ACT_ENSEMBLE}
 
 
 def parameter_count(task: str, model: str, config: dict) -> int:
@@ -143,7 +152,7 @@ VARIANTS: tuple[Variant, ...] = (
             config=lambda task: {"target": "positions"}),
     Variant("k-5", "ensemble", "k = 5 without ensembling (where the default k differs)",
             config=_other_k),
-    Variant("ensemble", "ensemble", f"temporal ensembling of k = {ENSEMBLE_K} plans "
+    Variant("ensemble", "ensemble", f"temporal ensembling of k = {ENSEMBLE_MIN_K} plans "
             f"(exp(-{ACT_ENSEMBLE} i))", config=_ensemble),
 )
 STUDY_BASELINE: dict[str, Any] = {"n_basis": 5, "alpha_z": 25.0, "start": "observed",
@@ -242,10 +251,9 @@ def diverges(variant: Variant, task: str) -> bool:
     config = variant.config(task)
     if variant.model != "ndp" or config is None:
         return False
-    defaults = NDPPolicyConfig()
-    k = config.get("k") or _k(task)
-    m = config.get("m") or min(7 * k, MAX_STEPS)
-    return not is_euler_stable(config.get("alpha_z", defaults.alpha_z), m)
+    ndp = NDPPolicyConfig.from_dict({**STUDY_BASELINE, **config})
+    k = plan_length(ndp, task_spec(task).default_k)
+    return not is_euler_stable(ndp.alpha_z, integration_steps(ndp, k))
 
 
 def plan(s: DesignSettings) -> list[Run]:
