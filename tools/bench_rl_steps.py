@@ -24,7 +24,8 @@ from pathlib import Path
 
 import torch
 
-from ndp_il.envs.registry import TASKS
+from ndp_il.core.errors import NdpError
+from ndp_il.envs.registry import TASKS, task_spec
 from ndp_il.rl.settings import ALGOS, PPO_HYPERPARAMETERS
 
 
@@ -53,6 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=3, help="training seeds per cell")
     parser.add_argument("--json", default=None, help="also write the figures here")
     args = parser.parse_args(argv)
+    try:
+        for task in args.tasks:
+            task_spec(task)
+        if args.updates < 1 or args.repeats < 1 or args.budget < 1 or args.seeds < 1:
+            raise NdpError("--updates, --repeats, --budget and --seeds must be at least 1")
+    except NdpError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     torch.set_num_threads(1)
     rows = []
     print(f"| task | algo | steps/s (median of {args.repeats}) | h per {args.budget:,} steps |")
@@ -72,11 +81,12 @@ def main(argv: list[str] | None = None) -> int:
           f"{total / 2:.1f} h with 2 jobs")
     if args.json:
         from ndp_il.core.provenance import provenance
+        from ndp_il.studies.study_steps import write_text
 
-        Path(args.json).write_text(json.dumps({"rows": rows, "updates": args.updates,
-                                               "budget": args.budget, "seeds": args.seeds,
-                                               "one_core_hours": total,
-                                               "provenance": provenance()}, indent=2) + "\n")
+        write_text(Path(args.json), json.dumps({"rows": rows, "updates": args.updates,
+                                                "budget": args.budget, "seeds": args.seeds,
+                                                "one_core_hours": total,
+                                                "provenance": provenance()}, indent=2) + "\n")
     return 0
 
 
