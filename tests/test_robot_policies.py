@@ -122,10 +122,19 @@ def test_evaluation_is_the_same_for_one_and_two_workers(pick_checkpoints, name):
     assert reports[1]["workers"] == 2
 
 
-def test_ndp_chunk_is_the_dmp_through_the_inverse_controller(pick_checkpoints):
+@pytest.fixture(scope="module")
+def queued_ndp(pick_demos, tmp_path_factory):
+    """An NDP trained without temporal ensembling: it plays each plan for k steps."""
+    folder = tmp_path_factory.mktemp("queued_ndp") / "ndp"
+    train("ndp", pick_demos, folder, TINY, {"k": 5, "ensemble": None}, progress=False)
+    return folder
+
+
+def test_ndp_chunk_is_the_dmp_through_the_inverse_controller(queued_ndp):
     from ndp_il.dmp import step_rollout
 
-    policy, _, _ = load_model(pick_checkpoints["ndp"])
+    policy, _, _ = load_model(queued_ndp)
+    assert policy.ensemble is None
     gen = torch.Generator().manual_seed(0)
     state = policy.obs_mean + policy.obs_std * torch.randn(3, 32, generator=gen)
     previous = torch.rand(3, 7, generator=gen) * 2 - 1
@@ -142,7 +151,6 @@ def test_ndp_chunk_is_the_dmp_through_the_inverse_controller(pick_checkpoints):
     torch.testing.assert_close(chunk.double(), expected, rtol=1e-4, atol=1e-4)
     # without ensembling (the default blends a plan per step: test_ndp_design_options.py),
     # after reset (previous action 0) the queue plays the chunk, clipped, for k steps
-    policy.ensemble = None
     policy.reset()
     first = [policy.select_action({"state": state[:1]}) for _ in range(5)]
     plan = policy.predict_chunk({"state": state[:1],
