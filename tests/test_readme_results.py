@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from ndp_il.core.errors import NdpError
-from ndp_il.studies.readme_results import blocks, render, render_table1, updated
+from ndp_il.studies.readme_results import blocks, render, render_rl, render_table1, updated
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -85,6 +85,31 @@ def test_table2_summarises_compare_s_reports_per_model(tmp_path):
     assert lines[:4] == ["| model | ours | paper |", "|---|---:|---:|",
                          "| NDP | 0.38 +- 0.02 | 0.74 |", "| CNN | 0.24 +- 0.01 | 10.59 |"]
     assert " ".join(lines[5:]).startswith("Training seeds 0, 1; measured at commit ")
+
+
+def _rl_results(finished=3, total=6):
+    stats = lambda mean, std, n: {"mean": mean, "std": std, "n": n}  # noqa: E731
+    cell = lambda final, auc, seeds: {"final": stats(*final, len(seeds)),  # noqa: E731
+                                      "auc": stats(*auc, len(seeds)), "seeds": seeds}
+    return {"summary": {"throw": {"ppo": cell((0.30, 0.05), (0.12, 0.01), [0, 1]),
+                                  "ndp": cell((0.451, 0.1), (0.10, 0.02), [0, 1])},
+                        "pick": {"ppo": cell((0.0, 0.0), (0.0, 0.0), [0])}},
+            "settings": {"steps": 1000000, "episodes": 100},
+            "finished": finished, "total": total, "commits": ["0123456789abcdef"],
+            "provenance": {"command": "ndp-il rl compare --grid g", "machine": "Linux, 2 cores"}}
+
+
+def test_the_rl_table_bolds_the_best_of_final_and_auc_and_says_how_far_the_grid_got():
+    lines = render_rl(_rl_results()).splitlines()
+    assert lines[0] == "| task | seeds | PPO final | NDP final | PPO AUC | NDP AUC |"
+    assert lines[2] == ("| throw | 0, 1 | 0.30 +- 0.05 | **0.45** +- 0.10 | **0.12** +- 0.01 | "
+                        "0.10 +- 0.02 |")
+    assert lines[3] == "| pick | 0 | **0.00** | - | **0.00** | - |"  # one seed: no spread
+    text = " ".join(lines[5:])
+    assert text.startswith("1,000,000 environment steps per run; final success on 100 evaluation")
+    assert "at commit 0123456 by `ndp-il rl compare --grid g`" in text
+    assert text.endswith("; partial: 3 of 6 runs of the grid finished.")
+    assert not render_rl(_rl_results(6, 6)).rstrip().endswith("finished.")
 
 
 def _write(path, data):

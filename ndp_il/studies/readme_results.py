@@ -117,7 +117,57 @@ def render_table2(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-RENDERERS: dict[str, Callable[[dict], str]] = {"table1": render_table1, "table2": render_table2}
+RL_ALGOS = (("ppo", "PPO"), ("ppo-multi", "PPO-multi"), ("ndp", "NDP"))
+"""The RL comparison's columns: ``rl compare``'s algorithm names and their labels."""
+
+
+def _seed_cell(stats: dict | None, bold: bool = False) -> str:
+    """``mean +- std`` over seeds, the mean alone for one seed, ``-`` for none."""
+    if stats is None:
+        return "-"
+    mean = f"**{stats['mean']:.2f}**" if bold else f"{stats['mean']:.2f}"
+    return mean if stats.get("n", 2) == 1 else f"{mean} +- {stats['std']:.2f}"
+
+
+def render_rl(results: dict) -> str:
+    """The README's RL comparison from ``ndp-il rl compare``'s ``results.json``.
+
+    Final success and the area under the validation curve per task and algorithm, the best
+    mean of each in bold; the grid's budget, seeds and how many of its runs are finished.
+    """
+    summary, settings = results["summary"], results.get("settings") or {}
+    algos = [(a, label) for a, label in RL_ALGOS if any(a in c for c in summary.values())]
+    header = [f"{label} final" for _, label in algos] + [f"{label} AUC" for _, label in algos]
+    lines = ["| task | seeds | " + " | ".join(header) + " |",
+             "|---|---|" + "---:|" * len(header)]
+    tasks = sorted(summary, key=lambda t: PAPER_TASK_ORDER.index(t)
+                   if t in PAPER_TASK_ORDER else len(PAPER_TASK_ORDER))
+    for task in tasks:
+        cells = summary[task]
+        row = []
+        for key in ("final", "auc"):
+            stats = [(cells.get(a) or {}).get(key) for a, _ in algos]
+            best = max((round(c["mean"], 2) for c in stats if c), default=None)
+            row += [_seed_cell(c, c is not None and round(c["mean"], 2) == best)
+                    for c in stats]
+        seeds = sorted({seed for a, _ in algos for seed in (cells.get(a) or {}).get("seeds", [])})
+        lines.append(f"| {task} | {', '.join(map(str, seeds))} | " + " | ".join(row) + " |")
+    record = results.get("provenance") or {}
+    steps = settings.get("steps")
+    finished, total = results.get("finished"), results.get("total")
+    partial = (f"; partial: {finished} of {total} runs of the grid finished"
+               if finished is not None and total is not None and finished < total else "")
+    commits = results.get("commits") or [record.get("commit")]
+    lines += ["", *_wrapped(
+        f"{steps:,} environment steps per run; final success on {settings.get('episodes')} "
+        f"evaluation episodes, AUC = mean validation success over training; measured at commit "
+        f"{', '.join(_short(c) for c in commits)} by `{record.get('command')}` on "
+        f"{record.get('machine')}{partial}.")]
+    return "\n".join(lines) + "\n"
+
+
+RENDERERS: dict[str, Callable[[dict], str]] = {"table1": render_table1, "table2": render_table2,
+                                               "rl": render_rl}
 """How each kind of results block is rendered from its results file."""
 
 
