@@ -330,14 +330,15 @@ def test_the_lerobot_comparison_collects_with_commands_that_parse(parser, tmp_pa
     s = lerobot_policies.Settings(out=tmp_path / "out", demos=tmp_path / "state sets",
                                   camera_demos=tmp_path / "camera sets", demo_episodes=8,
                                   demo_seed=4)
-    for task, setup in lerobot_policies.SETUPS.items():
+    for name, setup in lerobot_policies.SETUPS.items():
         for resume in (False, True):
-            a = parse(parser, lerobot_policies.dataset_command(s, task, resume=resume))
-            assert (a.task, a.episodes, a.seed, a.only_success) == (task, 8, 4, True)
-            assert a.out == str(s.dataset(task)) and a.resume == resume
+            a = parse(parser, lerobot_policies.dataset_command(s, name, resume=resume))
+            assert (a.task, a.episodes, a.seed, a.only_success) == (setup.task, 8, 4, True)
+            assert a.out == str(s.dataset(name)) and a.resume == resume
             assert bool(a.video) == (setup.camera is not None)
     assert lerobot_policies.main(["--dry-run", "--out", str(s.out), "--demos", str(s.demos),
-                                  "--camera-demos", str(s.camera_demos)]) == 0
+                                  "--camera-demos", str(s.camera_demos),
+                                  "--setups", ",".join(lerobot_policies.SETUPS)]) == 0
     shown = [shlex.split(line)[1:] for line in capsys.readouterr().out.splitlines()
              if line.startswith("ndp-il ")]
     assert len(shown) == len(lerobot_policies.SETUPS)
