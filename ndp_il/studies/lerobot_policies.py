@@ -707,12 +707,15 @@ def summarise(s: Settings, rows: list[dict]) -> list[dict[str, Any]]:
             rates = [r["success_rate"] for r in found]
             mean, std = _mean_std(rates) if rates else (None, None)
             timed = [r["s_per_step"] for r in found if r["s_per_step"] is not None]
+            steps, frames = s.steps(setup, policy), s.total_frames(setup)
+            planned = round(steps * s.batch(setup, policy) / frames, 2) if steps and frames \
+                else None if (setup, policy) in s.steps_override else s.epochs
             cells.append({
                 "setup": setup, "input": SETUPS[setup].input, "policy": policy,
                 "config_name": CONFIGS[(policy, SETUPS[setup].input)].name,
-                "steps": found[0]["steps"] if found else s.steps(setup, policy),
+                "steps": found[0]["steps"] if found else steps,
                 "batch_size": s.batch(setup, policy),
-                "epochs": found[0]["epochs"] if found else None,
+                "epochs": found[0]["epochs"] if found else planned,
                 "parameters": found[0]["parameters"] if found else None,
                 "s_per_step": sum(timed) / len(timed) if timed else None,
                 "seeds": [r["seed"] for r in found], "seed_rates": rates, "n": len(rates),
@@ -791,8 +794,8 @@ def markdown(s: Settings, rows: list[dict], cells: list[dict], missing: list[dic
                          f"{_rates(ref['seeds'], ref['seed_rates'])} |")
         for cell in (c for c in cells if c["setup"] == setup):
             params = f"{cell['parameters']:,}" if cell["parameters"] else "—"
-            per_step = f"{cell['s_per_step']:.3f}" if cell["s_per_step"] else "—"
-            epochs = f"{cell['epochs']:g}" if cell["epochs"] else f"{s.epochs:g}"
+            per_step = f"{cell['s_per_step']:.3g}" if cell["s_per_step"] else "—"
+            epochs = f"{cell['epochs']:g}" if cell["epochs"] is not None else "—"
             lines.append(f"| {setup} | {cell['input']} | {POLICY_LABELS[cell['policy']]} | "
                          f"{cell['config_name']} | {epochs} | {cell['steps'] or '—'} | "
                          f"{cell['batch_size']} | {params} | {per_step} | "
@@ -803,7 +806,7 @@ def markdown(s: Settings, rows: list[dict], cells: list[dict], missing: list[dic
               "|---|---|---:|---:|---:|---:|---:|---:|---|---|"]
     for row in rows:
         low, high = row["success_ci95"]
-        per_step = f"{row['s_per_step']:.3f}" if row["s_per_step"] else "—"
+        per_step = f"{row['s_per_step']:.3g}" if row["s_per_step"] else "—"
         loss = f"{row['train_loss_first']:.3g} -> {row['train_loss_last']:.3g}" \
             if row["train_loss_last"] is not None else "—"
         lines.append(f"| {row['setup']} | {POLICY_LABELS[row['policy']]} | {row['seed']} | "
@@ -886,8 +889,9 @@ def plot(s: Settings, rows: list[dict], cells: list[dict], table1: list[dict],
     ax.set_xticks(range(len(s.setups)),
                   [t if SETUPS[t].camera else f"{t} (state)" for t in s.setups])
     finished = f"; {len(rows)} of {len(s.runs())} runs" if len(rows) < len(s.runs()) else ""
+    budget = "steps from --steps" if s.steps_override else f"{s.epochs:g} epochs"
     ax.set(ylabel="success rate", ylim=(0, 1.1), xlim=(-0.5, len(s.setups) - 0.5),
-           title=f"lerobot-train ({s.epochs:g} epochs) + lerobot-eval ({s.episodes} episodes "
+           title=f"lerobot-train ({budget}) + lerobot-eval ({s.episodes} episodes "
                  f"from seed {s.eval_seed})\nmean +- std over seeds, dots: seeds{finished}")
     ax.title.set_fontsize(8)
     ax.legend(handles=handles, fontsize=7, ncol=3, loc="upper center",
