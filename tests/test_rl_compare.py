@@ -25,6 +25,9 @@ def test_a_tiny_grid_writes_its_report_and_a_rerun_redoes_nothing(tmp_path, caps
     assert runs["ndp"]["eval_seed"] == 1_000_000 and 0.0 <= runs["ndp"]["auc"] <= 1.0
     assert results["summary"]["throw"]["ppo"]["final"]["n"] == 1
     assert "commit" in results["provenance"] or results["provenance"]
+    trained = json.loads((grid / "throw" / "ndp-seed0" / "settings.json").read_text())
+    assert runs["ndp"]["train_commits"] == [trained["provenance"]["commit"]]
+    assert set(results["commits"]) == {trained["provenance"]["commit"], runs["ndp"]["commit"]}
     table = (grid / "rl_table.md").read_text()
     assert "| throw |" in table and "Area under the validation curve" in table
     logs = {p: p.read_text() for p in grid.glob("throw/*.log")}

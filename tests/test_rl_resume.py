@@ -1,11 +1,13 @@
 """A run stopped right after an update's checkpoint and resumed equals the uninterrupted run."""
 
+import json
+
 import pytest
 import torch
 from stable_baselines3 import PPO
 
 from ndp_il.core.errors import OptionError
-from ndp_il.rl.training import read_metrics, train_rl
+from ndp_il.rl.training import read_metrics, train_rl, training_commits
 
 TINY = {"n_steps": 64, "batch_size": 32, "n_epochs": 2, "checkpoint_every": 1, "eval_every": 0}
 
@@ -26,6 +28,11 @@ def test_resumed_run_ends_with_the_uninterrupted_weights_and_metrics(tmp_path, t
     b = PPO.load(stopped / "checkpoint" / "model.zip").policy.state_dict()
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert without_time(read_metrics(whole)) == without_time(read_metrics(stopped))
+    record = json.loads((stopped / "settings.json").read_text())
+    assert len(record["resumes"]) == 1 and "resumes" not in json.loads(
+        (whole / "settings.json").read_text())
+    started, resumed = record["provenance"]["commit"], record["resumes"][0]["commit"]
+    assert training_commits(stopped) == list(dict.fromkeys(c for c in (started, resumed) if c))
 
 
 def test_resume_with_other_options_is_refused_in_one_line(tmp_path):

@@ -279,6 +279,7 @@ def _train(settings: RLSettings, run_dir: Path, record: dict | None, command: st
                 _write_eval(run_dir, model, settings, env_kwargs, board)
         else:
             record["commands"] = [*record["commands"], command]
+            record["resumes"] = [*record.get("resumes", []), provenance()]  # its commit too
             # a run started before runs had a TensorBoard folder: overwrite may replace it
             record_written(run_dir, files=_WRITTEN, folders=(CHECKPOINT, TENSORBOARD))
             model, window = _load_checkpoint(run_dir, venv, settings)
@@ -312,6 +313,17 @@ def read_metrics(run_dir: str | os.PathLike) -> list[dict[str, str]]:
     """The rows of a run's ``metrics.csv`` (strings, as written)."""
     with open(Path(run_dir) / "metrics.csv", newline="") as f:
         return list(csv.DictReader(f))
+
+
+def training_commits(run_dir: str | os.PathLike) -> list[str]:
+    """The commits that trained a run: its start's, then each resume's new one (none: unknown)."""
+    path = Path(run_dir) / "settings.json"
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    records = [record.get("provenance") or {}, *(record.get("resumes") or [])]
+    return list(dict.fromkeys(r["commit"] for r in records if r.get("commit")))
 
 
 def read_eval(run_dir: str | os.PathLike) -> list[dict[str, str]]:

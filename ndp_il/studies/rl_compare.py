@@ -312,8 +312,12 @@ def area_under_curve(steps: list[float], success: list[float]) -> float | None:
 
 
 def run_row(s: RLGridSettings, run: RLRun, report: dict) -> dict:
-    """One run of ``results.json``: its final score and validation curve."""
-    from ndp_il.rl.training import read_eval
+    """One run of ``results.json``: its final score and validation curve.
+
+    ``train_commits`` are the commits that trained it (a resumed run may span several),
+    ``commit`` the one that evaluated it.
+    """
+    from ndp_il.rl.training import read_eval, training_commits
 
     curve = [(int(r["steps"]), float(r["success_rate"]))
              for r in read_eval(run_folder(s, run))]
@@ -325,6 +329,7 @@ def run_row(s: RLGridSettings, run: RLRun, report: dict) -> dict:
             "eval_seed": report["seed"], "steps": report.get("steps"),
             "curve_steps": [c[0] for c in curve], "curve_success": [c[1] for c in curve],
             "auc": area_under_curve([c[0] for c in curve], [c[1] for c in curve]),
+            "train_commits": training_commits(run_folder(s, run)),
             "commit": (report.get("provenance") or {}).get("commit")}
 
 
@@ -507,7 +512,8 @@ def write_report(s: RLGridSettings, runs: list[RLRun], groups: list[str],
                "finished": len(rows), "total": len(runs),
                "missing": [f"{r.task}/{r.name}" for r in missing],
                "provenance": provenance(argv),
-               "commits": sorted({r["commit"] for r in rows if r["commit"]})}
+               "commits": sorted({c for r in rows
+                                  for c in [*r["train_commits"], r["commit"]] if c})}
     write_text(out / "results.json", json.dumps(results, indent=2))
     results["written"] = [*written, "results.json"]
     return results
