@@ -66,3 +66,10 @@ def test_area_under_the_curve_is_the_mean_success_over_training():
 
     assert area_under_curve([0, 10, 20], [0.0, 1.0, 1.0]) == pytest.approx(0.75)
     assert area_under_curve([0], [1.0]) is None
+
+
+def test_curve_ticks_read_in_thousands_and_millions_of_steps():
+    from ndp_il.studies.rl_compare import _steps_label
+
+    assert [_steps_label(x) for x in (0, 500, 50_000, 250_000, 1e6, 1.5e6)] == [
+        "0", "500", "50k", "250k", "1M", "1.5M"]

@@ -385,6 +385,13 @@ def _cell(stats: dict | None) -> str:
     return f"{stats['mean']:.3f} +- {stats['std']:.3f} (n={stats['n']})"
 
 
+def _steps_label(steps: float, _position: int | None = None) -> str:
+    """An axis tick in environment steps: ``0``, ``250k``, ``1.5M``."""
+    if abs(steps) >= 1e6:
+        return f"{steps / 1e6:g}M"
+    return f"{steps / 1e3:g}k" if abs(steps) >= 1e3 else f"{steps:g}"
+
+
 def plot_curves(summary: dict, groups: list[str], path: Path, title: str,
                 labels: dict[str, str] | None = None) -> None:
     """Validation success against environment steps, mean +- std over seeds, a panel per task."""
@@ -406,6 +413,7 @@ def plot_curves(summary: dict, groups: list[str], path: Path, title: str,
             ax.fill_between(t, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1),
                             color=line.get_color(), alpha=0.2)
         ax.set(title=task, xlabel="environment steps", ylim=(-0.02, 1.02))
+        ax.xaxis.set_major_formatter(_steps_label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("validation success")
     axes[0].legend(fontsize=7)
