@@ -156,11 +156,23 @@ def test_before_the_sets_exist_the_dry_run_shows_the_steps_formula(tmp_path, cap
                                     ["--epochs", "-3"], ["--steps", "pick:act=0"],
                                     ["--steps", "pick-camera:act"], ["--steps", "camera:act=3"],
                                     ["--batch-size", "x=3"], ["--seeds", "0", "-1"],
-                                    ["--episodes", "0"]])
+                                    ["--episodes", "0"], ["--device", "gpu"],
+                                    ["--num-workers", "-1"]])
 def test_a_bad_option_is_one_line_and_exit_2(option, tmp_path, capsys):
     assert main([*option, "--out", str(tmp_path), "--dry-run"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "error:" in err[0]
+
+
+def test_device_and_workers_reach_lerobot_train_and_eval(tmp_path, capsys):
+    assert main(["--dry-run", "--out", str(tmp_path / "out"), "--demos", str(tmp_path / "d"),
+                 "--setups", "throw", "--policies", "act", "--seeds", "0", "--device", "cuda",
+                 "--num-workers", "4"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    (train,) = [line for line in lines if line.startswith("lerobot-train")]
+    (evaluation,) = [line for line in lines if line.startswith("lerobot-eval")]
+    assert "--policy.device=cuda" in train and "--num_workers=4" in train
+    assert "--policy.device=cuda" in evaluation and "--policy.device=cpu" not in train
 
 
 def _table1(path: Path) -> Path:

@@ -231,6 +231,8 @@ class Settings:
     demo_seed: int = 0
     eval_batch_size: int = 10
     threads: int = 1
+    device: str = "cpu"
+    num_workers: int = 0
     table1: Path = Path("docs/results/table1.json")
     dry_run: bool = False
     report_only: bool = False
@@ -345,8 +347,8 @@ def train_command(s: Settings, run: Run) -> list[str]:
     return [_bin("lerobot-train"), f"--policy.type={run.policy}",
             f"--dataset.repo_id=local/{SETUPS[run.setup].task}",
             f"--dataset.root={s.dataset(run.setup)}", "--dataset.video_backend=pyav",
-            "--policy.device=cpu", "--policy.push_to_hub=false", budget[0],
-            f"--batch_size={batch}", "--num_workers=0", *budget[1:],
+            f"--policy.device={s.device}", "--policy.push_to_hub=false", budget[0],
+            f"--batch_size={batch}", f"--num_workers={s.num_workers}", *budget[1:],
             f"--output_dir={s.folder(run) / 'train'}", "--wandb.enable=false",
             f"--seed={run.seed}", *policy_options(s, run.setup, run.policy)]
 
@@ -361,7 +363,7 @@ def eval_command(s: Settings, run: Run, out: Path | None = None) -> list[str]:
     """``lerobot-eval`` of one run's last checkpoint on the evaluation episodes."""
     setup = SETUPS[run.setup]
     return [_bin("lerobot-eval"), f"--policy.path={_last(s, run) / 'pretrained_model'}",
-            "--policy.device=cpu", "--env.type=ndp_il", f"--env.task={setup.task}",
+            f"--policy.device={s.device}", "--env.type=ndp_il", f"--env.task={setup.task}",
             *([f"--env.camera={setup.camera}"] if setup.camera else []),
             f"--eval.n_episodes={s.episodes}",
             f"--eval.batch_size={min(s.eval_batch_size, s.episodes)}", f"--seed={s.eval_seed}",
@@ -925,8 +927,9 @@ def write_report(s: Settings, failures: dict[Run, str]) -> dict[str, Any]:
                             "demos": str(s.demos), "camera_demos": str(s.camera_demos),
                             "demo_episodes": s.demo_episodes, "demo_seed": s.demo_seed,
                             "eval_batch_size": s.eval_batch_size, "threads": s.threads,
+                            "device": s.device, "num_workers": s.num_workers,
                             "table1": str(s.table1)},
-               "machine": {"cpus": os.cpu_count(), "threads": s.threads, "device": "cpu"},
+               "machine": {"cpus": os.cpu_count(), "threads": s.threads, "device": s.device},
                "configs": {f"{p}/{k}": {"name": c.name, "summary": c.summary,
                                         "options": c.options} for (p, k), c in CONFIGS.items()},
                "finished": len(rows), "total": len(rows) + len(missing),
@@ -1008,6 +1011,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-batch-size", type=int, default=10,
                    help="lerobot-eval's parallel environments (does not change the seeds)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per step")
+    p.add_argument("--device", default="cpu",
+                   help="torch device of training and evaluation (--policy.device): cpu, "
+                        "cuda, cuda:1, mps (default cpu)")
+    p.add_argument("--num-workers", type=int, default=0,
+                   help="lerobot-train's data-loading processes (default 0: in the training "
+                        "process; on a GPU machine a few hide LeRobot's per-sample loading)")
     p.add_argument("--table1", default="docs/results/table1.json",
                    help="Table 1's results file, whose NN and NDP rows are shown beside the "
                         "state setups (default docs/results/table1.json)")
@@ -1030,6 +1039,10 @@ def settings_from(argv: list[str] | None) -> Settings:
         raise NdpError(f"--seeds must be >= 0, got {' '.join(map(str, args.seeds))}")
     if args.demo_seed < 0 or args.eval_seed < 0:
         raise NdpError("--demo-seed and --eval-seed must be >= 0")
+    if args.num_workers < 0:
+        raise NdpError(f"--num-workers must be >= 0, got {args.num_workers}")
+    if not re.fullmatch(r"cpu|mps|cuda(:\d+)?", args.device):
+        raise NdpError(f"--device: unknown {args.device!r}; give cpu, cuda, cuda:N or mps")
     return Settings(out=Path(args.out), seeds=tuple(dict.fromkeys(args.seeds)),
                     episodes=args.episodes, eval_seed=args.eval_seed,
                     setups=_names(args.setups, tuple(SETUPS), "--setups"),
@@ -1039,6 +1052,7 @@ def settings_from(argv: list[str] | None) -> Settings:
                     demos=Path(args.demos), camera_demos=Path(args.camera_demos),
                     demo_episodes=args.demo_episodes, demo_seed=args.demo_seed,
                     eval_batch_size=args.eval_batch_size, threads=args.threads,
+                    device=args.device, num_workers=args.num_workers,
                     table1=Path(args.table1), dry_run=args.dry_run,
                     report_only=args.report_only)
 
