@@ -110,6 +110,12 @@ def test_the_rl_table_bolds_the_best_of_final_and_auc_and_says_how_far_the_grid_
     assert "at commit 0123456 by `ndp-il rl compare --grid g`" in text
     assert text.endswith("; partial: 3 of 6 runs of the grid finished.")
     assert not render_rl(_rl_results(6, 6)).rstrip().endswith("finished.")
+    going = _rl_results()
+    going["in_progress"] = [{"run": "pick/ndp-seed0", "checkpoint_steps": 250_000,
+                             "steps": 1_000_000}]
+    assert " ".join(render_rl(going).splitlines()[5:]).endswith(
+        "; partial: 3 of 6 runs of the grid finished (in progress: pick/ndp-seed0 at 250k of 1M "
+        "steps).")
 
 
 def _write(path, data):

@@ -41,7 +41,13 @@ def test_a_tiny_grid_writes_its_report_and_a_rerun_redoes_nothing(tmp_path, caps
     assert main(["rl", "compare", "--grid", str(grid), *GRID, "--no-run"]) == 0
     out = capsys.readouterr().out
     assert "1 of 2 runs finished" in out
-    assert json.loads((grid / "results.json").read_text())["missing"] == ["throw/ppo-seed0"]
+    partial = json.loads((grid / "results.json").read_text())
+    assert partial["missing"] == ["throw/ppo-seed0"]
+    # how far the unfinished run got: its checkpoint's steps (trained, not yet evaluated)
+    assert partial["in_progress"] == [{"run": "throw/ppo-seed0", "checkpoint_steps": 128,
+                                       "steps": 128}]
+    assert ("in progress (its last checkpoint): throw/ppo-seed0 at 128 of 128 steps."
+            in (grid / "rl_table.md").read_text())
 
 
 def test_a_rerun_with_other_settings_is_refused_in_one_line(tmp_path, capsys):
@@ -69,7 +75,7 @@ def test_area_under_the_curve_is_the_mean_success_over_training():
 
 
 def test_curve_ticks_read_in_thousands_and_millions_of_steps():
-    from ndp_il.studies.rl_compare import _steps_label
+    from ndp_il.studies.rl_compare import steps_label
 
-    assert [_steps_label(x) for x in (0, 500, 50_000, 250_000, 1e6, 1.5e6)] == [
+    assert [steps_label(x) for x in (0, 500, 50_000, 250_000, 1e6, 1.5e6)] == [
         "0", "500", "50k", "250k", "1M", "1.5M"]

@@ -315,6 +315,16 @@ def read_metrics(run_dir: str | os.PathLike) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def checkpoint_steps(run_dir: str | os.PathLike) -> int | None:
+    """The control steps a run's checkpoint holds, where a resume starts (None: no checkpoint)."""
+    path = Path(run_dir) / CHECKPOINT / "state.pkl"
+    try:
+        with open(path, "rb") as f:
+            return int(pickle.load(f)["num_timesteps"])  # noqa: S301 - our own checkpoint
+    except (OSError, pickle.UnpicklingError, EOFError, KeyError, TypeError, ValueError):
+        return None
+
+
 def training_commits(run_dir: str | os.PathLike) -> list[str]:
     """The commits that trained a run: its start's, then each resume's new one (none: unknown)."""
     path = Path(run_dir) / "settings.json"

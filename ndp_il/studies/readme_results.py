@@ -157,6 +157,12 @@ def render_rl(results: dict) -> str:
     finished, total = results.get("finished"), results.get("total")
     partial = (f"; partial: {finished} of {total} runs of the grid finished"
                if finished is not None and total is not None and finished < total else "")
+    if partial and results.get("in_progress"):
+        from ndp_il.studies.rl_compare import steps_label
+
+        partial += " (in progress: " + ", ".join(
+            f"{r['run']} at {steps_label(r['checkpoint_steps'])} of "
+            f"{steps_label(r['steps'])} steps" for r in results["in_progress"]) + ")"
     commits = results.get("commits") or [record.get("commit")]
     lines += ["", *_wrapped(
         f"{steps:,} environment steps per run; final success on {settings.get('episodes')} "

@@ -333,6 +333,19 @@ def run_row(s: RLGridSettings, run: RLRun, report: dict) -> dict:
             "commit": (report.get("provenance") or {}).get("commit")}
 
 
+def in_progress(s: RLGridSettings, missing: list[RLRun]) -> list[dict]:
+    """How far each unfinished run got: the steps of its checkpoint (where a resume starts)."""
+    from ndp_il.rl.training import checkpoint_steps
+
+    found = []
+    for run in missing:
+        steps = checkpoint_steps(run_folder(s, run))
+        if steps is not None:
+            found.append({"run": f"{run.task}/{run.name}", "checkpoint_steps": steps,
+                          "steps": s.steps})
+    return found
+
+
 def collect_rows(s: RLGridSettings, runs: list[RLRun]) -> tuple[list[dict], list[RLRun]]:
     """The finished runs' rows (reports on disk) and the runs still missing."""
     rows, missing = [], []
@@ -385,7 +398,7 @@ def _cell(stats: dict | None) -> str:
     return f"{stats['mean']:.3f} +- {stats['std']:.3f} (n={stats['n']})"
 
 
-def _steps_label(steps: float, _position: int | None = None) -> str:
+def steps_label(steps: float, _position: int | None = None) -> str:
     """An axis tick in environment steps: ``0``, ``250k``, ``1.5M``."""
     if abs(steps) >= 1e6:
         return f"{steps / 1e6:g}M"
@@ -413,7 +426,7 @@ def plot_curves(summary: dict, groups: list[str], path: Path, title: str,
             ax.fill_between(t, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1),
                             color=line.get_color(), alpha=0.2)
         ax.set(title=task, xlabel="environment steps", ylim=(-0.02, 1.02))
-        ax.xaxis.set_major_formatter(_steps_label)
+        ax.xaxis.set_major_formatter(steps_label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("validation success")
     axes[0].legend(fontsize=7)
@@ -431,7 +444,10 @@ def _header(s: RLGridSettings, rows: list[dict], missing: list[RLRun], total: in
              f"seed 2000000 every {s.eval_every} steps). Mean +- std over seeds (population "
              f"std)."]
     if missing:
-        lines += ["", f"Partial: {len(rows)} of {total} runs finished."]
+        started = "; ".join(f"{r['run']} at {steps_label(r['checkpoint_steps'])} of "
+                            f"{steps_label(r['steps'])} steps" for r in in_progress(s, missing))
+        lines += ["", f"Partial: {len(rows)} of {total} runs finished" +
+                  (f"; in progress (its last checkpoint): {started}." if started else ".")]
     return lines
 
 
@@ -519,6 +535,7 @@ def write_report(s: RLGridSettings, runs: list[RLRun], groups: list[str],
                "runs": rows, "summary": summary,
                "finished": len(rows), "total": len(runs),
                "missing": [f"{r.task}/{r.name}" for r in missing],
+               "in_progress": in_progress(s, missing),
                "provenance": provenance(argv),
                "commits": sorted({c for r in rows
                                   for c in [*r["train_commits"], r["commit"]] if c})}
