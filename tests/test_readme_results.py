@@ -85,6 +85,19 @@ def test_table2_summarises_compare_s_reports_per_model(tmp_path):
     assert lines[:4] == ["| model | ours | paper |", "|---|---:|---:|",
                          "| NDP | 0.38 +- 0.02 | 0.74 |", "| CNN | 0.24 +- 0.01 | 10.59 |"]
     assert " ".join(lines[5:]).startswith("Training seeds 0, 1; measured at commit ")
+    # checkpoints that name the commit that trained them are named under the table
+    (tmp_path / "ndp-seed1").mkdir()
+    (tmp_path / "ndp-seed1" / "config.json").write_text(json.dumps(
+        {"trained_by": [{"commit": "abcdef0123456"}, {"commit": "abcdef0123456"}]}))
+    for report in reports:
+        report["checkpoint"] = str(tmp_path / report["checkpoint"])
+    (tmp_path / "reports.json").write_text(json.dumps({"reports": reports}))
+    results = summarise_compare(tmp_path / "reports.json")
+    assert results["summary"]["ndp"]["trained_at"] == [[], ["abcdef0123456"]]
+    results["settings"] = {"seeds": [0, 1]}
+    text = " ".join(render("table2", _write(tmp_path / "t2.json", results)).splitlines()[5:])
+    assert text.startswith("Training seeds 0, 1; trained at commit abcdef0 (3 checkpoints from "
+                           "before checkpoints recorded their commit); measured at commit ")
 
 
 def _rl_results(finished=3, total=6):

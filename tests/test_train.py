@@ -49,6 +49,11 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(tiny_digits, tmp_pat
     assert [m["epoch"] for m in resumed] == [1, 2, 3]
     assert [m["train_loss"] for m in resumed] == pytest.approx(
         [m["train_loss"] for m in full], rel=1e-6)
+    # the checkpoint names who trained it: the start and the resume, each with its commit
+    trained_by = json.loads((tmp_path / "part" / "config.json").read_text())["trained_by"]
+    assert [t["from_epoch"] for t in trained_by] == [0, 1]
+    assert all({"commit", "command", "machine"} <= set(t) for t in trained_by)
+    assert len(json.loads((tmp_path / "full" / "config.json").read_text())["trained_by"]) == 1
 
 
 def test_training_refuses_bad_requests(tiny_digits, tiny_checkpoints, tmp_path, monkeypatch):

@@ -111,9 +111,19 @@ def render_table2(results: dict) -> str:
             lines.append(f"| {label} | {ours} | {'-' if paper is None else f'{paper:.2f}'} |")
     record = results.get("provenance") or {}
     seeds = (results.get("settings") or {}).get("seeds", [])
-    lines += ["", *_wrapped(f"Training seeds {', '.join(map(str, seeds))}; measured at commit "
-                            f"{_short(record.get('commit'))} by `{record.get('command')}` on "
-                            f"{record.get('machine')}.")]
+    trained = [commits for cell in summary.values() for commits in cell.get("trained_at", [])]
+    known = list(dict.fromkeys(c for commits in trained for c in commits))
+    unknown = sum(1 for commits in trained if not commits)
+    where = ""
+    if known:
+        where = f"trained at commit{'s' * (len(known) > 1)} " + ", ".join(map(_short, known))
+        if unknown:
+            where += (f" ({unknown} checkpoints from before checkpoints recorded their "
+                      f"commit)")
+        where += "; "
+    lines += ["", *_wrapped(f"Training seeds {', '.join(map(str, seeds))}; {where}measured at "
+                            f"commit {_short(record.get('commit'))} by "
+                            f"`{record.get('command')}` on {record.get('machine')}.")]
     return "\n".join(lines) + "\n"
 
 

@@ -33,6 +33,8 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from ndp_il.studies.study_steps import write_text
+
 MODELS = ("ndp", "cnn", "cnn-dmp")
 
 
@@ -94,16 +96,28 @@ def main(argv: list[str] | None = None) -> int:
     results["settings"] = {"dataset": args.dataset, "seeds": list(args.seeds),
                            "models": list(args.models), "epochs": args.epochs,
                            "trace_limit": args.trace_limit, "device": args.device}
-    (Path(args.out) / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    write_text(Path(args.out) / "results.json", json.dumps(results, indent=2) + "\n")
     print(f"wrote {Path(args.out) / 'results.json'}")
     return 0
+
+
+def training_commits(checkpoint: str | Path) -> list[str]:
+    """The commits that trained a checkpoint (its ``config.json``'s ``trained_by``), in order."""
+    try:
+        config = json.loads((Path(checkpoint) / "config.json").read_text())
+    except (OSError, ValueError):
+        return []
+    return list(dict.fromkeys(t["commit"] for t in config.get("trained_by") or []
+                              if t.get("commit")))
 
 
 def summarise_compare(reports_file: Path) -> dict:
     """Table 2's ``results.json`` from ``ndp-il compare``'s ``reports.json``.
 
     Per model: the train and test px^2 of every seed and their mean and (population) std,
-    the paper's figures, and the provenance (commit, command, machine) of this summary.
+    the paper's figures, the commits that trained each checkpoint (``trained_at``; empty for
+    a checkpoint written before checkpoints recorded them), and the provenance (commit,
+    command, machine) of this summary.
     """
     import numpy as np
 
@@ -114,10 +128,11 @@ def summarise_compare(reports_file: Path) -> dict:
     summary: dict[str, dict] = {}
     for report in reports:
         cell = summary.setdefault(report["model"], {"test_px2": [], "train_px2": [],
-                                                     "checkpoints": []})
+                                                     "checkpoints": [], "trained_at": []})
         cell["test_px2"].append(float(report["test"]["px2"]))
         cell["train_px2"].append(float(report["train"]["px2"]) if "train" in report else None)
         cell["checkpoints"].append(report["checkpoint"])
+        cell["trained_at"].append(training_commits(report["checkpoint"]))
     for model, cell in summary.items():
         test = np.asarray(cell["test_px2"])
         cell.update(mean=float(test.mean()), std=float(test.std()), n=int(test.size),

@@ -6,7 +6,8 @@ A checkpoint is a folder:
   dataset path, the epoch reached, and what the data module records (robots: the task, None
   for data of no task, the data's layout and the demonstration seeds, which evaluation keeps
   clear of; and the policy spec, :class:`ndp_il.envs.policy_spec.PolicySpec`, that rebuilds
-  the policy);
+  the policy), and ``trained_by``: the commit, command and machine of the run's start and of
+  each resume (``from_epoch``), so a result names the code that trained it;
 - ``model.safetensors``: weights and buffers (CNN-DMP's parameter bounds, a robot policy's
   observation statistics);
 - ``normalization.json``: the general normaliser of the training split

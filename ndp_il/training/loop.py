@@ -38,6 +38,7 @@ from ndp_il.core.errors import NdpError, OptionError, param
 from ndp_il.core.inputs import dataset_record, peek_dataset
 from ndp_il.core.processes import is_main_process
 from ndp_il.core.progress import progress_bar
+from ndp_il.core.provenance import provenance
 from ndp_il.core.seeding import seed_everything
 from ndp_il.data.robot_dataset import dataset_kind
 from ndp_il.models import build_model, model_class
@@ -184,6 +185,7 @@ class _Prepared:
     optimizer: torch.optim.Optimizer
     start_epoch: int
     metrics: list[dict]
+    trained_by: list[dict]
 
 
 def _prepare(model_name: str, dataset: str | Path, out: str | Path, config: TrainConfig,
@@ -204,8 +206,10 @@ def _prepare(model_name: str, dataset: str | Path, out: str | Path, config: Trai
     kind = dataset_kind(dataset)
     model_class(model_name, kind)  # a model that cannot use this dataset: one line
     start_epoch, metrics, saved_state, normalizer, episodes = 0, [], None, None, None
+    trained_by: list[dict] = []
     if resume:
         saved, saved_state, metrics = _resume(out, model_name, model_config, config, dataset)
+        trained_by = list(saved.get("trained_by") or [])
         if saved["kind"] != kind:
             raise NdpError(f"{out} is a {saved['kind']} checkpoint but {dataset} is a {kind} "
                            f"dataset")
@@ -226,7 +230,8 @@ def _prepare(model_name: str, dataset: str | Path, out: str | Path, config: Trai
             optimizer.load_state_dict(saved_state["optimizer"])
         except (KeyError, ValueError) as err:
             raise NdpError(f"{out / STATE_FILE} does not fit the model ({err})") from None
-    return _Prepared(dataset, out, data, model, train_data, optimizer, start_epoch, metrics)
+    return _Prepared(dataset, out, data, model, train_data, optimizer, start_epoch, metrics,
+                     trained_by)
 
 
 def check_train(model_name: str, dataset: str | Path, out: str | Path, config: TrainConfig,
@@ -276,7 +281,9 @@ def train(model_name: str, dataset: str | Path, out: str | Path, config: TrainCo
     payload = {"train_config": config.to_dict(), **dataset_record(dataset, out),
                "parameters": model.parameter_count(), "processes": procs.world,
                "train_samples": len(train_data),
-               **data.describe()}
+               **data.describe(),
+               # the commit, command and machine of the start and of each resume
+               "trained_by": [*run.trained_by, {**provenance(), "from_epoch": start_epoch}]}
 
     use = getattr(data, "feature_use", None)
     if use is not None and progress and procs.is_main and start_epoch == 0:
