@@ -157,7 +157,7 @@ def test_before_the_sets_exist_the_dry_run_shows_the_steps_formula(tmp_path, cap
                                     ["--steps", "pick-camera:act"], ["--steps", "camera:act=3"],
                                     ["--batch-size", "x=3"], ["--seeds", "0", "-1"],
                                     ["--episodes", "0"], ["--device", "gpu"],
-                                    ["--num-workers", "-1"]])
+                                    ["--num-workers", "-1"], ["--jobs", "0"]])
 def test_a_bad_option_is_one_line_and_exit_2(option, tmp_path, capsys):
     assert main([*option, "--out", str(tmp_path), "--dry-run"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -280,3 +280,36 @@ def test_a_tiny_run_writes_the_results_and_a_rerun_skips_finished_steps(tmp_path
 
     other = driver(steps=3)
     assert other.returncode == 1 and "other settings (--steps=3 differs" in other.stderr
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_jobs_runs_that_many_at_a_time_in_the_grid_s_order(jobs, tmp_path, monkeypatch):
+    import threading
+    import time
+
+    from ndp_il.studies import lerobot_policies as study
+
+    active, most, started, reports = [0], [0], [], []
+    lock = threading.Lock()
+
+    def fake_train(s, run):
+        with lock:
+            started.append(run.name)
+            active[0] += 1
+            most[0] = max(most[0], active[0])
+        time.sleep(0.5)
+        with lock:
+            active[0] -= 1
+
+    monkeypatch.setattr(study, "ensure_dataset", lambda s, setup: None)
+    monkeypatch.setattr(study, "check_record", lambda s, run: None)
+    monkeypatch.setattr(study, "train", fake_train)
+    monkeypatch.setattr(study, "evaluate", lambda s, run: None)
+    monkeypatch.setattr(study, "write_report", lambda s, failures: reports.append(1))
+    settings = study.settings_from(["--out", str(tmp_path), "--setups", "throw,push",
+                                    "--policies", "ndp", "--seeds", "0", "1",
+                                    "--jobs", str(jobs)])
+    assert study.run(settings) == {}
+    assert most[0] == jobs and len(reports) == 4
+    order = ["throw/ndp-seed0", "push/ndp-seed0", "throw/ndp-seed1", "push/ndp-seed1"]
+    assert started == order if jobs == 1 else sorted(started) == sorted(order)

@@ -71,7 +71,8 @@ Decisions:
   and a rerun with other settings is refused in one line, so old numbers are never labelled
   with new settings. The report is rewritten after every run from what is on disk and says
   how many of the grid's runs are finished.
-- Every step is a subprocess with ``--threads`` torch threads (1 by default), one at a time,
+- Every step is a subprocess with ``--threads`` torch threads (1 by default), ``--jobs`` runs
+  at a time (1 by default, so that each run's seconds per step are measured alone),
   its output in a log next to its outputs; a failed step is one line naming its log, and the
   other runs go on. Each run's training wall time (per process, resumes included) and steps
   give its seconds per step, the basis of any estimate of a longer or GPU run.
@@ -104,7 +105,9 @@ import shlex
 import shutil
 import subprocess
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -233,6 +236,7 @@ class Settings:
     threads: int = 1
     device: str = "cpu"
     num_workers: int = 0
+    jobs: int = 1
     table1: Path = Path("docs/results/table1.json")
     dry_run: bool = False
     report_only: bool = False
@@ -1014,6 +1018,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu",
                    help="torch device of training and evaluation (--policy.device): cpu, "
                         "cuda, cuda:1, mps (default cpu)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="runs at a time (default 1: each run's s/step is then measured alone)")
     p.add_argument("--num-workers", type=int, default=0,
                    help="lerobot-train's data-loading processes (default 0: in the training "
                         "process; on a GPU machine a few hide LeRobot's per-sample loading)")
@@ -1030,7 +1036,7 @@ def build_parser() -> argparse.ArgumentParser:
 def settings_from(argv: list[str] | None) -> Settings:
     """Parse and check the options (one-line :class:`NdpError` for a bad value)."""
     args = build_parser().parse_args(argv)
-    for name in ("episodes", "demo_episodes", "eval_batch_size", "threads"):
+    for name in ("episodes", "demo_episodes", "eval_batch_size", "threads", "jobs"):
         if getattr(args, name) < 1:
             raise NdpError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if not (args.epochs > 0 and math.isfinite(args.epochs)):
@@ -1052,7 +1058,7 @@ def settings_from(argv: list[str] | None) -> Settings:
                     demos=Path(args.demos), camera_demos=Path(args.camera_demos),
                     demo_episodes=args.demo_episodes, demo_seed=args.demo_seed,
                     eval_batch_size=args.eval_batch_size, threads=args.threads,
-                    device=args.device, num_workers=args.num_workers,
+                    device=args.device, num_workers=args.num_workers, jobs=args.jobs,
                     table1=Path(args.table1), dry_run=args.dry_run,
                     report_only=args.report_only)
 
@@ -1075,7 +1081,11 @@ def dry_run(s: Settings) -> None:
 
 
 def run(s: Settings) -> dict[Run, str]:
-    """Every step of the grid, one at a time; the failed runs and their one-line errors."""
+    """Every run of the grid, ``s.jobs`` at a time in the grid's order; the failed ones.
+
+    Returns the failed runs and their one-line errors; the report is rewritten after every
+    run.
+    """
     failures: dict[Run, str] = {}
     runs = s.runs()
     began = time.perf_counter()
@@ -1085,9 +1095,9 @@ def run(s: Settings) -> dict[Run, str]:
         except NdpError as err:
             print(f"failed: {err}", file=sys.stderr, flush=True)
             failures.update({r: "no dataset" for r in runs if r.setup == setup})
-    for index, item in enumerate(runs, 1):
-        if item in failures:
-            continue
+    lock = threading.Lock()
+
+    def one(index: int, item: Run) -> None:
         print(f"[{index}/{len(runs)}] {item.name} "
               f"({(time.perf_counter() - began) / 60:.1f} min so far)", flush=True)
         try:
@@ -1096,8 +1106,15 @@ def run(s: Settings) -> dict[Run, str]:
             evaluate(s, item)
         except NdpError as err:
             print(f"failed: {err}", file=sys.stderr, flush=True)
-            failures[item] = "failed: see its logs"
-        write_report(s, failures)
+            with lock:
+                failures[item] = "failed: see its logs"
+        with lock:
+            write_report(s, failures)
+
+    todo = [(index, item) for index, item in enumerate(runs, 1) if item not in failures]
+    with ThreadPoolExecutor(max(1, s.jobs)) as pool:  # each step is a subprocess
+        for done in [pool.submit(one, index, item) for index, item in todo]:
+            done.result()
     return failures
 
 
