@@ -77,5 +77,5 @@ def test_area_under_the_curve_is_the_mean_success_over_training():
 def test_curve_ticks_read_in_thousands_and_millions_of_steps():
     from ndp_il.studies.rl_compare import steps_label
 
-    assert [steps_label(x) for x in (0, 500, 50_000, 250_000, 1e6, 1.5e6)] == [
-        "0", "500", "50k", "250k", "1M", "1.5M"]
+    assert [steps_label(x) for x in (0, 500, 50_000, 81_920, 250_000, 1e6, 1_001_472, 1.5e6)] == [
+        "0", "500", "50k", "81.9k", "250k", "1M", "1M", "1.5M"]

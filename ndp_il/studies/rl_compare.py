@@ -401,8 +401,8 @@ def _cell(stats: dict | None) -> str:
 def steps_label(steps: float, _position: int | None = None) -> str:
     """An axis tick in environment steps: ``0``, ``250k``, ``1.5M``."""
     if abs(steps) >= 1e6:
-        return f"{steps / 1e6:g}M"
-    return f"{steps / 1e3:g}k" if abs(steps) >= 1e3 else f"{steps:g}"
+        return f"{steps / 1e6:.3g}M"
+    return f"{steps / 1e3:.3g}k" if abs(steps) >= 1e3 else f"{steps:g}"
 
 
 def plot_curves(summary: dict, groups: list[str], path: Path, title: str,
