@@ -114,10 +114,11 @@ def _rl_results(finished=3, total=6):
 
 def test_the_rl_table_bolds_the_best_of_final_and_auc_and_says_how_far_the_grid_got():
     lines = render_rl(_rl_results()).splitlines()
-    assert lines[0] == "| task | seeds | PPO final | NDP final | PPO AUC | NDP AUC |"
-    assert lines[2] == ("| throw | 0, 1 | 0.30 +- 0.05 | **0.45** +- 0.10 | **0.12** +- 0.01 | "
-                        "0.10 +- 0.02 |")
-    assert lines[3] == "| pick | 0 | **0.00** | - | **0.00** | - |"  # one seed: no spread
+    assert lines[0] == ("| task | seeds | PPO final | PPO-multi final | NDP final | PPO AUC | "
+                        "PPO-multi AUC | NDP AUC |")
+    assert lines[2] == ("| throw | 0, 1 | 0.30 +- 0.05 | - | **0.45** +- 0.10 | **0.12** +- 0.01 | "
+                        "- | 0.10 +- 0.02 |")
+    assert lines[3] == "| pick | 0 | **0.00** | - | - | **0.00** | - | - |"  # one seed: no spread
     text = " ".join(lines[5:])
     assert text.startswith("1,000,000 environment steps per run; final success on 100 evaluation")
     assert "at commit 0123456 by `ndp-il rl compare --grid g`" in text
@@ -139,7 +140,7 @@ def _write(path, data):
 def test_every_readme_table_equals_its_committed_results_file():
     readme = (ROOT / "README.md").read_text()
     found = blocks(readme)
-    assert [b["kind"] for b in found] == ["table1", "table2"]
+    assert [b["kind"] for b in found] == ["table1", "table2", "rl"]
     for block in found:
         assert (ROOT / block["path"]).is_file(), block["path"]
         assert block["body"] == render(block["kind"], ROOT / block["path"]), (

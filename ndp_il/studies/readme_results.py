@@ -142,11 +142,12 @@ def _seed_cell(stats: dict | None, bold: bool = False) -> str:
 def render_rl(results: dict) -> str:
     """The README's RL comparison from ``ndp-il rl compare``'s ``results.json``.
 
-    Final success and the area under the validation curve per task and algorithm, the best
-    mean of each in bold; the grid's budget, seeds and how many of its runs are finished.
+    Final success and the area under the validation curve per task and algorithm (``-``: no
+    finished run), the best mean of each in bold; the grid's budget, seeds and how many of its
+    runs are finished.
     """
     summary, settings = results["summary"], results.get("settings") or {}
-    algos = [(a, label) for a, label in RL_ALGOS if any(a in c for c in summary.values())]
+    algos = list(RL_ALGOS)  # every algorithm, "-" where the grid has no finished run yet
     header = [f"{label} final" for _, label in algos] + [f"{label} AUC" for _, label in algos]
     lines = ["| task | seeds | " + " | ".join(header) + " |",
              "|---|---|" + "---:|" * len(header)]
